@@ -1,0 +1,130 @@
+"""The ``hhmm-gym`` command line.
+
+Subcommands are added as the pipeline lands; each says what it does and
+what it writes in its ``--help``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from .hmm import GaussianHMM, ModelBank
+
+logger = logging.getLogger("hhmm_gym")
+
+
+def _run_dir(out: str | None, name: str) -> Path:
+    if out is None:
+        out = Path("runs") / f"{name}-{datetime.now():%Y%m%d-%H%M%S}"
+    path = Path(out)
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def cmd_hmm_demo(args: argparse.Namespace) -> int:
+    """Learn primitive HMMs from sampled sequences, recognise held-out ones."""
+    rng = np.random.default_rng(args.seed)
+    out = _run_dir(args.out, "hmm-demo")
+    n_prim, K, N = args.primitives, args.features, args.states
+    # Ground-truth primitives: left-right HMMs whose state means trace a
+    # random smooth path through feature space, as joint angles do.
+    truths = []
+    for _ in range(n_prim):
+        m = GaussianHMM(N, topology="left-right")
+        m.startprob_ = np.eye(N)[0]
+        stay = rng.uniform(0.8, 0.9, N)
+        A = np.diag(stay) + np.diag(1 - stay[:-1], 1)
+        A[-1, -1] = 1.0
+        m.transmat_ = A
+        m.means_ = np.cumsum(rng.normal(scale=0.5, size=(N, K)), axis=0)
+        m.covars_ = np.full((N, K), args.noise**2)
+        truths.append(m)
+
+    def draw(m: GaussianHMM) -> np.ndarray:
+        x, s = m.sample(200, random_state=rng)
+        return x[: int(np.argmax(s == N - 1)) + 8]
+
+    train = [[draw(m) for _ in range(args.train)] for m in truths]
+    test = [(k, draw(m)) for k, m in enumerate(truths) for _ in range(args.test)]
+    t0 = time.perf_counter()
+    learned = [GaussianHMM(N, random_state=rng).fit(seqs) for seqs in train]
+    fit_s = time.perf_counter() - t0
+    bank = ModelBank(learned)
+    t0 = time.perf_counter()
+    pred = [int(np.argmax(bank.log_likelihood(x))) for _, x in test]
+    score_s = time.perf_counter() - t0
+    accuracy = float(np.mean([p == k for p, (k, _) in zip(pred, test, strict=True)]))
+    kl = np.array([[a.kl_distance(b, random_state=rng) for b in learned] for a in learned])
+    report = {
+        "primitives": n_prim,
+        "features": K,
+        "states": N,
+        "train_sequences_per_primitive": args.train,
+        "test_sequences": len(test),
+        "recognition_accuracy": accuracy,
+        "fit_seconds": fit_s,
+        "recognition_ms_per_sequence": 1e3 * score_s / len(test),
+        "kl_distance": kl.round(4).tolist(),
+    }
+    (out / "report.json").write_text(json.dumps(report, indent=2))
+    print(f"learned {n_prim} left-right HMMs ({N} states, {K} features) in {fit_s:.2f} s")
+    print(
+        f"recognised {len(test)} held-out sequences: accuracy {accuracy:.3f}, "
+        f"{report['recognition_ms_per_sequence']:.2f} ms each"
+    )
+    print("symmetrised KL distance between learned models (nats per frame):")
+    with np.printoptions(precision=1, suppress=True, linewidth=120):
+        print(kl)
+    print(f"wrote {out / 'report.json'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="hhmm-gym",
+        description=(
+            "hhmm-gym: learn human motion primitives and their sequencing online with "
+            "incremental hierarchical HMMs (Kulic, Nakamura et al.)."
+        ),
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    sub = parser.add_subparsers(dest="command", required=True)
+    demo = sub.add_parser(
+        "hmm-demo",
+        help="check the HMM core end to end on sampled primitives",
+        description=(
+            "Samples sequences from known left-right primitive HMMs, learns one HMM per "
+            "primitive with Baum-Welch, recognises held-out sequences by likelihood and "
+            "prints accuracy, timing and the KL distances between the learned models. "
+            "Writes report.json to the run folder."
+        ),
+    )
+    demo.add_argument("--primitives", type=int, default=6, help="number of primitives (default 6)")
+    demo.add_argument("--features", type=int, default=62, help="features per frame (default 62)")
+    demo.add_argument("--states", type=int, default=8, help="states per primitive HMM (default 8)")
+    demo.add_argument("--noise", type=float, default=0.3, help="observation noise std (default 0.3)")
+    demo.add_argument("--train", type=int, default=8, help="training sequences per primitive (default 8)")
+    demo.add_argument("--test", type=int, default=20, help="held-out sequences per primitive (default 20)")
+    demo.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    demo.add_argument("--out", help="run folder (default runs/hmm-demo-<time>)")
+    demo.set_defaults(func=cmd_hmm_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(message)s")
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

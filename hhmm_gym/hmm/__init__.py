@@ -1,0 +1,19 @@
+"""The HMM core: Gaussian-output HMMs and log-space recursions.
+
+Everything else in hhmm-gym (primitive models, KL distances for clustering,
+the upper HMM, recognition, generation) is built from this package.
+"""
+
+from .bank import ModelBank
+from .gaussian import GaussianHMM
+from .recursions import backward, expected_transitions, forward, posteriors, viterbi
+
+__all__ = [
+    "GaussianHMM",
+    "ModelBank",
+    "forward",
+    "backward",
+    "posteriors",
+    "viterbi",
+    "expected_transitions",
+]

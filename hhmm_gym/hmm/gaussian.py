@@ -1,0 +1,723 @@
+"""A Gaussian-output hidden Markov model, scikit-learn style.
+
+Settings are constructor arguments; what the model learned are attributes
+with a trailing underscore (``startprob_``, ``transmat_``, ``means_``,
+``covars_``), as in hmmlearn, whose maths this model reproduces (the test
+suite checks it against hmmlearn). What it does differently:
+
+* left-right models keep their forbidden transitions exactly zero through
+  training (no refilling by normalisation);
+* a state that no sequence visits keeps its previous parameters instead of
+  turning into NaN;
+* covariances are floored at ``min_covar`` by clipping (diagonal) or by
+  clipping eigenvalues (full), which is the constrained maximum-likelihood
+  update, so Baum-Welch stays monotone and still joints never give a
+  singular model;
+* every recursion runs over a whole batch of sequences at once.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+
+from .emissions import diag_log_density, floor_diag, floor_full, full_log_density
+from .recursions import backward_batch, forward_batch, viterbi
+from .validation import as_sequences
+
+logger = logging.getLogger(__name__)
+
+# Below this expected count a state (or a row) counts as "not visited" and
+# keeps its previous parameters.
+_VISIT_EPS = 1e-10
+# Upper bound on padded (sequence x frame x max(state, feature)) entries per
+# batch, to bound the memory of one E-step batch (~32 MB per array).
+_BATCH_BUDGET = 4_000_000
+
+
+def kmeans(
+    X: np.ndarray, k: int, rng: np.random.Generator, n_iter: int = 30
+) -> tuple[np.ndarray, np.ndarray]:
+    """k-means++ seeding followed by Lloyd iterations.
+
+    Degenerate data (fewer distinct frames than clusters) is fine: the
+    extra centres duplicate frames and their clusters may stay empty.
+
+    Parameters
+    ----------
+    X : ndarray, shape (T, K)
+    k : int
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    centres : ndarray, shape (k, K)
+    labels : ndarray of int, shape (T,)
+    """
+    T = len(X)
+    centres = np.empty((k, X.shape[1]))
+    centres[0] = X[rng.integers(T)]
+    d2 = np.sum((X - centres[0]) ** 2, axis=1)
+    for c in range(1, k):
+        total = d2.sum()
+        idx = rng.choice(T, p=d2 / total) if total > 0 else rng.integers(T)
+        centres[c] = X[idx]
+        d2 = np.minimum(d2, np.sum((X - centres[c]) ** 2, axis=1))
+    labels = np.zeros(T, dtype=int)
+    for it in range(n_iter):
+        dist = (X * X).sum(1)[:, None] - 2.0 * X @ centres.T + (centres * centres).sum(1)[None]
+        new = np.argmin(dist, axis=1)
+        if it > 0 and np.array_equal(new, labels):
+            break
+        labels = new
+        for c in range(k):
+            members = X[labels == c]
+            if len(members):
+                centres[c] = members.mean(0)
+    return centres, labels
+
+
+def _expected_transitions(
+    la: np.ndarray,
+    lb: np.ndarray,
+    log_obs: np.ndarray,
+    lA: np.ndarray,
+    A: np.ndarray,
+    ll: np.ndarray,
+    tvalid: np.ndarray,
+) -> np.ndarray:
+    """Sum over sequences and frames of ``P(q_t = i, q_{t+1} = j | O)``.
+
+    ``xi_t(i, j)`` factorises as ``a(i) A_ij b(j) / z_t`` with
+    ``a = exp(la_t - max la_t)`` and ``b = exp(lo_{t+1} + lb_{t+1} - max)``,
+    both in [0, 1], and ``z_t = a^T A b`` (every xi_t sums to one). So the
+    whole sum is one matrix product. Where ``z_t`` is too small to trust
+    (paths through states whose scaled weight underflowed), those frames
+    are recomputed exactly in log space.
+
+    Parameters
+    ----------
+    la, lb, log_obs : ndarray, shape (B, T, N)
+    lA, A : ndarray, shape (N, N)
+        Log and linear transition matrix.
+    ll : ndarray, shape (B,)
+    tvalid : ndarray of bool, shape (B, T - 1)
+        Whether frame t + 1 is a real (not padding) frame.
+
+    Returns
+    -------
+    ndarray, shape (N, N)
+    """
+    N = A.shape[0]
+    src = la[:, :-1]
+    dst = log_obs[:, 1:] + lb[:, 1:]
+    a = np.exp(src - src.max(-1, keepdims=True)).reshape(-1, N)
+    b = np.exp(dst - dst.max(-1, keepdims=True)).reshape(-1, N)
+    z = np.einsum("ti,ti->t", a @ A, b)
+    ok = (z > 1e-200) & tvalid.reshape(-1)
+    out = A * ((a[ok] / z[ok, None]).T @ b[ok])
+    redo = np.flatnonzero(~ok & tvalid.reshape(-1))
+    if redo.size:
+        bi, ti = np.unravel_index(redo, tvalid.shape)
+        log_xi = la[bi, ti, :, None] + lA[None] + dst[bi, ti, None, :] - ll[bi, None, None]
+        out += np.exp(log_xi).sum(0)
+    return out
+
+
+class GaussianHMM:
+    """Hidden Markov model with Gaussian emissions.
+
+    Parameters
+    ----------
+    n_states : int
+        Number of hidden states N.
+    topology : {"left-right", "ergodic"}
+        ``"left-right"``: state i may move only to states i..i+max_jump and
+        starts in state 0 (the usual model of a motion primitive).
+        ``"ergodic"``: any transition is allowed.
+    max_jump : int
+        Largest forward jump of a left-right model (1 = no skipping).
+    covariance_type : {"diag", "full"}
+    min_covar : float
+        Floor on variances (diag) or covariance eigenvalues (full).
+    n_iter : int
+        Largest number of Baum-Welch iterations.
+    tol : float
+        Stop when the total training log-likelihood improves by less than
+        this (absolute, summed over sequences, as in hmmlearn).
+    params : str
+        Which parameters training updates: any of ``"s"`` (start), ``"t"``
+        (transitions), ``"m"`` (means), ``"c"`` (covariances).
+    init_params : str
+        Which parameters ``fit`` initialises from the data; the others must
+        be set beforehand.
+    random_state : int, numpy.random.Generator or None
+        Seed for initialisation (k-means for ergodic models) and sampling.
+
+    Attributes
+    ----------
+    startprob_ : ndarray, shape (N,)
+    transmat_ : ndarray, shape (N, N)
+    means_ : ndarray, shape (N, K)
+    covars_ : ndarray, shape (N, K) for "diag" or (N, K, K) for "full"
+    n_features_ : int
+        K, set by ``fit`` or by assigning ``means_``.
+    history_ : list of float
+        Total training log-likelihood before each M-step of the last ``fit``.
+    converged_ : bool
+    n_iter_ : int
+        Iterations performed by the last ``fit``.
+    """
+
+    def __init__(
+        self,
+        n_states: int = 5,
+        topology: str = "left-right",
+        max_jump: int = 1,
+        covariance_type: str = "diag",
+        min_covar: float = 1e-3,
+        n_iter: int = 20,
+        tol: float = 1e-3,
+        params: str = "stmc",
+        init_params: str = "stmc",
+        random_state: int | np.random.Generator | None = None,
+    ) -> None:
+        if int(n_states) < 1:
+            raise ValueError(f"n_states must be >= 1, got {n_states}")
+        if topology not in ("left-right", "ergodic"):
+            raise ValueError(f"topology must be 'left-right' or 'ergodic', got {topology!r}")
+        if covariance_type not in ("diag", "full"):
+            raise ValueError(f"covariance_type must be 'diag' or 'full', got {covariance_type!r}")
+        if int(max_jump) < 1:
+            raise ValueError(f"max_jump must be >= 1, got {max_jump}")
+        if not min_covar > 0:
+            raise ValueError(f"min_covar must be > 0, got {min_covar}")
+        self.n_states = int(n_states)
+        self.topology = topology
+        self.max_jump = int(max_jump)
+        self.covariance_type = covariance_type
+        self.min_covar = float(min_covar)
+        self.n_iter = int(n_iter)
+        self.tol = float(tol)
+        self.params = params
+        self.init_params = init_params
+        self.random_state = random_state
+        self.history_: list[float] = []
+        self.converged_ = False
+        self.n_iter_ = 0
+
+    # ------------------------------------------------------------------ setup
+    @property
+    def transition_mask(self) -> np.ndarray:
+        """Allowed transitions, shape (N, N), bool."""
+        N = self.n_states
+        if self.topology == "ergodic":
+            return np.ones((N, N), dtype=bool)
+        i, j = np.indices((N, N))
+        return (j >= i) & (j <= i + self.max_jump)
+
+    @property
+    def min_length(self) -> int:
+        """Fewest frames in which a left-right model can reach its last state."""
+        if self.topology == "ergodic":
+            return 1
+        return math.ceil((self.n_states - 1) / self.max_jump) + 1
+
+    @property
+    def n_features_(self) -> int:
+        if not hasattr(self, "means_"):
+            raise AttributeError("the model has no means_ yet: call fit or set means_")
+        return int(np.shape(self.means_)[1])
+
+    def _rng(self) -> np.random.Generator:
+        return np.random.default_rng(self.random_state)
+
+    def _init_params(self, seqs: list[np.ndarray]) -> None:
+        N = self.n_states
+        K = seqs[0].shape[1]
+        X = np.concatenate(seqs)
+        mask = self.transition_mask
+        if self.topology == "left-right":
+            # Even split in time: frame t of a length-T sequence goes to state
+            # floor(t N / T); a state left without frames takes its nearest one.
+            sums = np.zeros((N, K))
+            sq = np.zeros((N, K, K)) if self.covariance_type == "full" else np.zeros((N, K))
+            counts = np.zeros(N)
+            for s in seqs:
+                T = len(s)
+                st = np.minimum((np.arange(T) * N) // T, N - 1)
+                for k in range(N):
+                    idx = np.flatnonzero(st == k)
+                    if idx.size == 0:
+                        idx = np.array([min(T - 1, int((k + 0.5) * T / N))])
+                    xs = s[idx]
+                    sums[k] += xs.sum(0)
+                    sq[k] += xs.T @ xs if self.covariance_type == "full" else (xs * xs).sum(0)
+                    counts[k] += len(idx)
+            means = sums / counts[:, None]
+            mean_len = float(np.mean([len(s) for s in seqs]))
+            stay = float(np.clip(1.0 - N / mean_len, 0.1, 0.99)) if mean_len > N else 0.5
+            trans = np.zeros((N, N))
+            for i in range(N):
+                allowed = np.flatnonzero(mask[i])
+                if len(allowed) == 1:
+                    trans[i, i] = 1.0
+                else:
+                    trans[i, i] = stay
+                    trans[i, allowed[allowed != i]] = (1.0 - stay) / (len(allowed) - 1)
+            start = np.zeros(N)
+            start[0] = 1.0
+            if self.covariance_type == "full":
+                covs = sq / counts[:, None, None] - np.einsum("ik,il->ikl", means, means)
+            else:
+                covs = sq / counts[:, None] - means**2
+        else:
+            rng = self._rng()
+            means, labels = kmeans(X, N, rng)
+            covs_list = []
+            global_var = X.var(axis=0)
+            for k in range(N):
+                xs = X[labels == k]
+                if len(xs) < 2:
+                    c = np.diag(global_var) if self.covariance_type == "full" else global_var
+                elif self.covariance_type == "full":
+                    c = np.cov(xs.T, bias=True).reshape(K, K)
+                else:
+                    c = xs.var(axis=0)
+                covs_list.append(c)
+            covs = np.array(covs_list)
+            start = np.full(N, 1.0 / N)
+            trans = np.full((N, N), 0.5 / N) + 0.5 * np.eye(N) if N > 1 else np.ones((1, 1))
+            trans /= trans.sum(1, keepdims=True)
+        covs = (
+            floor_full(covs, self.min_covar)
+            if self.covariance_type == "full"
+            else floor_diag(covs, self.min_covar)
+        )
+        if "s" in self.init_params:
+            self.startprob_ = start
+        if "t" in self.init_params:
+            self.transmat_ = trans
+        if "m" in self.init_params:
+            self.means_ = means
+        if "c" in self.init_params:
+            self.covars_ = covs
+
+    def _check_fitted(self) -> None:
+        missing = [a for a in ("startprob_", "transmat_", "means_", "covars_") if not hasattr(self, a)]
+        if missing:
+            raise AttributeError(f"the model is not fitted: {', '.join(missing)} not set; call fit first")
+        N, K = self.n_states, self.n_features_
+        shapes = {
+            "startprob_": (N,),
+            "transmat_": (N, N),
+            "means_": (N, K),
+            "covars_": (N, K, K) if self.covariance_type == "full" else (N, K),
+        }
+        for name, shape in shapes.items():
+            arr = np.asarray(getattr(self, name))
+            if arr.shape != shape:
+                raise ValueError(f"{name} has shape {arr.shape}, expected {shape}")
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name} contains NaN or inf")
+        if not np.allclose(np.sum(self.startprob_), 1.0) or not np.allclose(
+            np.sum(self.transmat_, axis=1), 1.0
+        ):
+            raise ValueError("startprob_ and every row of transmat_ must sum to 1")
+
+    # --------------------------------------------------------------- emission
+    def log_emission(self, X: np.ndarray) -> np.ndarray:
+        """Emission log-densities of every frame under every state.
+
+        Parameters
+        ----------
+        X : ndarray, shape (T, K)
+
+        Returns
+        -------
+        ndarray, shape (T, N)
+        """
+        if self.covariance_type == "diag":
+            return diag_log_density(X, self.means_, self.covars_)
+        return full_log_density(X, self.means_, self.covars_)
+
+    def _log_params(self) -> tuple[np.ndarray, np.ndarray]:
+        with np.errstate(divide="ignore"):
+            return np.log(self.startprob_), np.log(self.transmat_)
+
+    def _batches(self, seqs: list[np.ndarray]):
+        """Group sequences of similar length into padded batches."""
+        order = np.argsort([len(s) for s in seqs], kind="stable")
+        N = self.n_states
+        start = 0
+        while start < len(order):
+            stop = start + 1
+            while stop < len(order):
+                T = len(seqs[order[stop]])
+                if (stop - start + 1) * T * max(N, self.n_features_) > _BATCH_BUDGET:
+                    break
+                stop += 1
+            idx = order[start:stop]
+            T = len(seqs[idx[-1]])
+            log_obs = np.zeros((len(idx), T, N))
+            lengths = np.empty(len(idx), dtype=int)
+            for b, i in enumerate(idx):
+                log_obs[b, : len(seqs[i])] = self.log_emission(seqs[i])
+                lengths[b] = len(seqs[i])
+            yield idx, log_obs, lengths
+            start = stop
+
+    # ---------------------------------------------------------------- scoring
+    def _sequences(self, sequences, name: str = "sequences") -> list[np.ndarray]:
+        return as_sequences(sequences, n_features=self.n_features_, name=name)
+
+    def log_likelihood(self, sequences: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:
+        """Log-likelihood of each sequence.
+
+        Parameters
+        ----------
+        sequences : list of ndarray, each shape (T_i, K), or one (T, K) array
+
+        Returns
+        -------
+        ndarray, shape (S,)
+        """
+        self._check_fitted()
+        seqs = self._sequences(sequences)
+        lpi, lA = self._log_params()
+        out = np.empty(len(seqs))
+        for idx, log_obs, lengths in self._batches(seqs):
+            _, ll = forward_batch(log_obs, lengths, lpi, lA)
+            out[idx] = ll
+        return out
+
+    def score(self, X: np.ndarray) -> float:
+        """Log-likelihood of one sequence (or the sum over a list).
+
+        Parameters
+        ----------
+        X : ndarray, shape (T, K), or list of such arrays
+
+        Returns
+        -------
+        float
+        """
+        return float(np.sum(self.log_likelihood(X)))
+
+    def score_samples(self, X: np.ndarray) -> tuple[float, np.ndarray]:
+        """Log-likelihood and state posteriors of one sequence.
+
+        Parameters
+        ----------
+        X : ndarray, shape (T, K)
+
+        Returns
+        -------
+        log_likelihood : float
+        posteriors : ndarray, shape (T, N)
+        """
+        self._check_fitted()
+        (X,) = self._sequences([X], name="X")
+        lpi, lA = self._log_params()
+        log_obs = self.log_emission(X)[None]
+        la, ll = forward_batch(log_obs, np.array([len(X)]), lpi, lA)
+        if not np.isfinite(ll[0]):
+            raise ValueError("X has zero probability under the model (check the left-right topology)")
+        lb = backward_batch(log_obs, lA)
+        return float(ll[0]), np.exp(la[0] + lb[0] - ll[0])
+
+    def posteriors(self, X: np.ndarray) -> np.ndarray:
+        """State posteriors ``P(q_t = i | X)``, shape (T, N)."""
+        return self.score_samples(X)[1]
+
+    def decode(self, X: np.ndarray) -> tuple[float, np.ndarray]:
+        """Viterbi path.
+
+        Parameters
+        ----------
+        X : ndarray, shape (T, K)
+
+        Returns
+        -------
+        log_prob : float
+        states : ndarray of int, shape (T,)
+        """
+        self._check_fitted()
+        (X,) = self._sequences([X], name="X")
+        return viterbi(self.log_emission(X), self.startprob_, self.transmat_)
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """Viterbi state path, shape (T,)."""
+        return self.decode(X)[1]
+
+    # ---------------------------------------------------------------- fitting
+    def _accumulate(self, seqs: list[np.ndarray]) -> dict[str, np.ndarray | float]:
+        """E-step: expected sufficient statistics summed over all sequences."""
+        N, K = self.n_states, seqs[0].shape[1]
+        lpi, lA = self._log_params()
+        A = self.transmat_
+        stats: dict[str, np.ndarray | float] = {
+            "ll": 0.0,
+            "start": np.zeros(N),
+            "trans": np.zeros((N, N)),
+            "post": np.zeros(N),
+            "obs": np.zeros((N, K)),
+            "obs2": np.zeros((N, K, K)) if self.covariance_type == "full" else np.zeros((N, K)),
+        }
+        for idx, log_obs, lengths in self._batches(seqs):
+            la, ll = forward_batch(log_obs, lengths, lpi, lA)
+            bad = np.flatnonzero(~np.isfinite(ll))
+            if bad.size:
+                raise ValueError(f"sequence {int(idx[bad[0]])} has zero probability under the current model")
+            lb = backward_batch(log_obs, lA)
+            B, T = log_obs.shape[:2]
+            valid = np.arange(T)[None, :] < lengths[:, None]  # (B, T)
+            gamma = np.exp(la + lb - ll[:, None, None]) * valid[:, :, None]
+            stats["ll"] += float(ll.sum())
+            stats["start"] += gamma[:, 0].sum(0)
+            stats["post"] += gamma.sum((0, 1))
+            if T > 1:
+                stats["trans"] += _expected_transitions(la, lb, log_obs, lA, A, ll, valid[:, 1:])
+            g = gamma.reshape(B * T, N)
+            X = np.zeros((B, T, K))
+            for b, i in enumerate(idx):
+                X[b, : len(seqs[i])] = seqs[i]
+            X = X.reshape(B * T, K)
+            stats["obs"] += g.T @ X
+            if self.covariance_type == "full":
+                stats["obs2"] += np.einsum("ti,tk,tl->ikl", g, X, X, optimize=True)
+            else:
+                stats["obs2"] += g.T @ (X * X)
+        return stats
+
+    def _maximise(self, stats: dict) -> None:
+        post = stats["post"]
+        visited = post > _VISIT_EPS
+        if "s" in self.params and stats["start"].sum() > _VISIT_EPS:
+            self.startprob_ = stats["start"] / stats["start"].sum()
+        if "t" in self.params:
+            trans = stats["trans"] * self.transition_mask
+            rows = trans.sum(1)
+            ok = rows > _VISIT_EPS
+            new = self.transmat_.copy()
+            new[ok] = trans[ok] / rows[ok, None]
+            self.transmat_ = new
+        if "m" in self.params or "c" in self.params:
+            denom = np.where(visited, post, 1.0)
+            means = stats["obs"] / denom[:, None]
+            if "c" in self.params:
+                if self.covariance_type == "full":
+                    cov = stats["obs2"] / denom[:, None, None] - np.einsum("ik,il->ikl", means, means)
+                    cov = floor_full(cov, self.min_covar)
+                    self.covars_ = np.where(visited[:, None, None], cov, self.covars_)
+                else:
+                    cov = floor_diag(stats["obs2"] / denom[:, None] - means**2, self.min_covar)
+                    self.covars_ = np.where(visited[:, None], cov, self.covars_)
+            if "m" in self.params:
+                self.means_ = np.where(visited[:, None], means, self.means_)
+
+    def fit(self, sequences: Sequence[np.ndarray] | np.ndarray) -> GaussianHMM:
+        """Train with multi-sequence Baum-Welch.
+
+        Parameters
+        ----------
+        sequences : list of ndarray, each shape (T_i, K), or one (T, K) array
+            Left-right models need every sequence to have at least
+            ``min_length`` frames.
+
+        Returns
+        -------
+        self
+        """
+        seqs = as_sequences(sequences, n_features=None, name="sequences")
+        if self.topology == "left-right":
+            for i, s in enumerate(seqs):
+                if len(s) < self.min_length:
+                    raise ValueError(
+                        f"sequence {i} has {len(s)} frames, fewer than the {self.min_length} a "
+                        f"{self.n_states}-state left-right model (max_jump={self.max_jump}) needs "
+                        "to reach its last state; use fewer states or a longer segment"
+                    )
+        if self.init_params:
+            self._init_params(seqs)
+        self._check_fitted()
+        if self.n_features_ != seqs[0].shape[1]:
+            raise ValueError(
+                f"the sequences have {seqs[0].shape[1]} features but the preset means_ have "
+                f"{self.n_features_}"
+            )
+        self.history_ = []
+        self.converged_ = False
+        self.n_iter_ = 0
+        for it in range(self.n_iter):
+            stats = self._accumulate(seqs)
+            self.history_.append(stats["ll"])
+            self.n_iter_ = it + 1
+            if it > 0 and stats["ll"] - self.history_[-2] < self.tol:
+                self.converged_ = True
+                break
+            self._maximise(stats)
+        logger.debug("fit: %d iterations, log-likelihood %s", self.n_iter_, self.history_[-1:])
+        return self
+
+    # ------------------------------------------------------------- generation
+    def sample(
+        self, n_frames: int, random_state: int | np.random.Generator | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Draw a sequence from the model.
+
+        Parameters
+        ----------
+        n_frames : int
+        random_state : int, Generator or None
+            Defaults to the model's own ``random_state``.
+
+        Returns
+        -------
+        X : ndarray, shape (n_frames, K)
+        states : ndarray of int, shape (n_frames,)
+        """
+        self._check_fitted()
+        if int(n_frames) < 1:
+            raise ValueError(f"n_frames must be >= 1, got {n_frames}")
+        rng = np.random.default_rng(self.random_state if random_state is None else random_state)
+        N, K = self.n_states, self.n_features_
+        cum_start = np.cumsum(self.startprob_)
+        cum_trans = np.cumsum(self.transmat_, axis=1)
+        u = rng.random(n_frames)
+        states = np.empty(n_frames, dtype=np.intp)
+        states[0] = min(int(np.searchsorted(cum_start, u[0] * cum_start[-1], side="right")), N - 1)
+        for t in range(1, n_frames):
+            row = cum_trans[states[t - 1]]
+            states[t] = min(int(np.searchsorted(row, u[t] * row[-1], side="right")), N - 1)
+        z = rng.standard_normal((n_frames, K))
+        if self.covariance_type == "diag":
+            X = self.means_[states] + z * np.sqrt(self.covars_[states])
+        else:
+            chol = np.linalg.cholesky(self.covars_)
+            X = self.means_[states] + np.einsum("tkl,tl->tk", chol[states], z)
+        return X, states
+
+    def expected_durations(self) -> np.ndarray:
+        """Expected frames spent in each state per visit, ``1 / (1 - a_ii)``, shape (N,)."""
+        self._check_fitted()
+        stay = np.clip(np.diag(self.transmat_), 0.0, 1.0 - 1e-6)
+        return 1.0 / (1.0 - stay)
+
+    def generate_mean_trajectory(self, n_frames: int | None = None) -> np.ndarray:
+        """A smooth, deterministic trajectory through the state means.
+
+        The states are visited in order (left-right) or along the most
+        likely chain from the most likely start (ergodic); each state gets a
+        share of the frames proportional to its expected duration (the last
+        state of a left-right model, which never leaves, gets the mean share);
+        the piecewise-constant means are linearly interpolated between state
+        centres and smoothed with a Gaussian of width a quarter of the
+        shortest state share.
+
+        Parameters
+        ----------
+        n_frames : int, optional
+            Defaults to the sum of expected durations (rounded, at least N).
+
+        Returns
+        -------
+        ndarray, shape (n_frames, K)
+        """
+        self._check_fitted()
+        N = self.n_states
+        if self.topology == "left-right":
+            order = list(range(N))
+        else:
+            order = [int(np.argmax(self.startprob_))]
+            while len(order) < N:
+                row = self.transmat_[order[-1]].copy()
+                row[order] = -1.0
+                order.append(int(np.argmax(row)))
+        dur = self.expected_durations()[order]
+        absorbing = dur >= 1e5
+        if absorbing.any():
+            dur[absorbing] = np.mean(dur[~absorbing]) if (~absorbing).any() else 1.0
+        if n_frames is None:
+            n_frames = max(N, int(round(dur.sum())))
+        n_frames = int(n_frames)
+        if n_frames < 1:
+            raise ValueError(f"n_frames must be >= 1, got {n_frames}")
+        edges = np.concatenate([[0.0], np.cumsum(dur)]) / dur.sum() * n_frames
+        centres = 0.5 * (edges[:-1] + edges[1:])
+        t = np.arange(n_frames) + 0.5
+        means = self.means_[order]
+        traj = np.stack([np.interp(t, centres, means[:, k]) for k in range(means.shape[1])], axis=1)
+        sigma = 0.25 * float(np.min(np.diff(edges)))
+        if sigma > 0.3:
+            traj = gaussian_filter1d(traj, sigma, axis=0, mode="nearest")
+        return traj
+
+    # --------------------------------------------------------------- distance
+    def default_sample_length(self) -> int:
+        """Frames per sampled sequence used by ``kl_distance`` by default."""
+        if self.topology == "left-right":
+            dur = self.expected_durations()
+            # Time to traverse the transient states, plus one typical stay in the last.
+            T = dur[:-1].sum() + dur[:-1].mean() if self.n_states > 1 else 10.0
+            return int(np.clip(round(T), self.n_states, 1000))
+        return 100
+
+    def kl_distance(
+        self,
+        other: GaussianHMM,
+        sequences: Sequence[np.ndarray] | None = None,
+        other_sequences: Sequence[np.ndarray] | None = None,
+        n_sequences: int = 10,
+        n_frames: int | None = None,
+        random_state: int | np.random.Generator | None = None,
+    ) -> float:
+        """Symmetrised per-frame Kullback-Leibler distance between two HMMs.
+
+        ``D(a, b) = mean_O (log P(O | a) - log P(O | b)) / T`` with ``O``
+        drawn from (or observed for) ``a``; the result is
+        ``(D(self, other) + D(other, self)) / 2``.
+
+        Parameters
+        ----------
+        other : GaussianHMM
+            With the same number of features.
+        sequences, other_sequences : list of ndarray (T_i, K), optional
+            Observations of each model (for example the segments it was
+            trained on). When absent, ``n_sequences`` sequences of
+            ``n_frames`` frames are sampled from the model.
+        n_sequences : int
+        n_frames : int, optional
+            Defaults to each model's ``default_sample_length()``.
+        random_state : int, Generator or None
+
+        Returns
+        -------
+        float
+            Non-negative in expectation; 0 for identical models.
+        """
+        self._check_fitted()
+        other._check_fitted()
+        if other.n_features_ != self.n_features_:
+            raise ValueError(
+                f"cannot compare models with {self.n_features_} and {other.n_features_} features"
+            )
+        rng = np.random.default_rng(random_state)
+
+        def draw(model: GaussianHMM, given):
+            if given is not None:
+                return model._sequences(given, name="sequences")
+            T = model.default_sample_length() if n_frames is None else int(n_frames)
+            return [model.sample(T, random_state=rng)[0] for _ in range(int(n_sequences))]
+
+        a_seqs = draw(self, sequences)
+        b_seqs = draw(other, other_sequences)
+        a_len = np.array([len(s) for s in a_seqs], dtype=float)
+        b_len = np.array([len(s) for s in b_seqs], dtype=float)
+        d_ab = np.mean((self.log_likelihood(a_seqs) - other.log_likelihood(a_seqs)) / a_len)
+        d_ba = np.mean((other.log_likelihood(b_seqs) - self.log_likelihood(b_seqs)) / b_len)
+        return float(0.5 * (d_ab + d_ba))

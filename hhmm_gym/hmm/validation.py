@@ -1,0 +1,71 @@
+"""Input checks at the boundary of the HMM core."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def as_sequences(
+    sequences: Sequence[np.ndarray] | np.ndarray, n_features: int | None, name: str = "sequences"
+) -> list[np.ndarray]:
+    """Validate observation sequences and return them as float64 arrays.
+
+    Parameters
+    ----------
+    sequences : list of array-like, each shape (T_i, K), or one (T, K) array
+    n_features : int or None
+        Required K; None takes it from the first sequence.
+    name : str
+        How the argument is called in error messages.
+
+    Returns
+    -------
+    list of ndarray, each shape (T_i, K), C-contiguous float64
+
+    Raises
+    ------
+    ValueError
+        Naming the sequence index and the problem: an empty list, a sequence
+        that is not 2-D or has no frames, a wrong number of columns, NaN or
+        inf values.
+    """
+    if isinstance(sequences, np.ndarray) and sequences.ndim == 2:
+        sequences = [sequences]
+    if isinstance(sequences, np.ndarray) and sequences.ndim != 2:
+        raise ValueError(
+            f"{name}: expected a list of (T, K) arrays or one (T, K) array, got an array of shape "
+            f"{sequences.shape}"
+        )
+    try:
+        items = list(sequences)
+    except TypeError:
+        raise ValueError(
+            f"{name}: expected a list of (T, K) arrays, got {type(sequences).__name__}"
+        ) from None
+    if not items:
+        raise ValueError(f"{name} is empty: give at least one (T, K) sequence")
+    out = []
+    for i, s in enumerate(items):
+        try:
+            a = np.ascontiguousarray(s, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{name}[{i}] is not a numeric array: {exc}") from None
+        if a.ndim != 2:
+            raise ValueError(f"{name}[{i}] must be 2-D (frames, features), got shape {a.shape}")
+        if a.shape[0] == 0:
+            raise ValueError(f"{name}[{i}] has no frames")
+        K = a.shape[1] if n_features is None else n_features
+        if a.shape[1] != K:
+            raise ValueError(f"{name}[{i}] has {a.shape[1]} features, expected {K}")
+        if not np.all(np.isfinite(a)):
+            bad = np.argwhere(~np.isfinite(a))[0]
+            raise ValueError(
+                f"{name}[{i}] contains NaN or inf (first at frame {bad[0]}, feature {bad[1]}); "
+                "drop or interpolate those frames first"
+            )
+        if n_features is None:
+            n_features = K
+        out.append(a)
+    return out

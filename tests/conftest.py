@@ -1,0 +1,43 @@
+"""Shared test fixtures: random but valid HMM parameters."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hhmm_gym.hmm import GaussianHMM
+
+
+def random_model(
+    n_states: int,
+    n_features: int,
+    topology: str,
+    covariance_type: str,
+    rng: np.random.Generator,
+    max_jump: int = 1,
+) -> GaussianHMM:
+    """A GaussianHMM with random valid parameters (no fitting)."""
+    m = GaussianHMM(n_states, topology=topology, covariance_type=covariance_type, max_jump=max_jump)
+    mask = m.transition_mask
+    A = rng.random((n_states, n_states)) * mask + 0.05 * mask
+    if topology == "left-right":
+        A[np.arange(n_states), np.arange(n_states)] += 2.0  # linger in each state
+        pi = np.zeros(n_states)
+        pi[0] = 1.0
+    else:
+        pi = rng.random(n_states) + 0.1
+        pi /= pi.sum()
+    m.transmat_ = A / A.sum(1, keepdims=True)
+    m.startprob_ = pi
+    m.means_ = rng.normal(scale=2.0, size=(n_states, n_features))
+    if covariance_type == "diag":
+        m.covars_ = rng.uniform(0.3, 1.5, size=(n_states, n_features))
+    else:
+        L = rng.normal(scale=0.4, size=(n_states, n_features, n_features))
+        m.covars_ = L @ np.swapaxes(L, 1, 2) + 0.3 * np.eye(n_features)
+    return m
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)

@@ -1,0 +1,119 @@
+"""Pose features: what the learner sees of a frame.
+
+Per frame: the 56 hinge angles, the root height, and the root tilt (roll
+and pitch of the pelvis relative to upright), all invariant to where the
+person stands and which way they face (no global x, y or yaw). Optionally
+the finite-difference velocity of each, named ``<name>_vel``. The names
+travel with the array, so a plot or a primitive can say which joint moves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .humanoid import ROOT_OFFSET_QUAT, hinge_names
+from .motion import Motion
+
+
+@dataclass
+class Features:
+    """A feature array with the name of each column.
+
+    Attributes
+    ----------
+    values : ndarray, shape (T, F)
+    names : list of str, length F
+    rate : float
+    """
+
+    values: np.ndarray
+    names: list[str]
+    rate: float
+
+    def column(self, name: str) -> np.ndarray:
+        """One named column, shape (T,)."""
+        try:
+            return self.values[:, self.names.index(name)]
+        except ValueError:
+            raise ValueError(f"no feature named {name!r}") from None
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices of unit quaternions (w, x, y, z).
+
+    Parameters
+    ----------
+    q : ndarray, shape (T, 4)
+
+    Returns
+    -------
+    ndarray, shape (T, 3, 3)
+    """
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def root_tilt(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Roll and pitch of the pelvis relative to upright, independent of heading.
+
+    The root orientation is first taken relative to the converter's fixed
+    AMC-to-MuJoCo offset (so an upright person gives zero tilt), then split
+    as yaw-pitch-roll about world z, y, x; roll and pitch come from the third
+    row of that matrix, which a change of heading leaves unchanged.
+
+    Parameters
+    ----------
+    quat : ndarray, shape (T, 4)
+
+    Returns
+    -------
+    roll, pitch : ndarray, shape (T,), radians
+    """
+    R = quat_to_matrix(quat) @ quat_to_matrix(ROOT_OFFSET_QUAT[None])[0].T
+    pitch = np.arcsin(np.clip(-R[:, 2, 0], -1.0, 1.0))
+    roll = np.arctan2(R[:, 2, 1], R[:, 2, 2])
+    return roll, pitch
+
+
+def feature_names(velocities: bool = False) -> list[str]:
+    """The names :func:`pose_features` gives its columns."""
+    names = list(hinge_names()) + ["root_height", "root_roll", "root_pitch"]
+    return names + [f"{n}_vel" for n in names] if velocities else names
+
+
+def pose_features(motion: Motion, velocities: bool = False) -> Features:
+    """Pose features of every frame of a motion.
+
+    Parameters
+    ----------
+    motion : Motion
+    velocities : bool
+        Append per-second finite-difference velocities (the first frame
+        repeats the second's).
+
+    Returns
+    -------
+    Features
+        59 columns (118 with velocities): 56 hinge angles (rad), root
+        height (m), root roll and pitch (rad).
+    """
+    q = motion.qpos
+    roll, pitch = root_tilt(q[:, 3:7])
+    vals = np.column_stack([q[:, 7:], q[:, 2], roll, pitch])
+    if velocities:
+        vel = np.zeros_like(vals)
+        if len(vals) > 1:
+            vel[1:] = np.diff(vals, axis=0) * motion.rate
+            vel[0] = vel[1]
+        vals = np.hstack([vals, vel])
+    return Features(vals, feature_names(velocities), motion.rate)

@@ -1,0 +1,186 @@
+"""The :class:`Motion` type: a joint-space trajectory on the CMU humanoid."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .humanoid import NQ
+
+FORMAT_VERSION = 1
+
+
+@dataclass
+class Motion:
+    """A joint-space trajectory of the CMU humanoid.
+
+    Attributes
+    ----------
+    qpos : ndarray, shape (T, 63)
+        Root position (3), root quaternion w x y z (4), 56 hinge angles (rad).
+    rate : float
+        Frames per second.
+    source : str
+        Where it came from (a file name, ``"synthetic:paper"``, ...).
+    labels : ndarray of int, shape (T,), optional
+        Per-frame integer labels (index into ``label_names``; -1 = none).
+    label_names : list of str
+        Name of each label value.
+    boundaries : ndarray of int, optional
+        Known boundary frames: frame indices where a new primitive starts.
+    """
+
+    qpos: np.ndarray
+    rate: float
+    source: str = ""
+    labels: np.ndarray | None = None
+    label_names: list[str] = field(default_factory=list)
+    boundaries: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self.qpos = np.asarray(self.qpos, dtype=float)
+        if self.qpos.ndim != 2 or self.qpos.shape[1] != NQ:
+            raise ValueError(f"qpos must have shape (T, {NQ}), got {self.qpos.shape}")
+        if len(self.qpos) == 0:
+            raise ValueError("a Motion needs at least one frame")
+        if not np.all(np.isfinite(self.qpos)):
+            raise ValueError("qpos contains NaN or inf")
+        if not self.rate > 0:
+            raise ValueError(f"rate must be > 0 frames per second, got {self.rate}")
+        self.rate = float(self.rate)
+        if self.labels is not None:
+            self.labels = np.asarray(self.labels, dtype=int)
+            if self.labels.shape != (len(self.qpos),):
+                raise ValueError(f"labels have shape {self.labels.shape}, expected ({len(self.qpos)},)")
+        if self.boundaries is not None:
+            self.boundaries = np.asarray(self.boundaries, dtype=int)
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.qpos)
+
+    @property
+    def duration(self) -> float:
+        """Seconds covered: n_frames / rate."""
+        return self.n_frames / self.rate
+
+    @property
+    def times(self) -> np.ndarray:
+        """Time of each frame in seconds, shape (T,)."""
+        return np.arange(self.n_frames) / self.rate
+
+    def label_name(self, frame: int) -> str | None:
+        if self.labels is None or self.labels[frame] < 0:
+            return None
+        return self.label_names[self.labels[frame]]
+
+    def resample(self, rate: float) -> Motion:
+        """The same motion at another frame rate.
+
+        Joint angles and root position are interpolated linearly, the root
+        quaternion by normalised linear interpolation (sign-aligned), labels
+        by nearest frame; the duration ``n_frames / rate`` is kept.
+
+        Parameters
+        ----------
+        rate : float
+
+        Returns
+        -------
+        Motion
+        """
+        if not rate > 0:
+            raise ValueError(f"rate must be > 0, got {rate}")
+        n_new = max(1, int(round(self.duration * rate)))
+        # Frame i covers [i, i+1) / rate: sample the new frames at their own starts.
+        t_old = self.times
+        t_new = np.arange(n_new) / rate
+        q = self.qpos.copy()
+        quat = q[:, 3:7]
+        # Align quaternion signs so interpolation takes the short way round.
+        flips = np.cumprod(np.where(np.sum(quat[1:] * quat[:-1], axis=1) < 0, -1.0, 1.0))
+        quat[1:] *= flips[:, None]
+        new = np.stack([np.interp(t_new, t_old, q[:, k]) for k in range(NQ)], axis=1)
+        new[:, 3:7] /= np.linalg.norm(new[:, 3:7], axis=1, keepdims=True)
+        idx = np.clip(np.round(t_new * self.rate).astype(int), 0, self.n_frames - 1)
+        labels = None if self.labels is None else self.labels[idx]
+        bounds = None
+        if self.boundaries is not None:
+            bounds = np.unique(np.round(self.boundaries * rate / self.rate).astype(int))
+            bounds = bounds[(bounds >= 0) & (bounds < n_new)]
+        return Motion(new, rate, self.source, labels, list(self.label_names), bounds)
+
+    def slice(self, start: int, stop: int) -> Motion:
+        """Frames ``start:stop`` as a new Motion (boundaries shifted)."""
+        q = self.qpos[start:stop]
+        labels = None if self.labels is None else self.labels[start:stop]
+        bounds = None
+        if self.boundaries is not None:
+            b = self.boundaries
+            bounds = b[(b >= start) & (b < stop)] - start
+        return Motion(q, self.rate, self.source, labels, list(self.label_names), bounds)
+
+    # ----------------------------------------------------------- persistence
+    def save(self, path: str | Path) -> Path:
+        """Write to ``.npz`` (arrays) with JSON metadata; no pickle.
+
+        Parameters
+        ----------
+        path : str or Path
+
+        Returns
+        -------
+        Path
+            The file written.
+        """
+        path = Path(path)
+        meta = {
+            "format": "hhmm-gym-motion",
+            "version": FORMAT_VERSION,
+            "rate": self.rate,
+            "source": self.source,
+            "label_names": self.label_names,
+        }
+        arrays = {"qpos": self.qpos, "meta": np.array(json.dumps(meta))}
+        if self.labels is not None:
+            arrays["labels"] = self.labels
+        if self.boundaries is not None:
+            arrays["boundaries"] = self.boundaries
+        with open(path, "wb") as f:
+            np.savez_compressed(f, **arrays)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> Motion:
+        """Read a file written by :meth:`save`.
+
+        Raises
+        ------
+        ValueError
+            If the file is not a readable hhmm-gym motion file, or is of a
+            newer format version.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such motion file")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"]))
+                qpos = z["qpos"]
+                labels = z["labels"] if "labels" in z else None
+                bounds = z["boundaries"] if "boundaries" in z else None
+        except Exception as exc:  # zip, key or JSON errors all mean a broken file
+            raise ValueError(f"{path}: not a readable hhmm-gym motion file ({exc})") from None
+        if meta.get("format") != "hhmm-gym-motion":
+            raise ValueError(f"{path}: not an hhmm-gym motion file")
+        if int(meta.get("version", 0)) > FORMAT_VERSION:
+            raise ValueError(
+                f"{path}: motion format version {meta['version']} is newer than this hhmm-gym "
+                f"reads ({FORMAT_VERSION}); upgrade hhmm-gym"
+            )
+        return cls(
+            qpos, meta["rate"], meta.get("source", ""), labels, list(meta.get("label_names", [])), bounds
+        )

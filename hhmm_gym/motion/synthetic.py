@@ -1,0 +1,347 @@
+"""A procedural demonstrator on the CMU humanoid, with exact ground truth.
+
+Real users start here before they have mocap. Each primitive moves the body
+from one key pose to another with minimum-jerk timing
+(``s(u) = 10u^3 - 15u^4 + 6u^5``); primitives come in go/return pairs
+(arm raise / arm lower, ...), and idle spans hold the neutral stance with a
+slight sway. Human variability comes from a seeded ``numpy.random.Generator``:
+duration (+/-20%), amplitude (+/-10%), posture offsets that change between
+repetitions, and sensor noise. Standing motions keep the supporting foot
+planted: after posing the joints, the root is moved so that the lower foot
+stays where it was in the neutral stance.
+
+Two scripts: :func:`paper_protocol` (Section IV of Kulić et al.) and
+:func:`markov_script` (primitives drawn from a given Markov chain).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from .humanoid import NQ, ROOT_OFFSET_QUAT, body_id, hinge_index, hinge_names, hinge_ranges, model
+from .motion import Motion
+
+# Joint offsets (rad) from the zero pose of the model that give a relaxed
+# upright stance: arms down by the sides, feet under the hips.
+NEUTRAL = {
+    "rhumerusrz": -1.3, "lhumerusrz": 1.3, "rradiusrx": 0.2, "lradiusrx": 0.2,
+    "rfemurrz": 0.3, "lfemurrz": -0.3,
+}  # fmt: skip
+# Key poses, as changes from NEUTRAL.
+KEY_POSES = {
+    "neutral": {},
+    "arms_forward": {"rhumerusrx": 1.5, "lhumerusrx": 1.5, "rradiusrx": -0.15, "lradiusrx": -0.15},
+    "bowed": {"lowerbackrx": 0.6, "upperbackrx": 0.5, "thoraxrx": 0.5, "lowerneckrx": 0.2},
+    "squat": {"rfemurrx": -1.3, "lfemurrx": -1.3, "rtibiarx": 1.9, "ltibiarx": 1.9,
+              "rfootrx": -0.5, "lfootrx": -0.5, "rhumerusrx": 0.8, "lhumerusrx": 0.8},
+    "arms_side": {"rhumerusrz": 1.2, "lhumerusrz": -1.2},
+    "knee_up": {"rfemurrx": -1.4, "rtibiarx": 1.6, "rfootrx": 0.3},
+    "twisted_left": {"lowerbackry": 0.35, "upperbackry": 0.25, "thoraxry": 0.2},
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class PrimitiveSpec:
+    """One motion primitive of the synthetic demonstrator."""
+
+    name: str
+    description: str
+    start: str
+    end: str
+    duration: float  # seconds, before variability
+
+
+PRIMITIVES: dict[str, PrimitiveSpec] = {
+    p.name: p
+    for p in [
+        PrimitiveSpec("AR", "arms raise (forward, to shoulder height)", "neutral", "arms_forward", 1.2),
+        PrimitiveSpec("AL", "arms lower", "arms_forward", "neutral", 1.2),
+        PrimitiveSpec("BL", "bow down", "neutral", "bowed", 1.4),
+        PrimitiveSpec("BR", "bow raise", "bowed", "neutral", 1.4),
+        PrimitiveSpec("SL", "squat lower", "neutral", "squat", 1.5),
+        PrimitiveSpec("SR", "squat raise", "squat", "neutral", 1.5),
+        PrimitiveSpec("SAR", "side arm raise", "neutral", "arms_side", 1.2),
+        PrimitiveSpec("SAL", "side arm lower", "arms_side", "neutral", 1.2),
+        PrimitiveSpec("KR", "right knee raise", "neutral", "knee_up", 1.0),
+        PrimitiveSpec("KL", "right knee lower", "knee_up", "neutral", 1.0),
+        PrimitiveSpec("TL", "twist to the left", "neutral", "twisted_left", 1.1),
+        PrimitiveSpec("TR", "twist back to the front", "twisted_left", "neutral", 1.1),
+    ]
+}
+IDLE = "idle"
+LABEL_NAMES = [*PRIMITIVES, IDLE]
+
+
+def _pose_vector(name: str, amplitude: float = 1.0) -> np.ndarray:
+    """Hinge angles (56,) of a key pose, its change from neutral scaled by amplitude."""
+    if name not in KEY_POSES:
+        raise ValueError(f"unknown key pose {name!r}; known: {', '.join(KEY_POSES)}")
+    h = np.zeros(56)
+    for joint, v in NEUTRAL.items():
+        h[hinge_index(joint)] = v
+    for joint, v in KEY_POSES[name].items():
+        h[hinge_index(joint)] += amplitude * v
+    return h
+
+
+def _min_jerk(n: int) -> np.ndarray:
+    u = (np.arange(1, n + 1)) / n
+    return 10 * u**3 - 15 * u**4 + 6 * u**5
+
+
+class _Poser:
+    """Turns hinge angles into full qpos with the supporting foot planted."""
+
+    def __init__(self) -> None:
+        self.m = model()
+        self.d = mujoco.MjData(self.m)
+        self.feet = [body_id("lfoot"), body_id("rfoot")]
+        self.ranges = hinge_ranges()
+        feet = self._fk(_pose_vector("neutral"), np.zeros(3))
+        # World positions of both feet in the neutral stance, ankles ANKLE_HEIGHT up.
+        self.anchor = feet + np.array([0.0, 0.0, ANKLE_HEIGHT - feet[:, 2].min()])
+
+    def _fk(self, hinges: np.ndarray, root: np.ndarray) -> np.ndarray:
+        self.d.qpos[:3] = root
+        self.d.qpos[3:7] = ROOT_OFFSET_QUAT
+        self.d.qpos[7:] = hinges
+        mujoco.mj_kinematics(self.m, self.d)
+        return self.d.xpos[self.feet].copy()
+
+    def qpos(self, hinges: np.ndarray, support: str = "both") -> np.ndarray:
+        """Full qpos with the supporting foot (or both feet, on average) where they stood."""
+        hinges = np.clip(hinges, self.ranges[:, 0], self.ranges[:, 1])
+        feet = self._fk(hinges, np.zeros(3))
+        if support == "left":
+            root = self.anchor[0] - feet[0]
+        else:
+            root = self.anchor.mean(0) - feet.mean(0)
+            root[2] = self.anchor[:, 2].min() - feet[:, 2].min()
+        q = np.empty(NQ)
+        q[:3] = root
+        q[3:7] = ROOT_OFFSET_QUAT
+        q[7:] = hinges
+        return q
+
+
+ANKLE_HEIGHT = 0.09
+# 1 for joints above the pelvis, 0 for the legs (whose offsets would move the feet).
+_UPPER_BODY = np.array(
+    [0.0 if n[1:].startswith(("femur", "tibia", "foot", "toes")) else 1.0 for n in hinge_names()]
+)  # foot body origin above the floor when standing (m)
+
+
+def generate(
+    sequence: list[str],
+    rng: np.random.Generator,
+    rate: float = 30.0,
+    idle_duration: tuple[float, float] = (1.0, 2.0),
+    noise: float = 0.005,
+    source: str = "synthetic",
+) -> Motion:
+    """Perform a sequence of primitives (and ``"idle"`` spans).
+
+    Parameters
+    ----------
+    sequence : list of str
+        Primitive names from :data:`PRIMITIVES` or ``"idle"``. Each
+        primitive must start in the pose the previous one ended in.
+    rng : numpy.random.Generator
+    rate : float
+        Frames per second.
+    idle_duration : (float, float)
+        Range of an idle span's duration in seconds.
+    noise : float
+        Standard deviation of the sensor noise on every hinge angle (rad).
+
+    Returns
+    -------
+    Motion
+        With per-frame labels (index into :data:`LABEL_NAMES`) and the
+        start frame of every primitive and idle span as boundaries.
+    """
+    poser = _Poser()
+    pose_name = "neutral"
+    current = _pose_vector("neutral")
+    frames: list[np.ndarray] = []
+    labels: list[int] = []
+    bounds: list[int] = []
+    supports: list[str] = []
+    for i, name in enumerate(sequence):
+        if name == IDLE:
+            if pose_name != "neutral":
+                raise ValueError(f"sequence[{i}]: idle must start from the neutral stance, not {pose_name!r}")
+            n = max(2, int(round(rng.uniform(*idle_duration) * rate)))
+            t = np.arange(n) / rate
+            sway = np.zeros((n, 56))
+            for joint, amp in (("lowerbackrx", 0.015), ("lowerbackrz", 0.01), ("headrx", 0.02)):
+                f, ph = rng.uniform(0.2, 0.5), rng.uniform(0, 2 * np.pi)
+                sway[:, hinge_index(joint)] = amp * np.sin(2 * np.pi * f * t + ph) - amp * np.sin(ph)
+            seg = current + sway
+        else:
+            if name not in PRIMITIVES:
+                raise ValueError(
+                    f"sequence[{i}]: unknown primitive {name!r}; known: {', '.join(LABEL_NAMES)}"
+                )
+            spec = PRIMITIVES[name]
+            if spec.start != pose_name:
+                raise ValueError(
+                    f"sequence[{i}]: {name} ({spec.description}) starts from {spec.start!r} but the "
+                    f"previous primitive ended in {pose_name!r}"
+                )
+            n = max(4, int(round(spec.duration * rng.uniform(0.8, 1.2) * rate)))
+            amp = rng.uniform(0.9, 1.1)
+            offsets = rng.normal(0.0, 0.02, 56) * _UPPER_BODY  # posture varies; stance does not
+            target = _pose_vector(spec.end, amp) + offsets
+            seg = current + _min_jerk(n)[:, None] * (target - current)
+            pose_name = spec.end
+        bounds.append(len(frames))
+        knee = name != IDLE and "knee_up" in (PRIMITIVES[name].start, PRIMITIVES[name].end)
+        supports.extend(["left" if knee else "both"] * len(seg))
+        frames.extend(seg)
+        labels.extend([LABEL_NAMES.index(name)] * len(seg))
+        current = seg[-1]
+    if not frames:
+        raise ValueError("the sequence is empty: give at least one primitive or idle span")
+    qpos = np.stack([poser.qpos(h, sup) for h, sup in zip(frames, supports, strict=True)])
+    # Sensor noise: what a motion-capture pipeline measures, not what the body does.
+    qpos[:, 7:] += rng.normal(0.0, noise, (len(qpos), 56))
+    lo, hi = poser.ranges.T
+    qpos[:, 7:] = np.clip(qpos[:, 7:], lo, hi)
+    return Motion(qpos, rate, source, np.array(labels), list(LABEL_NAMES), np.array(bounds))
+
+
+def paper_protocol_sequence() -> list[str]:
+    """The demonstration of Kulić et al., Section IV, as primitive names.
+
+    Arm raise/lower 8 times; bow 7 times then 3 more (10 in a row); a pause;
+    arm raise/lower 4 times; squat lower/raise 14 times (6-8 to learn the
+    primitives, then the 13-primitive recognised sequence of the paper).
+    """
+    return (
+        [IDLE]
+        + ["AR", "AL"] * 8
+        + ["BL", "BR"] * 7
+        + ["BL", "BR"] * 3
+        + [IDLE]
+        + ["AR", "AL"] * 4
+        + ["SL", "SR"] * 14
+        + [IDLE]
+    )
+
+
+def paper_protocol(seed: int | np.random.Generator = 0, rate: float = 30.0) -> Motion:
+    """The paper's protocol performed by the synthetic demonstrator (~2.5 min)."""
+    rng = np.random.default_rng(seed)
+    return generate(paper_protocol_sequence(), rng, rate=rate, source="synthetic:paper")
+
+
+def default_markov_chain() -> tuple[np.ndarray, list[str]]:
+    """A ground-truth Markov chain over all 12 primitives and idle.
+
+    Every "go" primitive is followed by its return; after a return the
+    demonstrator repeats the same exercise with probability 0.6, switches
+    to another with 0.3 (spread evenly) and rests (idle) with 0.1; after
+    idle any exercise starts with equal probability.
+
+    Returns
+    -------
+    transmat : ndarray, shape (13, 13)
+    names : list of str
+        :data:`LABEL_NAMES` order.
+    """
+    names = list(LABEL_NAMES)
+    n = len(names)
+    P = np.zeros((n, n))
+    goes = [p for p in PRIMITIVES.values() if p.start == "neutral"]
+    for g in goes:
+        ret = next(r for r in PRIMITIVES.values() if r.start == g.end and r.end == "neutral")
+        P[names.index(g.name), names.index(ret.name)] = 1.0
+        row = names.index(ret.name)
+        for other in goes:
+            P[row, names.index(other.name)] = 0.6 if other is g else 0.3 / (len(goes) - 1)
+        P[row, names.index(IDLE)] = 0.1
+    for g in goes:
+        P[names.index(IDLE), names.index(g.name)] = 1.0 / len(goes)
+    return P, names
+
+
+def markov_sequence(
+    transmat: np.ndarray, names: list[str], n_primitives: int, rng: np.random.Generator, start: str = IDLE
+) -> list[str]:
+    """Draw ``n_primitives`` primitive names from a Markov chain.
+
+    Raises
+    ------
+    ValueError
+        If the matrix is not square stochastic over ``names``, a name is
+        unknown, or the chain allows a transition between primitives whose
+        poses do not meet (e.g. AR straight after AR).
+    """
+    P = np.asarray(transmat, dtype=float)
+    if P.shape != (len(names), len(names)):
+        raise ValueError(f"transmat has shape {P.shape}, expected ({len(names)}, {len(names)}) for the names")
+    if np.any(P < 0) or not np.allclose(P.sum(1), 1.0):
+        raise ValueError("transmat must be non-negative with rows summing to 1")
+    for nm in names:
+        if nm != IDLE and nm not in PRIMITIVES:
+            raise ValueError(f"unknown primitive {nm!r}; known: {', '.join(LABEL_NAMES)}")
+
+    def ends(nm: str) -> str:
+        return "neutral" if nm == IDLE else PRIMITIVES[nm].end
+
+    def starts(nm: str) -> str:
+        return "neutral" if nm == IDLE else PRIMITIVES[nm].start
+
+    for i, a in enumerate(names):
+        for j, b in enumerate(names):
+            if P[i, j] > 0 and ends(a) != starts(b):
+                raise ValueError(
+                    f"the chain allows {a} -> {b}, but {a} ends in {ends(a)!r} and {b} starts from "
+                    f"{starts(b)!r}"
+                )
+    if start not in names:
+        raise ValueError(f"start {start!r} is not one of the chain's names")
+    seq, state = [], names.index(start)
+    for _ in range(int(n_primitives)):
+        state = int(rng.choice(len(names), p=P[state]))
+        seq.append(names[state])
+    return seq
+
+
+def markov_script(
+    n_primitives: int = 200,
+    seed: int | np.random.Generator = 0,
+    transmat: np.ndarray | None = None,
+    names: list[str] | None = None,
+    rate: float = 30.0,
+) -> Motion:
+    """A demonstration whose primitive order follows a Markov chain.
+
+    Parameters
+    ----------
+    n_primitives : int
+    seed : int or Generator
+    transmat, names : optional
+        The chain; :func:`default_markov_chain` when absent.
+    rate : float
+
+    Returns
+    -------
+    Motion
+        Starting from an idle span, then the drawn primitives.
+    """
+    rng = np.random.default_rng(seed)
+    if transmat is None:
+        transmat, names = default_markov_chain()
+    if names is None:
+        raise ValueError("give the names of the chain's states with transmat")
+    seq = [IDLE] + markov_sequence(transmat, names, n_primitives, rng, start=IDLE)
+    # The chain may end mid-pair: finish the last exercise so the pose returns to neutral.
+    last = seq[-1]
+    if last != IDLE and PRIMITIVES[last].end != "neutral":
+        seq.append(next(p.name for p in PRIMITIVES.values() if p.start == PRIMITIVES[last].end))
+    return generate(seq, rng, rate=rate, source="synthetic:markov")

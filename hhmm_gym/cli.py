@@ -87,6 +87,74 @@ def cmd_hmm_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_demo(args: argparse.Namespace) -> int:
+    """Synthetic demonstrator -> true segments -> primitive HMMs -> recognition."""
+    from .motion import paper_protocol, pose_features
+    from .motion.render import save_strip, save_video
+
+    out = _run_dir(args.out, "demo")
+    t0 = time.perf_counter()
+    motion = paper_protocol(seed=args.seed)
+    feats = pose_features(motion).values
+    edges = np.append(motion.boundaries, motion.n_frames)
+    segs = [
+        (motion.label_names[motion.labels[a]], feats[a:b])
+        for a, b in zip(edges[:-1], edges[1:], strict=True)
+        if motion.label_names[motion.labels[a]] != "idle"
+    ]
+    names = sorted({n for n, _ in segs})
+    train: dict[str, list[np.ndarray]] = {n: [] for n in names}
+    test: list[tuple[str, np.ndarray]] = []
+    for n, x in segs:
+        if len(train[n]) < args.train:
+            train[n].append(x)
+        else:
+            test.append((n, x))
+    models = [GaussianHMM(args.states, random_state=args.seed).fit(train[n]) for n in names]
+    bank = ModelBank(models)
+    pred = [names[int(np.argmax(bank.log_likelihood(x)))] for _, x in test]
+    correct = [p == n for p, (n, _) in zip(pred, test, strict=True)]
+    elapsed = time.perf_counter() - t0
+    confusion = {n: {m: 0 for m in names} for n in names}
+    for p, (n, _) in zip(pred, test, strict=True):
+        confusion[n][p] += 1
+    report = {
+        "source": motion.source,
+        "frames": motion.n_frames,
+        "seconds_of_motion": motion.duration,
+        "primitives": names,
+        "train_repetitions_per_primitive": args.train,
+        "test_segments": len(test),
+        "recognition_accuracy": float(np.mean(correct)),
+        "confusion": confusion,
+        "seconds": elapsed,
+    }
+    (out / "report.json").write_text(json.dumps(report, indent=2))
+    print(
+        f"{motion.source}: {motion.n_frames} frames ({motion.duration:.0f} s at {motion.rate:.0f} Hz), "
+        f"{len(segs)} primitive segments"
+    )
+    print(
+        f"trained {len(names)} left-right HMMs ({args.states} states, {feats.shape[1]} pose features) "
+        f"on the first {args.train} repetitions of each"
+    )
+    print(f"recognised the other {len(test)} segments: accuracy {report['recognition_accuracy']:.3f}")
+    print("confusion (rows: true, columns: recognised):")
+    print("      " + " ".join(f"{m:>4s}" for m in names))
+    for n in names:
+        print(f"{n:>5s} " + " ".join(f"{confusion[n][m]:4d}" for m in names))
+    if not args.no_video:
+        strip = save_strip(
+            motion,
+            out / "demonstrator.png",
+            frames=[int(e) + int(0.9 * (b - e)) for e, b in zip(edges[:6], edges[1:7], strict=True)],
+        )
+        video = save_video(motion, out / "demonstrator.mp4", size=256, max_seconds=args.video_seconds)
+        print(f"wrote {strip} and {video}")
+    print(f"wrote {out / 'report.json'} ({elapsed:.1f} s)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hhmm-gym",
@@ -97,6 +165,25 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     sub = parser.add_subparsers(dest="command", required=True)
+    d = sub.add_parser(
+        "demo",
+        help="primitive HMMs on the synthetic demonstrator (true segments)",
+        description=(
+            "Performs the paper's protocol with the synthetic demonstrator on the CMU humanoid, cuts "
+            "it at the true primitive boundaries, trains one left-right HMM per primitive on its first "
+            "repetitions, recognises the remaining segments, and prints accuracy and a confusion "
+            "table. Writes report.json, demonstrator.png and demonstrator.mp4 to the run folder. "
+            "(The online segmenter and incremental learner replace the true boundaries in later "
+            "versions.)"
+        ),
+    )
+    d.add_argument("--states", type=int, default=6, help="states per primitive HMM (default 6)")
+    d.add_argument("--train", type=int, default=4, help="training repetitions per primitive (default 4)")
+    d.add_argument("--seed", type=int, default=0, help="demonstrator seed (default 0)")
+    d.add_argument("--video-seconds", type=float, default=20.0, help="length of the MP4 (default 20)")
+    d.add_argument("--no-video", action="store_true", help="skip the PNG and MP4")
+    d.add_argument("--out", help="run folder (default runs/demo-<time>)")
+    d.set_defaults(func=cmd_demo)
     demo = sub.add_parser(
         "hmm-demo",
         help="check the HMM core end to end on sampled primitives",
@@ -122,7 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(message)s")
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    logger.setLevel(logging.DEBUG if args.verbose else logging.INFO)
     return int(args.func(args))
 
 

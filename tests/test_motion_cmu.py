@@ -65,12 +65,13 @@ def test_features_ignore_position_and_heading() -> None:
     yaw = 1.1
     qz = np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
     w1, v1 = qz[0], qz[1:]
-    q = moved.qpos[:, 3:7]
+    q = moved.qpos[:, 3:7].copy()  # a copy: the next lines overwrite qpos
     w2, v2 = q[:, 0], q[:, 1:]
     moved.qpos[:, 3] = w1 * w2 - v2 @ v1
     moved.qpos[:, 4:7] = w1 * v2 + w2[:, None] * v1 + np.cross(v1, v2)
     moved.qpos[:, 0] += 3.0
     moved.qpos[:, 1] -= 2.0
+    assert np.abs(moved.qpos[:, :7] - m.qpos[:, :7]).max() > 0.5  # the body really moved and turned
     np.testing.assert_allclose(pose_features(moved).values, pose_features(m).values, atol=1e-9)
 
 

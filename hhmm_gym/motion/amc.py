@@ -85,9 +85,8 @@ def parse_amc_values(path: str | Path) -> np.ndarray:
     for lineno, raw in enumerate(text.splitlines(), start=1):
         line = raw.strip()
         if not line or line.startswith("#") or line.startswith(":"):
-            if frames or current is not None:
-                if line.startswith(":"):
-                    raise AMCError(f"{path}:{lineno}: header keyword inside the frame data")
+            if line.startswith(":") and (frames or current is not None):
+                raise AMCError(f"{path}:{lineno}: header keyword inside the frame data")
             continue
         tokens = line.split()
         if len(tokens) == 1 and tokens[0].isdigit():

@@ -66,10 +66,3 @@ def body_positions(qpos: np.ndarray) -> np.ndarray:
 
 def body_id(name: str) -> int:
     return int(model().body(name).id)
-
-
-def lowest_point(qpos: np.ndarray) -> float:
-    """Height of the lowest foot or toe body origin for a pose."""
-    xpos = body_positions(qpos)
-    feet = [body_id(n) for n in ("lfoot", "rfoot", "ltoes", "rtoes")]
-    return float(xpos[feet, 2].min())

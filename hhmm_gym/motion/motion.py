@@ -114,9 +114,9 @@ class Motion:
         return Motion(new, rate, self.source, labels, list(self.label_names), bounds)
 
     def slice(self, start: int, stop: int) -> Motion:
-        """Frames ``start:stop`` as a new Motion (boundaries shifted)."""
-        q = self.qpos[start:stop]
-        labels = None if self.labels is None else self.labels[start:stop]
+        """Frames ``start:stop`` as a new Motion (a copy; boundaries shifted)."""
+        q = self.qpos[start:stop].copy()
+        labels = None if self.labels is None else self.labels[start:stop].copy()
         bounds = None
         if self.boundaries is not None:
             b = self.boundaries

@@ -6,9 +6,10 @@ from one key pose to another with minimum-jerk timing
 (arm raise / arm lower, ...), and idle spans hold the neutral stance with a
 slight sway. Human variability comes from a seeded ``numpy.random.Generator``:
 duration (+/-20%), amplitude (+/-10%), posture offsets that change between
-repetitions, and sensor noise. Standing motions keep the supporting foot
-planted: after posing the joints, the root is moved so that the lower foot
-stays where it was in the neutral stance.
+repetitions (upper body only), and sensor noise. The feet stay planted:
+after posing the joints, the root is moved so that the feet (on average;
+the standing left foot during knee raises) stay where they were in the
+neutral stance.
 
 Two scripts: :func:`paper_protocol` (Section IV of Kulić et al.) and
 :func:`markov_script` (primitives drawn from a given Markov chain).
@@ -127,11 +128,11 @@ class _Poser:
         return q
 
 
-ANKLE_HEIGHT = 0.09
+ANKLE_HEIGHT = 0.09  # foot body origin above the floor when standing (m)
 # 1 for joints above the pelvis, 0 for the legs (whose offsets would move the feet).
 _UPPER_BODY = np.array(
     [0.0 if n[1:].startswith(("femur", "tibia", "foot", "toes")) else 1.0 for n in hinge_names()]
-)  # foot body origin above the floor when standing (m)
+)
 
 
 def generate(

@@ -1,0 +1,109 @@
+"""Evaluation measures, named as in the design guide so results compare.
+
+* :func:`boundary_scores`: boundary precision, recall and F1 within a tolerance.
+* :func:`change_recall`: the fraction of true changes with a boundary nearby.
+* :func:`many_to_one_accuracy`: frame accuracy when each estimated label takes its majority true label.
+* :func:`hamming`: error after a one-to-one (Hungarian) alignment of labels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+
+def _match(est: np.ndarray, true: np.ndarray, tol: float) -> int:
+    """Largest one-to-one matching of estimated to true boundaries within ``tol``."""
+    if len(est) == 0 or len(true) == 0:
+        return 0
+    dist = np.abs(est[:, None] - true[None, :])
+    cost = np.where(dist <= tol, dist, 1e9)
+    r, c = linear_sum_assignment(cost)
+    return int(np.sum(cost[r, c] <= tol))
+
+
+def boundary_scores(estimated, true, tolerance: float) -> dict[str, float]:
+    """Precision, recall and F1 of boundaries, each true boundary matched at most once.
+
+    Parameters
+    ----------
+    estimated, true : array-like of int or float, shape (n,) and (m,)
+        Boundary positions (frames or seconds, the same unit as ``tolerance``).
+    tolerance : float
+
+    Returns
+    -------
+    dict
+        ``boundary_precision``, ``boundary_recall``, ``boundary_f1``, ``n_estimated``, ``n_true``.
+    """
+    est = np.asarray(estimated, dtype=float).ravel()
+    tru = np.asarray(true, dtype=float).ravel()
+    tp = _match(est, tru, tolerance)
+    p = tp / len(est) if len(est) else 0.0
+    r = tp / len(tru) if len(tru) else 0.0
+    f = 2 * p * r / (p + r) if p + r else 0.0
+    return {
+        "boundary_precision": p,
+        "boundary_recall": r,
+        "boundary_f1": f,
+        "n_estimated": len(est),
+        "n_true": len(tru),
+    }
+
+
+def change_recall(estimated, changes, tolerance: float) -> float:
+    """Fraction of true changes with at least one estimated boundary within ``tolerance``."""
+    est = np.asarray(estimated, dtype=float).ravel()
+    ch = np.asarray(changes, dtype=float).ravel()
+    if len(ch) == 0:
+        return 1.0
+    if len(est) == 0:
+        return 0.0
+    return float(np.mean(np.min(np.abs(ch[:, None] - est[None, :]), axis=1) <= tolerance))
+
+
+def label_changes(labels: np.ndarray) -> np.ndarray:
+    """Frames where a per-frame label sequence changes value, shape (n,)."""
+    labels = np.asarray(labels)
+    return np.flatnonzero(labels[1:] != labels[:-1]) + 1
+
+
+def _labelled(estimated, true) -> tuple[np.ndarray, np.ndarray]:
+    """Integer label arrays of equal length, frames with a negative true label dropped."""
+    e, t = np.asarray(estimated).ravel(), np.asarray(true).ravel()
+    if e.shape != t.shape:
+        raise ValueError(f"estimated {e.shape} and true {t.shape} labels differ in length")
+    keep = t >= 0
+    if not keep.any():
+        raise ValueError("no labelled frames (every true label is negative)")
+    return e[keep].astype(np.int64), t[keep].astype(np.int64)
+
+
+def many_to_one_accuracy(estimated, true) -> float:
+    """Frame accuracy when every estimated label is mapped to its majority true label.
+
+    Parameters
+    ----------
+    estimated, true : array-like of int, shape (T,)
+        Frames with a negative true label are ignored.
+    """
+    e, t = _labelled(estimated, true)
+    correct = 0
+    for lab in np.unique(e):
+        correct += np.bincount(t[e == lab]).max()
+    return correct / len(t)
+
+
+def hamming(estimated, true) -> float:
+    """Fraction of frames wrong after the best one-to-one map of estimated to true labels.
+
+    Estimated labels left without a partner (more estimated than true labels)
+    count as errors. Frames with a negative true label are ignored.
+    """
+    e, t = _labelled(estimated, true)
+    eu, ei = np.unique(e, return_inverse=True)
+    tu, ti = np.unique(t, return_inverse=True)
+    overlap = np.zeros((len(eu), len(tu)))
+    np.add.at(overlap, (ei, ti), 1)
+    r, c = linear_sum_assignment(-overlap)
+    return 1.0 - overlap[r, c].sum() / len(t)

@@ -1,0 +1,168 @@
+"""Settings of the online segmenter, in seconds, and the rules that fill in the rest."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+
+@dataclass(frozen=True)
+class SegmenterConfig:
+    """Settings of :class:`~hhmm_gym.segmentation.OnlineSegmenter`.
+
+    Durations are in seconds and turned into frames with the stream's rate,
+    so the same settings serve 30 Hz and 120 Hz data.
+
+    Attributes
+    ----------
+    window : float
+        W, the span of frames whose kernel density describes a moment
+        (Kohlmorgen-Lemm's sliding window); 2/3 s, about half a typical
+        human motion primitive.
+    embed_dim : int
+        m, the number of delayed copies in the delay embedding.
+    embed_lag : float
+        tau, the delay between the copies.
+    velocity_lag : float
+        The frames are first mapped to their velocity over this lag,
+        ``(x_t - x_{t-k}) / (k / rate)``, so that a movement and its return
+        (the same poses, visited in opposite directions) have different
+        densities. This is itself a linear map of a two-point delay
+        embedding.
+    position_weight : float
+        Weight of the pose itself beside its velocity in the segmented
+        signal (0 segments on velocity alone, which measured best).
+    horizon : float
+        States (candidate window densities) older than this are dropped:
+        memory and per-frame work stay constant on an endless stream.
+    sigma : float or None
+        Kernel width. None: ``sigma_scale`` times the median distance
+        between embedded vectors one window apart, measured over the
+        calibration block (the data's own scale).
+    sigma_scale : float
+    switch_cost : float or None
+        C, the cost of switching to a new state. None: ``switch_cost_scale``
+        x W x the median distance between window densities one window apart
+        in the calibration block, i.e. a switch pays when a new regime differs
+        from the current one for longer than about ``switch_cost_scale``
+        windows.
+    switch_cost_scale : float
+    calibration : float
+        Seconds of moving frames (above ``idle_speed``) from which sigma and
+        C are set; until then frames are held, not lost.
+    idle_speed : float
+        rad/s, root-mean-square over the features of the velocity over a
+        centred ``speed_span``: below it a frame is still. Sensor noise of a
+        few mrad reads as a few hundredths of this; a turning point between
+        two primitives reads below it too, but for well under ``min_idle``
+        (at most 0.45 s on the synthetic demonstrator, against at least
+        1.2 s for its idle spans).
+    min_idle : float
+        A still run at least this long is an idle span.
+    min_segment : float
+        Boundaries closer than this to the previous one are dropped.
+    snap : bool
+        Move each boundary to the nearest local minimum of the smoothed
+        joint speed within half a window: primitives start and end where
+        the body slows down (Fod, Mataric and Jenkins 2002), which the
+        window densities only locate to within a window.
+    max_segment : float
+        A segment still open after this long is cut, so a stream with no
+        boundaries still yields segments and bounded memory.
+    speed_span : float
+        Span of the centred difference that measures joint speed.
+    """
+
+    window: float = 2 / 3
+    embed_dim: int = 2
+    embed_lag: float = 0.1
+    velocity_lag: float = 0.1
+    position_weight: float = 0.0
+    horizon: float = 5.0
+    sigma: float | None = None
+    sigma_scale: float = 0.3
+    switch_cost: float | None = None
+    switch_cost_scale: float = 0.3
+    calibration: float = 3.0
+    idle_speed: float = 0.05
+    min_idle: float = 0.7
+    min_segment: float = 0.2
+    snap: bool = True
+    max_segment: float = 30.0
+    speed_span: float = 1 / 3
+
+    def __post_init__(self) -> None:
+        positive = (
+            "window",
+            "embed_lag",
+            "velocity_lag",
+            "horizon",
+            "calibration",
+            "min_idle",
+            "max_segment",
+        )
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"SegmenterConfig.{name} must be > 0, got {getattr(self, name)}")
+        if int(self.embed_dim) != self.embed_dim or self.embed_dim < 1:
+            raise ValueError(f"SegmenterConfig.embed_dim must be an integer >= 1, got {self.embed_dim}")
+        for name in ("sigma", "switch_cost"):
+            v = getattr(self, name)
+            if v is not None and not v > 0:
+                raise ValueError(f"SegmenterConfig.{name} must be > 0 or None, got {v}")
+        for name in ("sigma_scale", "switch_cost_scale", "idle_speed"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"SegmenterConfig.{name} must be > 0, got {getattr(self, name)}")
+        if self.position_weight < 0 or self.min_segment < 0 or self.speed_span < 0:
+            raise ValueError("SegmenterConfig: position_weight, min_segment and speed_span must be >= 0")
+        if self.horizon <= self.window:
+            raise ValueError(f"SegmenterConfig.horizon ({self.horizon}) must exceed window ({self.window})")
+
+    def frames(self, rate: float) -> FrameSettings:
+        """The settings in frames at ``rate`` frames per second."""
+        if not rate > 0:
+            raise ValueError(f"rate must be > 0, got {rate}")
+
+        def n(sec: float, lo: int = 1) -> int:
+            return max(lo, int(round(sec * rate)))
+
+        return FrameSettings(
+            window=n(self.window, 2),
+            embed_dim=int(self.embed_dim),
+            embed_lag=n(self.embed_lag),
+            velocity_lag=n(self.velocity_lag),
+            horizon=n(self.horizon, 3),
+            calibration=n(self.calibration, 2),
+            min_idle=n(self.min_idle),
+            min_segment=n(self.min_segment, 1),
+            max_segment=n(self.max_segment, 2),
+            smooth_half=int(round(self.speed_span * rate / 2)),
+        )
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class FrameSettings:
+    """:class:`SegmenterConfig` durations converted to frames."""
+
+    window: int
+    embed_dim: int
+    embed_lag: int
+    velocity_lag: int
+    horizon: int
+    calibration: int
+    min_idle: int
+    min_segment: int
+    max_segment: int
+    smooth_half: int
+
+    @property
+    def first_embedded(self) -> int:
+        """Index of the first frame with a full embedded vector."""
+        return self.velocity_lag + (self.embed_dim - 1) * self.embed_lag
+
+    @property
+    def shift(self) -> int:
+        """Frames from a window's end back to where a change inside it is centred."""
+        return self.window // 2 + ((self.embed_dim - 1) * self.embed_lag) // 2 + self.velocity_lag // 2

@@ -1,0 +1,383 @@
+"""The online segmenter: frames in, segments out, while the demonstrator moves.
+
+Per frame (see :class:`~hhmm_gym.segmentation.SegmenterConfig` for the
+settings and the rules that set sigma and C):
+
+1. velocity over ``velocity_lag`` and its delay embedding (m, tau);
+2. the RMS joint speed over a centred span of ``speed_span`` seconds (known
+   half a span later), which finds idle spans and the speed minima that
+   boundaries snap to;
+3. once ``calibration`` seconds of moving frames have arrived, sigma and C
+   are set from them and the held frames are replayed; from then on every
+   frame costs O((H + W) D): the window-density distances to the live
+   states (:class:`~hhmm_gym.segmentation.windows.WindowDistanceStream`)
+   and one step of the online Viterbi recursion
+   (:class:`~hhmm_gym.segmentation.viterbi.SwitchViterbi`);
+4. settled state changes become boundaries: moved back by ``shift`` frames
+   (half a window and half the embedding span: where a change inside the
+   window is centred), then to the speed minimum within half a window;
+5. boundaries and idle spans are put in frame order and cut the stream.
+
+A segment comes out once nothing later can change it: after the Viterbi
+path has settled (``settle_delays`` holds the measured delays, in frames),
+plus half a window for the snap. :func:`segment_offline` runs the same
+algorithm on a whole array, computing the distances directly and the path by
+backtracking; the two give the same segments (tested).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+
+import numpy as np
+
+from .config import FrameSettings, SegmenterConfig
+from .signal import delay_embed, segmenter_signal, snap_to_minimum, speed, speed_between
+from .stages import Assembler, IdleRuns, Segment, calibrate
+from .viterbi import SwitchViterbi, switch_viterbi_offline
+from .windows import WindowDistanceStream, window_distance_band
+
+log = logging.getLogger(__name__)
+
+
+class _Series:
+    """A growing float series that keeps only its last ``keep`` values."""
+
+    def __init__(self, keep: int) -> None:
+        self.keep, self.start, self.data = keep, 0, np.zeros(max(16, 2 * keep))
+        self.n = 0
+
+    def append(self, v: float) -> None:
+        if self.n - self.start == len(self.data):
+            drop = self.n - self.start - self.keep
+            self.data[: self.keep] = self.data[drop:].copy()
+            self.start += drop
+        self.data[self.n - self.start] = v
+        self.n += 1
+
+    def view(self, a: int, b: int) -> np.ndarray:
+        """Values for frames a .. b-1 (a >= start)."""
+        if a < self.start:
+            raise IndexError(f"frame {a} was dropped (kept from {self.start})")
+        return self.data[a - self.start : b - self.start]
+
+
+class OnlineSegmenter:
+    """Kohlmorgen-Lemm segmentation of a live stream of frames.
+
+    Parameters
+    ----------
+    n_features : int or None
+        Length of a frame; None takes it from the first frame.
+    rate : float
+        Frames per second.
+    config : SegmenterConfig, optional
+    **overrides
+        Any :class:`SegmenterConfig` field, e.g. ``window=0.4``.
+
+    Attributes
+    ----------
+    sigma_, switch_cost_ : float or None
+        Kernel width and switching cost, once calibrated.
+    n_frames : int
+        Frames pushed so far.
+    settle_delays : list of int
+        For each boundary, the frames between the state change and its settlement.
+
+    Examples
+    --------
+    >>> seg = OnlineSegmenter(rate=30.0)
+    >>> for frame in features:               # doctest: +SKIP
+    ...     for s in seg.push(frame):
+    ...         print(s.start, s.end, s.idle)
+    >>> rest = seg.flush()                   # doctest: +SKIP
+    """
+
+    def __init__(
+        self,
+        n_features: int | None = None,
+        rate: float = 30.0,
+        config: SegmenterConfig | None = None,
+        **overrides,
+    ) -> None:
+        base = config or SegmenterConfig()
+        self.config = SegmenterConfig(**{**base.to_dict(), **overrides}) if overrides else base
+        self.rate = float(rate)
+        self.fs: FrameSettings = self.config.frames(self.rate)
+        self.n_features = n_features
+        self.sigma_: float | None = None
+        self.switch_cost_: float | None = None
+        fs = self.fs
+        self._reach = fs.window // 2
+        self._cap = fs.calibration + fs.horizon  # frames of held history while calibrating
+        self._keep = (
+            max(fs.max_segment, 10 * fs.horizon) + 4 * fs.window + fs.horizon + 2 * fs.smooth_half + 8
+        )
+        self.n_frames = 0
+        self._finished = False
+        self._frames: list[np.ndarray] = []
+        self._frames_start = 0
+        self._xhist: deque[np.ndarray] = deque(maxlen=fs.velocity_lag + 1)
+        self._zhist: deque[np.ndarray] = deque(maxlen=(fs.embed_dim - 1) * fs.embed_lag + 1)
+        self._xspan: deque[np.ndarray] = deque(maxlen=2 * fs.smooth_half + 1)
+        self._smooth = _Series(self._keep)
+        self._idle = IdleRuns(self.config.idle_speed, fs.min_idle)
+        self._asm = Assembler(fs, self._get_frames)
+        self._held: deque[tuple[int, np.ndarray]] = deque(maxlen=self._cap + fs.smooth_half + 2)
+        self._moving = 0
+        self._calib_frame: int | None = None
+        self._windows: WindowDistanceStream | None = None
+        self._viterbi: SwitchViterbi | None = None
+        self._kl_start = 0
+        self._pending: list[int] = []  # raw boundary frames waiting for the snap
+
+    # -- public -------------------------------------------------------------------------
+    @property
+    def settle_delays(self) -> list[int]:
+        return list(self._viterbi.settle_delays) if self._viterbi else []
+
+    @property
+    def forced(self) -> int:
+        """Boundaries decided by the fixed-lag rule instead of settling (should be 0)."""
+        return self._viterbi.forced if self._viterbi else 0
+
+    def push(self, frame: np.ndarray) -> list[Segment]:
+        """Add one frame.
+
+        Parameters
+        ----------
+        frame : array-like, shape (D,)
+
+        Returns
+        -------
+        list of Segment
+            The segments completed by this frame (usually none).
+
+        Raises
+        ------
+        ValueError
+            A frame of the wrong length, not 1-D, or with NaN/inf; the
+            segmenter is unchanged and takes the next good frame normally.
+        RuntimeError
+            After :meth:`flush`.
+        """
+        x = self._check(frame)
+        if self.n_features is None:
+            self.n_features = len(x)
+        f = self.n_frames
+        self.n_frames += 1
+        self._frames.append(x)
+        self._xhist.append(x)
+        fs = self.fs
+        if f >= fs.velocity_lag:
+            v = (x - self._xhist[0]) * (self.rate / fs.velocity_lag)
+        else:
+            v = np.zeros_like(x)
+        self._xspan.append(x)
+        z = np.concatenate([self.config.position_weight * x, v]) if self.config.position_weight > 0 else v
+        self._zhist.append(z)
+        if f >= fs.first_embedded:
+            y = np.concatenate([self._zhist[-1 - j * fs.embed_lag] for j in range(fs.embed_dim)])
+            self._new_embedded(f, y)
+        g = f - fs.smooth_half
+        if g >= 0:
+            lo = max(0, g - fs.smooth_half)
+            self._new_smooth(g, speed_between(x, self._xspan[0], f - lo, self.rate))
+        return self._emit()
+
+    def flush(self) -> list[Segment]:
+        """End of stream: settle what is left and return the last segments."""
+        if self._finished:
+            return []
+        fs, n = self.fs, self.n_frames
+        first_kept = n - len(self._xspan)
+        for g in range(max(0, n - fs.smooth_half), n):
+            lo = max(0, g - fs.smooth_half)
+            self._new_smooth(
+                g, speed_between(self._xspan[-1], self._xspan[lo - first_kept], n - 1 - lo, self.rate)
+            )
+        if self._windows is None and self._calib_frame is None and n > 0:
+            self._start_kl(n - 1, final=True)
+        if self._viterbi is not None:
+            self._add_raw(self._viterbi.finish())
+        for b in self._pending:
+            self._asm.add("boundary", self._snap(b))
+        self._pending = []
+        for kind, frame in self._idle.finish():
+            self._asm.add(kind, frame)
+        self._finished = True
+        out = self._asm.finish(n)
+        self._frames, self._frames_start = [], n
+        return out
+
+    # -- stages -----------------------------------------------------------------------
+    def _check(self, frame: np.ndarray) -> np.ndarray:
+        if self._finished:
+            raise RuntimeError("this segmenter was flushed; make a new OnlineSegmenter for a new stream")
+        try:
+            x = np.array(frame, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"frame {self.n_frames} is not numeric: {exc}") from None
+        if x.ndim != 1:
+            raise ValueError(f"frame {self.n_frames} must be 1-D (one feature vector), got shape {x.shape}")
+        if self.n_features is not None and len(x) != self.n_features:
+            raise ValueError(
+                f"frame {self.n_frames} has {len(x)} features, expected {self.n_features} "
+                "(the length of the first frame); push frames from the same feature extractor"
+            )
+        if len(x) == 0:
+            raise ValueError(f"frame {self.n_frames} is empty")
+        bad = np.flatnonzero(~np.isfinite(x))
+        if len(bad):
+            raise ValueError(
+                f"frame {self.n_frames} has NaN/inf in features {bad[:10].tolist()}: drop or repair the "
+                "frame (e.g. hold the last good value) and push the next one; nothing was stored"
+            )
+        return x
+
+    def _new_embedded(self, f: int, y: np.ndarray) -> None:
+        if self._windows is not None:
+            self._kl_push(y)
+        else:
+            self._held.append((f, y))
+
+    def _new_smooth(self, g: int, s: float) -> None:
+        self._smooth.append(s)
+        for kind, frame in self._idle.feed(s):
+            self._asm.add(kind, frame)
+        if self._windows is None and g >= self.fs.first_embedded and s >= self.config.idle_speed:
+            self._moving += 1
+            if self._moving >= self.fs.calibration:
+                self._start_kl(g, final=False)
+
+    def _start_kl(self, g_c: int, final: bool) -> None:
+        """Calibrate on the held frames up to g_c, then replay all held frames."""
+        fs = self.fs
+        k0 = max(fs.first_embedded, g_c - self._cap)
+        held = [(f, y) for f, y in self._held if f >= k0]
+        if not held:
+            return
+        frames = np.array([f for f, _ in held])
+        ys = np.stack([y for _, y in held])
+        block = frames <= g_c
+        moving = self._smooth.view(frames[block][0], frames[block][-1] + 1) >= self.config.idle_speed
+        if final and moving.sum() < 2 * fs.window:
+            return  # too little movement to segment: the stream is idle spans and one segment
+        self.sigma_, self.switch_cost_ = calibrate(ys[block], moving, self.config, fs)
+        self._calib_frame, self._kl_start = g_c, int(frames[0])
+        log.info("segmenter calibrated at frame %d: sigma=%.4g, C=%.4g", g_c, self.sigma_, self.switch_cost_)
+        self._windows = WindowDistanceStream(ys.shape[1], fs.window, fs.horizon, self.sigma_)
+        self._viterbi = SwitchViterbi(self.switch_cost_, fs.horizon)
+        self._held.clear()
+        for y in ys:
+            self._kl_push(y)
+
+    def _kl_push(self, y: np.ndarray) -> None:
+        first, d = self._windows.push(y)
+        if first >= 0:
+            self._add_raw(self._viterbi.step(first, d))
+
+    def _add_raw(self, starts: list[int]) -> None:
+        # window-end time (relative to the KL start) at which a new state begins -> frame
+        for s in starts:
+            self._pending.append(self._kl_start + s - self.fs.shift)
+
+    def _snap(self, b: int) -> int:
+        if not self.config.snap:
+            return b
+        lo = max(self._smooth.start, 0)
+        s = self._smooth.view(lo, self._smooth.n)
+        return snap_to_minimum(b - lo, s, self._reach) + lo
+
+    def _emit(self) -> list[Segment]:
+        known = self._smooth.n
+        while self._pending and self._pending[0] + self._reach < known:
+            self._asm.add("boundary", self._snap(self._pending.pop(0)))
+        fs = self.fs
+        if self._viterbi is not None:
+            root = self._viterbi._root
+            nxt = self._kl_start + root + 2 - fs.shift
+        else:
+            nxt = max(fs.first_embedded, self.n_frames - fs.smooth_half - self._cap) + fs.window - fs.shift
+        if self._pending:
+            nxt = min(nxt, self._pending[0])
+        frontier = min(nxt - self._reach, self._idle.frontier)
+        out = self._asm.advance(frontier)
+        self._trim()
+        return out
+
+    def _get_frames(self, a: int, b: int) -> np.ndarray:
+        return np.array(self._frames[a - self._frames_start : b - self._frames_start])
+
+    def _trim(self) -> None:
+        drop = self._asm.cursor - self._frames_start
+        if drop > 64:
+            del self._frames[:drop]
+            self._frames_start += drop
+
+
+def segment_offline(
+    frames: np.ndarray, rate: float = 30.0, config: SegmenterConfig | None = None, **overrides
+) -> tuple[list[Segment], dict]:
+    """The same segmentation on a whole array, for plots, tests and baselines.
+
+    Distances are summed directly (:func:`window_distance_band`) and the
+    optimal state sequence is found by backtracking
+    (:func:`switch_viterbi_offline`) instead of incrementally.
+
+    Parameters
+    ----------
+    frames : ndarray, shape (T, D)
+    rate : float
+    config : SegmenterConfig, optional
+
+    Returns
+    -------
+    segments : list of Segment
+    info : dict
+        ``sigma``, ``switch_cost``, ``raw_boundaries`` (before the snap),
+        ``boundaries`` (segment starts after the first), ``speed`` (joint speed, (T,)).
+    """
+    base = config or SegmenterConfig()
+    cfg = SegmenterConfig(**{**base.to_dict(), **overrides}) if overrides else base
+    x = np.asarray(frames, dtype=np.float64)
+    if x.ndim != 2 or len(x) == 0:
+        raise ValueError(f"frames must be a non-empty (T, D) array, got shape {x.shape}")
+    bad = np.argwhere(~np.isfinite(x))
+    if len(bad):
+        raise ValueError(f"frames contain NaN/inf (first at frame {bad[0, 0]}, feature {bad[0, 1]})")
+    fs = cfg.frames(rate)
+    T = len(x)
+    z = segmenter_signal(x, fs, rate, cfg.position_weight)
+    sm = speed(x, fs.smooth_half, rate)
+    # calibration frame: where the count of moving embedded frames reaches `calibration`
+    moving = (sm >= cfg.idle_speed) & (np.arange(T) >= fs.first_embedded)
+    count = np.cumsum(moving)
+    hit = np.flatnonzero(count >= fs.calibration)
+    g_c, final = (int(hit[0]), False) if len(hit) else (T - 1, True)
+    info: dict = {"sigma": None, "switch_cost": None, "raw_boundaries": [], "speed": sm}
+    starts: list[int] = []
+    y_all = delay_embed(z, fs) if T > fs.first_embedded else np.empty((0, z.shape[1] * fs.embed_dim))
+    k0 = max(fs.first_embedded, g_c - (fs.calibration + fs.horizon))
+    ys = y_all[k0 - fs.first_embedded :]
+    block_moving = sm[k0 : g_c + 1] >= cfg.idle_speed
+    if len(ys) and not (final and block_moving.sum() < 2 * fs.window):
+        block = ys[: g_c - k0 + 1]
+        sigma, C = calibrate(block, block_moving, cfg, fs)
+        info["sigma"], info["switch_cost"] = sigma, C
+        band = window_distance_band(ys, fs.window, fs.horizon, sigma)
+        starts = [k0 + s - fs.shift for s in switch_viterbi_offline(band, C)]
+    info["raw_boundaries"] = starts
+    asm = Assembler(fs, lambda a, b: x[a:b].copy())
+    for b in starts:
+        asm.add("boundary", snap_to_minimum(b, sm, fs.window // 2) if cfg.snap else b)
+    idle = IdleRuns(cfg.idle_speed, fs.min_idle)
+    for s in sm:
+        for kind, frame in idle.feed(s):
+            asm.add(kind, frame)
+    for kind, frame in idle.finish():
+        asm.add(kind, frame)
+    segs = asm.finish(T)
+    info["boundaries"] = [s.start for s in segs[1:]]
+    return segs, info

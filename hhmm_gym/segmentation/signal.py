@@ -1,0 +1,104 @@
+"""What the segmenter computes from the frames: velocity, delay embedding, speed.
+
+Array versions for a whole recording; :class:`~hhmm_gym.segmentation.OnlineSegmenter`
+computes the same quantities frame by frame with the same formulas.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import FrameSettings
+
+
+def velocity(x: np.ndarray, lag: int, rate: float) -> np.ndarray:
+    """Backward-difference velocity over ``lag`` frames, per second.
+
+    Parameters
+    ----------
+    x : ndarray, shape (T, D)
+
+    Returns
+    -------
+    ndarray, shape (T, D)
+        ``(x_t - x_{t-lag}) * rate / lag``; zero for ``t < lag``.
+    """
+    v = np.zeros_like(x, dtype=np.float64)
+    v[lag:] = (x[lag:] - x[:-lag]) * (rate / lag)
+    return v
+
+
+def segmenter_signal(x: np.ndarray, fs: FrameSettings, rate: float, position_weight: float) -> np.ndarray:
+    """The per-frame vector that is delay-embedded: velocity, optionally with weighted pose.
+
+    Returns
+    -------
+    ndarray, shape (T, D) or (T, 2 D)
+    """
+    v = velocity(x, fs.velocity_lag, rate)
+    return np.hstack([position_weight * x, v]) if position_weight > 0 else v
+
+
+def delay_embed(z: np.ndarray, fs: FrameSettings) -> np.ndarray:
+    """Delay-embedded vectors ``[z_t, z_{t-lag}, ..., z_{t-(m-1) lag}]``.
+
+    Returns
+    -------
+    ndarray, shape (T - fs.first_embedded, m * D)
+        Row i belongs to frame ``fs.first_embedded + i``.
+    """
+    T, f0 = len(z), fs.first_embedded
+    cols = [z[f0 - j * fs.embed_lag : T - j * fs.embed_lag] for j in range(fs.embed_dim)]
+    return np.hstack(cols)
+
+
+def speed_between(x_hi: np.ndarray, x_lo: np.ndarray, span: int, rate: float) -> float:
+    """RMS over features of the velocity ``(x_hi - x_lo) / (span / rate)``; 0 for span 0."""
+    if span <= 0:
+        return 0.0
+    v = (x_hi - x_lo) * (rate / span)
+    return float(np.sqrt(np.mean(v * v)))
+
+
+def speed(x: np.ndarray, half: int, rate: float) -> np.ndarray:
+    """Joint speed from the centred difference over ``half`` frames each side.
+
+    ``u_t = rms((x_{t+h} - x_{t-h}) rate / 2h)``, the span truncated at the
+    ends. Sensor noise enters divided by the span, so a still person reads
+    near zero; a turning point reads near zero too, but only briefly.
+
+    Parameters
+    ----------
+    x : ndarray, shape (T, D)
+
+    Returns
+    -------
+    ndarray, shape (T,)
+    """
+    T = len(x)
+    out = np.empty(T)
+    for g in range(T):
+        lo, hi = max(0, g - half), min(T - 1, g + half)
+        out[g] = speed_between(x[hi], x[lo], hi - lo, rate)
+    return out
+
+
+def snap_to_minimum(b: int, speed: np.ndarray, reach: int, lo: int = 0) -> int:
+    """The frame of least smoothed speed within ``reach`` of ``b`` (ties: the nearest).
+
+    Parameters
+    ----------
+    b : int
+        Boundary frame.
+    speed : ndarray, shape (T,)
+        Smoothed speed, known at least up to ``b + reach``.
+    reach : int
+    lo : int
+        Earliest frame allowed.
+    """
+    a, z = max(lo, b - reach), min(len(speed), b + reach + 1)
+    if a >= z:
+        return b
+    seg = speed[a:z]
+    cand = np.flatnonzero(seg == seg.min()) + a
+    return int(cand[np.argmin(np.abs(cand - b))])

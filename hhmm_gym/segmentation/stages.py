@@ -1,0 +1,180 @@
+"""Pieces the online and offline segmenters share: calibration, idle runs, assembly."""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import FrameSettings, SegmenterConfig
+from .windows import window_distance_band
+
+
+@dataclass
+class Segment:
+    """A piece of the stream between two boundaries.
+
+    Attributes
+    ----------
+    start, end : int
+        Frame indices in the stream, ``end`` exclusive.
+    frames : ndarray, shape (end - start, D)
+        The frames as pushed (a copy).
+    idle : bool
+        True for a span without significant movement.
+    cut : str
+        Why it ended: ``"boundary"``, ``"idle"`` (an idle span begins),
+        ``"moving"`` (an idle span ends), ``"max_segment"`` or ``"end"``.
+    """
+
+    start: int
+    end: int
+    frames: np.ndarray
+    idle: bool = False
+    cut: str = "boundary"
+
+    @property
+    def n_frames(self) -> int:
+        return self.end - self.start
+
+    def __repr__(self) -> str:
+        kind = "idle" if self.idle else "motion"
+        return f"Segment({self.start}, {self.end}, {kind}, cut={self.cut!r})"
+
+
+def calibrate(
+    y: np.ndarray, moving: np.ndarray, config: SegmenterConfig, fs: FrameSettings
+) -> tuple[float, float]:
+    """Kernel width sigma and switching cost C from the data's own scale.
+
+    Parameters
+    ----------
+    y : ndarray, shape (n, D)
+        Embedded vectors of the calibration block.
+    moving : ndarray of bool, shape (n,)
+        Which of them are moving frames.
+
+    Returns
+    -------
+    sigma, switch_cost : float
+    """
+    W = fs.window
+    idx = np.flatnonzero(moving)
+    idx = idx[idx >= W]
+    if config.sigma is not None:
+        sigma = float(config.sigma)
+    else:
+        if len(idx) == 0:
+            idx = np.arange(W, len(y))
+        gaps = np.linalg.norm(y[idx] - y[idx - W], axis=1)
+        scale = float(np.median(gaps)) if len(gaps) else 0.0
+        sigma = config.sigma_scale * max(scale, 1e-6)
+    if config.switch_cost is not None:
+        return sigma, float(config.switch_cost)
+    band = window_distance_band(y, W, W, sigma)
+    dW = band[:, W]
+    sel = idx[idx >= 2 * W - 1] if len(idx) else np.arange(2 * W - 1, len(y))
+    vals = dW[sel]
+    vals = vals[np.isfinite(vals)]
+    med = float(np.median(vals)) if len(vals) else 1.0
+    return sigma, config.switch_cost_scale * W * max(med, 1e-6)
+
+
+class IdleRuns:
+    """Finds runs of still frames, fed one smoothed speed at a time.
+
+    A run of at least ``min_idle`` frames below ``threshold`` is an idle span;
+    it is reported (``("idle_start", a)``) once it is that long and closed
+    (``("idle_end", e)``) at the first moving frame.
+    """
+
+    def __init__(self, threshold: float, min_idle: int) -> None:
+        self.threshold, self.min_idle = threshold, min_idle
+        self.run_start: int | None = None
+        self.confirmed = False
+        self.next = 0
+
+    def feed(self, speed: float) -> list[tuple[str, int]]:
+        g = self.next
+        self.next += 1
+        out: list[tuple[str, int]] = []
+        if speed < self.threshold:
+            if self.run_start is None:
+                self.run_start = g
+            if not self.confirmed and g - self.run_start + 1 >= self.min_idle:
+                self.confirmed = True
+                out.append(("idle_start", self.run_start))
+        else:
+            if self.confirmed:
+                out.append(("idle_end", g))
+            self.run_start, self.confirmed = None, False
+        return out
+
+    def finish(self) -> list[tuple[str, int]]:
+        out: list[tuple[str, int]] = []
+        if self.confirmed:
+            out.append(("idle_end", self.next))
+        self.run_start, self.confirmed = None, False
+        return out
+
+    @property
+    def frontier(self) -> int:
+        """Every idle event before this frame is known."""
+        return self.run_start if self.run_start is not None else self.next
+
+
+_ORDER = {"idle_end": 0, "boundary": 1, "idle_start": 2}
+
+
+class Assembler:
+    """Turns boundary and idle events into segments, in frame order.
+
+    Parameters
+    ----------
+    fs : FrameSettings
+    get_frames : callable(start, end) -> ndarray, shape (end - start, D)
+    """
+
+    def __init__(self, fs: FrameSettings, get_frames: Callable[[int, int], np.ndarray]) -> None:
+        self.fs, self.get_frames = fs, get_frames
+        self.cursor = 0
+        self.idle_open = False
+        self._events: list[tuple[int, int, str]] = []
+
+    def add(self, kind: str, frame: int) -> None:
+        heapq.heappush(self._events, (frame, _ORDER[kind], kind))
+
+    def _emit(self, end: int, cut: str, out: list[Segment]) -> None:
+        if end > self.cursor:
+            out.append(Segment(self.cursor, end, self.get_frames(self.cursor, end), self.idle_open, cut))
+            self.cursor = end
+
+    def _cut_long(self, upto: int, out: list[Segment]) -> None:
+        while upto - self.cursor > self.fs.max_segment:
+            self._emit(self.cursor + self.fs.max_segment, "max_segment", out)
+
+    def advance(self, frontier: int) -> list[Segment]:
+        """Emit every segment that ends before ``frontier``."""
+        out: list[Segment] = []
+        while self._events and self._events[0][0] < frontier:
+            frame, _, kind = heapq.heappop(self._events)
+            self._cut_long(frame, out)
+            if kind == "boundary":
+                if not self.idle_open and frame - self.cursor >= self.fs.min_segment:
+                    self._emit(frame, "boundary", out)
+            elif kind == "idle_start":
+                if frame - self.cursor >= self.fs.min_segment:
+                    self._emit(frame, "idle", out)
+                self.idle_open = True
+            else:  # idle_end
+                self._emit(frame, "moving", out)
+                self.idle_open = False
+        self._cut_long(frontier, out)
+        return out
+
+    def finish(self, n_frames: int) -> list[Segment]:
+        out = self.advance(n_frames + 1)
+        self._emit(n_frames, "end", out)
+        return out

@@ -1,0 +1,33 @@
+"""Evaluation measures on cases with known answers."""
+
+import numpy as np
+import pytest
+
+from hhmm_gym.metrics import boundary_scores, change_recall, hamming, label_changes, many_to_one_accuracy
+
+
+def test_boundary_scores_match_each_true_boundary_once():
+    s = boundary_scores([10, 11, 50, 90], [10, 52, 70], tolerance=3)
+    assert s["boundary_precision"] == pytest.approx(2 / 4)  # 11 cannot reuse the match of 10
+    assert s["boundary_recall"] == pytest.approx(2 / 3)
+    assert s["boundary_f1"] == pytest.approx(2 * 0.5 * (2 / 3) / (0.5 + 2 / 3))
+    assert boundary_scores([], [5], 1)["boundary_f1"] == 0.0
+
+
+def test_change_recall_and_label_changes():
+    labels = np.array([1, 1, 2, 2, 2, 3, 3])
+    np.testing.assert_array_equal(label_changes(labels), [2, 5])
+    assert change_recall([3], [2, 5], tolerance=1) == 0.5
+    assert change_recall([], [2], 1) == 0.0
+
+
+def test_many_to_one_and_hamming():
+    true = np.array([0, 0, 0, 1, 1, 1, 2, 2])
+    est = np.array([5, 5, 6, 7, 7, 7, 9, 9])  # label 0 split in two primitives
+    assert many_to_one_accuracy(est, true) == 1.0
+    assert hamming(est, true) == pytest.approx(1 / 8)  # one of the two parts of 0 is unmatched
+    assert hamming(true, true) == 0.0
+    with pytest.raises(ValueError, match="length"):
+        hamming(est[:-1], true)
+    with pytest.raises(ValueError, match="no labelled"):
+        many_to_one_accuracy(est, -np.ones(8, int))

@@ -98,3 +98,13 @@ def test_bad_scripts_are_refused() -> None:
     P = np.eye(len(LABEL_NAMES))
     with pytest.raises(ValueError, match="the chain allows AR -> AR"):
         markov_sequence(P, list(LABEL_NAMES), 5, rng)
+
+
+def test_features_invert_to_the_same_pose() -> None:
+    from hhmm_gym.motion import Motion, features_to_qpos, paper_protocol, pose_features
+
+    m = paper_protocol(0).slice(0, 400)
+    f = pose_features(m).values
+    q = features_to_qpos(f, heading=0.7)
+    np.testing.assert_allclose(pose_features(Motion(q, m.rate)).values, f, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(q[:, 3:7], axis=1), 1.0)

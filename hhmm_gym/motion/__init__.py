@@ -13,7 +13,7 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from .amc import EXERCISE_NAMES, AMCError, load_amc, load_cmu_trial, load_labels, parse_amc_values
-from .features import Features, feature_names, pose_features
+from .features import Features, feature_names, features_to_qpos, pose_features
 from .motion import Motion
 from .synthetic import markov_script, paper_protocol
 
@@ -23,6 +23,7 @@ __all__ = [
     "Features",
     "Motion",
     "feature_names",
+    "features_to_qpos",
     "load_amc",
     "load_cmu_trial",
     "load_labels",

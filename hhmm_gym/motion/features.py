@@ -11,9 +11,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
-from .humanoid import ROOT_OFFSET_QUAT, hinge_names
+from .humanoid import ROOT_OFFSET_QUAT, hinge_names, hinge_ranges
 from .motion import Motion
 
 
@@ -117,3 +118,55 @@ def pose_features(motion: Motion, velocities: bool = False) -> Features:
             vel[0] = vel[1]
         vals = np.hstack([vals, vel])
     return Features(vals, feature_names(velocities), motion.rate)
+
+
+def features_to_qpos(values: np.ndarray, heading: float = 0.0, clip: bool = True) -> np.ndarray:
+    """Poses of the humanoid from pose features: the inverse of :func:`pose_features`.
+
+    The features carry no global position or heading, so the root is put
+    at x = y = 0 facing ``heading`` (rad about z; 0 is the converter's
+    default facing); hinges are clipped to the model's joint limits unless
+    ``clip`` is False (CMU mocap exceeds them now and then).
+
+    Parameters
+    ----------
+    values : ndarray, shape (T, 59)
+        Hinges, root height, root roll, root pitch (velocity columns, if
+        present, are ignored).
+    heading : float
+    clip : bool
+
+    Returns
+    -------
+    ndarray, shape (T, 63)
+        qpos per frame.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    n = len(hinge_names())
+    if values.ndim != 2 or values.shape[1] < n + 3:
+        raise ValueError(f"expected (T, {n + 3}) pose features, got shape {values.shape}")
+    T = len(values)
+    roll, pitch = values[:, n + 1], values[:, n + 2]
+    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+    ch, sh = np.cos(heading), np.sin(heading)
+    Rx = np.zeros((T, 3, 3))
+    Rx[:, 0, 0], Rx[:, 1, 1], Rx[:, 1, 2], Rx[:, 2, 1], Rx[:, 2, 2] = 1, cr, -sr, sr, cr
+    Ry = np.zeros((T, 3, 3))
+    Ry[:, 0, 0], Ry[:, 0, 2], Ry[:, 1, 1], Ry[:, 2, 0], Ry[:, 2, 2] = cp, sp, 1, -sp, cp
+    Rz = np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]])
+    R = Rz[None] @ Ry @ Rx @ quat_to_matrix(ROOT_OFFSET_QUAT[None])[0]
+    qpos = np.zeros((T, 7 + n))
+    qpos[:, 2] = values[:, n]
+    qpos[:, 3:7] = [_matrix_to_quat(r) for r in R]
+    qpos[:, 7:] = values[:, :n]
+    if clip:
+        lo, hi = hinge_ranges().T
+        qpos[:, 7:] = np.clip(qpos[:, 7:], lo, hi)
+    return qpos
+
+
+def _matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of a rotation matrix, w >= 0."""
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R).ravel())
+    return q if q[0] >= 0 else -q

@@ -4,13 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from .stages import Segment  # noqa: E402
+from ..figures import plt, save_figure
+from .stages import Segment
 
 
 def plot_segmentation(
@@ -78,9 +75,4 @@ def plot_segmentation(
     n_idle = sum(s.idle for s in segments)
     ax.set_title(title or f"{len(segments)} segments ({n_idle} idle): black lines are found boundaries")
     ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7, frameon=False)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

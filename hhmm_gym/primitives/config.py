@@ -1,0 +1,99 @@
+"""Settings of the primitive library."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+
+@dataclass(frozen=True)
+class LibraryConfig:
+    """Settings of :class:`~hhmm_gym.primitives.PrimitiveLibrary`.
+
+    Attributes
+    ----------
+    segment_states : int
+        States of the small left-right HMM that encodes one segment.
+    primitive_states : int
+        States of a primitive's left-right HMM, trained on its exemplars.
+    min_covar : float
+        Variance floor of every Gaussian, in squared feature units:
+        0.06^2 (about 3.5 degrees, or 6 cm of root height), the scale at
+        which a person's repetitions of one movement differ. It keeps a
+        one-segment model from claiming more precision than human motion has.
+    n_iter : int
+        Baum-Welch iterations.
+    min_exemplars : int
+        Fewest similar segments that form a new primitive.
+    max_exemplars : int
+        Segments a primitive keeps (the oldest go first): bounded memory.
+    max_unknown : int
+        Unknown segments the root keeps while they wait to form primitives
+        (more than a primitive keeps: several unknown movements interleave there).
+    tightness : float
+        A cluster becomes a primitive when its complete-link diameter is
+        below ``tightness`` x its mean distance to everything else at the node
+        (the other exemplars and the node's existing primitives).
+    split_ratio : float
+        ...and it is not the union of two sub-clusters whose own diameters
+        are both below ``split_ratio`` x its diameter (that is two primitives
+        that happen to be far from everything else, not one). Both are
+        scale-free rules: they compare the data with itself, not with a constant.
+    radius_scale : float
+        A segment descends into a child node when its distance to the child
+        is at most ``radius_scale`` x the largest distance of the child's own
+        exemplars to it.
+    accept_sigmas : float
+        A primitive accepts a segment whose per-frame log-likelihood is at
+        least the mean over its training exemplars minus ``accept_sigmas``
+        standard deviations (the spread floored at ``accept_floor``).
+    accept_floor : float
+        Smallest spread used, in nats per frame.
+    retrain_every : int
+        Retrain a primitive after this many new exemplars.
+    min_frames : int
+        Shortest segment that is encoded (shorter ones are skipped).
+    still_range : float
+        A segment whose every feature moves less than this (peak to peak) is
+        skipped as still.
+    seed : int
+        Seeds the sampling used in generation; learning is deterministic.
+    """
+
+    segment_states: int = 5
+    primitive_states: int = 8
+    min_covar: float = 0.06**2
+    n_iter: int = 10
+    min_exemplars: int = 6
+    max_exemplars: int = 30
+    max_unknown: int = 60
+    tightness: float = 0.5
+    split_ratio: float = 0.25
+    radius_scale: float = 2.0
+    accept_sigmas: float = 3.0
+    accept_floor: float = 2.0
+    retrain_every: int = 5
+    min_frames: int = 10
+    still_range: float = 0.02
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("segment_states", "primitive_states", "n_iter", "min_exemplars", "retrain_every"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"LibraryConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if min(self.max_exemplars, self.max_unknown) < self.min_exemplars:
+            raise ValueError("LibraryConfig.max_exemplars and max_unknown must be >= min_exemplars")
+        if self.min_frames < max(self.segment_states, self.primitive_states):
+            raise ValueError("LibraryConfig.min_frames must be >= the number of HMM states")
+        for name in (
+            "min_covar",
+            "tightness",
+            "split_ratio",
+            "radius_scale",
+            "accept_sigmas",
+            "accept_floor",
+        ):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"LibraryConfig.{name} must be > 0, got {getattr(self, name)}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)

@@ -1,0 +1,408 @@
+"""The primitive library: a tree of motion-primitive HMMs grown from segments.
+
+Every motion segment is (1) scored under every known primitive, and
+recognised by the best leaf that accepts it; (2) encoded as its own small
+left-right HMM and placed in the tree by a search from the root on the
+symmetrised KL distance (:mod:`hhmm_gym.primitives.tree`): it descends into
+the nearest child as long as it lies within that child's radius; (3) kept
+at the node it reached; then (4) the node's exemplars are clustered by
+complete linkage, and a cluster of at least ``min_exemplars`` that is tight
+relative to everything else at the node becomes a new child, a primitive
+whose HMM is trained on the cluster's segments. Nobody says how many
+primitives there are.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.cluster.hierarchy import linkage
+from scipy.spatial.distance import squareform
+
+from ..hmm import GaussianHMM, ModelBank
+from ..motion import Motion, features_to_qpos
+from .config import LibraryConfig
+from .tree import Exemplar, Node
+
+log = logging.getLogger(__name__)
+ROOT = -1
+
+
+@dataclass
+class Recognition:
+    """What the library made of one segment.
+
+    Attributes
+    ----------
+    primitive : int or None
+        The recognised primitive, None if unknown (or skipped).
+    loglik : ndarray, shape (M,)
+        Log-likelihood of the segment under every primitive known before it
+        (ids 0 .. M-1): the observation vector of the upper HMM (eq. 3).
+    n_frames : int
+    accepted : ndarray of bool, shape (M,)
+        Which primitives accept it.
+    formed : int or None
+        A primitive this observation completed.
+    node : int or None
+        Where it was placed in the tree (-1 = root).
+    skipped : str or None
+        Why it was not encoded (``"idle"``, ``"too short"``, ``"still"``).
+    """
+
+    primitive: int | None
+    loglik: np.ndarray
+    n_frames: int
+    accepted: np.ndarray
+    formed: int | None = None
+    node: int | None = None
+    skipped: str | None = None
+
+    @property
+    def known(self) -> bool:
+        return self.primitive is not None
+
+    @property
+    def idle(self) -> bool:
+        return self.skipped == "idle"
+
+    @property
+    def loglik_per_frame(self) -> np.ndarray:
+        return self.loglik / max(self.n_frames, 1)
+
+
+class PrimitiveLibrary:
+    """Incrementally learned motion primitives in a tree of left-right HMMs.
+
+    Parameters
+    ----------
+    n_features : int or None
+        Length of a frame; None takes it from the first segment.
+    rate : float
+        Frames per second of the segments (for generation).
+    config : LibraryConfig, optional
+    **overrides
+        Any :class:`LibraryConfig` field.
+
+    Attributes
+    ----------
+    nodes : dict of int to Node
+        The root (-1) and the primitives (0, 1, ...).
+    n_observed : int
+    """
+
+    def __init__(
+        self,
+        n_features: int | None = None,
+        rate: float = 30.0,
+        config: LibraryConfig | None = None,
+        **overrides,
+    ) -> None:
+        base = config or LibraryConfig()
+        self.config = LibraryConfig(**{**base.to_dict(), **overrides}) if overrides else base
+        self.n_features = n_features
+        self.rate = float(rate)
+        self.nodes: dict[int, Node] = {ROOT: Node(ROOT, None)}
+        self.n_observed = 0
+        self._bank: ModelBank | None = None
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def primitives(self) -> list[int]:
+        return [i for i in self.nodes if i >= 0]
+
+    @property
+    def n_primitives(self) -> int:
+        return len(self.nodes) - 1
+
+    @property
+    def leaves(self) -> list[int]:
+        return [i for i in self.primitives if not self.nodes[i].children]
+
+    def name(self, pid: int) -> str:
+        """``"P3"``, or ``"P3:AR"`` with the majority true label where labels were given."""
+        lab = self.nodes[pid].majority_label()
+        return f"P{pid}:{lab}" if lab else f"P{pid}"
+
+    def walk(self) -> Iterator[tuple[int, Node]]:
+        """Depth-first (depth, node) pairs from the root."""
+        stack = [(0, ROOT)]
+        while stack:
+            depth, nid = stack.pop()
+            node = self.nodes[nid]
+            yield depth, node
+            stack.extend((depth + 1, c) for c in reversed(node.children))
+
+    def describe(self) -> str:
+        """The tree as indented text."""
+        lines = []
+        for depth, node in self.walk():
+            if node.is_root:
+                lines.append(f"root ({len(node.exemplars)} unassigned segments)")
+                continue
+            labels = ", ".join(f"{k} {v}" for k, v in node.labels.most_common(3))
+            lines.append(
+                f"{'  ' * depth}{self.name(node.id)}: {len(node.exemplars)} exemplars, "
+                f"formed at segment {node.formed_at}" + (f" [{labels}]" if labels else "")
+            )
+        return "\n".join(lines)
+
+    def model(self, pid: int) -> GaussianHMM:
+        if pid not in self.nodes or pid < 0:
+            raise KeyError(f"no primitive {pid}; known: {self.primitives}")
+        return self.nodes[pid].model
+
+    # --------------------------------------------------------------- recognition
+    def _frames(self, segment) -> tuple[np.ndarray, bool]:
+        frames = getattr(segment, "frames", segment)
+        idle = bool(getattr(segment, "idle", False))
+        try:
+            x = np.asarray(frames, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"segment frames are not numeric: {exc}") from None
+        if x.ndim != 2:
+            raise ValueError(f"segment frames must be (T, K), got shape {x.shape}")
+        if self.n_features is not None and x.shape[1] != self.n_features:
+            raise ValueError(
+                f"segment has {x.shape[1]} features per frame, the library {self.n_features}; "
+                "use the same feature extractor for every segment"
+            )
+        if not np.isfinite(x).all():
+            raise ValueError("segment has NaN/inf frames: repair or drop them before observing")
+        return x, idle
+
+    def score(self, frames: np.ndarray) -> np.ndarray:
+        """Log-likelihood of a segment under every primitive, shape (M,)."""
+        if self.n_primitives == 0:
+            return np.zeros(0)
+        if self._bank is None:
+            self._bank = ModelBank([self.nodes[i].model for i in self.primitives])
+        return self._bank.log_likelihood(frames)
+
+    def recognise(self, frames: np.ndarray) -> tuple[int | None, np.ndarray, np.ndarray]:
+        """Recognise without learning.
+
+        Returns
+        -------
+        primitive : int or None
+        loglik : ndarray, shape (M,)
+        accepted : ndarray of bool, shape (M,)
+        """
+        x, _ = self._frames(frames)
+        ll = self.score(x)
+        per = ll / len(x)
+        acc = np.array([per[i] >= self.nodes[i].accept for i in self.primitives], dtype=bool)
+        leaf = np.array([not self.nodes[i].children for i in self.primitives], dtype=bool)
+        ok = np.flatnonzero(acc & leaf)
+        best = int(ok[np.argmax(per[ok])]) if len(ok) else None
+        return best, ll, acc
+
+    # ------------------------------------------------------------------ learning
+    def observe(self, segment, label: str | None = None) -> Recognition:
+        """Recognise a segment, then learn from it.
+
+        Parameters
+        ----------
+        segment : Segment or ndarray, shape (T, K)
+            An idle :class:`~hhmm_gym.segmentation.Segment` is skipped.
+        label : str, optional
+            The true label, kept for reports (which primitive is which); never used to learn.
+
+        Returns
+        -------
+        Recognition
+
+        Raises
+        ------
+        ValueError
+            Frames of the wrong width, not 2-D, or with NaN/inf: nothing is changed.
+        """
+        x, idle = self._frames(segment)
+        cfg = self.config
+        index = self.n_observed
+        self.n_observed += 1
+        M = self.n_primitives
+        empty = Recognition(None, np.zeros(M), len(x), np.zeros(M, dtype=bool))
+        if idle:
+            empty.skipped = "idle"
+            return empty
+        if len(x) < cfg.min_frames:
+            empty.skipped = "too short"
+            return empty
+        if np.ptp(x, axis=0).max() < cfg.still_range:
+            empty.skipped = "still"
+            return empty
+        if self.n_features is None:
+            self.n_features = x.shape[1]
+        best, ll, acc = self.recognise(x)
+        rec = Recognition(best, ll, len(x), acc)
+        ex = self._encode(x, index, label)
+        node = self._descend(ex, ll / len(x))
+        self._place(node, ex, ll / len(x))
+        rec.node = node.id
+        rec.formed = self._cluster(node, index)
+        return rec
+
+    def _encode(self, x: np.ndarray, index: int, label: str | None) -> Exemplar:
+        cfg = self.config
+        m = GaussianHMM(cfg.segment_states, min_covar=cfg.min_covar, n_iter=cfg.n_iter).fit(x)
+        return Exemplar(x, m, float(m.log_likelihood([x])[0]) / len(x), index, label)
+
+    @staticmethod
+    def _under(model: GaussianHMM, exemplars: list[Exemplar]) -> np.ndarray:
+        """Per-frame log-likelihood of each exemplar under ``model``."""
+        if not exemplars:
+            return np.zeros(0)
+        return model.log_likelihood([e.frames for e in exemplars]) / np.array(
+            [len(e.frames) for e in exemplars]
+        )
+
+    def _distance(self, ex: Exemplar, node: Node, ll_node: float) -> float:
+        """Symmetrised distance between a segment's model and a primitive's model."""
+        if not node.exemplars:  # all moved to children: the one direction we can still measure
+            return ex.self_ll - ll_node
+        members = self._under(ex.model, node.exemplars)
+        return 0.5 * ((ex.self_ll - ll_node) + float(np.mean(node.member_ll - members)))
+
+    def _descend(self, ex: Exemplar, per_frame: np.ndarray) -> Node:
+        node = self.nodes[ROOT]
+        while node.children:
+            pos = {pid: k for k, pid in enumerate(self.primitives)}
+            dist = {c: self._distance(ex, self.nodes[c], per_frame[pos[c]]) for c in node.children}
+            c = min(dist, key=dist.get)
+            if dist[c] > self.nodes[c].radius:
+                break
+            node = self.nodes[c]
+        return node
+
+    def _place(self, node: Node, ex: Exemplar, per_frame: np.ndarray) -> None:
+        under_members = np.array(
+            [float(e.model.log_likelihood([ex.frames])[0]) / len(ex.frames) for e in node.exemplars]
+        )
+        members_under = self._under(ex.model, node.exemplars)
+        ll_node = 0.0
+        if not node.is_root:
+            ll_node = float(per_frame[self.primitives.index(node.id)])
+            if ex.label is not None:
+                node.labels[ex.label] += 1
+        node.add(ex, under_members, members_under, ll_node)
+        cap = self.config.max_unknown if node.is_root else self.config.max_exemplars
+        while len(node.exemplars) > cap:
+            keep = np.ones(len(node.exemplars), dtype=bool)
+            keep[0] = False
+            node.remove(keep)
+        if not node.is_root and node.added_since_training >= self.config.retrain_every:
+            self._train(node)
+
+    def _train(self, node: Node) -> None:
+        cfg = self.config
+        seqs = [e.frames for e in node.exemplars]
+        node.model = GaussianHMM(cfg.primitive_states, min_covar=cfg.min_covar, n_iter=cfg.n_iter).fit(seqs)
+        node.member_ll = self._under(node.model, node.exemplars)
+        sd = float(np.std(node.member_ll, ddof=1)) if len(seqs) > 1 else 0.0
+        node.accept = float(np.mean(node.member_ll)) - cfg.accept_sigmas * max(sd, cfg.accept_floor)
+        s = np.array([e.self_ll for e in node.exemplars])
+        d = 0.5 * ((s - node.member_ll) + np.mean(node.member_ll[:, None] - node.cross, axis=0))
+        node.radius = cfg.radius_scale * float(np.max(d))
+        node.added_since_training = 0
+        node.version += 1
+        self._bank = None
+
+    def _child_distance(self, ex: Exemplar, cid: int) -> float:
+        c = self.nodes[cid]
+        ll_c = float(c.model.log_likelihood([ex.frames])[0]) / len(ex.frames)
+        return self._distance(ex, c, ll_c)
+
+    def _cluster(self, node: Node, index: int) -> int | None:
+        """Form a new child of ``node`` from a tight cluster of its exemplars, if there is one."""
+        cfg = self.config
+        n = len(node.exemplars)
+        if n < cfg.min_exemplars:
+            return None
+        D = node.distances()
+        Z = linkage(squareform(D, checks=False), method="complete")
+        members: list[list[int]] = [[i] for i in range(n)]
+        height = [0.0] * n + [float(h) for h in Z[:, 2]]
+        best = None
+        child_d: dict[tuple[int, int], float] = {}
+        for k, (a, b, h, size) in enumerate(Z):
+            members.append(members[int(a)] + members[int(b)])
+            if size < cfg.min_exemplars:
+                continue
+            if max(height[int(a)], height[int(b)]) < cfg.split_ratio * h:
+                continue  # the union of two clusters far apart for their size: not one primitive
+            inside = np.zeros(n, dtype=bool)
+            inside[members[n + k]] = True
+            seps = []
+            for i in np.flatnonzero(inside):
+                vals = []
+                if (~inside).any():
+                    vals.append(float(D[i, ~inside].mean()))
+                for c in node.children:
+                    if (i, c) not in child_d:
+                        child_d[(i, c)] = self._child_distance(node.exemplars[i], c)
+                    vals.append(child_d[(i, c)])
+                if vals:
+                    seps.append(min(vals))
+            if not seps:
+                continue
+            if h < cfg.tightness * float(np.mean(seps)):
+                cand = (int(size), -h, inside)
+                if best is None or cand[:2] > best[:2]:
+                    best = cand
+        if best is None:
+            return None
+        inside = best[2]
+        pid = self.n_primitives
+        child = Node(pid, node.id, formed_at=index)
+        child.cross = node.cross[np.ix_(inside, inside)]
+        child.exemplars = [e for e, k in zip(node.exemplars, inside, strict=True) if k]
+        child.member_ll = np.zeros(len(child.exemplars))
+        for e in child.exemplars:
+            if e.label is not None:
+                child.labels[e.label] += 1
+        node.remove(~inside)
+        self.nodes[pid] = child
+        node.children.append(pid)
+        self._train(child)
+        log.info(
+            "segment %d formed primitive %s from %d segments (diameter %.3g)",
+            index,
+            self.name(pid),
+            len(child.exemplars),
+            -best[1],
+        )
+        return pid
+
+    # ---------------------------------------------------------------- generation
+    def generate(self, pid: int, n_frames: int | None = None, duration: float | None = None) -> Motion:
+        """A joint-space trajectory that performs a primitive.
+
+        Parameters
+        ----------
+        pid : int
+        n_frames : int, optional
+        duration : float, optional
+            Seconds (at the library's rate). Default: the mean length of the
+            primitive's exemplars.
+
+        Returns
+        -------
+        Motion
+            Through the state means of the primitive's HMM, smoothed
+            (:meth:`GaussianHMM.generate_mean_trajectory`), turned into poses
+            of the humanoid (root at the origin, facing the default way).
+        """
+        model = self.model(pid)
+        if n_frames is None and duration is not None:
+            n_frames = max(2, int(round(duration * self.rate)))
+        if n_frames is None:
+            n_frames = int(round(np.mean([len(e.frames) for e in self.nodes[pid].exemplars])))
+        feats = model.generate_mean_trajectory(n_frames)
+        labels = np.full(len(feats), 0)
+        return Motion(
+            features_to_qpos(feats), self.rate, f"primitive:{self.name(pid)}", labels, [self.name(pid)]
+        )

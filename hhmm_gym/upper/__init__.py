@@ -1,0 +1,15 @@
+"""The upper HMM: incrementally learned sequencing of primitives (the paper's contribution).
+
+* :class:`UpperHMM`: ``add_state``, ``update`` (eq. 5-12), ``fit_offline``, ``sample``,
+  ``predict_next``, ``log_likelihood``.
+* :class:`TransitionGraph`: the deterministic baseline with the same interface.
+* :class:`PartialSequences`: builds the paper's partial observation sequences from recognitions.
+* :func:`format_table`, :func:`plot_table`: the transition table in the paper's layout.
+"""
+
+from .graph import TransitionGraph
+from .model import UpdateReport, UpperHMM
+from .sequences import PartialSequences
+from .tables import format_table, plot_table
+
+__all__ = ["PartialSequences", "TransitionGraph", "UpdateReport", "UpperHMM", "format_table", "plot_table"]

@@ -8,8 +8,10 @@
   after another: number of primitives, many-to-one frame accuracy (online:
   each segment's frames get the primitive it was recognised as when it
   arrived, unknown segments a class of their own; final: every segment
-  re-recognised by the final library), and the same for k-means on the same
-  frames with k = primitives + 1 (the unknown class counts as a cluster).
+  re-recognised by the final library; nearest: every segment given its most
+  likely primitive, accepted or not), and the same for k-means on the same
+  frames with k = primitives + 1 (the unknown class counts as a cluster)
+  and k = primitives (for nearest).
 
 A segment's true label is the label of most of its frames; "clean"
 segments (>= 80% one label) are the ones recognition accuracy counts.
@@ -121,14 +123,17 @@ def primitive_report(lib: PrimitiveLibrary, records: list[dict], types: list[str
     }
 
 
-def frame_labels(records: list[dict], lib: PrimitiveLibrary, final: bool) -> tuple[np.ndarray, np.ndarray]:
+def frame_labels(records: list[dict], lib: PrimitiveLibrary, mode: str) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame primitive ids (-1 unknown): recognised online, by the final library, or nearest."""
     est, true = [], []
     for r in records:
         s, m = r["segment"], r["motion"]
-        if final and not r["rec"].skipped:
-            pid = lib.recognise(s.frames)[0]
-        else:
+        if mode == "online" or r["rec"].skipped:
             pid = r["rec"].primitive
+        elif mode == "final":
+            pid = lib.recognise(s.frames)[0]
+        else:  # nearest: the most likely primitive, accepted or not
+            pid = int(np.argmax(lib.score(s.frames))) if lib.n_primitives else None
         est.append(np.full(s.n_frames, -1 if pid is None else pid))
         true.append(m.labels[s.start : s.end])
     return np.concatenate(est), np.concatenate(true)
@@ -210,14 +215,12 @@ def main() -> None:
         X = np.concatenate([pose_features(m).values for m in motions])
         true_all = np.concatenate([m.labels for m in motions])
         k = lib.n_primitives + 1
-        km = KMeans(n_clusters=k, n_init=10, random_state=0).fit_predict(X)
-        rec = {
-            "n_primitives": lib.n_primitives,
-            "kmeans_k": k,
-            "kmeans_many_to_one_accuracy": many_to_one_accuracy(km, true_all),
-        }
-        for mode in ("online", "final"):
-            est, true = frame_labels(records, lib, final=mode == "final")
+        rec: dict = {"n_primitives": lib.n_primitives}
+        for kk in (k - 1, k):
+            km = KMeans(n_clusters=max(kk, 1), n_init=10, random_state=0).fit_predict(X)
+            rec[f"kmeans_{kk}_many_to_one_accuracy"] = many_to_one_accuracy(km, true_all)
+        for mode in ("online", "final", "nearest"):
+            est, true = frame_labels(records, lib, mode)
             rec[f"{mode}_many_to_one_accuracy"] = many_to_one_accuracy(est, true)
             rec[f"{mode}_unknown_fraction"] = float(np.mean(est < 0))
         result["recordings"] = rec
@@ -225,10 +228,15 @@ def main() -> None:
             f"\nrecordings {', '.join(p.stem for p in files)} streamed in turn: {lib.n_primitives} primitives"
         )
         print(
-            f"  many-to-one frame accuracy: online {rec['online_many_to_one_accuracy']:.3f} "
-            f"(unknown {rec['online_unknown_fraction']:.2f} of frames), final "
-            f"{rec['final_many_to_one_accuracy']:.3f} (unknown {rec['final_unknown_fraction']:.2f}); "
-            f"k-means k={k}: {rec['kmeans_many_to_one_accuracy']:.3f}"
+            "  many-to-one frame accuracy, unknown as a class of its own: online "
+            f"{rec['online_many_to_one_accuracy']:.3f} (unknown {rec['online_unknown_fraction']:.2f} "
+            f"of frames), final library {rec['final_many_to_one_accuracy']:.3f} "
+            f"(unknown {rec['final_unknown_fraction']:.2f}); "
+            f"k-means k={k}: {rec[f'kmeans_{k}_many_to_one_accuracy']:.3f}"
+        )
+        print(
+            f"  every segment to its most likely primitive: {rec['nearest_many_to_one_accuracy']:.3f}; "
+            f"k-means k={k - 1}: {rec[f'kmeans_{k - 1}_many_to_one_accuracy']:.3f}"
         )
         print("  " + lib.describe().replace("\n", "\n  "))
         if args.plot:

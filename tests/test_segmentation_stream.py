@@ -124,8 +124,8 @@ def test_config_rules_and_overrides():
     assert seg.fs.window == 60
     m = paper_protocol(1)
     F = pose_features(m).values
-    _, a = segment_offline(F, 30.0)
-    _, b = segment_offline(F * 2.0, 30.0, idle_speed=0.1)
+    _, a = segment_offline(F, 30.0, direction_speed=None)
+    _, b = segment_offline(F * 2.0, 30.0, idle_speed=0.1, direction_speed=None)
     # sigma and C follow the data's scale: doubling the motion doubles sigma, C is unitless
     assert b["sigma"] == pytest.approx(2 * a["sigma"], rel=1e-6)
     assert b["switch_cost"] == pytest.approx(a["switch_cost"], rel=1e-6)

@@ -312,9 +312,27 @@ class PrimitiveLibrary:
         self._bank = None
 
     def _child_distance(self, ex: Exemplar, cid: int) -> float:
+        """Mean exemplar-to-exemplar distance from ``ex`` to the exemplars of child ``cid``.
+
+        Like with like: a primitive's model, trained on many segments, is
+        broader than any one segment's, so distances to it are not
+        comparable with the distances between exemplars a cluster is judged by.
+        Cached on the exemplar until the child changes.
+        """
         c = self.nodes[cid]
-        ll_c = float(c.model.log_likelihood([ex.frames])[0]) / len(ex.frames)
-        return self._distance(ex, c, ll_c)
+        key = (cid, c.version, len(c.exemplars))
+        cache = ex.__dict__.setdefault("_child_cache", {})
+        if key not in cache:
+            if not c.exemplars:
+                ll_c = float(c.model.log_likelihood([ex.frames])[0]) / len(ex.frames)
+                cache[key] = self._distance(ex, c, ll_c)
+            else:
+                mine = self._under(ex.model, c.exemplars)  # theirs under ex's model
+                theirs = np.array([float(e.model.log_likelihood([ex.frames])[0]) for e in c.exemplars])
+                theirs /= len(ex.frames)
+                selfs = np.array([e.self_ll for e in c.exemplars])
+                cache[key] = float(np.mean(0.5 * ((ex.self_ll - theirs) + (selfs - mine))))
+        return cache[key]
 
     def _cluster(self, node: Node, index: int) -> int | None:
         """Form a new child of ``node`` from a tight cluster of its exemplars, if there is one."""
@@ -327,7 +345,6 @@ class PrimitiveLibrary:
         members: list[list[int]] = [[i] for i in range(n)]
         height = [0.0] * n + [float(h) for h in Z[:, 2]]
         best = None
-        child_d: dict[tuple[int, int], float] = {}
         for k, (a, b, h, size) in enumerate(Z):
             members.append(members[int(a)] + members[int(b)])
             if size < cfg.min_exemplars:
@@ -342,9 +359,7 @@ class PrimitiveLibrary:
                 if (~inside).any():
                     vals.append(float(D[i, ~inside].mean()))
                 for c in node.children:
-                    if (i, c) not in child_d:
-                        child_d[(i, c)] = self._child_distance(node.exemplars[i], c)
-                    vals.append(child_d[(i, c)])
+                    vals.append(self._child_distance(node.exemplars[i], c))
                 if vals:
                     seps.append(min(vals))
             if not seps:

@@ -31,6 +31,13 @@ class SegmenterConfig:
     position_weight : float
         Weight of the pose itself beside its velocity in the segmented
         signal (0 segments on velocity alone, which measured best).
+    direction_speed : float or None
+        The velocity is divided by its RMS plus this speed (rad/s; the
+        default is the idle speed) before embedding: the segmenter then sees
+        the direction of movement, so a slow twist of the trunk counts as
+        much as a fast arm swing (with raw velocities a kernel width that
+        suits one blurs the other: boundary F1 on a 12-primitive Markov
+        script 0.85 raw, 0.97 compressed). None: raw velocity.
     horizon : float
         States (candidate window densities) older than this are dropped:
         memory and per-frame work stay constant on an endless stream.
@@ -77,9 +84,10 @@ class SegmenterConfig:
     embed_lag: float = 0.1
     velocity_lag: float = 0.1
     position_weight: float = 0.0
+    direction_speed: float | None = 0.05
     horizon: float = 5.0
     sigma: float | None = None
-    sigma_scale: float = 0.3
+    sigma_scale: float = 0.5
     switch_cost: float | None = None
     switch_cost_scale: float = 0.3
     calibration: float = 3.0

@@ -33,7 +33,7 @@ from collections import deque
 import numpy as np
 
 from .config import FrameSettings, SegmenterConfig
-from .signal import delay_embed, segmenter_signal, snap_to_minimum, speed, speed_between
+from .signal import compress, delay_embed, segmenter_signal, snap_to_minimum, speed, speed_between
 from .stages import Assembler, IdleRuns, Segment, calibrate
 from .viterbi import SwitchViterbi, switch_viterbi_offline
 from .windows import WindowDistanceStream, window_distance_band
@@ -175,7 +175,8 @@ class OnlineSegmenter:
         else:
             v = np.zeros_like(x)
         self._xspan.append(x)
-        z = np.concatenate([self.config.position_weight * x, v]) if self.config.position_weight > 0 else v
+        vz = compress(v, self.config.direction_speed)
+        z = np.concatenate([self.config.position_weight * x, vz]) if self.config.position_weight > 0 else vz
         self._zhist.append(z)
         if f >= fs.first_embedded:
             y = np.concatenate([self._zhist[-1 - j * fs.embed_lag] for j in range(fs.embed_dim)])
@@ -349,7 +350,7 @@ def segment_offline(
         raise ValueError(f"frames contain NaN/inf (first at frame {bad[0, 0]}, feature {bad[0, 1]})")
     fs = cfg.frames(rate)
     T = len(x)
-    z = segmenter_signal(x, fs, rate, cfg.position_weight)
+    z = segmenter_signal(x, fs, rate, cfg.position_weight, cfg.direction_speed)
     sm = speed(x, fs.smooth_half, rate)
     # calibration frame: where the count of moving embedded frames reaches `calibration`
     moving = (sm >= cfg.idle_speed) & (np.arange(T) >= fs.first_embedded)

@@ -28,14 +28,33 @@ def velocity(x: np.ndarray, lag: int, rate: float) -> np.ndarray:
     return v
 
 
-def segmenter_signal(x: np.ndarray, fs: FrameSettings, rate: float, position_weight: float) -> np.ndarray:
-    """The per-frame vector that is delay-embedded: velocity, optionally with weighted pose.
+def compress(v: np.ndarray, speed_scale: float | None) -> np.ndarray:
+    """``v / (|v|_rms + s0)``: the direction of movement, fading out below the speed ``s0``.
+
+    Slow, small movements (a twist of the trunk) then weigh as much as fast,
+    large ones (an arm swing), which a fixed kernel width could not give both.
+    None leaves the velocity as it is.
+
+    Parameters
+    ----------
+    v : ndarray, shape (T, D) or (D,)
+    """
+    if speed_scale is None:
+        return v
+    s = np.sqrt(np.mean(v * v, axis=-1, keepdims=True))
+    return v / (s + speed_scale)
+
+
+def segmenter_signal(
+    x: np.ndarray, fs: FrameSettings, rate: float, position_weight: float, speed_scale: float | None = None
+) -> np.ndarray:
+    """The per-frame vector that is delay-embedded: (compressed) velocity, optionally with weighted pose.
 
     Returns
     -------
     ndarray, shape (T, D) or (T, 2 D)
     """
-    v = velocity(x, fs.velocity_lag, rate)
+    v = compress(velocity(x, fs.velocity_lag, rate), speed_scale)
     return np.hstack([position_weight * x, v]) if position_weight > 0 else v
 
 

@@ -1,0 +1,190 @@
+"""``hhmm_gym/DemoStream-v0``: a MuJoCo humanoid that streams a demonstrator's motion."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from hhmm_gym.motion import Motion, feature_names, pose_features
+from hhmm_gym.motion.humanoid import model as humanoid_model
+
+from .sources import load_source
+
+
+class DemoStreamEnv(gym.Env):
+    """Watch a demonstrator and predict what they do next.
+
+    The CMU humanoid of dm_control (56 hinges) plays a motion back
+    kinematically, one frame per step, at the learner's rate. The agent sees
+    the pose features of the current frame and predicts the pose features
+    ``horizon`` frames ahead; the reward is the negative mean squared error
+    of that prediction. Copying the current frame is the baseline every
+    agent should beat (its reward is in ``info``).
+
+    ## Observation space
+
+    ``Box(-inf, inf, (59,), float64)``: the pose features of the current
+    frame (``hhmm_gym.motion.feature_names()``), heading-free:
+
+    | index | feature | unit |
+    | --- | --- | --- |
+    | 0-55 | hinge angles, in the model's joint order (``lfemurrz`` ... ``rthumbrx``) | rad |
+    | 56 | ``root_height`` | m |
+    | 57 | ``root_roll`` | rad |
+    | 58 | ``root_pitch`` | rad |
+
+    Float64 because the learner models these numbers; labels never enter it.
+
+    ## Action space
+
+    ``Box(-10, 10, (59,), float64)``: the predicted pose features of frame
+    ``t + horizon``, in the observation's layout.
+
+    ## Reward
+
+    ``-mean((action - features[t + horizon]) ** 2)`` (rad^2, m^2 for the height).
+
+    ## Starting state
+
+    Frame 0 of the motion (``options={"start": k}`` starts at frame k).
+
+    ## Episode end
+
+    The motion runs out: ``truncated`` once no frame ``horizon`` ahead of the
+    next observation exists. Never ``terminated``: the end of a recording is
+    not a failure of the agent and not a terminal state of the behaviour,
+    so value bootstrapping (SB3 bootstraps on truncation) is right.
+
+    ## Info
+
+    ``frame``, ``time`` (s), and where the source has them ``label`` (the
+    true primitive or exercise of the current frame, a name) and
+    ``boundary`` (a true primitive boundary falls on it); after a step also
+    ``copy_reward``: the reward of predicting the current frame.
+
+    ## Arguments
+
+    ``source`` ("synthetic", "amc", "motion"), ``script`` ("paper",
+    "markov"), ``seed``, ``n_primitives``, ``files``, ``motion``: see
+    :func:`envs.sources.load_source`. ``reset(options={"motion": m})``
+    swaps the motion. ``rate`` (frames per second, default 30),
+    ``horizon`` (default 1), ``render_mode`` ("rgb_array").
+
+    ## Version history
+
+    * v0: first version.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(
+        self,
+        source: str = "synthetic",
+        script: str = "paper",
+        seed: int = 0,
+        n_primitives: int = 100,
+        files: list[str] | None = None,
+        motion: Motion | None = None,
+        rate: float = 30.0,
+        horizon: int = 1,
+        render_mode: str | None = None,
+        width: int = 320,
+        height: int = 320,
+    ) -> None:
+        if int(horizon) < 1:
+            raise ValueError(f"horizon must be >= 1, got {horizon}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.rate, self.horizon = float(rate), int(horizon)
+        self.metadata = {**self.metadata, "render_fps": self.rate}
+        self.render_mode = render_mode
+        self._size = (width, height)
+        self._renderer = None
+        self.feature_names = feature_names()
+        n = len(self.feature_names)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (n,), np.float64)
+        self.action_space = spaces.Box(-10.0, 10.0, (n,), np.float64)
+        self.model = humanoid_model()
+        self.data = mujoco.MjData(self.model)
+        self._set_motion(load_source(source, script, seed, n_primitives, files, motion, self.rate))
+        self._t = 0
+
+    def _set_motion(self, m: Motion) -> None:
+        if m.n_frames <= self.horizon:
+            raise ValueError(f"the motion has {m.n_frames} frames; horizon {self.horizon} needs more")
+        self.motion = m
+        self._features = pose_features(m).values
+        bounds = np.zeros(m.n_frames, dtype=bool)
+        if m.boundaries is not None:
+            bounds[np.asarray(m.boundaries, dtype=int)] = True
+        self._boundary = bounds
+
+    @property
+    def n_steps(self) -> int:
+        """Steps in a full episode from frame 0."""
+        return self.motion.n_frames - self.horizon
+
+    def _obs(self) -> np.ndarray:
+        return self._features[self._t].copy()
+
+    def _info(self) -> dict[str, Any]:
+        t = self._t
+        info: dict[str, Any] = {"frame": t, "time": t / self.rate}
+        m = self.motion
+        if m.labels is not None:
+            info["label"] = m.label_name(t)
+        if m.boundaries is not None:
+            info["boundary"] = bool(self._boundary[t])
+        return info
+
+    def _pose(self) -> None:
+        self.data.qpos[:] = self.motion.qpos[self._t]
+        mujoco.mj_kinematics(self.model, self.data)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        if "motion" in options:
+            self._set_motion(load_source("motion", motion=options["motion"], rate=self.rate))
+        start = int(options.get("start", 0))
+        if not 0 <= start < self.n_steps:
+            raise ValueError(f"start must be in [0, {self.n_steps}), got {start}")
+        self._t = start
+        self._pose()
+        return self._obs(), self._info()
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != self.action_space.shape:
+            raise ValueError(
+                f"action must have shape {self.action_space.shape} (predicted pose features), got {a.shape}"
+            )
+        if not np.isfinite(a).all():
+            raise ValueError("action contains NaN or inf")
+        target = self._features[self._t + self.horizon]
+        reward = -float(np.mean((a - target) ** 2))
+        copy = -float(np.mean((self._features[self._t] - target) ** 2))
+        self._t += 1
+        self._pose()
+        truncated = self._t + self.horizon >= self.motion.n_frames
+        info = self._info()
+        info["copy_reward"] = copy
+        return self._obs(), reward, False, truncated, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            from hhmm_gym.motion.render import MotionRenderer
+
+            self._renderer = MotionRenderer(*self._size)
+        return self._renderer.render(self.motion.qpos[self._t])
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

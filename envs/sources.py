@@ -1,0 +1,101 @@
+"""Where an environment's motion comes from: the synthetic demonstrator, CMU AMC files, or a given Motion."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from hhmm_gym.motion import Motion, load_amc, markov_script, paper_protocol
+
+SOURCES = ("synthetic", "amc", "motion")
+SCRIPTS = ("paper", "markov")
+
+
+def load_source(
+    source: str = "synthetic",
+    script: str = "paper",
+    seed: int = 0,
+    n_primitives: int = 100,
+    files: Sequence[str | Path] | None = None,
+    motion: Motion | None = None,
+    rate: float = 30.0,
+) -> Motion:
+    """The motion an environment plays or tracks.
+
+    Parameters
+    ----------
+    source : {"synthetic", "amc", "motion"}
+    script : {"paper", "markov"}
+        For the synthetic demonstrator: the paper's protocol or a Markov-chain script.
+    seed : int
+        Seed of the synthetic demonstrator.
+    n_primitives : int
+        Length of a Markov-chain script.
+    files : list of paths
+        AMC files, played one after another (labels from ``labels/NAME.txt``
+        beside them when present).
+    motion : Motion
+    rate : float
+        Frames per second; other motions are resampled to it.
+
+    Raises
+    ------
+    ValueError
+        An unknown source or script, a missing argument, an empty motion.
+    """
+    if source not in SOURCES:
+        raise ValueError(f"unknown source {source!r}; choose one of {', '.join(SOURCES)}")
+    if source == "synthetic":
+        if script not in SCRIPTS:
+            raise ValueError(f"unknown script {script!r}; choose one of {', '.join(SCRIPTS)}")
+        m = (
+            paper_protocol(seed, rate=rate)
+            if script == "paper"
+            else markov_script(n_primitives, seed, rate=rate)
+        )
+    elif source == "amc":
+        if not files:
+            raise ValueError("source='amc' needs files=[...] (one or more AMC files)")
+        parts = []
+        for f in files:
+            f = Path(f)
+            lab = f.parent / "labels" / f"{f.stem}.txt"
+            parts.append(load_amc(f, rate=rate, labels=lab if lab.exists() else False))
+        m = parts[0] if len(parts) == 1 else concatenate(parts)
+    else:
+        if not isinstance(motion, Motion):
+            raise ValueError(f"source='motion' needs motion=<Motion>, got {type(motion).__name__}")
+        m = motion if abs(motion.rate - rate) < 1e-9 else motion.resample(rate)
+    if m.n_frames < 2:
+        raise ValueError(f"the motion has {m.n_frames} frame(s); an environment needs at least 2")
+    return m
+
+
+def concatenate(parts: list[Motion]) -> Motion:
+    """Motions one after another (labels merged by name, boundaries at every join)."""
+    names: list[str] = []
+    labels, bounds = [], []
+    offset = 0
+    for p in parts:
+        if p.labels is not None:
+            idx = [
+                names.index(n) if n in names else (names.append(n) or len(names) - 1) for n in p.label_names
+            ]
+            lab = np.where(p.labels >= 0, np.asarray(idx)[np.maximum(p.labels, 0)], -1)
+        else:
+            lab = np.full(p.n_frames, -1)
+        labels.append(lab)
+        b = p.boundaries if p.boundaries is not None else np.zeros(0, dtype=int)
+        bounds.append(np.r_[0, b] + offset if offset else np.r_[b])
+        offset += p.n_frames
+    qpos = np.concatenate([p.qpos for p in parts])
+    return Motion(
+        qpos,
+        parts[0].rate,
+        "+".join(p.source for p in parts),
+        np.concatenate(labels),
+        names,
+        np.unique(np.concatenate(bounds)).astype(int),
+    )

@@ -1,0 +1,317 @@
+"""``hhmm_gym/Tracking-v0``: a simulated CMU humanoid with PD actuators follows a reference motion."""
+
+from __future__ import annotations
+
+import functools
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from hhmm_gym.motion import Motion, pose_features
+
+from .sources import load_source
+
+END_EFFECTORS = ("lhand", "rhand", "lfoot", "rfoot", "head")
+REWARD_WEIGHTS = {"pose": 0.65, "velocity": 0.1, "end_effector": 0.15, "com": 0.1}
+REWARD_SCALES = {"pose": 2.0, "velocity": 0.1, "end_effector": 40.0, "com": 10.0}
+
+
+@functools.lru_cache(maxsize=4)
+def position_controlled_model(kp_scale: float = 1.0, damping_ratio: float = 1.0) -> mujoco.MjModel:
+    """dm_control's CMU humanoid with its 56 torque motors turned into PD position actuators.
+
+    Built with MuJoCo's model-editing API (``MjSpec``) from dm_control's own
+    XML. For hinge j with motor gear g_j (the model's torque limit), range
+    width r_j, and the body it moves of subtree mass m_j whose centre of
+    mass lies l_j from the joint (in the model's zero pose):
+
+    * ``kp_j = kp_scale * 2 g_j / r_j``: an error of half the joint's range
+      asks for the motor's full torque;
+    * ``kv_j = 2 * damping_ratio * sqrt(kp_j * (m_j l_j^2 + armature_j))``:
+      critically damped for the inertia it moves;
+    * force limited to ``+/- g_j``; target range = joint range.
+
+    Cached per process (do not modify the returned model).
+    """
+    from dm_control.suite import humanoid_CMU
+
+    xml, assets = humanoid_CMU.get_model_and_assets()
+    base = mujoco.MjModel.from_xml_string(xml, assets)
+    data = mujoco.MjData(base)
+    mujoco.mj_kinematics(base, data)
+    mujoco.mj_comPos(base, data)
+    spec = mujoco.MjSpec.from_string(xml, assets)
+    for act in spec.actuators:
+        j = base.joint(act.target)
+        body = j.bodyid[0]
+        lo, hi = j.range
+        gear = float(act.gear[0])
+        anchor = data.xanchor[j.id]
+        lever = float(np.linalg.norm(data.subtree_com[body] - anchor))
+        inertia = float(base.body_subtreemass[body]) * lever**2 + float(base.dof_armature[j.dofadr[0]])
+        kp = kp_scale * 2.0 * gear / (hi - lo)
+        kv = 2.0 * damping_ratio * np.sqrt(kp * max(inertia, 1e-4))
+        act.set_to_position(kp=kp, kv=kv)
+        act.gear[0] = 1.0
+        act.ctrllimited = 1
+        act.ctrlrange = [lo, hi]
+        act.forcelimited = 1
+        act.forcerange = [-gear, gear]
+    return spec.compile()
+
+
+class TrackingEnv(gym.Env):
+    """Follow a reference motion with the simulated CMU humanoid.
+
+    Physics: dm_control's CMU humanoid (56 hinges, free root) with PD
+    position actuators (:func:`position_controlled_model`), stepped at
+    ``substeps`` MuJoCo steps per control step so that control runs at the
+    reference's rate. The policy adds offsets to the PD targets around the
+    next reference pose.
+
+    ## Action space
+
+    ``Box(-1, 1, (56,), float32)``, one entry per hinge in qpos order: PD target of hinge j =
+    ``reference_j(t + 1) + action_scale * a_j`` (``action_scale`` = 0.3 rad
+    by default), clipped to the joint's range.
+
+    ## Observation space
+
+    ``Box(-inf, inf, (56 + 56 + 10 + 59 K + 1,), float32)`` (K = ``lookahead``, default 3):
+
+    | part | size | what |
+    | --- | --- | --- |
+    | joint angles | 56 | rad |
+    | joint velocities | 56 | rad/s |
+    | root height | 1 | m |
+    | gravity in the pelvis frame | 3 | the root's orientation without heading |
+    | root linear velocity, pelvis frame | 3 | m/s |
+    | root angular velocity, pelvis frame | 3 | rad/s |
+    | reference pose features, next K frames | 59 K | minus the current pose features |
+    | phase | 1 | frame / last frame of the reference |
+
+    No global x, y or heading.
+
+    ## Reward
+
+    DeepMimic-style (Peng et al. 2018), each term in ``info["reward_terms"]``:
+    ``0.65 exp(-2 sum (q - q*)^2) + 0.1 exp(-0.1 sum (dq - dq*)^2)
+    + 0.15 exp(-40 sum |e - e*|^2) + 0.1 exp(-10 |c - c*|^2)``, with q the
+    56 hinge angles, dq their velocities, e the hands, feet and head relative
+    to the pelvis, c the centre of mass (world); starred: the reference.
+
+    ## Starting state
+
+    Reference state initialisation: a random frame of the reference (from
+    the env's seeded generator), the humanoid set to its pose and velocity;
+    ``options={"start": k}`` picks frame k.
+
+    ## Episode end
+
+    * ``terminated``: the mean absolute joint-angle error exceeds
+      ``max_joint_error`` (0.6 rad), or (``root="free"``) the pelvis drops
+      below half its reference height: a fall.
+    * ``truncated``: the reference runs out (K frames must remain ahead).
+
+    ## Arguments
+
+    ``root``: "free" (balance is the policy's job) or "fixed" (the pelvis
+    follows the reference kinematically). The reference comes from
+    ``source``/``script``/``seed``/``files``/``motion`` as for DemoStream-v0,
+    or ``reset(options={"motion": m})``. ``rate`` (30), ``lookahead`` (3),
+    ``action_scale`` (0.3), ``kp_scale`` (1.0), ``max_joint_error`` (0.6),
+    ``render_mode`` ("rgb_array").
+
+    ## Version history
+
+    * v0: first version.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(
+        self,
+        source: str = "synthetic",
+        script: str = "paper",
+        seed: int = 0,
+        n_primitives: int = 100,
+        files: list[str] | None = None,
+        motion: Motion | None = None,
+        root: str = "free",
+        rate: float = 30.0,
+        lookahead: int = 3,
+        action_scale: float = 0.3,
+        kp_scale: float = 1.0,
+        max_joint_error: float = 0.6,
+        render_mode: str | None = None,
+        width: int = 320,
+        height: int = 320,
+    ) -> None:
+        if root not in ("free", "fixed"):
+            raise ValueError(f"root must be 'free' or 'fixed', got {root!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if int(lookahead) < 1 or not action_scale > 0:
+            raise ValueError("lookahead must be >= 1 and action_scale > 0")
+        self.root, self.rate, self.lookahead = root, float(rate), int(lookahead)
+        self.action_scale, self.max_joint_error = float(action_scale), float(max_joint_error)
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": self.rate}
+        self.model = position_controlled_model(float(kp_scale))
+        self.substeps = max(1, int(round(1.0 / (self.rate * self.model.opt.timestep))))
+        self.model_timestep = 1.0 / (self.rate * self.substeps)
+        self.data = mujoco.MjData(self.model)
+        self._lo, self._hi = self.model.jnt_range[1:].T.copy()
+        # actuator i drives hinge _hinge[i] (the XML lists actuators in another order than joints)
+        self._hinge = self.model.jnt_qposadr[self.model.actuator_trnid[:, 0]] - 7
+        self._ee = np.array([self.model.body(n).id for n in END_EFFECTORS])
+        self._size = (width, height)
+        self._renderer = None
+        n_obs = 56 + 56 + 10 + 59 * self.lookahead + 1
+        self.observation_space = spaces.Box(-np.inf, np.inf, (n_obs,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (56,), np.float32)
+        self.set_reference(load_source(source, script, seed, n_primitives, files, motion, self.rate))
+        self._t = 0
+
+    # ---------------------------------------------------------------- reference
+    def set_reference(self, motion: Motion) -> None:
+        """Use a new reference motion (resampled to the env's rate); takes effect at the next reset."""
+        m = load_source("motion", motion=motion, rate=self.rate)
+        if m.n_frames < self.lookahead + 2:
+            raise ValueError(
+                f"the reference has {m.n_frames} frames; lookahead {self.lookahead} needs at least "
+                f"{self.lookahead + 2}"
+            )
+        self.reference = m
+        T = m.n_frames
+        q = m.qpos.copy()
+        q[:, 3:7] /= np.linalg.norm(q[:, 3:7], axis=1, keepdims=True)
+        qvel = np.zeros((T, self.model.nv))
+        for t in range(T - 1):
+            mujoco.mj_differentiatePos(self.model, qvel[t], 1.0 / self.rate, q[t], q[t + 1])
+        qvel[-1] = qvel[-2]
+        d = mujoco.MjData(self.model)
+        ee = np.zeros((T, len(self._ee), 3))
+        com = np.zeros((T, 3))
+        for t in range(T):
+            d.qpos[:] = q[t]
+            mujoco.mj_kinematics(self.model, d)
+            mujoco.mj_comPos(self.model, d)
+            ee[t] = d.xpos[self._ee] - d.xpos[1]
+            com[t] = d.subtree_com[1]
+        self._ref_q, self._ref_qvel, self._ref_ee, self._ref_com = q, qvel, ee, com
+        self._ref_feat = pose_features(m).values
+        self._last = T - 1 - self.lookahead
+
+    # ----------------------------------------------------------------------- api
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        if "motion" in options:
+            self.set_reference(options["motion"])
+        if "start" in options:
+            start = int(options["start"])
+            if not 0 <= start < self._last:
+                raise ValueError(f"start must be in [0, {self._last}), got {start}")
+        else:
+            start = int(self.np_random.integers(0, self._last))
+        self._t = start
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:] = self._ref_q[start]
+        self.data.qvel[:] = self._ref_qvel[start]
+        self.data.ctrl[:] = self._ref_q[start, 7:][self._hinge]
+        mujoco.mj_forward(self.model, self.data)
+        return self._obs(), {"frame": start, "time": start / self.rate}
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (56,):
+            raise ValueError(f"action must have shape (56,) (one offset per hinge), got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError("action contains NaN or inf")
+        a = np.clip(a, -1.0, 1.0)
+        t1 = self._t + 1
+        target = np.clip(self._ref_q[t1, 7:] + self.action_scale * a, self._lo, self._hi)
+        self.data.ctrl[:] = target[self._hinge]
+        for k in range(self.substeps):
+            if self.root == "fixed":
+                w = (k + 1) / self.substeps
+                self._pin_root(self._t, w)
+            mujoco.mj_step(self.model, self.data)
+        if self.root == "fixed":
+            self._pin_root(self._t, 1.0)
+            mujoco.mj_kinematics(self.model, self.data)
+        self._t = t1
+        terms, err = self._reward_terms()
+        reward = float(sum(REWARD_WEIGHTS[k] * v for k, v in terms.items()))
+        fell = self.root == "free" and self.data.qpos[2] < 0.5 * self._ref_q[t1, 2]
+        terminated = bool(err > self.max_joint_error or fell)
+        truncated = bool(not terminated and self._t >= self._last)
+        info = {
+            "frame": self._t,
+            "time": self._t / self.rate,
+            "reward_terms": terms,
+            "mean_joint_error": err,
+            "fell": bool(fell),
+        }
+        return self._obs(), reward, terminated, truncated, info
+
+    def _pin_root(self, t: int, w: float) -> None:
+        """Put the pelvis where the reference has it between frames t and t + 1 (fraction w)."""
+        q0, q1 = self._ref_q[t, :7], self._ref_q[t + 1, :7]
+        self.data.qpos[:3] = (1 - w) * q0[:3] + w * q1[:3]
+        quat = (1 - w) * q0[3:] + w * (q1[3:] if np.dot(q0[3:], q1[3:]) >= 0 else -q1[3:])
+        self.data.qpos[3:7] = quat / np.linalg.norm(quat)  # normalised lerp: frames are close
+        self.data.qvel[:6] = self._ref_qvel[t, :6]
+
+    def _reward_terms(self) -> tuple[dict[str, float], float]:
+        d, t = self.data, self._t
+        mujoco.mj_comPos(self.model, d)
+        dq = d.qpos[7:] - self._ref_q[t, 7:]
+        dv = d.qvel[6:] - self._ref_qvel[t, 6:]
+        de = (d.xpos[self._ee] - d.xpos[1]) - self._ref_ee[t]
+        dc = d.subtree_com[1] - self._ref_com[t]
+        terms = {
+            "pose": float(np.exp(-REWARD_SCALES["pose"] * np.sum(dq * dq))),
+            "velocity": float(np.exp(-REWARD_SCALES["velocity"] * np.sum(dv * dv))),
+            "end_effector": float(np.exp(-REWARD_SCALES["end_effector"] * np.sum(de * de))),
+            "com": float(np.exp(-REWARD_SCALES["com"] * np.sum(dc * dc))),
+        }
+        return terms, float(np.mean(np.abs(dq)))
+
+    def _obs(self) -> np.ndarray:
+        d, t = self.data, self._t
+        R = d.xmat[1].reshape(3, 3)
+        grav = R.T @ np.array([0.0, 0.0, -1.0])
+        lin = R.T @ d.qvel[:3]
+        ang = d.qvel[3:6]  # free-joint angular velocity is already in the body frame
+        cur = np.concatenate([d.qpos[7:], [d.qpos[2]], _tilt(d.qpos[3:7])])
+        ref = (self._ref_feat[t + 1 : t + 1 + self.lookahead] - cur).ravel()
+        phase = [t / max(self.reference.n_frames - 1, 1)]
+        obs = np.concatenate([d.qpos[7:], d.qvel[6:], [d.qpos[2]], grav, lin, ang, ref, phase])
+        return obs.astype(np.float32)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, self._size[1], self._size[0])
+            self._camera = mujoco.MjvCamera()
+            self._camera.distance, self._camera.azimuth, self._camera.elevation = 3.2, 120.0, -10.0
+        self._camera.lookat[:] = [self.data.qpos[0], self.data.qpos[1], 0.8]
+        self._renderer.update_scene(self.data, self._camera)
+        return self._renderer.render()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def _tilt(quat: np.ndarray) -> np.ndarray:
+    from hhmm_gym.motion.features import root_tilt
+
+    roll, pitch = root_tilt(np.asarray(quat)[None])
+    return np.array([roll[0], pitch[0]])

@@ -1,0 +1,171 @@
+"""The Gymnasium environments, checked by Gymnasium's and SB3's own checkers and used for real."""
+
+from __future__ import annotations
+
+import functools
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import envs  # noqa: F401  (registers the ids)
+from envs import DemoStreamEnv, TrackingEnv
+from hhmm_gym.motion import markov_script, paper_protocol, pose_features
+
+
+@pytest.fixture(scope="module")
+def short_motion():
+    return markov_script(6, seed=2)  # ~7 s
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{}, {"script": "markov", "n_primitives": 5, "seed": 3}, {"horizon": 5}],
+)
+def test_demo_stream_passes_both_checkers(kwargs):
+    env = DemoStreamEnv(**kwargs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gym_check_env(env, skip_render_check=True)
+        sb3_check_env(env, warn=False)
+
+
+@pytest.mark.parametrize("root", ["fixed", "free"])
+def test_tracking_passes_both_checkers(root, short_motion):
+    env = TrackingEnv(source="motion", motion=short_motion, root=root)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gym_check_env(env, skip_render_check=True)
+        sb3_check_env(env, warn=False)
+
+
+def test_demo_stream_rewards_predictions_and_ends_by_truncation():
+    m = paper_protocol(0).slice(0, 120)
+    env = gym.make("hhmm_gym/DemoStream-v0", source="motion", motion=m, horizon=2)
+    F = pose_features(m).values
+    obs, info = env.reset(seed=0)
+    np.testing.assert_allclose(obs, F[0])
+    assert info["frame"] == 0 and info["label"] == "idle" and info["boundary"]
+    steps, done = 0, False
+    while not done:
+        t = info["frame"]
+        obs, r, term, trunc, info = env.step(F[t + 2])  # a perfect prediction
+        assert r == pytest.approx(0.0) and info["copy_reward"] <= 0.0
+        assert not term
+        done = trunc
+        steps += 1
+    assert steps == 118 and info["frame"] == 118
+    env.reset()
+    _, r, *_ = env.step(F[0])  # copying the current frame: the baseline
+    assert r == pytest.approx(-np.mean((F[0] - F[2]) ** 2))
+    assert env.unwrapped.metadata["render_fps"] == 30.0
+
+
+def test_make_by_module_path_and_vector_envs(short_motion):
+    env = gym.make("envs:hhmm_gym/Tracking-v0", source="motion", motion=short_motion, root="fixed")
+    assert env.action_space.shape == (56,) and env.action_space.dtype == np.float32
+    vec = gym.make_vec("hhmm_gym/DemoStream-v0", num_envs=2, vectorization_mode="sync")
+    obs, _ = vec.reset(seed=1)
+    obs, r, term, trunc, _ = vec.step(obs)
+    assert obs.shape == (2, 59) and r.shape == (2,)
+    vec.close()
+
+
+def test_subprocess_vec_env_and_a_short_ppo_run(short_motion, tmp_path):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    make = functools.partial(
+        gym.make, "envs:hhmm_gym/Tracking-v0", source="motion", motion=short_motion, root="fixed"
+    )
+    vec = SubprocVecEnv([make, make], start_method="forkserver")
+    try:
+        model = PPO("MlpPolicy", vec, n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu")
+        model.learn(64)
+        obs = vec.reset()
+        action, _ = model.predict(obs, deterministic=True)
+        assert action.shape == (2, 56) and np.isfinite(action).all()
+    finally:
+        vec.close()
+
+
+def test_seeded_resets_repeat(short_motion):
+    env = TrackingEnv(source="motion", motion=short_motion)
+    a, ia = env.reset(seed=7)
+    b, ib = env.reset(seed=7)
+    np.testing.assert_array_equal(a, b)
+    assert ia["frame"] == ib["frame"]
+    starts = {env.reset(seed=s)[1]["frame"] for s in range(8)}
+    assert len(starts) > 3  # reference state initialisation picks different frames
+
+
+def test_tracking_starts_on_the_reference_and_maps_actions_to_the_right_joints(short_motion):
+    env = TrackingEnv(source="motion", motion=short_motion, root="fixed", action_scale=0.2)
+    obs, info = env.reset(options={"start": 50})
+    ref_part = obs[122 : 122 + 59]
+    assert np.abs(ref_part).max() < 0.3  # the next reference frame is close to the current pose
+    j = 20
+    a = np.zeros(56, np.float32)
+    a[j] = 1.0
+    env.step(a)
+    k = int(np.flatnonzero(env._hinge == j)[0])
+    lo, hi = env._lo[j], env._hi[j]
+    assert env.data.ctrl[k] == pytest.approx(np.clip(env._ref_q[51, 7 + j] + 0.2, lo, hi))
+    errs = []
+    env.reset(options={"start": 10})
+    for _ in range(60):
+        _, r, term, trunc, info = env.step(np.zeros(56, np.float32))
+        errs.append(info["mean_joint_error"])
+        assert set(info["reward_terms"]) == {"pose", "velocity", "end_effector", "com"}
+        assert 0.0 <= r <= 1.0
+    assert np.mean(errs) < 0.1  # the PD actuators alone follow the reference with a pinned pelvis
+
+
+def test_free_root_falls_without_a_policy(short_motion):
+    env = TrackingEnv(source="motion", motion=short_motion, root="free")
+    env.reset(options={"start": 5})
+    for _ in range(150):
+        _, _, term, trunc, info = env.step(np.zeros(56, np.float32))
+        if term or trunc:
+            break
+    assert term and not trunc
+
+
+def test_bad_input_is_refused(short_motion):
+    env = DemoStreamEnv()
+    env.reset()
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(58))
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.full(59, np.nan))
+    with pytest.raises(ValueError, match="unknown source"):
+        DemoStreamEnv(source="kinect")
+    with pytest.raises(ValueError, match="unknown script"):
+        TrackingEnv(script="dance")
+    with pytest.raises(ValueError, match="lookahead"):
+        TrackingEnv(source="motion", motion=short_motion.slice(0, 4))
+    t = TrackingEnv(source="motion", motion=short_motion)
+    t.reset()
+    with pytest.raises(ValueError, match="56"):
+        t.step(np.zeros(3, np.float32))
+    with pytest.raises(ValueError, match="NaN"):
+        t.step(np.full(56, np.nan, np.float32))
+
+
+def test_record_video_wrapper_writes_a_video(tmp_path):
+    m = paper_protocol(0).slice(0, 30)
+    env = gym.make(
+        "hhmm_gym/DemoStream-v0", source="motion", motion=m, render_mode="rgb_array", width=96, height=96
+    )
+    env = gym.wrappers.RecordVideo(env, str(tmp_path), episode_trigger=lambda e: True, disable_logger=True)
+    obs, _ = env.reset(seed=0)
+    done = False
+    while not done:
+        obs, _, term, trunc, _ = env.step(obs)
+        done = term or trunc
+    env.close()
+    videos = list(tmp_path.glob("*.mp4"))
+    assert videos and videos[0].stat().st_size > 1000

@@ -1,0 +1,5 @@
+"""Agents: the incremental HHMM learner (and, later, the tracking policy)."""
+
+from .learner import Event, IncrementalHHMMLearner, LearnerConfig
+
+__all__ = ["Event", "IncrementalHHMMLearner", "LearnerConfig"]

@@ -203,6 +203,11 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     demo.add_argument("--out", help="run folder (default runs/hmm-demo-<time>)")
     demo.set_defaults(func=cmd_hmm_demo)
+    # The main job drives the Gymnasium environment and the learner agent, which live above
+    # this package; the command line is the one place that reaches up to them.
+    from agents.job import add_parser as add_learn
+
+    add_learn(sub)
     return parser
 
 

@@ -1,0 +1,298 @@
+"""The main job, ``hhmm-gym learn``: a demonstrator through DemoStream-v0 into the learner, and a report."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from envs import DemoStreamEnv
+from hhmm_gym.figures import plt
+from hhmm_gym.hmm.gaussian import kmeans
+from hhmm_gym.metrics import hamming, many_to_one_accuracy
+from hhmm_gym.motion import pose_features
+from hhmm_gym.primitives import LibraryConfig
+from hhmm_gym.primitives.plot import plot_tree
+from hhmm_gym.segmentation import Segment
+from hhmm_gym.segmentation.plot import plot_segmentation
+from hhmm_gym.upper import format_table, plot_table
+
+from .learner import IncrementalHHMMLearner, LearnerConfig
+
+log = logging.getLogger("hhmm_gym")
+CHECKPOINT = "learner.npz"
+
+
+def add_parser(sub) -> None:
+    """Add ``learn`` to the ``hhmm-gym`` subcommands."""
+    p = sub.add_parser(
+        "learn",
+        help="learn primitives and their sequencing online from a demonstrator (the main job)",
+        description=(
+            "Streams a demonstrator through the DemoStream-v0 environment into the incremental HHMM "
+            "learner (online segmenter -> primitive library -> partial sequences -> upper HMM), "
+            "frame by frame, predicting the next pose as it goes. With no arguments: the synthetic "
+            "demonstrator performing the paper's protocol. Prints the primitives, the upper "
+            "transition table after each incremental training sequence (NT = not trained), the "
+            "offline Baum-Welch table, and, where labels exist, many-to-one frame accuracy, the "
+            "Hungarian-aligned Hamming distance (beside k-means on the same frames) and the "
+            "prediction error against copying the current frame. Writes to the run folder: "
+            "learner.npz (the whole learner, checkpointed while streaming; --resume goes on from "
+            "it), report.json, assignments.csv (one row per frame), table_*.png, segmentation.png, "
+            "tree.png and one MP4 per learned primitive."
+        ),
+    )
+    p.add_argument(
+        "--source",
+        choices=["synthetic", "amc"],
+        default="synthetic",
+        help="synthetic demonstrator (default) or CMU AMC files",
+    )
+    p.add_argument(
+        "files", nargs="*", help="AMC files for --source amc (labels from labels/NAME.txt beside them)"
+    )
+    p.add_argument(
+        "--markov",
+        type=int,
+        metavar="N",
+        help="a Markov-chain script of N primitives instead of the paper's protocol (synthetic source)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="demonstrator seed (default 0)")
+    p.add_argument(
+        "--min-exemplars",
+        type=int,
+        default=LibraryConfig().min_exemplars,
+        help=f"similar segments that form a primitive (default {LibraryConfig().min_exemplars})",
+    )
+    p.add_argument(
+        "--checkpoint-every",
+        type=float,
+        default=30.0,
+        metavar="SECONDS",
+        help="save the learner every so many seconds of motion (default 30; 0: only at the end)",
+    )
+    p.add_argument("--resume", metavar="DIR", help="go on from the checkpoint in a run folder")
+    p.add_argument(
+        "--stop-at", type=float, metavar="SECONDS", help="stop after this much motion (for testing)"
+    )
+    p.add_argument("--no-video", action="store_true", help="skip the primitive MP4s")
+    p.add_argument("--out", help="run folder (default runs/learn-<time>, or the --resume folder)")
+    p.set_defaults(func=run)
+
+
+def _source_args(args: argparse.Namespace) -> dict:
+    if args.source == "amc":
+        if not args.files:
+            raise SystemExit("hhmm-gym learn: --source amc needs one or more AMC files")
+        return {"source": "amc", "files": [str(Path(f).resolve()) for f in args.files]}
+    if args.files:
+        raise SystemExit("hhmm-gym learn: files are only read with --source amc")
+    if args.markov:
+        return {
+            "source": "synthetic",
+            "script": "markov",
+            "n_primitives": int(args.markov),
+            "seed": args.seed,
+        }
+    return {"source": "synthetic", "script": "paper", "seed": args.seed}
+
+
+def run(args: argparse.Namespace) -> int:
+    from hhmm_gym.cli import _run_dir
+
+    if not getattr(args, "verbose", False):  # the progress bar and its event lines say it all
+        log.setLevel(logging.WARNING)
+    if args.resume:
+        ckpt = Path(args.resume) / CHECKPOINT
+        learner = IncrementalHHMMLearner.load(ckpt)
+        extra = IncrementalHHMMLearner.read_extra(ckpt)
+        src = extra["source_args"]
+        out = _run_dir(args.out or args.resume, "learn")
+        print(f"resuming {ckpt} at frame {learner.n_frames} ({src})")
+    else:
+        src = _source_args(args)
+        out = _run_dir(args.out, "learn")
+        learner = IncrementalHHMMLearner(
+            LearnerConfig(library=LibraryConfig(min_exemplars=args.min_exemplars))
+        )
+    env = DemoStreamEnv(**src)
+    rate = env.rate
+    start = learner.n_frames
+    if learner.finished:
+        print("the checkpoint is of a finished stream; reporting it")
+    total = env.motion.n_frames
+    t0 = time.perf_counter()
+    every = int(round(args.checkpoint_every * rate)) if args.checkpoint_every > 0 else 0
+    stop = total if args.stop_at is None else min(total, int(round(args.stop_at * rate)))
+    if not learner.finished and start < stop:
+        obs, info = env.reset(seed=args.seed, options={"start": min(start, env.n_steps - 1)})
+        bar = tqdm(total=stop, initial=start, unit="frame", desc="learning", dynamic_ncols=True)
+        frame = start
+        while True:
+            for ev in learner.observe(obs, info.get("label")):
+                if ev.kind == "formed":
+                    tqdm.write(
+                        f"  {frame / rate:7.1f} s  primitive {learner.library.name(ev.primitive)} formed"
+                    )
+                elif ev.kind == "update":
+                    names = " ".join(learner.library.name(i).split(":")[-1] for i in ev.sequence)
+                    tqdm.write(
+                        f"  {frame / rate:7.1f} s  upper HMM trained on a sequence of "
+                        f"{len(ev.sequence)}: {names}"
+                    )
+            frame += 1
+            bar.update(1)
+            bar.set_postfix(
+                primitives=learner.library.n_primitives, sequences=len(learner.tables), refresh=False
+            )
+            if frame >= total:
+                break
+            action = learner.act(obs)  # before any save: the checkpoint holds this prediction
+            if every and frame % every == 0:
+                learner.save(out / CHECKPOINT, extra={"source_args": src})
+            if frame >= stop:
+                break
+            obs, _, _, truncated, info = env.step(action)
+            if truncated and frame == total - 1:
+                continue  # the last frame is observed above on the next pass
+        bar.close()
+        if frame >= total:
+            learner.flush()
+    wall = time.perf_counter() - t0
+    learner.save(out / CHECKPOINT, extra={"source_args": src})
+    report = _report(learner, env, out, wall, frame_count=learner.n_frames - start, video=not args.no_video)
+    (out / "report.json").write_text(json.dumps(report, indent=2, default=float))
+    print(
+        f"\nwrote {out}/ (learner.npz, report.json, assignments.csv, PNGs"
+        f"{', MP4s' if not args.no_video else ''})"
+    )
+    return 0
+
+
+def _kmeans(X: np.ndarray, k: int, restarts: int = 5) -> np.ndarray:
+    """k-means labels (k-means++ seeding, best of a few seeded restarts): the baseline anyone could run."""
+    best, labels = np.inf, None
+    for seed in range(restarts):
+        centres, lab = kmeans(X, k, np.random.default_rng(seed))
+        inertia = float(((X - centres[lab]) ** 2).sum())
+        if inertia < best:
+            best, labels = inertia, lab
+    return labels
+
+
+def _report(
+    learner: IncrementalHHMMLearner, env: DemoStreamEnv, out: Path, wall: float, frame_count: int, video: bool
+) -> dict:
+    lib, m, rate = learner.library, env.motion, env.rate
+    names = [lib.name(p) for p in lib.primitives]
+    short = [n.split(":")[-1] for n in names]
+    print(f"\n{len(names)} primitives: {', '.join(names) or 'none'}")
+    rep: dict = {
+        "source": m.source,
+        "frames": learner.n_frames,
+        "seconds_of_motion": learner.n_frames / rate,
+        "wall_seconds": wall,
+        "realtime_factor": (frame_count / rate) / wall if wall > 0 else None,
+        "n_primitives": len(names),
+        "primitives": names,
+        "segments": len(learner.segments),
+        "tables": [],
+    }
+    for k, t in enumerate(learner.tables, start=1):
+        n = len(t["trained"])
+        seq = " ".join(short[i] for i in t["sequence"])
+        print(f"\nupper HMM after incremental training sequence {k} (at {t['frame'] / rate:.1f} s: {seq})")
+        print(format_table(t["transmat"], short[:n], t["trained"]))
+        plot_table(
+            t["transmat"], short[:n], out / f"table_{k}.png", t["trained"], title=f"after sequence {k}"
+        )
+        rep["tables"].append(
+            {
+                "sequence": [short[i] for i in t["sequence"]],
+                "time_s": t["frame"] / rate,
+                "transmat": t["transmat"].tolist(),
+                "trained": t["trained"].tolist(),
+            }
+        )
+    if lib.n_primitives and len(learner.history) >= 2:
+        off = learner.offline_upper()
+        print(f"\noffline Baum-Welch on all {len(learner.history)} segments (the paper's Table IV)")
+        print(format_table(off.transmat_, short, off.trained_))
+        plot_table(off.transmat_, short, out / "table_offline.png", off.trained_, title="offline Baum-Welch")
+        rep["offline"] = {"transmat": off.transmat_.tolist(), "trained": off.trained_.tolist()}
+    # per-frame assignments
+    n = learner.n_frames
+    seg_id = np.full(n, -1)
+    prim = np.full(n, -1)
+    for i, s in enumerate(learner.segments):
+        seg_id[s["start"] : s["end"]] = i
+        if s["primitive"] is not None:
+            prim[s["start"] : s["end"]] = s["primitive"]
+    labels = m.labels[:n] if m.labels is not None else None
+    with open(out / "assignments.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["frame", "time_s", "segment", "primitive", "label"])
+        for t in range(n):
+            lab = m.label_names[labels[t]] if labels is not None and labels[t] >= 0 else ""
+            w.writerow([t, f"{t / rate:.4f}", seg_id[t], prim[t], lab])
+    p = learner.prediction
+    if p["n"]:
+        n_p = p["n"]
+        rep["prediction"] = {
+            "frames": n_p,
+            "mse": p["sse"] / n_p,
+            "copy_mse": p["copy_sse"] / n_p,
+            "velocity_mse": p["velocity_sse"] / n_p,
+            "reward": -p["sse"] / n_p,
+            "copy_reward": -p["copy_sse"] / n_p,
+        }
+        print(
+            f"\nnext-pose prediction, mean DemoStream-v0 reward over {n_p} frames: learner "
+            f"{-p['sse'] / n_p:.3e}; copy the current frame {-p['copy_sse'] / n_p:.3e}; "
+            f"the last observed step alone {-p['velocity_sse'] / n_p:.3e}"
+        )
+    if labels is not None and (labels >= 0).any():
+        F = pose_features(m).values[:n]
+        k = max(len(names), 1)
+        km = _kmeans(F, k)
+        keep = labels >= 0
+        rep["many_to_one_accuracy"] = many_to_one_accuracy(prim[keep], labels[keep])
+        rep["hamming"] = hamming(prim[keep], labels[keep])
+        rep["kmeans"] = {
+            "k": k,
+            "many_to_one_accuracy": many_to_one_accuracy(km[keep], labels[keep]),
+            "hamming": hamming(km[keep], labels[keep]),
+        }
+        print(
+            f"frames (unknown and idle segments as a class of their own): many-to-one accuracy "
+            f"{rep['many_to_one_accuracy']:.3f}, Hamming {rep['hamming']:.3f}; k-means (k={k}): "
+            f"{rep['kmeans']['many_to_one_accuracy']:.3f}, {rep['kmeans']['hamming']:.3f}"
+        )
+        segs = [Segment(s["start"], s["end"], None, s["idle"]) for s in learner.segments]
+        feats = pose_features(m)
+        plot_segmentation(
+            feats.values[:n],
+            feats.names,
+            rate,
+            segs,
+            out / "segmentation.png",
+            labels,
+            m.label_names,
+            title=f"{m.source}: online segments, true labels as bands",
+        )
+    if rep["realtime_factor"]:
+        print(f"{frame_count} frames in {wall:.1f} s: {rep['realtime_factor']:.0f}x real time")
+    plot_tree(lib, out / "tree.png", title=f"{len(names)} primitives")
+    if video and lib.n_primitives:
+        from hhmm_gym.motion.render import save_video
+
+        for pid, name in zip(lib.primitives, names, strict=True):
+            save_video(lib.generate(pid), out / f"primitive_{name.replace(':', '_')}.mp4", size=240)
+    plt.close("all")
+    return rep

@@ -1,0 +1,330 @@
+"""The incremental HHMM learner: segmenter -> primitives -> partial sequences -> upper HMM, per frame."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hhmm_gym.persistence import load_state, read_meta, save_state
+from hhmm_gym.primitives import LibraryConfig, PrimitiveLibrary
+from hhmm_gym.segmentation import OnlineSegmenter, SegmenterConfig
+from hhmm_gym.upper import PartialSequences, UpperHMM
+
+log = logging.getLogger(__name__)
+FORMAT = "hhmm-gym-learner"
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """Settings of :class:`IncrementalHHMMLearner`; each stage's own config inside.
+
+    Attributes
+    ----------
+    rate : float
+        Frames per second of the stream.
+    segmenter : SegmenterConfig
+    library : LibraryConfig
+    new_state_prob, min_visits, min_prob, prune : float
+        The upper HMM's settings (:class:`hhmm_gym.upper.UpperHMM`).
+    match_frames : int
+        Recent frames matched against the primitives' trajectories to predict the next pose.
+    max_history : int
+        Segments kept (with their frames) for the offline comparison model and reports.
+    """
+
+    rate: float = 30.0
+    segmenter: SegmenterConfig = field(default_factory=SegmenterConfig)
+    library: LibraryConfig = field(default_factory=LibraryConfig)
+    new_state_prob: float = 0.01
+    min_visits: float = 0.5
+    min_prob: float = 1e-3
+    prune: float = 30.0
+    match_frames: int = 5
+    max_history: int = 5000
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Event:
+    """Something an observed frame caused.
+
+    ``kind`` is ``"segment"`` (a segment came out of the segmenter; ``segment``
+    is its index in :attr:`IncrementalHHMMLearner.segments`), ``"recognised"``
+    (``primitive``), ``"formed"`` (a new ``primitive``) or ``"update"`` (the
+    upper HMM trained on a partial sequence of ``sequence`` primitive ids).
+    """
+
+    kind: str
+    frame: int
+    segment: int | None = None
+    primitive: int | None = None
+    sequence: list[int] | None = None
+
+
+class IncrementalHHMMLearner:
+    """Learns motion primitives and their sequencing online, as frames arrive.
+
+    Parameters
+    ----------
+    config : LearnerConfig, optional
+
+    Attributes
+    ----------
+    segmenter : OnlineSegmenter
+    library : PrimitiveLibrary
+    upper : UpperHMM
+    segments : list of dict
+        One record per segment: start, end, idle, primitive (or None), formed, label.
+    tables : list of dict
+        The upper transition matrix after each incremental update (for Tables I-III).
+    n_frames : int
+    prediction : dict
+        Squared-error sums of :meth:`act`'s predictions and of copying the frame, per feature.
+
+    Examples
+    --------
+    >>> learner = IncrementalHHMMLearner()
+    >>> for frame in features:                 # doctest: +SKIP
+    ...     events = learner.observe(frame)
+    >>> learner.flush()                         # doctest: +SKIP
+    >>> learner.save("learner.npz")             # doctest: +SKIP
+    """
+
+    def __init__(self, config: LearnerConfig | None = None) -> None:
+        self.config = config or LearnerConfig()
+        c = self.config
+        self.segmenter = OnlineSegmenter(rate=c.rate, config=c.segmenter)
+        self.library = PrimitiveLibrary(rate=c.rate, config=c.library)
+        self.upper = UpperHMM(0, c.new_state_prob, c.min_visits, c.min_prob, c.prune)
+        self.sequences = PartialSequences()
+        self.segments: list[dict] = []
+        self.history: list[np.ndarray] = []  # frames of the last max_history segments
+        self.tables: list[dict] = []
+        self.n_frames = 0
+        self.finished = False
+        self._labels: list = []
+        self._labels_start = 0
+        self._recent: list[np.ndarray] = []
+        self._pending_prediction: np.ndarray | None = None
+        self._traj: dict[int, tuple[tuple, np.ndarray]] = {}
+        self.prediction = {"n": 0, "sse": 0.0, "copy_sse": 0.0, "velocity_sse": 0.0}
+        self._velocity_prediction: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ stream
+    def observe(self, frame: np.ndarray, label: str | None = None) -> list[Event]:
+        """Run one frame through the whole pipeline.
+
+        Parameters
+        ----------
+        frame : array-like, shape (D,)
+            Pose features (as ``DemoStream-v0`` observes them).
+        label : str, optional
+            The true label of the frame, kept only to name primitives in reports.
+
+        Returns
+        -------
+        list of Event
+
+        Raises
+        ------
+        ValueError
+            A bad frame (wrong length, NaN): nothing learned is lost and the
+            next good frame continues normally.
+        """
+        if self.finished:
+            raise RuntimeError("this learner was flushed (end of stream); load a checkpoint to go on")
+        segs = self.segmenter.push(frame)  # validates first: a bad frame changes nothing
+        x = np.asarray(frame, dtype=np.float64)
+        if self._pending_prediction is not None:
+            self.prediction["n"] += 1
+            self.prediction["sse"] += float(np.mean((self._pending_prediction - x) ** 2))
+            self.prediction["copy_sse"] += float(np.mean((self._recent[-1] - x) ** 2))
+            self.prediction["velocity_sse"] += float(np.mean((self._velocity_prediction - x) ** 2))
+            self._pending_prediction = None
+        self._recent = (self._recent + [x])[-(self.config.match_frames + 1) :]
+        self._labels.append(label)
+        self.n_frames += 1
+        events: list[Event] = []
+        for s in segs:
+            events += self._segment(s)
+        return events
+
+    def flush(self) -> list[Event]:
+        """End of stream: the last segments and the last partial sequence."""
+        events: list[Event] = []
+        for s in self.segmenter.flush():
+            events += self._segment(s)
+        done = self.sequences.flush()
+        if done is not None:
+            events.append(self._update(done))
+        self.finished = True
+        return events
+
+    def _segment(self, s) -> list[Event]:
+        idx = len(self.segments)
+        a, b = s.start - self._labels_start, s.end - self._labels_start
+        labels = [lab for lab in self._labels[a:b] if lab]
+        true = max(set(labels), key=labels.count) if labels else None
+        drop = s.end - self._labels_start
+        del self._labels[:drop]
+        self._labels_start = s.end
+        rec = self.library.observe(s, label=None if s.idle else true)
+        self.segments.append(
+            {
+                "start": s.start,
+                "end": s.end,
+                "idle": s.idle,
+                "primitive": rec.primitive,
+                "formed": rec.formed,
+                "label": true,
+                "skipped": rec.skipped,
+            }
+        )
+        self.history.append(s.frames)
+        if len(self.history) > self.config.max_history:
+            self.history.pop(0)
+        events = [Event("segment", s.end, segment=idx)]
+        if rec.primitive is not None:
+            events.append(Event("recognised", s.end, segment=idx, primitive=rec.primitive))
+        if rec.formed is not None:
+            events.append(Event("formed", s.end, segment=idx, primitive=rec.formed))
+        done = self.sequences.feed(rec)
+        while self.upper.n_states < self.library.n_primitives:
+            self.upper.add_state()
+        if done is not None:
+            events.append(self._update(done))
+        return events
+
+    def _update(self, seg_loglik: np.ndarray) -> Event:
+        while self.upper.n_states < seg_loglik.shape[1]:
+            self.upper.add_state()
+        L = np.full((len(seg_loglik), self.upper.n_states), -np.inf)
+        L[:, : seg_loglik.shape[1]] = seg_loglik  # primitives born since: not there to be seen
+        self.upper.update(L)
+        ids = self.sequences.last_ids
+        self.tables.append(
+            {
+                "frame": self.n_frames,
+                "segment": len(self.segments) - 1,
+                "sequence": ids,
+                "transmat": self.upper.transmat_.copy(),
+                "trained": self.upper.trained_.copy(),
+            }
+        )
+        return Event("update", self.n_frames, segment=len(self.segments) - 1, sequence=ids)
+
+    # ----------------------------------------------------------------- predict
+    def _trajectory(self, pid: int) -> np.ndarray:
+        node = self.library.nodes[pid]
+        key = (node.version, len(node.exemplars), sum(len(e.frames) for e in node.exemplars))
+        if pid not in self._traj or self._traj[pid][0] != key:
+            n = int(round(np.mean([len(e.frames) for e in node.exemplars]))) if node.exemplars else 30
+            self._traj[pid] = (key, node.model.generate_mean_trajectory(max(n, 2)))
+        return self._traj[pid][1]
+
+    def act(self, obs: np.ndarray, horizon: int = 1) -> np.ndarray:
+        """Predict the pose features ``horizon`` frames ahead (``DemoStream-v0``'s action).
+
+        The last ``match_frames`` observed frames are matched against every
+        primitive's mean trajectory; the best-matching primitive and phase
+        give the step to come (at the end of a primitive, the upper HMM's
+        most likely successor takes over), averaged with the step observed
+        over the last two frames. With no primitive learned yet it is that
+        observed step alone. :attr:`prediction` keeps the squared errors of
+        this prediction, of copying the current frame, and of the observed
+        step alone, so each can be compared.
+
+        Parameters
+        ----------
+        obs : array-like, shape (D,)
+            The current frame (already passed to :meth:`observe`).
+        horizon : int
+
+        Returns
+        -------
+        ndarray, shape (D,)
+        """
+        x = np.asarray(obs, dtype=np.float64)
+        w = self.config.match_frames
+        recent = self._recent[-w:]
+        # the recent step, smoothed over two frames: what the body is doing now
+        vel = (x - self._recent[-3]) / 2 * horizon if len(self._recent) >= 3 else np.zeros_like(x)
+        pred = x + vel
+        if self.library.n_primitives and len(recent) >= 2:
+            R = np.stack(recent)
+            best = (np.inf, None, 0)
+            for pid in self.library.primitives:
+                tr = self._trajectory(pid)
+                n = min(len(R), len(tr))
+                win = np.lib.stride_tricks.sliding_window_view(tr, n, axis=0)  # (len-n+1, D, n)
+                d = np.mean((np.swapaxes(win, 1, 2) - R[-n:][None]) ** 2, axis=(1, 2))
+                k = int(np.argmin(d))
+                if d[k] < best[0]:
+                    best = (float(d[k]), pid, k + n - 1)
+            _, pid, k = best
+            tr = self._trajectory(pid)
+            if k + horizon < len(tr):
+                step = tr[k + horizon] - tr[k]
+            else:
+                row = (
+                    self.upper.transmat_[pid]
+                    if pid < self.upper.n_states and self.upper.trained_[pid]
+                    else None
+                )
+                nxt = int(np.argmax(row)) if row is not None else pid
+                tn = self._trajectory(nxt)
+                rest = k + horizon - (len(tr) - 1)
+                step = (tr[-1] - tr[k]) + (tn[min(rest, len(tn) - 1)] - tn[0])
+            pred = x + 0.5 * (step + vel)  # the primitive's next step, steadied by the observed one
+        self._velocity_prediction = x + vel
+        self._pending_prediction = pred if horizon == 1 else None
+        return pred
+
+    # -------------------------------------------------------------- reporting
+    def primitive_names(self) -> list[str]:
+        """``"P3:AR"`` style names of the primitives, in id order."""
+        return [self.library.name(p) for p in self.library.primitives]
+
+    def offline_upper(self) -> UpperHMM:
+        """Baum-Welch on every kept segment (idle and unknown ones too), scored by the final primitives."""
+        L = np.stack([self.library.score(f) for f in self.history if len(f) >= 2])
+        return UpperHMM(self.library.n_primitives, min_prob=self.config.min_prob).fit_offline(L)
+
+    # ------------------------------------------------------------- persistence
+    def save(self, path: str | Path, extra: dict | None = None) -> Path:
+        """Write the whole learner to ``path`` (npz + JSON, no pickle), atomically.
+
+        Parameters
+        ----------
+        extra : dict, optional
+            JSON-able metadata to keep beside it (e.g. where the stream came from).
+        """
+        return save_state(
+            self, path, FORMAT, FORMAT_VERSION, extra={"n_frames": self.n_frames, **(extra or {})}
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> IncrementalHHMMLearner:
+        """Read a learner written by :meth:`save`.
+
+        Raises
+        ------
+        hhmm_gym.persistence.FormatError
+            (a ``ValueError``) for a corrupt, truncated or foreign file, or another format version.
+        """
+        obj = load_state(path, FORMAT, FORMAT_VERSION)
+        if not isinstance(obj, cls):
+            raise ValueError(f"{path} does not hold an {cls.__name__}")
+        obj._traj = {}
+        return obj
+
+    @staticmethod
+    def read_extra(path: str | Path) -> dict:
+        """The metadata saved beside a learner."""
+        return read_meta(path, FORMAT, FORMAT_VERSION)

@@ -1,0 +1,177 @@
+"""The learner agent and the main job: end to end, save/load, kill-and-resume, bad files."""
+
+from __future__ import annotations
+
+import csv
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from agents import IncrementalHHMMLearner, LearnerConfig
+from hhmm_gym.cli import main
+from hhmm_gym.motion import markov_script, paper_protocol, pose_features
+from hhmm_gym.persistence import FormatError
+from hhmm_gym.primitives import LibraryConfig
+
+
+@pytest.fixture(scope="module")
+def stream():
+    m = paper_protocol(1).slice(0, 1500)  # arm raises and bows, ~50 s
+    return m, pose_features(m).values
+
+
+def run(F, m, learner=None, start=0, stop=None):
+    learner = learner or IncrementalHHMMLearner()
+    for t in range(start, len(F) if stop is None else stop):
+        learner.observe(F[t], m.label_name(t))
+        learner.act(F[t])
+    if stop is None:
+        learner.flush()
+    return learner
+
+
+def same_model(a: IncrementalHHMMLearner, b: IncrementalHHMMLearner) -> None:
+    assert a.n_frames == b.n_frames and a.segments == b.segments
+    np.testing.assert_array_equal(a.upper.transmat_, b.upper.transmat_)
+    np.testing.assert_array_equal(a.upper.row_counts_, b.upper.row_counts_)
+    assert a.library.primitives == b.library.primitives
+    for p in a.library.primitives:
+        np.testing.assert_array_equal(a.library.model(p).means_, b.library.model(p).means_)
+        np.testing.assert_array_equal(a.library.model(p).covars_, b.library.model(p).covars_)
+    assert a.prediction == b.prediction
+
+
+@pytest.fixture(scope="module")
+def learned(stream):
+    m, F = stream
+    return run(F, m)
+
+
+def test_learner_forms_primitives_and_learns_their_order(learned):
+    names = [n.split(":")[-1] for n in learned.primitive_names()]
+    assert sorted(names) == ["AL", "AR", "BL", "BR"]
+    A, trained = learned.upper.transmat_, learned.upper.trained_
+    idx = {n: i for i, n in enumerate(names)}
+    assert trained.all()
+    for a, b in (("AR", "AL"), ("AL", "AR"), ("BL", "BR"), ("BR", "BL")):
+        assert A[idx[a], idx[b]] > 0.9
+    p = learned.prediction
+    assert p["n"] == 1499 and p["sse"] < p["copy_sse"]  # better than copying the frame
+    assert p["sse"] < p["velocity_sse"]  # and the primitives add to the observed step
+
+
+def test_save_load_round_trips_exactly(learned, tmp_path):
+    path = learned.save(tmp_path / "l.npz", extra={"note": "x"})
+    back = IncrementalHHMMLearner.load(path)
+    same_model(learned, back)
+    assert IncrementalHHMMLearner.read_extra(path)["note"] == "x"
+    assert back.library.recognise(learned.history[20])[0] == learned.library.recognise(learned.history[20])[0]
+
+
+@pytest.mark.parametrize("kill_at", [100, 700, 1320])
+def test_kill_and_resume_gives_the_same_model(stream, learned, kill_at, tmp_path):
+    m, F = stream
+    first = run(F, m, stop=kill_at)
+    first.save(tmp_path / "ckpt.npz")
+    del first  # the process dies; only the checkpoint is left
+    resumed = run(F, m, learner=IncrementalHHMMLearner.load(tmp_path / "ckpt.npz"), start=kill_at)
+    same_model(learned, resumed)
+
+
+def test_bad_files_are_refused(learned, tmp_path):
+    good = learned.save(tmp_path / "good.npz")
+    raw = good.read_bytes()
+    (tmp_path / "trunc.npz").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(FormatError, match="corrupt or truncated"):
+        IncrementalHHMMLearner.load(tmp_path / "trunc.npz")
+    (tmp_path / "empty.npz").write_bytes(b"")
+    with pytest.raises(FormatError):
+        IncrementalHHMMLearner.load(tmp_path / "empty.npz")
+    with pytest.raises(FileNotFoundError):
+        IncrementalHHMMLearner.load(tmp_path / "missing.npz")
+    # a newer format version, and a file that asks for a class outside the allow-list
+    with zipfile.ZipFile(good) as z:
+        meta = json.loads(z.read("__meta__.npy")[128:].decode(errors="ignore").strip("\x00 \n"))
+    for change, match in (({"version": 99}, "version 99"), ({"format": "other"}, "not 'hhmm-gym-learner'")):
+        bad = {**meta, **change}
+        arrays = dict(np.load(good, allow_pickle=False))
+        arrays["__meta__"] = np.frombuffer(json.dumps(bad).encode(), dtype=np.uint8)
+        np.savez(tmp_path / "bad.npz", **arrays)
+        with pytest.raises(FormatError, match=match):
+            IncrementalHHMMLearner.load(tmp_path / "bad.npz")
+    evil = {**meta, "state": {"__object__": "os:system", "ref": 0, "attrs": {}}}
+    arrays["__meta__"] = np.frombuffer(json.dumps(evil).encode(), dtype=np.uint8)
+    np.savez(tmp_path / "evil.npz", **arrays)
+    with pytest.raises(FormatError, match="does not load"):
+        IncrementalHHMMLearner.load(tmp_path / "evil.npz")
+
+
+def test_a_bad_frame_loses_nothing(stream):
+    m, F = stream
+    lr = IncrementalHHMMLearner()
+    for t in range(200):
+        lr.observe(F[t])
+    with pytest.raises(ValueError, match="NaN"):
+        lr.observe(np.full(59, np.nan))
+    assert lr.n_frames == 200
+    lr.observe(F[200])
+    assert lr.n_frames == 201
+
+
+def test_the_main_job_writes_its_run_folder(tmp_path, capsys):
+    out = tmp_path / "run"
+    rc = main(
+        [
+            "learn",
+            "--markov",
+            "24",
+            "--seed",
+            "3",
+            "--min-exemplars",
+            "4",
+            "--no-video",
+            "--out",
+            str(out),
+            "--checkpoint-every",
+            "5",
+        ]
+    )
+    assert rc == 0
+    for f in ("learner.npz", "report.json", "assignments.csv", "tree.png", "segmentation.png"):
+        assert (out / f).is_file(), f
+    rep = json.loads((out / "report.json").read_text())
+    assert (
+        rep["n_primitives"] >= 1 and np.isfinite(rep["many_to_one_accuracy"]) and np.isfinite(rep["hamming"])
+    )
+    assert rep["prediction"]["mse"] > 0 and rep["realtime_factor"] > 1
+    rows = list(csv.DictReader(open(out / "assignments.csv")))
+    assert len(rows) == rep["frames"] and rows[0].keys() == {
+        "frame",
+        "time_s",
+        "segment",
+        "primitive",
+        "label",
+    }
+    text = capsys.readouterr().out
+    assert "primitives:" in text and "many-to-one accuracy" in text
+
+
+def test_the_main_job_resumes_from_its_checkpoint(tmp_path):
+    full, part = tmp_path / "full", tmp_path / "part"
+    args = ["learn", "--markov", "16", "--seed", "5", "--min-exemplars", "4", "--no-video"]
+    main([*args, "--out", str(full)])
+    main([*args, "--out", str(part), "--stop-at", "9"])
+    main(["learn", "--resume", str(part), "--no-video"])
+    same_model(
+        IncrementalHHMMLearner.load(full / "learner.npz"), IncrementalHHMMLearner.load(part / "learner.npz")
+    )
+
+
+def test_config_reaches_every_stage():
+    cfg = LearnerConfig(library=LibraryConfig(min_exemplars=3), rate=60.0)
+    lr = IncrementalHHMMLearner(cfg)
+    assert lr.library.config.min_exemplars == 3 and lr.segmenter.rate == 60.0
+    m = markov_script(3, seed=0)
+    assert lr.act(pose_features(m).values[0]).shape == (59,)

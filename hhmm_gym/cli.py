@@ -205,9 +205,11 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=cmd_hmm_demo)
     # The main job drives the Gymnasium environment and the learner agent, which live above
     # this package; the command line is the one place that reaches up to them.
+    from agents.job import add_generate_parser
     from agents.job import add_parser as add_learn
 
     add_learn(sub)
+    add_generate_parser(sub)
     return parser
 
 

@@ -1,0 +1,99 @@
+"""Generating motion from learned primitives: smooth joins, labels, reproducibility, the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from agents import IncrementalHHMMLearner
+from hhmm_gym.cli import main
+from hhmm_gym.generation import join, sequence_motion
+from hhmm_gym.motion import Motion, paper_protocol, pose_features
+
+
+def test_join_is_continuous_in_pose_and_velocity(rng):
+    t = np.linspace(0, 1, 30)[:, None]
+    a = np.hstack([t, t**2])  # ends moving
+    b = np.hstack([5 + 0 * t, -t])  # starts far away, moving the other way
+    j = join([a, b], blend=10)
+    assert j.shape == (60, 2)
+    # across the join the step equals the step just before it: no jump in pose or velocity
+    np.testing.assert_allclose(j[30] - j[29], a[-1] - a[-2], atol=1e-12)
+    # the gap is closed with bounded acceleration (the Hermite curve's, 6|p|/T^2 + 4|v|/T) ...
+    p = (a[-1] + (a[-1] - a[-2])) - b[0]
+    v = (a[-1] - a[-2]) - (b[1] - b[0])
+    acc = np.abs(np.diff(j, 2, axis=0))[28:40]
+    assert np.all(
+        acc <= 6 * np.abs(p) / 9**2 + 4 * np.abs(v) / 9 + np.abs(np.diff(b, 2, axis=0)).max() + 1e-9
+    )
+    np.testing.assert_allclose(j[40:], b[10:], atol=1e-12)  # ... and b is back on its own course after it
+    with pytest.raises(ValueError):
+        join([])
+
+
+@pytest.fixture(scope="module")
+def learner(tmp_path_factory):
+    m = paper_protocol(2).slice(0, 1500)
+    F = pose_features(m).values
+    lr = IncrementalHHMMLearner()
+    for t in range(len(F)):
+        lr.observe(F[t], m.label_name(t))
+    lr.flush()
+    path = lr.save(tmp_path_factory.mktemp("gen") / "learner.npz")
+    return lr, path
+
+
+def test_sequence_motion_labels_and_smoothness(learner):
+    lr, _ = learner
+    ids = lr.library.primitives
+    m = sequence_motion(lr.library, ids, 30.0)
+    starts = list(m.boundaries)
+    assert len(starts) == len(ids) and starts[0] == 0
+    assert [int(m.labels[s]) for s in starts] == ids
+    f = pose_features(m).values
+    steps = np.abs(np.diff(f[:, :56], axis=0)).max(axis=1)
+    at_joins = steps[np.array(starts[1:]) - 1]
+    assert at_joins.max() <= 1.5 * np.percentile(steps, 99)  # joins are no rougher than the primitives
+
+
+def test_generate_cli_is_seeded_and_writes_its_files(learner, tmp_path):
+    _, path = learner
+    for name in ("a", "b"):
+        assert (
+            main(
+                [
+                    "generate",
+                    str(path),
+                    "--primitives",
+                    "8",
+                    "--seed",
+                    "4",
+                    "--no-video",
+                    "--out",
+                    str(tmp_path / name),
+                ]
+            )
+            == 0
+        )
+    a = json.loads((tmp_path / "a" / "sequence.json").read_text())
+    b = json.loads((tmp_path / "b" / "sequence.json").read_text())
+    assert a == b and len(a["ids"]) >= 2
+    ma, mb = Motion.load(tmp_path / "a" / "generated.npz"), Motion.load(tmp_path / "b" / "generated.npz")
+    np.testing.assert_array_equal(ma.qpos, mb.qpos)
+    main(
+        [
+            "generate",
+            str(path.parent),
+            "--sequence",
+            "AR AL BL BR",
+            "--out",
+            str(tmp_path / "c"),
+            "--no-video",
+        ]
+    )
+    c = json.loads((tmp_path / "c" / "sequence.json").read_text())
+    assert [n.split(":")[-1] for n in c["names"]] == ["AR", "AL", "BL", "BR"]
+    with pytest.raises(SystemExit, match="no primitive"):
+        main(["generate", str(path), "--sequence", "XX", "--out", str(tmp_path / "d")])

@@ -77,7 +77,12 @@ def add_parser(sub) -> None:
         metavar="SECONDS",
         help="save the learner every so many seconds of motion (default 30; 0: only at the end)",
     )
-    p.add_argument("--resume", metavar="DIR", help="go on from the checkpoint in a run folder")
+    p.add_argument(
+        "--resume",
+        metavar="DIR",
+        help="go on from the checkpoint in a run folder (with its own "
+        "source and settings; --min-exemplars is ignored)",
+    )
     p.add_argument(
         "--stop-at", type=float, metavar="SECONDS", help="stop after this much motion (for testing)"
     )
@@ -209,8 +214,15 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     every = int(round(args.checkpoint_every * rate)) if args.checkpoint_every > 0 else 0
     stop = total if args.stop_at is None else min(total, int(round(args.stop_at * rate)))
-    if not learner.finished and start < stop:
-        obs, info = env.reset(seed=args.seed, options={"start": min(start, env.n_steps - 1)})
+    if not learner.finished and start < stop and start >= env.n_steps:
+        # only frames with no prediction target are left (the env cannot start there): feed them as they are
+        F = pose_features(env.motion).values
+        for t in range(start, stop):
+            learner.observe(F[t], env.motion.label_name(t))
+        if stop >= total:
+            learner.flush()
+    elif not learner.finished and start < stop:
+        obs, info = env.reset(seed=args.seed, options={"start": start})
         bar = tqdm(total=stop, initial=start, unit="frame", desc="learning", dynamic_ncols=True)
         frame = start
         while True:
@@ -299,7 +311,7 @@ def _report(
                 "trained": t["trained"].tolist(),
             }
         )
-    if lib.n_primitives and len(learner.history) >= 2:
+    if lib.n_primitives and sum(len(f) >= 2 for f in learner.history) >= 2:
         off = learner.offline_upper()
         print(f"\noffline Baum-Welch on all {len(learner.history)} segments (the paper's Table IV)")
         print(format_table(off.transmat_, short, off.trained_))

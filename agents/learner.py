@@ -170,7 +170,7 @@ class IncrementalHHMMLearner:
         idx = len(self.segments)
         a, b = s.start - self._labels_start, s.end - self._labels_start
         labels = [lab for lab in self._labels[a:b] if lab]
-        true = max(set(labels), key=labels.count) if labels else None
+        true = max(dict.fromkeys(labels), key=labels.count) if labels else None  # ties: the first seen
         drop = s.end - self._labels_start
         del self._labels[:drop]
         self._labels_start = s.end
@@ -283,7 +283,7 @@ class IncrementalHHMMLearner:
                 step = (tr[-1] - tr[k]) + (tn[min(rest, len(tn) - 1)] - tn[0])
             pred = x + 0.5 * (step + vel)  # the primitive's next step, steadied by the observed one
         self._velocity_prediction = x + vel
-        self._pending_prediction = pred if horizon == 1 else None
+        self._pending_prediction = pred if horizon == 1 and self._recent else None
         return pred
 
     # -------------------------------------------------------------- reporting
@@ -293,7 +293,10 @@ class IncrementalHHMMLearner:
 
     def offline_upper(self) -> UpperHMM:
         """Baum-Welch on every kept segment (idle and unknown ones too), scored by the final primitives."""
-        L = np.stack([self.library.score(f) for f in self.history if len(f) >= 2])
+        scored = [self.library.score(f) for f in self.history if len(f) >= 2]
+        if len(scored) < 2 or self.library.n_primitives == 0:
+            raise ValueError("the offline model needs at least two segments and one primitive")
+        L = np.stack(scored)
         return UpperHMM(self.library.n_primitives, min_prob=self.config.min_prob).fit_offline(L)
 
     # ------------------------------------------------------------- persistence

@@ -148,11 +148,13 @@ class DemoStreamEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = options or {}
-        if "motion" in options:
-            self._set_motion(load_source("motion", motion=options["motion"], rate=self.rate))
+        new = load_source("motion", motion=options["motion"], rate=self.rate) if "motion" in options else None
+        n_steps = (new.n_frames if new is not None else self.motion.n_frames) - self.horizon
         start = int(options.get("start", 0))
-        if not 0 <= start < self.n_steps:
-            raise ValueError(f"start must be in [0, {self.n_steps}), got {start}")
+        if not 0 <= start < n_steps:
+            raise ValueError(f"start must be in [0, {n_steps}), got {start}")
+        if new is not None:  # only once everything is checked: a refused reset changes nothing
+            self._set_motion(new)
         self._t = start
         self._pose()
         return self._obs(), self._info()

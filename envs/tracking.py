@@ -18,8 +18,10 @@ REWARD_WEIGHTS = {"pose": 0.65, "velocity": 0.1, "end_effector": 0.15, "com": 0.
 REWARD_SCALES = {"pose": 2.0, "velocity": 0.1, "end_effector": 40.0, "com": 10.0}
 
 
-@functools.lru_cache(maxsize=4)
-def position_controlled_model(kp_scale: float = 1.0, damping_ratio: float = 1.0) -> mujoco.MjModel:
+@functools.lru_cache(maxsize=8)
+def position_controlled_model(
+    kp_scale: float = 1.0, damping_ratio: float = 1.0, timestep: float | None = None
+) -> mujoco.MjModel:
     """dm_control's CMU humanoid with its 56 torque motors turned into PD position actuators.
 
     Built with MuJoCo's model-editing API (``MjSpec``) from dm_control's own
@@ -31,7 +33,8 @@ def position_controlled_model(kp_scale: float = 1.0, damping_ratio: float = 1.0)
       asks for the motor's full torque;
     * ``kv_j = 2 * damping_ratio * sqrt(kp_j * (m_j l_j^2 + armature_j))``:
       critically damped for the inertia it moves;
-    * force limited to ``+/- g_j``; target range = joint range.
+    * force limited to ``+/- g_j``; target range = joint range;
+    * ``timestep`` (s) replaces the model's own (0.002 s) when given.
 
     Cached per process (do not modify the returned model).
     """
@@ -59,6 +62,8 @@ def position_controlled_model(kp_scale: float = 1.0, damping_ratio: float = 1.0)
         act.ctrlrange = [lo, hi]
         act.forcelimited = 1
         act.forcerange = [-gear, gear]
+    if timestep is not None:
+        spec.option.timestep = float(timestep)
     return spec.compile()
 
 
@@ -120,6 +125,7 @@ class TrackingEnv(gym.Env):
     ``root``: "free" (balance is the policy's job) or "fixed" (the pelvis
     follows the reference kinematically). The reference comes from
     ``source``/``script``/``seed``/``files``/``motion`` as for DemoStream-v0,
+    or a list ``references`` (each reset draws one; ``options={"reference": i}`` picks one),
     or ``reset(options={"motion": m})``. ``rate`` (30), ``lookahead`` (3),
     ``action_scale`` (0.3), ``kp_scale`` (1.0), ``max_joint_error`` (0.6),
     ``render_mode`` ("rgb_array").
@@ -139,6 +145,7 @@ class TrackingEnv(gym.Env):
         n_primitives: int = 100,
         files: list[str] | None = None,
         motion: Motion | None = None,
+        references: list[Motion] | None = None,
         root: str = "free",
         rate: float = 30.0,
         lookahead: int = 3,
@@ -159,9 +166,11 @@ class TrackingEnv(gym.Env):
         self.action_scale, self.max_joint_error = float(action_scale), float(max_joint_error)
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": self.rate}
-        self.model = position_controlled_model(float(kp_scale))
-        self.substeps = max(1, int(round(1.0 / (self.rate * self.model.opt.timestep))))
+        base = position_controlled_model(float(kp_scale)).opt.timestep
+        # whole substeps per frame, the physics step shortened so they add up to exactly one frame
+        self.substeps = max(1, int(round(1.0 / (self.rate * base))))
         self.model_timestep = 1.0 / (self.rate * self.substeps)
+        self.model = position_controlled_model(float(kp_scale), 1.0, self.model_timestep)
         self.data = mujoco.MjData(self.model)
         self._lo, self._hi = self.model.jnt_range[1:].T.copy()
         # actuator i drives hinge _hinge[i] (the XML lists actuators in another order than joints)
@@ -172,19 +181,32 @@ class TrackingEnv(gym.Env):
         n_obs = 56 + 56 + 10 + 59 * self.lookahead + 1
         self.observation_space = spaces.Box(-np.inf, np.inf, (n_obs,), np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (56,), np.float32)
-        self.set_reference(load_source(source, script, seed, n_primitives, files, motion, self.rate))
+        if references:
+            self.set_reference(references)
+        else:
+            self.set_reference(load_source(source, script, seed, n_primitives, files, motion, self.rate))
+        self._packs = self._next_packs
+        self._use(0)
         self._t = 0
 
     # ---------------------------------------------------------------- reference
-    def set_reference(self, motion: Motion) -> None:
-        """Use a new reference motion (resampled to the env's rate); takes effect at the next reset."""
+    def set_reference(self, motion: Motion | list[Motion]) -> None:
+        """Use new reference motion(s), resampled to the env's rate; takes effect at the next reset.
+
+        With several, each reset draws one (from the env's seeded generator).
+        """
+        motions = list(motion) if isinstance(motion, (list, tuple)) else [motion]
+        if not motions:
+            raise ValueError("give at least one reference motion")
+        self._next_packs = [self._prepare(m) for m in motions]
+
+    def _prepare(self, motion: Motion) -> dict:
         m = load_source("motion", motion=motion, rate=self.rate)
         if m.n_frames < self.lookahead + 2:
             raise ValueError(
                 f"the reference has {m.n_frames} frames; lookahead {self.lookahead} needs at least "
                 f"{self.lookahead + 2}"
             )
-        self.reference = m
         T = m.n_frames
         q = m.qpos.copy()
         q[:, 3:7] /= np.linalg.norm(q[:, 3:7], axis=1, keepdims=True)
@@ -201,9 +223,15 @@ class TrackingEnv(gym.Env):
             mujoco.mj_comPos(self.model, d)
             ee[t] = d.xpos[self._ee] - d.xpos[1]
             com[t] = d.subtree_com[1]
-        self._ref_q, self._ref_qvel, self._ref_ee, self._ref_com = q, qvel, ee, com
-        self._ref_feat = pose_features(m).values
-        self._last = T - 1 - self.lookahead
+        return {"motion": m, "q": q, "qvel": qvel, "ee": ee, "com": com, "feat": pose_features(m).values}
+
+    def _use(self, i: int) -> None:
+        pk = self._packs[i]
+        self.reference = pk["motion"]
+        self._ref_q, self._ref_qvel, self._ref_ee, self._ref_com = pk["q"], pk["qvel"], pk["ee"], pk["com"]
+        self._ref_feat = pk["feat"]
+        self._last = self.reference.n_frames - 1 - self.lookahead
+        self.reference_index = i
 
     # ----------------------------------------------------------------------- api
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -211,10 +239,20 @@ class TrackingEnv(gym.Env):
         options = options or {}
         if "motion" in options:
             self.set_reference(options["motion"])
+        packs = self._next_packs
+        if "reference" in options:
+            i = int(options["reference"])
+            if not 0 <= i < len(packs):
+                raise ValueError(f"reference must be in [0, {len(packs)}), got {i}")
+        else:
+            i = int(self.np_random.integers(len(packs))) if len(packs) > 1 else 0
+        last = packs[i]["motion"].n_frames - 1 - self.lookahead
+        if "start" in options and not 0 <= int(options["start"]) < last:
+            raise ValueError(f"start must be in [0, {last}), got {options['start']}")
+        self._packs = packs  # only now: a refused reset changes nothing
+        self._use(i)
         if "start" in options:
             start = int(options["start"])
-            if not 0 <= start < self._last:
-                raise ValueError(f"start must be in [0, {self._last}), got {start}")
         else:
             start = int(self.np_random.integers(0, self._last))
         self._t = start
@@ -223,7 +261,7 @@ class TrackingEnv(gym.Env):
         self.data.qvel[:] = self._ref_qvel[start]
         self.data.ctrl[:] = self._ref_q[start, 7:][self._hinge]
         mujoco.mj_forward(self.model, self.data)
-        return self._obs(), {"frame": start, "time": start / self.rate}
+        return self._obs(), {"frame": start, "time": start / self.rate, "reference": self.reference_index}
 
     def step(self, action):
         a = np.asarray(action, dtype=np.float64)

@@ -61,8 +61,8 @@ def sequence_motion(library, names: list[int], rate: float, blend: int = 10) -> 
     trajs, labels = [], []
     for pid in names:
         node = library.nodes[pid]
-        n = int(round(np.mean([len(e.frames) for e in node.exemplars]))) if node.exemplars else 30
-        trajs.append(library.model(pid).generate_mean_trajectory(max(n, 2)))
+        n = int(round(np.mean([len(e.frames) for e in node.exemplars]))) if node.exemplars else None
+        trajs.append(library.model(pid).generate_mean_trajectory(None if n is None else max(n, 2)))
         labels.append(np.full(len(trajs[-1]), pid))
     feats = join(trajs, blend)
     starts = np.cumsum([0] + [len(t) for t in trajs[:-1]])

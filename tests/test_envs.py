@@ -169,3 +169,21 @@ def test_record_video_wrapper_writes_a_video(tmp_path):
     env.close()
     videos = list(tmp_path.glob("*.mp4"))
     assert videos and videos[0].stat().st_size > 1000
+
+
+def test_a_refused_reset_changes_nothing(short_motion):
+    env = DemoStreamEnv()
+    env.reset()
+    n = env.motion.n_frames
+    with pytest.raises(ValueError, match="start"):
+        env.reset(options={"motion": short_motion.slice(0, 20), "start": 50})
+    assert env.motion.n_frames == n
+    t = TrackingEnv(source="motion", motion=short_motion)
+    t.reset(options={"start": 100})
+    with pytest.raises(ValueError, match="start"):
+        t.reset(options={"motion": short_motion.slice(0, 20), "start": 50})
+    t.set_reference(short_motion.slice(0, 20))  # takes effect at the next reset, not mid-episode
+    t.step(np.zeros(56, np.float32))
+    assert t.reset(options={"start": 5})[1]["frame"] == 5 and t.reference.n_frames == 20
+    frame = 1.0 / t.rate
+    assert t.substeps * t.model.opt.timestep == pytest.approx(frame)  # physics keeps the reference's clock

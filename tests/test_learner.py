@@ -175,3 +175,19 @@ def test_config_reaches_every_stage():
     assert lr.library.config.min_exemplars == 3 and lr.segmenter.rate == 60.0
     m = markov_script(3, seed=0)
     assert lr.act(pose_features(m).values[0]).shape == (59,)
+
+
+def test_act_before_observe_and_resume_at_the_last_frame(tmp_path):
+    lr = IncrementalHHMMLearner()
+    x = np.zeros(59)
+    np.testing.assert_array_equal(lr.act(x), x)
+    lr.observe(x)  # no crash: there was nothing to score
+    full, part = tmp_path / "full", tmp_path / "part"
+    args = ["learn", "--markov", "3", "--seed", "1", "--no-video"]
+    main([*args, "--out", str(full)])
+    total = IncrementalHHMMLearner.load(full / "learner.npz").n_frames
+    main([*args, "--out", str(part), "--stop-at", str((total - 1) / 30.0)])
+    main(["learn", "--resume", str(part), "--no-video"])
+    same_model(
+        IncrementalHHMMLearner.load(full / "learner.npz"), IncrementalHHMMLearner.load(part / "learner.npz")
+    )

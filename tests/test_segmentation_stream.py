@@ -143,3 +143,19 @@ def test_cmu_exercise_changes_are_found(tmp_path):
         feats.values, feats.names, 30.0, segs, tmp_path / "seg.png", m.labels, m.label_names
     )
     assert png.stat().st_size > 10_000
+
+
+def test_a_long_still_spell_is_cut_while_streaming_and_memory_stays_bounded():
+    m = paper_protocol(0).slice(0, 300)
+    F = pose_features(m).values
+    still = np.repeat(F[-1:], 30 * 150, axis=0) + np.random.default_rng(0).normal(0, 1e-3, (4500, 59))
+    seg = OnlineSegmenter(rate=30.0, max_segment=20.0)
+    out, held = [], []
+    for x in np.concatenate([F, still]):
+        out += seg.push(x)
+        held.append(len(seg._frames))
+    idle = [s for s in out if s.idle]
+    assert len(idle) >= 5 and all(s.n_frames <= 600 for s in idle)  # cut every 20 s, while it lasts
+    assert max(held[-3000:]) < 2 * 600 + 400
+    offline, _ = segment_offline(np.concatenate([F, still]), 30.0, max_segment=20.0)
+    assert spans(out + seg.flush()) == spans(offline)

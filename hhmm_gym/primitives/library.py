@@ -320,7 +320,7 @@ class PrimitiveLibrary:
         Cached on the exemplar until the child changes.
         """
         c = self.nodes[cid]
-        key = (cid, c.version, len(c.exemplars))
+        key = (cid, c.version, tuple(e.index for e in c.exemplars))
         cache = ex.__dict__.setdefault("_child_cache", {})
         if key not in cache:
             if not c.exemplars:
@@ -414,8 +414,9 @@ class PrimitiveLibrary:
         model = self.model(pid)
         if n_frames is None and duration is not None:
             n_frames = max(2, int(round(duration * self.rate)))
-        if n_frames is None:
+        if n_frames is None and self.nodes[pid].exemplars:
             n_frames = int(round(np.mean([len(e.frames) for e in self.nodes[pid].exemplars])))
+        # (a primitive whose exemplars all moved to its children: the model's own expected length)
         feats = model.generate_mean_trajectory(n_frames)
         labels = np.full(len(feats), 0)
         return Motion(

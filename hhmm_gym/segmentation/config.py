@@ -143,7 +143,7 @@ class SegmenterConfig:
             min_idle=n(self.min_idle),
             min_segment=n(self.min_segment, 1),
             max_segment=n(self.max_segment, 2),
-            smooth_half=int(round(self.speed_span * rate / 2)),
+            smooth_half=max(1, int(round(self.speed_span * rate / 2))),
         )
 
     def to_dict(self) -> dict:

@@ -297,13 +297,17 @@ class OnlineSegmenter:
             self._asm.add("boundary", self._snap(self._pending.pop(0)))
         fs = self.fs
         if self._viterbi is not None:
-            root = self._viterbi._root
-            nxt = self._kl_start + root + 2 - fs.shift
+            nxt = self._kl_start + self._viterbi.earliest_open() + 1 - fs.shift
         else:
             nxt = max(fs.first_embedded, self.n_frames - fs.smooth_half - self._cap) + fs.window - fs.shift
         if self._pending:
             nxt = min(nxt, self._pending[0])
-        frontier = min(nxt - self._reach, self._idle.frontier)
+        if self._asm.idle_open and self._idle.confirmed:
+            # inside an idle span every boundary the segmenter may still settle is ignored, and the
+            # span cannot end before the next frame: cut it (max_segment) without waiting for them
+            frontier = self._idle.next
+        else:
+            frontier = min(nxt - self._reach, self._idle.frontier)
         out = self._asm.advance(frontier)
         self._trim()
         return out

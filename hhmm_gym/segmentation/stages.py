@@ -121,8 +121,10 @@ class IdleRuns:
 
     @property
     def frontier(self) -> int:
-        """Every idle event before this frame is known."""
-        return self.run_start if self.run_start is not None else self.next
+        """Every idle event before this frame is known (a confirmed run can only end from now on)."""
+        if self.confirmed or self.run_start is None:
+            return self.next
+        return self.run_start
 
 
 _ORDER = {"idle_end": 0, "boundary": 1, "idle_start": 2}

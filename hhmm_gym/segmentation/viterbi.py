@@ -151,6 +151,24 @@ class SwitchViterbi:
                 new = new + self._commit(old[-1], forced=True)
         return new
 
+    def earliest_open(self) -> int:
+        """The earliest node at which a boundary can still be settled (every earlier one is known).
+
+        Each path that can still continue has its first unsettled switch
+        somewhere on its chain after the root; any path yet to come branches
+        off one of them or switches from now on.
+        """
+        if self.t < 0:
+            return 0
+        out = self.t - 1
+        for leaf in {int(x) for x in np.unique(self._tau[self._cost <= self.switch_cost])}:
+            node = leaf
+            while node > self._root and self._parent.get(node, self._root) > self._root:
+                node = self._parent[node]
+            if node > self._root:
+                out = min(out, node)
+        return out
+
     def finish(self) -> list[int]:
         """Settle the rest along the best path at the end of the stream."""
         if self.t < 0:

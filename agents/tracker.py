@@ -4,8 +4,9 @@ Training uses SB3 as its users do (``make_vec_env`` with ``SubprocVecEnv``,
 ``VecNormalize`` for observations, callbacks for checkpoints and evaluation).
 The trained policy is exported as ``policy.npz`` + ``policy.json``: the
 weights of the actor network and the observation normaliser, read back by
-:class:`NumpyPolicy` without torch, pickle or SB3 (the SB3 checkpoints used
-for resuming training stay in ``checkpoints/``).
+:class:`NumpyPolicy` without torch, pickle or SB3. The SB3 checkpoints in
+``checkpoints/`` (SB3's own zip and VecNormalize pickle) are only for
+resuming your own training run; never load them from someone else.
 """
 
 from __future__ import annotations
@@ -113,8 +114,8 @@ class NumpyPolicy:
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         arrays = {"obs_mean": self.obs_mean, "obs_var": self.obs_var}
-        for i, (W, b) in enumerate(self.layers):
-            arrays[f"W{i}"], arrays[f"b{i}"] = W, b
+        for i, (W, b) in enumerate(self.layers):  # float32, as the network was trained
+            arrays[f"W{i}"], arrays[f"b{i}"] = W.astype(np.float32), b.astype(np.float32)
         np.savez(folder / "policy.npz", **arrays)
         meta = {
             "format": POLICY_FORMAT,
@@ -198,7 +199,8 @@ def train(
     venv = SubprocVecEnv(fns, start_method="forkserver") if cfg.n_envs > 1 else DummyVecEnv(fns)
     last = sorted(ckpt.glob("model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1])) if resume else []
     if last:
-        stats = last[-1].with_name(last[-1].stem.replace("model_", "vecnormalize_") + ".pkl")
+        steps = last[-1].stem.split("_")[1]
+        stats = ckpt / f"model_vecnormalize_{steps}_steps.pkl"
         venv = VecNormalize.load(str(stats), venv)
         algo = PPO if cfg.algo == "ppo" else SAC
         model = algo.load(str(last[-1]), env=venv, device="cpu")
@@ -264,22 +266,32 @@ def train(
                 )
             return True
 
-    cbs = CallbackList(
-        [
-            CheckpointCallback(
-                max(cfg.checkpoint_every // cfg.n_envs, 1), str(ckpt), "model", save_vecnormalize=True
-            ),
-            Curve(),
-        ]
-    )
+    class Bar(BaseCallback):
+        """A tqdm progress bar over environment steps (SB3's own needs the optional rich)."""
+
+        def _on_training_start(self) -> None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(
+                total=cfg.total_steps, initial=self.model.num_timesteps, unit="step", desc="training"
+            )
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.training_env.num_envs)
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    every = max(cfg.checkpoint_every // cfg.n_envs, 1)
+    cbs = [CheckpointCallback(every, str(ckpt), "model", save_vecnormalize=True), Curve()]
+    if progress:
+        cbs.append(Bar())
     model.learn(
-        cfg.total_steps - model.num_timesteps,
-        callback=cbs,
-        progress_bar=progress,
-        reset_num_timesteps=not last,
+        cfg.total_steps - model.num_timesteps, callback=CallbackList(cbs), reset_num_timesteps=not last
     )
     model.save(str(ckpt / f"model_{model.num_timesteps}_steps"))
-    venv.save(str(ckpt / f"vecnormalize_{model.num_timesteps}_steps.pkl"))
+    venv.save(str(ckpt / f"model_vecnormalize_{model.num_timesteps}_steps.pkl"))
     import mujoco
     import stable_baselines3
 
@@ -381,3 +393,28 @@ class ZeroPolicy:
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         return np.zeros(56, np.float32)
+
+
+def edit_distance(a: list, b: list) -> int:
+    """Levenshtein distance between two sequences."""
+    d = list(range(len(b) + 1))
+    for i, x in enumerate(a, start=1):
+        prev, d[0] = d[0], i
+        for j, y in enumerate(b, start=1):
+            prev, d[j] = d[j], min(d[j] + 1, d[j - 1] + 1, prev + (x != y))
+    return d[-1]
+
+
+def recognised_sequence(library, qpos: np.ndarray, rate: float) -> list[int]:
+    """Primitives the library recognises in an executed motion (segmented offline; unknown ones dropped)."""
+    from hhmm_gym.motion import pose_features
+    from hhmm_gym.segmentation import segment_offline
+
+    segs, _ = segment_offline(pose_features(Motion(qpos, rate)).values, rate)
+    out = []
+    for s in segs:
+        if not s.idle and s.n_frames >= library.config.min_frames:
+            pid = library.recognise(s.frames)[0]
+            if pid is not None:
+                out.append(pid)
+    return out

@@ -210,6 +210,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_learn(sub)
     add_generate_parser(sub)
+    from agents.tracker_job import add_parsers as add_tracking
+
+    add_tracking(sub)
     return parser
 
 

@@ -1,0 +1,79 @@
+"""Evaluate trained tracking policies on held-out generated sequences (issue #9).
+
+Held-out references: ``--sequences`` sequences of ``--length`` primitives
+sampled from the learner's upper HMM with a seed not used in training
+(each at least 5 s). For each policy folder given (and the PD-only
+baseline, zero offsets) and its root: mean joint error (rad), normalised
+episode length, normalised return, falls, and the sequence accuracy of
+the executed motion re-recognised by the learner's library. Train the
+policies first with ``hhmm-gym train-tracker`` (the budget is in each
+folder's policy.json). Writes the figures (and the command) to --json.
+
+Usage:
+    python scripts/bench_tracking.py --learner runs/bench/learn \
+        --policy runs/bench/fixed --policy runs/bench/free [--sequences 4] [--length 8] [--json PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agents.tracker import NumpyPolicy, ZeroPolicy, edit_distance, evaluate, recognised_sequence
+from agents.tracker_job import references
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--learner", required=True, help="a learn run folder")
+    ap.add_argument("--policy", action="append", default=[], help="a train-tracker run folder (repeatable)")
+    ap.add_argument("--sequences", type=int, default=4)
+    ap.add_argument("--length", type=int, default=8)
+    ap.add_argument("--seed", type=int, default=1000)
+    ap.add_argument("--json")
+    args = ap.parse_args()
+    refs, lr = references(args.learner, args.sequences, args.length, args.seed)
+    print(
+        f"{len(refs)} held-out sequences, "
+        f"{min(m.duration for m in refs):.1f}-{max(m.duration for m in refs):.1f} s"
+    )
+    out = {"command": " ".join(sys.argv), "held_out_seconds": [m.duration for m in refs], "results": {}}
+    runs = [(Path(p), NumpyPolicy.load(p)) for p in args.policy]
+    roots = sorted({p.meta["root"] for _, p in runs}) or ["fixed", "free"]
+    for root in roots:
+        cands = [("pd_only", None, ZeroPolicy())] + [
+            (str(d), p.meta, p) for d, p in runs if p.meta["root"] == root
+        ]
+        for name, meta, pol in cands:
+            t0 = time.perf_counter()
+            res = evaluate(pol, refs, root, record=True)
+            executed = res.pop("executed")
+            accs = []
+            for m, q in zip(refs, executed, strict=True):
+                intended = [int(m.labels[s]) for s in m.boundaries]
+                got = recognised_sequence(lr.library, q, m.rate)
+                accs.append(max(0.0, 1 - edit_distance(got, intended) / len(intended)))
+            res["sequence_accuracy"] = float(np.mean(accs))
+            res["seconds"] = time.perf_counter() - t0
+            if meta:
+                res["training_steps"] = meta.get("steps")
+            out["results"][f"{root}:{name}"] = res
+            print(
+                f"root={root:5s} {name:28s} mean_joint_error {res['mean_joint_error']:.3f} rad, "
+                f"normalised_episode_length {res['normalised_episode_length']:.3f}, "
+                f"normalised_return {res['normalised_return']:.3f}, falls {res['falls']}/{res['episodes']}, "
+                f"sequence accuracy {res['sequence_accuracy']:.3f}"
+            )
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(out, indent=2, default=float))
+        print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()

@@ -405,6 +405,16 @@ def edit_distance(a: list, b: list) -> int:
     return d[-1]
 
 
+def sequence_accuracy(library, references: list[Motion], executed: list[np.ndarray]) -> float:
+    """Mean over episodes of 1 - edit distance / length between intended and recognised primitives."""
+    accs = []
+    for m, q in zip(references, executed, strict=True):
+        intended = [int(m.labels[s]) for s in m.boundaries]
+        got = recognised_sequence(library, q, m.rate)
+        accs.append(max(0.0, 1 - edit_distance(got, intended) / len(intended)))
+    return float(np.mean(accs))
+
+
 def recognised_sequence(library, qpos: np.ndarray, rate: float) -> list[int]:
     """Primitives the library recognises in an executed motion (segmented offline; unknown ones dropped)."""
     from hhmm_gym.motion import pose_features

@@ -14,9 +14,8 @@ from .tracker import (
     NumpyPolicy,
     TrackerConfig,
     ZeroPolicy,
-    edit_distance,
     evaluate,
-    recognised_sequence,
+    sequence_accuracy,
     train,
 )
 
@@ -133,12 +132,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
         res = evaluate(pol, refs, root, record=True)
         executed = res.pop("executed")
         if lr is not None:
-            accs = []
-            for m, q in zip(refs, executed, strict=True):
-                intended = [int(m.labels[s]) for s in m.boundaries]
-                got = recognised_sequence(lr.library, q, m.rate)
-                accs.append(max(0.0, 1 - edit_distance(got, intended) / len(intended)))
-            res["sequence_accuracy"] = float(np.mean(accs))
+            res["sequence_accuracy"] = sequence_accuracy(lr.library, refs, executed)
         report[name] = res
         print(
             f"{name:8s} root={root}: mean joint error {res['mean_joint_error']:.3f} rad, normalised episode "

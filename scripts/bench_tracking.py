@@ -22,9 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
-from agents.tracker import NumpyPolicy, ZeroPolicy, edit_distance, evaluate, recognised_sequence
+from agents.tracker import NumpyPolicy, ZeroPolicy, evaluate, sequence_accuracy
 from agents.tracker_job import references
 
 
@@ -53,12 +51,7 @@ def main() -> None:
             t0 = time.perf_counter()
             res = evaluate(pol, refs, root, record=True)
             executed = res.pop("executed")
-            accs = []
-            for m, q in zip(refs, executed, strict=True):
-                intended = [int(m.labels[s]) for s in m.boundaries]
-                got = recognised_sequence(lr.library, q, m.rate)
-                accs.append(max(0.0, 1 - edit_distance(got, intended) / len(intended)))
-            res["sequence_accuracy"] = float(np.mean(accs))
+            res["sequence_accuracy"] = sequence_accuracy(lr.library, refs, executed)
             res["seconds"] = time.perf_counter() - t0
             if meta:
                 res["training_steps"] = meta.get("steps")

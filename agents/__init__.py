@@ -1,4 +1,4 @@
-"""Agents: the incremental HHMM learner (and, later, the tracking policy)."""
+"""Agents: the incremental HHMM learner, the main job, and the SB3 tracking policy (``agents.tracker``)."""
 
 from .learner import Event, IncrementalHHMMLearner, LearnerConfig
 

@@ -1,7 +1,6 @@
-"""The ``hhmm-gym`` command line.
-
-Subcommands are added as the pipeline lands; each says what it does and
-what it writes in its ``--help``.
+"""The ``hhmm-gym`` command line: ``learn`` (the main job), ``generate``, ``train-tracker``,
+``evaluate``, and the checks ``demo`` and ``hmm-demo``; each says what it does and what it
+writes in its ``--help``.
 """
 
 from __future__ import annotations

@@ -172,8 +172,8 @@ def build_parser() -> argparse.ArgumentParser:
             "it at the true primitive boundaries, trains one left-right HMM per primitive on its first "
             "repetitions, recognises the remaining segments, and prints accuracy and a confusion "
             "table. Writes report.json, demonstrator.png and demonstrator.mp4 to the run folder. "
-            "(The online segmenter and incremental learner replace the true boundaries in later "
-            "versions.)"
+            "A check of the primitive HMMs on true segments; the main job, which learns from the "
+            "stream itself, is 'hhmm-gym learn'."
         ),
     )
     d.add_argument("--states", type=int, default=6, help="states per primitive HMM (default 6)")

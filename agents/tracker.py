@@ -197,13 +197,21 @@ def train(
     ckpt = out / "checkpoints"
     fns = [make_env(references, cfg.root, cfg.seed + i) for i in range(cfg.n_envs)]
     venv = SubprocVecEnv(fns, start_method="forkserver") if cfg.n_envs > 1 else DummyVecEnv(fns)
-    last = sorted(ckpt.glob("model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1])) if resume else []
+    # the newest checkpoint whose normaliser was written too (a run killed between the two writes
+    # falls back to the pair before)
+    found = sorted(ckpt.glob("model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1])) if resume else []
+    last = [p for p in found if (ckpt / f"model_vecnormalize_{p.stem.split('_')[1]}_steps.pkl").exists()]
+    if resume and not last:
+        log.warning("no checkpoint to resume in %s: training from scratch", ckpt)
     if last:
         steps = last[-1].stem.split("_")[1]
         stats = ckpt / f"model_vecnormalize_{steps}_steps.pkl"
         venv = VecNormalize.load(str(stats), venv)
         algo = PPO if cfg.algo == "ppo" else SAC
         model = algo.load(str(last[-1]), env=venv, device="cpu")
+        buffer = ckpt / f"model_replay_buffer_{steps}_steps.pkl"
+        if cfg.algo == "sac" and buffer.exists():
+            model.load_replay_buffer(str(buffer))
         log.info("resuming from %s", last[-1])
     else:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=False, gamma=cfg.gamma)
@@ -284,7 +292,12 @@ def train(
             self.bar.close()
 
     every = max(cfg.checkpoint_every // cfg.n_envs, 1)
-    cbs = [CheckpointCallback(every, str(ckpt), "model", save_vecnormalize=True), Curve()]
+    cbs = [
+        CheckpointCallback(
+            every, str(ckpt), "model", save_vecnormalize=True, save_replay_buffer=cfg.algo == "sac"
+        ),
+        Curve(),
+    ]
     if progress:
         cbs.append(Bar())
     model.learn(
@@ -347,13 +360,14 @@ def evaluate(
     dict
         ``mean_joint_error`` (rad, over all steps), ``normalised_episode_length``
         (steps survived / steps possible), ``normalised_return`` (return /
-        steps possible; 1 is perfect tracking), ``falls``, per-episode lists,
+        steps possible; 1 is perfect tracking), ``falls``, ``terminated``
+        (episodes ended early: a fall or a joint error past the limit), per-episode lists,
         and with ``record`` the executed qpos of each episode.
     """
     from envs import TrackingEnv
 
     env = TrackingEnv(references=references, root=root)
-    errs, lengths, returns, falls, executed = [], [], [], 0, []
+    errs, lengths, returns, falls, ended, executed = [], [], [], 0, 0, []
     n = len(references) if episodes is None else min(episodes, len(references))
     for i in range(n):
         obs, _ = env.reset(seed=i, options={"reference": i, "start": start})
@@ -368,6 +382,7 @@ def evaluate(
                 qs.append(env.data.qpos.copy())
             if term or trunc:
                 falls += int(info["fell"])
+                ended += int(term)
                 break
         errs += ep_err
         lengths.append(steps / possible)
@@ -379,6 +394,7 @@ def evaluate(
         "normalised_episode_length": float(np.mean(lengths)),
         "normalised_return": float(np.mean(returns)),
         "falls": falls,
+        "terminated": ended,
         "episodes": n,
         "episode_lengths": lengths,
         "episode_returns": returns,

@@ -99,6 +99,11 @@ def add_parsers(sub) -> None:
 def run_train(args: argparse.Namespace) -> int:
     from hhmm_gym.cli import _run_dir
 
+    if args.resume:
+        if not args.out or not (Path(args.out) / "config.json").exists():
+            raise SystemExit("hhmm-gym train-tracker: --resume needs --out, the run folder to go on with")
+        saved = json.loads((Path(args.out) / "config.json").read_text())
+        args.algo, args.root = saved["algo"], saved["root"]  # the run's own, not the command line's
     out = _run_dir(args.out, "tracker")
     refs, _ = references(args.learner, args.references, args.length, args.seed)
     held, _ = references(args.learner, 2, args.length, args.seed + 1)

@@ -237,9 +237,7 @@ class TrackingEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = options or {}
-        if "motion" in options:
-            self.set_reference(options["motion"])
-        packs = self._next_packs
+        packs = [self._prepare(options["motion"])] if "motion" in options else self._next_packs
         if "reference" in options:
             i = int(options["reference"])
             if not 0 <= i < len(packs):
@@ -249,7 +247,7 @@ class TrackingEnv(gym.Env):
         last = packs[i]["motion"].n_frames - 1 - self.lookahead
         if "start" in options and not 0 <= int(options["start"]) < last:
             raise ValueError(f"start must be in [0, {last}), got {options['start']}")
-        self._packs = packs  # only now: a refused reset changes nothing
+        self._packs = self._next_packs = packs  # only now: a refused reset changes nothing
         self._use(i)
         if "start" in options:
             start = int(options["start"])

@@ -26,7 +26,8 @@ def join(trajectories: list[np.ndarray], blend: int = 10) -> np.ndarray:
     ----------
     trajectories : list of ndarray, each shape (T_i, F), T_i >= 2
     blend : int
-        Frames over which each join is corrected (capped at a trajectory's length).
+        Frames over which each join is corrected (capped at a trajectory's
+        length; a trajectory of a few frames cannot absorb a large gap smoothly).
 
     Returns
     -------
@@ -34,6 +35,8 @@ def join(trajectories: list[np.ndarray], blend: int = 10) -> np.ndarray:
     """
     if not trajectories:
         raise ValueError("nothing to join")
+    if len(trajectories[0]) < 2:
+        raise ValueError("every trajectory needs at least 2 frames")
     out = [np.asarray(trajectories[0], dtype=np.float64)]
     for tr in trajectories[1:]:
         tr = np.array(tr, dtype=np.float64)

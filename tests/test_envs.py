@@ -187,3 +187,12 @@ def test_a_refused_reset_changes_nothing(short_motion):
     assert t.reset(options={"start": 5})[1]["frame"] == 5 and t.reference.n_frames == 20
     frame = 1.0 / t.rate
     assert t.substeps * t.model.opt.timestep == pytest.approx(frame)  # physics keeps the reference's clock
+
+
+def test_a_refused_reset_with_a_new_motion_keeps_the_references(short_motion):
+    t = TrackingEnv(references=[short_motion, short_motion.slice(0, 60)])
+    with pytest.raises(ValueError, match="reference"):
+        t.reset(options={"motion": short_motion.slice(0, 30), "reference": 1})
+    assert len(t._next_packs) == 2
+    t.reset(options={"reference": 1, "start": 3})
+    assert t.reference.n_frames == 60

@@ -135,7 +135,7 @@ def run_generate(args: argparse.Namespace) -> int:
     from hhmm_gym.generation import sample_sequence, sequence_motion
 
     path = Path(args.learner)
-    learner = IncrementalHHMMLearner.load(path / CHECKPOINT if path.is_dir() else path)
+    learner = IncrementalHHMMLearner.load(path)
     if learner.library.n_primitives == 0:
         raise SystemExit("hhmm-gym generate: the learner has no primitives yet")
     out = _run_dir(args.out, "generate")
@@ -349,7 +349,8 @@ def _report(
             f"the last observed step alone {-p['velocity_sse'] / n_p:.3e}"
         )
     if labels is not None and (labels >= 0).any():
-        F = pose_features(m).values[:n]
+        feats = pose_features(m)
+        F = feats.values[:n]
         k = max(len(names), 1)
         km = _kmeans(F, k)
         keep = labels >= 0
@@ -366,7 +367,6 @@ def _report(
             f"{rep['kmeans']['many_to_one_accuracy']:.3f}, {rep['kmeans']['hamming']:.3f}"
         )
         segs = [Segment(s["start"], s["end"], None, s["idle"]) for s in learner.segments]
-        feats = pose_features(m)
         plot_segmentation(
             feats.values[:n],
             feats.names,

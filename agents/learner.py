@@ -224,8 +224,7 @@ class IncrementalHHMMLearner:
         node = self.library.nodes[pid]
         key = (node.version, len(node.exemplars), sum(len(e.frames) for e in node.exemplars))
         if pid not in self._traj or self._traj[pid][0] != key:
-            n = int(round(np.mean([len(e.frames) for e in node.exemplars]))) if node.exemplars else 30
-            self._traj[pid] = (key, node.model.generate_mean_trajectory(max(n, 2)))
+            self._traj[pid] = (key, self.library.trajectory(pid))
         return self._traj[pid][1]
 
     def act(self, obs: np.ndarray, horizon: int = 1) -> np.ndarray:
@@ -314,13 +313,16 @@ class IncrementalHHMMLearner:
 
     @classmethod
     def load(cls, path: str | Path) -> IncrementalHHMMLearner:
-        """Read a learner written by :meth:`save`.
+        """Read a learner written by :meth:`save` (a file, or a run folder holding ``learner.npz``).
 
         Raises
         ------
         hhmm_gym.persistence.FormatError
             (a ``ValueError``) for a corrupt, truncated or foreign file, or another format version.
         """
+        path = Path(path)
+        if path.is_dir():
+            path = path / "learner.npz"
         obj = load_state(path, FORMAT, FORMAT_VERSION)
         if not isinstance(obj, cls):
             raise ValueError(f"{path} does not hold an {cls.__name__}")

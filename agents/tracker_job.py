@@ -34,7 +34,7 @@ def references(
         log.warning("no --learner: tracking synthetic Markov scripts instead of generated sequences")
         return [markov_script(length, seed=seed * 1000 + i) for i in range(n)], None
     path = Path(learner_dir)
-    lr = IncrementalHHMMLearner.load(path / "learner.npz" if path.is_dir() else path)
+    lr = IncrementalHHMMLearner.load(path)
     out = []
     for _ in range(n):
         ids = sample_sequence(lr.upper, length, rng)

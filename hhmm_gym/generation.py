@@ -63,9 +63,7 @@ def sequence_motion(library, names: list[int], rate: float, blend: int = 10) -> 
     """
     trajs, labels = [], []
     for pid in names:
-        node = library.nodes[pid]
-        n = int(round(np.mean([len(e.frames) for e in node.exemplars]))) if node.exemplars else None
-        trajs.append(library.model(pid).generate_mean_trajectory(None if n is None else max(n, 2)))
+        trajs.append(library.trajectory(pid))
         labels.append(np.full(len(trajs[-1]), pid))
     feats = join(trajs, blend)
     starts = np.cumsum([0] + [len(t) for t in trajs[:-1]])

@@ -92,7 +92,8 @@ def main() -> None:
     rows: dict[str, list] = {}
     for seed in range(args.seeds):
         m = paper_protocol(seed)
-        F = pose_features(m).values
+        feats = pose_features(m)
+        F = feats.values
         true = m.boundaries[1:]
         segs, seg, est = estimates(F, len(true), not args.no_baseline)
         entry = {}
@@ -112,7 +113,6 @@ def main() -> None:
         }
         result["synthetic"][f"seed_{seed}"] = entry
         if args.plot:
-            feats = pose_features(m)
             plot_segmentation(
                 feats.values,
                 feats.names,
@@ -152,7 +152,8 @@ def main() -> None:
     hits: dict[str, list] = {}
     for path in files:
         m = load_amc(path, rate=RATE, labels=Path(folder) / "labels" / f"{path.stem}.txt")
-        F = pose_features(m).values
+        feats = pose_features(m)
+        F = feats.values
         changes = label_changes(m.labels)
         segs, seg, est = estimates(F, len(changes), not args.no_baseline)
         entry = {}
@@ -174,7 +175,6 @@ def main() -> None:
             )
         result["recordings"][path.stem] = entry
         if args.plot:
-            feats = pose_features(m)
             plot_segmentation(
                 feats.values,
                 feats.names,

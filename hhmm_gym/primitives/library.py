@@ -393,6 +393,26 @@ class PrimitiveLibrary:
         return pid
 
     # ---------------------------------------------------------------- generation
+    def trajectory(self, pid: int, n_frames: int | None = None) -> np.ndarray:
+        """The pose-feature path of a primitive: its HMM's smoothed mean trajectory.
+
+        Parameters
+        ----------
+        pid : int
+        n_frames : int, optional
+            Default: the mean length of the primitive's exemplars (at least 2),
+            or, for a primitive whose exemplars all moved to its children, the
+            model's own expected length.
+
+        Returns
+        -------
+        ndarray, shape (n_frames, K)
+        """
+        model = self.model(pid)
+        if n_frames is None and self.nodes[pid].exemplars:
+            n_frames = max(2, int(round(np.mean([len(e.frames) for e in self.nodes[pid].exemplars]))))
+        return model.generate_mean_trajectory(n_frames)
+
     def generate(self, pid: int, n_frames: int | None = None, duration: float | None = None) -> Motion:
         """A joint-space trajectory that performs a primitive.
 
@@ -411,13 +431,9 @@ class PrimitiveLibrary:
             (:meth:`GaussianHMM.generate_mean_trajectory`), turned into poses
             of the humanoid (root at the origin, facing the default way).
         """
-        model = self.model(pid)
         if n_frames is None and duration is not None:
             n_frames = max(2, int(round(duration * self.rate)))
-        if n_frames is None and self.nodes[pid].exemplars:
-            n_frames = int(round(np.mean([len(e.frames) for e in self.nodes[pid].exemplars])))
-        # (a primitive whose exemplars all moved to its children: the model's own expected length)
-        feats = model.generate_mean_trajectory(n_frames)
+        feats = self.trajectory(pid, n_frames)
         labels = np.full(len(feats), 0)
         return Motion(
             features_to_qpos(feats), self.rate, f"primitive:{self.name(pid)}", labels, [self.name(pid)]

@@ -275,8 +275,9 @@ class UpperHMM:
         return UpdateReport(S, S[upd], full_visits, float(ll))
 
     def _floor(self, p: np.ndarray) -> np.ndarray:
+        """Floor probabilities at ``min_prob`` and renormalise along the last axis (a row or each row)."""
         p = np.maximum(p, self.min_prob)
-        return p / p.sum()
+        return p / p.sum(axis=-1, keepdims=True)
 
     def fit_offline(
         self, seg_loglik: np.ndarray | list[np.ndarray], n_iter: int = 50, tol: float = 1e-6
@@ -314,8 +315,7 @@ class UpperHMM:
             ok = visits > self.min_visits
             A = A.copy()
             A[ok] = xi_sum[ok] / visits[ok, None]
-            A = np.maximum(A, self.min_prob)
-            A /= A.sum(axis=1, keepdims=True)
+            A = self._floor(A)
             pi = self._floor(g_sum / g_sum.sum())
             if ll - prev < tol:
                 break

@@ -79,28 +79,32 @@ def primitive_report(lib: PrimitiveLibrary, records: list[dict], types: list[str
             members[r["rec"].primitive][r["true"]] += 1
         r["index"] = i
     name = {p: members[p].most_common(1)[0][0] if members[p] else None for p in lib.primitives}
+    total = {p: sum(members[p].values()) for p in lib.primitives}
+    purity = {p: members[p][name[p]] / total[p] if total[p] else 0.0 for p in lib.primitives}
+    # a type's primitive is the one that explains most of its segments; others of that type are spurious
     first: dict[str, int] = {}
+    for p in lib.primitives:
+        lab = name[p]
+        if lab in types and purity[p] >= 0.5:
+            if lab not in first or members[p][lab] > members[first[lab]][lab]:
+                first[lab] = p
     spurious = []
     prims = []
     for p in sorted(lib.primitives, key=lambda q: formed_at[q]):
         lab = name[p]
-        total = sum(members[p].values())
-        purity = members[p][lab] / total if total else 0.0
         reps = sum(1 for r in records[: formed_at[p] + 1] if r["true"] == lab and not r["segment"].idle)
-        is_spurious = lab in first or purity < 0.5 or lab not in types
-        if not is_spurious:
-            first[lab] = p
-        else:
+        is_spurious = first.get(lab) != p
+        if is_spurious:
             spurious.append(p)
         prims.append(
             {
                 "id": p,
                 "label": lab,
-                "purity": purity,
+                "purity": purity[p],
                 "formed_at_segment": formed_at[p],
                 "repetitions_seen": reps,
                 "spurious": is_spurious,
-                "n_segments": total,
+                "n_segments": total[p],
             }
         )
     # recognition accuracy on clean segments whose type had a (non-spurious) primitive when they came

@@ -120,3 +120,37 @@ def test_real_motion_gives_finite_models():
         mod = lib.model(p)
         assert all(np.isfinite(a).all() for a in (mod.means_, mod.covars_, mod.transmat_))
         assert np.isfinite(lib.nodes[p].accept)
+
+
+def test_primitive_states_follow_the_length_of_its_exemplars():
+    lib = PrimitiveLibrary(rate=30.0)  # state_duration 0.3 s: 9 frames per state
+    assert lib._primitive_hmm([np.zeros((27, 3))] * 4).n_states == 3
+    assert lib._primitive_hmm([np.zeros((45, 3)), np.zeros((40, 3)), np.zeros((90, 3))]).n_states == 5
+    assert lib._primitive_hmm([np.zeros((300, 3))]).n_states == lib.config.primitive_states
+    assert lib._primitive_hmm([np.zeros((10, 3))]).n_states == 2
+
+
+@pytest.mark.skipif(not DATA.is_dir(), reason=f"CMU data not found at {DATA}")
+def test_on_real_motion_the_library_beats_kmeans_and_held_out_acceptance_recognises_more():
+    from sklearn.cluster import KMeans
+
+    from hhmm_gym.metrics import many_to_one_accuracy
+
+    trials = [load_cmu_trial(t, data_dir=DATA) for t in ("13_29", "13_30", "14_14")]
+    segs = [(m, s) for m in trials for s in segment_offline(pose_features(m).values, 30.0)[0]]
+    true = np.concatenate([m.labels[s.start : s.end] for m, s in segs])
+    results = {}
+    for folds in (5, 0):
+        lib = PrimitiveLibrary(rate=30.0, held_out_folds=folds)
+        for m, s in segs:
+            lib.observe(s, label=None if s.idle else majority(m, s))
+        ids = [None if s.idle else lib.recognise(s.frames)[0] for _, s in segs]  # by the final library
+        est = np.concatenate(
+            [np.full(s.n_frames, -1 if i is None else i) for (_, s), i in zip(segs, ids, strict=True)]
+        )
+        results[folds] = (lib.n_primitives, many_to_one_accuracy(est, true), float(np.mean(est < 0)))
+    k, acc, _ = results[5]
+    X = np.concatenate([pose_features(m).values[s.start : s.end] for m, s in segs])
+    km = many_to_one_accuracy(KMeans(n_clusters=k + 1, n_init=10, random_state=0).fit_predict(X), true)
+    assert acc > km  # the target: better than k-means with as many clusters (+1 for unknown)
+    assert results[5][2] < results[0][2]  # held-out spread: fewer segments left unknown

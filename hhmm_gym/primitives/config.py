@@ -14,7 +14,11 @@ class LibraryConfig:
     segment_states : int
         States of the small left-right HMM that encodes one segment.
     primitive_states : int
-        States of a primitive's left-right HMM, trained on its exemplars.
+        Most states of a primitive's left-right HMM, trained on its exemplars.
+    state_duration : float
+        Seconds of movement per primitive state: a primitive gets
+        round(median exemplar length / state_duration) states, at least 2 and
+        at most ``primitive_states``.
     min_covar : float
         Variance floor of every Gaussian, in squared feature units:
         0.06^2 (about 3.5 degrees, or 6 cm of root height), the scale at
@@ -48,6 +52,10 @@ class LibraryConfig:
         standard deviations (the spread floored at ``accept_floor``).
     accept_floor : float
         Smallest spread used, in nats per frame.
+    held_out_folds : int
+        The mean and spread are those of held-out scores: each exemplar
+        scored by a model trained without it (this many folds of
+        cross-validation, from 3 exemplars on). 0 or 1: in-sample scores.
     retrain_every : int
         Retrain a primitive after this many new exemplars.
     min_frames : int
@@ -61,6 +69,7 @@ class LibraryConfig:
 
     segment_states: int = 5
     primitive_states: int = 8
+    state_duration: float = 0.3
     min_covar: float = 0.06**2
     n_iter: int = 10
     min_exemplars: int = 6
@@ -71,6 +80,7 @@ class LibraryConfig:
     radius_scale: float = 2.0
     accept_sigmas: float = 3.0
     accept_floor: float = 2.0
+    held_out_folds: int = 5
     retrain_every: int = 5
     min_frames: int = 10
     still_range: float = 0.02
@@ -86,6 +96,7 @@ class LibraryConfig:
             raise ValueError("LibraryConfig.min_frames must be >= the number of HMM states")
         for name in (
             "min_covar",
+            "state_duration",
             "tightness",
             "split_ratio",
             "radius_scale",

@@ -300,16 +300,53 @@ class PrimitiveLibrary:
     def _train(self, node: Node) -> None:
         cfg = self.config
         seqs = [e.frames for e in node.exemplars]
-        node.model = GaussianHMM(cfg.primitive_states, min_covar=cfg.min_covar, n_iter=cfg.n_iter).fit(seqs)
+        node.model = self._primitive_hmm(seqs).fit(seqs)
         node.member_ll = self._under(node.model, node.exemplars)
-        sd = float(np.std(node.member_ll, ddof=1)) if len(seqs) > 1 else 0.0
-        node.accept = float(np.mean(node.member_ll)) - cfg.accept_sigmas * max(sd, cfg.accept_floor)
+        spread = self._held_out(seqs) if cfg.held_out_folds >= 2 and len(seqs) >= 3 else node.member_ll
+        sd = float(np.std(spread, ddof=1)) if len(spread) > 1 else 0.0
+        node.accept = float(np.mean(spread)) - cfg.accept_sigmas * max(sd, cfg.accept_floor)
         s = np.array([e.self_ll for e in node.exemplars])
         d = 0.5 * ((s - node.member_ll) + np.mean(node.member_ll[:, None] - node.cross, axis=0))
         node.radius = cfg.radius_scale * float(np.max(d))
         node.added_since_training = 0
         node.version += 1
         self._bank = None
+
+    def _primitive_hmm(self, seqs: list[np.ndarray]) -> GaussianHMM:
+        """An untrained left-right HMM for a primitive with exemplars ``seqs``.
+
+        One state per ``state_duration`` seconds of the exemplars' median
+        length, between 2 and ``primitive_states``: a state needs several
+        frames of every exemplar to estimate its mean and variance, so short
+        movements get fewer states.
+        """
+        cfg = self.config
+        frames = float(np.median([len(x) for x in seqs])) / (cfg.state_duration * self.rate)
+        n = int(np.clip(round(frames), 2, cfg.primitive_states))
+        return GaussianHMM(n, min_covar=cfg.min_covar, n_iter=cfg.n_iter)
+
+    def _held_out(self, seqs: list[np.ndarray]) -> np.ndarray:
+        """Per-frame log-likelihood of each training segment under a model trained without it.
+
+        ``held_out_folds``-fold cross-validation (every segment held out once):
+        a model scores its own training segments far higher than new
+        repetitions of the same movement, so an acceptance rule set on
+        in-sample scores rejects nearly everything new.
+
+        Returns
+        -------
+        ndarray, shape (len(seqs),)
+        """
+        cfg = self.config
+        n = len(seqs)
+        folds = np.arange(n) % min(cfg.held_out_folds, n)
+        out = np.empty(n)
+        for f in np.unique(folds):
+            train = [x for x, k in zip(seqs, folds, strict=True) if k != f]
+            m = self._primitive_hmm(seqs).fit(train)
+            idx = np.flatnonzero(folds == f)
+            out[idx] = m.log_likelihood([seqs[i] for i in idx]) / np.array([len(seqs[i]) for i in idx])
+        return out
 
     def _child_distance(self, ex: Exemplar, cid: int) -> float:
         """Mean exemplar-to-exemplar distance from ``ex`` to the exemplars of child ``cid``.

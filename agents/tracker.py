@@ -35,6 +35,10 @@ class TrackerConfig:
     (tracking rewards are dense and short-horizon), GAE 0.95, clip 0.2,
     initial log std -1 (actions start small around the PD targets), and
     normalised observations (not rewards: they already lie in [0, 1]).
+    ``balance``: the env's ankle balance reflex gains ``(k_p, k_d)`` (None:
+    off); with it the policy learns a residual on top of the reflex.
+    ``kp_scale``: the env's PD gain scale (a policy is only valid with the
+    gains it was trained with; :func:`env_settings` reads them back).
     """
 
     root: str = "fixed"
@@ -54,12 +58,29 @@ class TrackerConfig:
     eval_episodes: int = 4
     checkpoint_every: int = 20_000
     seed: int = 0
+    balance: list[float] | None = None
+    kp_scale: float = 4.0
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
-def make_env(references: list[Motion], root: str, seed: int):
+def env_settings(meta: dict) -> dict:
+    """The Tracking-v0 settings a policy was trained with, from its ``policy.json``.
+
+    Policies from before these were recorded ran with ``kp_scale`` 1 and no reflex.
+    """
+    cfg = meta.get("config", {})
+    return {"balance": cfg.get("balance"), "kp_scale": float(cfg.get("kp_scale", 1.0))}
+
+
+def make_env(
+    references: list[Motion],
+    root: str,
+    seed: int,
+    balance: list[float] | None = None,
+    kp_scale: float = 4.0,
+):
     """A picklable factory of ``Tracking-v0`` over ``references`` (for SubprocVecEnv)."""
 
     def _make():
@@ -68,7 +89,9 @@ def make_env(references: list[Motion], root: str, seed: int):
 
         import envs  # noqa: F401
 
-        env = gym.make("hhmm_gym/Tracking-v0", references=references, root=root)
+        env = gym.make(
+            "hhmm_gym/Tracking-v0", references=references, root=root, balance=balance, kp_scale=kp_scale
+        )
         env = RecordEpisodeStatistics(env)
         env.reset(seed=seed)
         return env
@@ -189,13 +212,18 @@ def train(
     progress: bool = True,
 ) -> NumpyPolicy:
     """Train a tracking policy; checkpoints, evaluations, curve CSV/PNG and the export go to ``out``."""
+    import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
+    # One torch thread: the networks are small, and torch's spinning worker threads otherwise take
+    # the cores MuJoCo needs (measured on 2 cores: two single-env runs side by side made 80 env
+    # steps/s each with torch's default threads, 450 each with one).
+    torch.set_num_threads(1)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "checkpoints"
-    fns = [make_env(references, cfg.root, cfg.seed + i) for i in range(cfg.n_envs)]
+    fns = [make_env(references, cfg.root, cfg.seed + i, cfg.balance, cfg.kp_scale) for i in range(cfg.n_envs)]
     venv = SubprocVecEnv(fns, start_method="forkserver") if cfg.n_envs > 1 else DummyVecEnv(fns)
     # the newest checkpoint whose normaliser was written too (a run killed between the two writes
     # falls back to the pair before)
@@ -250,7 +278,14 @@ def train(
         def _on_step(self) -> bool:
             if self.num_timesteps % cfg.eval_every < cfg.n_envs:
                 pol = export(self.model, self.training_env, {})
-                res = evaluate(pol, eval_references, cfg.root, episodes=cfg.eval_episodes)
+                res = evaluate(
+                    pol,
+                    eval_references,
+                    cfg.root,
+                    episodes=cfg.eval_episodes,
+                    balance=cfg.balance,
+                    kp_scale=cfg.kp_scale,
+                )
                 new = not curve_path.exists()
                 with open(curve_path, "a", newline="") as f:
                     w = csv.writer(f)
@@ -352,8 +387,13 @@ def evaluate(
     episodes: int | None = None,
     start: int = 0,
     record: bool = False,
+    balance: list[float] | None = None,
+    kp_scale: float = 4.0,
 ) -> dict:
     """Run a policy from the first frame of each reference; the figures of issue #9.
+
+    ``balance``, ``kp_scale``: the env settings the policy was trained with
+    (:func:`env_settings` reads them from a policy's metadata).
 
     Returns
     -------
@@ -366,7 +406,7 @@ def evaluate(
     """
     from envs import TrackingEnv
 
-    env = TrackingEnv(references=references, root=root)
+    env = TrackingEnv(references=references, root=root, balance=balance, kp_scale=kp_scale)
     errs, lengths, returns, falls, ended, executed = [], [], [], 0, 0, []
     n = len(references) if episodes is None else min(episodes, len(references))
     for i in range(n):

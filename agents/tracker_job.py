@@ -14,6 +14,7 @@ from .tracker import (
     NumpyPolicy,
     TrackerConfig,
     ZeroPolicy,
+    env_settings,
     evaluate,
     sequence_accuracy,
     train,
@@ -44,6 +45,26 @@ def references(
     return out, lr
 
 
+def amc_clips(files: list[str], seconds: float, rate: float = 30.0) -> list:
+    """Mocap references: each AMC file cut into consecutive clips of ``seconds`` (the last, if shorter
+    than half that, joins the one before)."""
+    from hhmm_gym.motion import load_amc
+
+    if seconds <= 0:
+        raise SystemExit(f"hhmm-gym train-tracker: --clip must be > 0 seconds, got {seconds}")
+    out = []
+    for f in files:
+        if not Path(f).is_file():
+            raise SystemExit(f"hhmm-gym train-tracker: no AMC file {f}")
+        m = load_amc(f, rate=rate, labels=False)
+        n = max(2, int(round(seconds * rate)))
+        starts = list(range(0, m.n_frames, n))
+        if len(starts) > 1 and m.n_frames - starts[-1] < n // 2:
+            starts.pop()
+        out += [m.slice(a, b) for a, b in zip(starts, [*starts[1:], m.n_frames], strict=True)]
+    return out
+
+
 def add_parsers(sub) -> None:
     p = sub.add_parser(
         "train-tracker",
@@ -66,6 +87,21 @@ def add_parsers(sub) -> None:
     p.add_argument("--envs", type=int, default=2, help="parallel environments (default 2)")
     p.add_argument("--references", type=int, default=8, help="training sequences (default 8)")
     p.add_argument("--length", type=int, default=8, help="primitives per sequence (default 8)")
+    p.add_argument(
+        "--amc",
+        nargs="+",
+        default=[],
+        metavar="FILE",
+        help="also train on these CMU mocap files (e.g. ../shared/data/cmu/*.amc), cut into clips",
+    )
+    p.add_argument("--clip", type=float, default=10.0, help="seconds per mocap clip (default 10)")
+    p.add_argument(
+        "--balance",
+        nargs=2,
+        type=float,
+        metavar=("KP", "KD"),
+        help="turn on Tracking-v0's ankle balance reflex with these gains (e.g. 60 6) and learn a residual",
+    )
     p.add_argument("--eval-every", type=int, default=TrackerConfig().eval_every)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="go on from the last checkpoint in --out")
@@ -104,8 +140,11 @@ def run_train(args: argparse.Namespace) -> int:
             raise SystemExit("hhmm-gym train-tracker: --resume needs --out, the run folder to go on with")
         saved = json.loads((Path(args.out) / "config.json").read_text())
         args.algo, args.root = saved["algo"], saved["root"]  # the run's own, not the command line's
+        args.amc, args.clip = saved.get("amc", []), saved.get("clip", args.clip)
+        args.balance = saved.get("balance")
     out = _run_dir(args.out, "tracker")
     refs, _ = references(args.learner, args.references, args.length, args.seed)
+    refs += amc_clips(args.amc, args.clip)
     held, _ = references(args.learner, 2, args.length, args.seed + 1)
     cfg = TrackerConfig(
         root=args.root,
@@ -115,8 +154,11 @@ def run_train(args: argparse.Namespace) -> int:
         eval_every=args.eval_every,
         checkpoint_every=args.eval_every,
         seed=args.seed,
+        balance=list(args.balance) if args.balance else None,
     )
-    (out / "config.json").write_text(json.dumps({**cfg.to_dict(), "learner": args.learner}, indent=2))
+    (out / "config.json").write_text(
+        json.dumps({**cfg.to_dict(), "learner": args.learner, "amc": args.amc, "clip": args.clip}, indent=2)
+    )
     train(cfg, refs, held, out, resume=args.resume, progress=True)
     meta = json.loads((out / "policy.json").read_text())
     meta["learner"] = str(Path(args.learner).resolve()) if args.learner else None
@@ -132,15 +174,19 @@ def run_evaluate(args: argparse.Namespace) -> int:
     refs, lr = references(learner_dir, args.sequences, args.length, args.seed)
     out = Path(args.out or args.policy)
     out.mkdir(parents=True, exist_ok=True)
-    report = {"root": root, "sequences": args.sequences}
-    for name, pol in (("policy", policy), ("pd_only", ZeroPolicy())):
-        res = evaluate(pol, refs, root, record=True)
+    env = env_settings(policy.meta)
+    report = {"root": root, "sequences": args.sequences, **env}
+    runs = [("policy", policy, env), ("pd_only", ZeroPolicy(), {**env, "balance": None})]
+    if env["balance"]:
+        runs.append(("reflex_only", ZeroPolicy(), env))
+    for name, pol, settings in runs:
+        res = evaluate(pol, refs, root, record=True, **settings)
         executed = res.pop("executed")
         if lr is not None:
             res["sequence_accuracy"] = sequence_accuracy(lr.library, refs, executed)
         report[name] = res
         print(
-            f"{name:8s} root={root}: mean joint error {res['mean_joint_error']:.3f} rad, normalised episode "
+            f"{name:11s} root={root}: mean joint error {res['mean_joint_error']:.3f} rad, normalised episode "
             f"length {res['normalised_episode_length']:.3f}, "
             f"normalised return {res['normalised_return']:.3f}, "
             f"falls {res['falls']}/{res['episodes']}"

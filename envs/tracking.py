@@ -10,6 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from hhmm_gym.motion import Motion, pose_features
+from hhmm_gym.motion.humanoid import foot_geoms, sole_points
 
 from .sources import load_source
 
@@ -29,8 +30,10 @@ def position_controlled_model(
     width r_j, and the body it moves of subtree mass m_j whose centre of
     mass lies l_j from the joint (in the model's zero pose):
 
-    * ``kp_j = kp_scale * 2 g_j / r_j``: an error of half the joint's range
-      asks for the motor's full torque;
+    * ``kp_j = kp_scale * 2 g_j / r_j``: with ``kp_scale`` = 1 an error of
+      half the joint's range asks for the motor's full torque (the tracking
+      env uses 4, an eighth of the range: softer gains leave a policy's
+      0.3 rad offsets too little ankle torque to hold the body up);
     * ``kv_j = 2 * damping_ratio * sqrt(kp_j * (m_j l_j^2 + armature_j))``:
       critically damped for the inertia it moves;
     * force limited to ``+/- g_j``; target range = joint range;
@@ -109,6 +112,8 @@ class TrackingEnv(gym.Env):
 
     ## Starting state
 
+    Each reference is first moved up or down (once, the same for all its
+    frames) so that its lowest sole point touches the floor.
     Reference state initialisation: a random frame of the reference (from
     the env's seeded generator), the humanoid set to its pose and velocity;
     ``options={"start": k}`` picks frame k.
@@ -127,8 +132,20 @@ class TrackingEnv(gym.Env):
     ``source``/``script``/``seed``/``files``/``motion`` as for DemoStream-v0,
     or a list ``references`` (each reset draws one; ``options={"reference": i}`` picks one),
     or ``reset(options={"motion": m})``. ``rate`` (30), ``lookahead`` (3),
-    ``action_scale`` (0.3), ``kp_scale`` (1.0), ``max_joint_error`` (0.6),
+    ``action_scale`` (0.3), ``kp_scale`` (4.0), ``max_joint_error`` (0.6),
     ``render_mode`` ("rgb_array").
+
+    ``balance``: None (default) or ``(k_p, k_d)``, an ankle-strategy balance
+    reflex (the way people stand still: lean at the ankles against the
+    centre of mass drifting): ``k_p * e + k_d * de/dt`` is added to the
+    action of both ankle pitch hinges (lfootrx, rfootrx) before clipping,
+    with e the forward offset (m) of the centre of mass from the midpoint of
+    the ankles, along the pelvis heading: it pulls the centre of mass over
+    the ankles, whatever the reference does (references made kinematically
+    often stand with their weight on the heels, which PD actuators cannot
+    hold). With ``(60, 6)`` the PD actuators alone keep the free humanoid on
+    its feet 3 to 5 times longer on generated sequences; a policy then
+    learns a residual on top of it.
 
     ## Version history
 
@@ -150,8 +167,9 @@ class TrackingEnv(gym.Env):
         rate: float = 30.0,
         lookahead: int = 3,
         action_scale: float = 0.3,
-        kp_scale: float = 1.0,
+        kp_scale: float = 4.0,
         max_joint_error: float = 0.6,
+        balance: tuple[float, float] | None = None,
         render_mode: str | None = None,
         width: int = 320,
         height: int = 320,
@@ -166,6 +184,11 @@ class TrackingEnv(gym.Env):
         self.action_scale, self.max_joint_error = float(action_scale), float(max_joint_error)
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": self.rate}
+        if balance is not None:
+            balance = tuple(float(v) for v in balance)
+            if len(balance) != 2 or not np.isfinite(balance).all():
+                raise ValueError(f"balance must be None or two finite gains (k_p, k_d), got {balance}")
+        self.balance = balance
         base = position_controlled_model(float(kp_scale)).opt.timestep
         # whole substeps per frame, the physics step shortened so they add up to exactly one frame
         self.substeps = max(1, int(round(1.0 / (self.rate * base))))
@@ -176,6 +199,9 @@ class TrackingEnv(gym.Env):
         # actuator i drives hinge _hinge[i] (the XML lists actuators in another order than joints)
         self._hinge = self.model.jnt_qposadr[self.model.actuator_trnid[:, 0]] - 7
         self._ee = np.array([self.model.body(n).id for n in END_EFFECTORS])
+        self._ankles = np.array([self.model.body(n).id for n in ("lfoot", "rfoot")])
+        names = [self.model.joint(j).name for j in range(1, self.model.njnt)]
+        self._ankle_pitch = np.array([names.index("lfootrx"), names.index("rfootrx")])
         self._size = (width, height)
         self._renderer = None
         n_obs = 56 + 56 + 10 + 59 * self.lookahead + 1
@@ -210,6 +236,7 @@ class TrackingEnv(gym.Env):
         T = m.n_frames
         q = m.qpos.copy()
         q[:, 3:7] /= np.linalg.norm(q[:, 3:7], axis=1, keepdims=True)
+        q[:, 2] -= self._clearance(q)
         qvel = np.zeros((T, self.model.nv))
         for t in range(T - 1):
             mujoco.mj_differentiatePos(self.model, qvel[t], 1.0 / self.rate, q[t], q[t + 1])
@@ -224,6 +251,22 @@ class TrackingEnv(gym.Env):
             ee[t] = d.xpos[self._ee] - d.xpos[1]
             com[t] = d.subtree_com[1]
         return {"motion": m, "q": q, "qvel": qvel, "ee": ee, "com": com, "feat": pose_features(m).values}
+
+    def _clearance(self, q: np.ndarray) -> float:
+        """How far the reference's lowest sole point (over all frames) lies above the floor (m).
+
+        The reference is shifted down by this, once per motion (not per frame,
+        so jumps stay jumps): a kinematic motion whose feet float above the
+        floor, or sink into it, would make the humanoid drop or pop at the start.
+        """
+        d = mujoco.MjData(self.model)
+        geoms = foot_geoms(self.model)
+        low = np.inf
+        for t in range(len(q)):
+            d.qpos[:] = q[t]
+            mujoco.mj_kinematics(self.model, d)
+            low = min(low, float(sole_points(self.model, d, geoms)[:, 2].min()))
+        return low
 
     def _use(self, i: int) -> None:
         pk = self._packs[i]
@@ -267,6 +310,9 @@ class TrackingEnv(gym.Env):
             raise ValueError(f"action must have shape (56,) (one offset per hinge), got {a.shape}")
         if not np.isfinite(a).all():
             raise ValueError("action contains NaN or inf")
+        if self.balance is not None:
+            a = a.copy()
+            a[self._ankle_pitch] += self._reflex()
         a = np.clip(a, -1.0, 1.0)
         t1 = self._t + 1
         target = np.clip(self._ref_q[t1, 7:] + self.action_scale * a, self._lo, self._hi)
@@ -293,6 +339,23 @@ class TrackingEnv(gym.Env):
             "fell": bool(fell),
         }
         return self._obs(), reward, terminated, truncated, info
+
+    def _heading(self, d: mujoco.MjData) -> np.ndarray:
+        """The pelvis's forward axis (z in the CMU model) in the floor plane, unit length, shape (3,)."""
+        h = d.xmat[1].reshape(3, 3)[:, 2].copy()
+        h[2] = 0.0
+        return h / max(np.linalg.norm(h), 1e-9)
+
+    def _lean(self, d: mujoco.MjData) -> float:
+        """Forward offset (m) of the centre of mass from the midpoint of the ankles (after mj_comPos)."""
+        return float((d.subtree_com[1] - d.xpos[self._ankles].mean(0)) @ self._heading(d))
+
+    def _reflex(self) -> float:
+        """The balance reflex's ankle action: k_p x lean + k_d x lean rate (CoM over the ankles)."""
+        m, d = self.model, self.data
+        mujoco.mj_subtreeVel(m, d)
+        speed = float(d.subtree_linvel[1] @ self._heading(d))
+        return self.balance[0] * self._lean(d) + self.balance[1] * speed
 
     def _pin_root(self, t: int, w: float) -> None:
         """Put the pelvis where the reference has it between frames t and t + 1 (fraction w)."""

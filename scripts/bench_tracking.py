@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from agents.tracker import NumpyPolicy, ZeroPolicy, evaluate, sequence_accuracy
+from agents.tracker import NumpyPolicy, ZeroPolicy, env_settings, evaluate, sequence_accuracy
 from agents.tracker_job import references
 
 
@@ -44,20 +44,36 @@ def main() -> None:
     runs = [(Path(p), NumpyPolicy.load(p)) for p in args.policy]
     roots = sorted({p.meta["root"] for _, p in runs}) or ["fixed", "free"]
     for root in roots:
-        cands = [("pd_only", None, ZeroPolicy())] + [
-            (str(d), p.meta, p) for d, p in runs if p.meta["root"] == root
+        mine = [(str(d), p.meta, p) for d, p in runs if p.meta["root"] == root]
+        # the PD-only baseline (no reflex) and PD + reflex, with the gains of the policies given
+        keys = {(env_settings(m)["kp_scale"], tuple(env_settings(m)["balance"] or ())) for _, m, _ in mine}
+        keys = keys or {(4.0, ())}
+        cands = [
+            (f"pd_only_kp{kp:g}", {"config": {"kp_scale": kp}}, ZeroPolicy())
+            for kp in sorted({k for k, _ in keys})
         ]
-        for name, meta, pol in cands:
+        cands += [
+            (
+                f"pd_and_reflex_{b[0]:g}_{b[1]:g}_kp{kp:g}",
+                {"config": {"kp_scale": kp, "balance": list(b)}},
+                ZeroPolicy(),
+            )
+            for kp, b in sorted(keys)
+            if b
+        ]
+        for name, meta, pol in cands + mine:
             t0 = time.perf_counter()
-            res = evaluate(pol, refs, root, record=True)
+            env = env_settings(meta)
+            res = evaluate(pol, refs, root, record=True, **env)
             executed = res.pop("executed")
             res["sequence_accuracy"] = sequence_accuracy(lr.library, refs, executed)
             res["seconds"] = time.perf_counter() - t0
-            if meta:
+            res.update(env)
+            if meta and "steps" in meta:
                 res["training_steps"] = meta.get("steps")
             out["results"][f"{root}:{name}"] = res
             print(
-                f"root={root:5s} {name:28s} mean_joint_error {res['mean_joint_error']:.3f} rad, "
+                f"root={root:5s} {name:32s} mean_joint_error {res['mean_joint_error']:.3f} rad, "
                 f"normalised_episode_length {res['normalised_episode_length']:.3f}, "
                 f"normalised_return {res['normalised_return']:.3f}, falls {res['falls']}/{res['episodes']}, "
                 f"sequence accuracy {res['sequence_accuracy']:.3f}"

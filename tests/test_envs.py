@@ -196,3 +196,33 @@ def test_a_refused_reset_with_a_new_motion_keeps_the_references(short_motion):
     assert len(t._next_packs) == 2
     t.reset(options={"reference": 1, "start": 3})
     assert t.reference.n_frames == 60
+
+
+def test_the_demonstrator_stands_on_flat_feet_on_the_floor():
+    import mujoco
+
+    from hhmm_gym.motion.humanoid import foot_geoms, model, sole_points
+
+    m = model()
+    d = mujoco.MjData(m)
+    d.qpos[:] = paper_protocol(0).qpos[0]
+    mujoco.mj_kinematics(m, d)
+    z = sole_points(m, d, foot_geoms(m))[:, 2]
+    # heels, soles and toes all touch the floor (within the sensor noise): a stance a body can hold
+    assert np.abs(z).max() < 0.012
+
+
+def test_tracking_references_are_put_on_the_floor(short_motion):
+    from hhmm_gym.motion import Motion
+
+    env = TrackingEnv(source="motion", motion=short_motion, root="free")
+    q = short_motion.qpos.copy()
+    q[:, 2] += 0.1  # floating 10 cm up
+    up = Motion(q, short_motion.rate, "test", short_motion.labels, short_motion.label_names)
+    a, b = env._prepare(short_motion)["q"], env._prepare(up)["q"]
+    np.testing.assert_allclose(a, b, atol=1e-9)
+    assert abs(env._clearance(b)) < 1e-9
+    # a jump stays a jump: one shift for the whole motion, not one per frame
+    q[40:50, 2] += 0.2
+    jump = env._prepare(Motion(q, short_motion.rate, "test", short_motion.labels, short_motion.label_names))
+    np.testing.assert_allclose(jump["q"][40:50, 2] - a[40:50, 2], 0.2, atol=1e-9)

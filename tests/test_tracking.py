@@ -14,6 +14,7 @@ from agents.tracker import (
     TrackerConfig,
     ZeroPolicy,
     edit_distance,
+    env_settings,
     evaluate,
     recognised_sequence,
     train,
@@ -113,8 +114,9 @@ def test_policy_files_are_validated(tmp_path):
 def test_the_committed_policy_evaluates(learner, tmp_path):
     pol = NumpyPolicy.load(POLICY)
     refs = [sequence_motion(learner.library, learner.library.primitives, 30.0)]
-    res = evaluate(pol, refs, pol.meta["root"], record=True)
-    base = evaluate(ZeroPolicy(), refs, pol.meta["root"])
+    settings = env_settings(pol.meta)  # the gains it was trained with
+    res = evaluate(pol, refs, pol.meta["root"], record=True, **settings)
+    base = evaluate(ZeroPolicy(), refs, pol.meta["root"], **settings)
     for r in (res, base):
         assert np.isfinite(
             [r["mean_joint_error"], r["normalised_episode_length"], r["normalised_return"]]
@@ -124,4 +126,53 @@ def test_the_committed_policy_evaluates(learner, tmp_path):
 
     mp4 = _video(refs[0], res["executed"][0][:20], tmp_path / "e.mp4", size=96)
     assert mp4.stat().st_size > 1000
-    assert json.loads((POLICY / "policy.json").read_text())["mujoco"]
+    meta = json.loads((POLICY / "policy.json").read_text())
+    assert meta["mujoco"] and meta["config"]["kp_scale"] == settings["kp_scale"]
+
+
+def test_mocap_clips_cover_the_file(tmp_path):
+    from agents.tracker_job import amc_clips
+    from hhmm_gym.motion import load_amc
+    from hhmm_gym.motion.amc import default_data_dir
+
+    path = default_data_dir() / "13_29.amc"
+    whole = load_amc(path, rate=30.0, labels=False)
+    clips = amc_clips([str(path)], 10.0)
+    assert sum(c.n_frames for c in clips) == whole.n_frames
+    assert all(5.0 <= c.duration < 15.0 for c in clips)
+    np.testing.assert_array_equal(clips[1].qpos[0], whole.qpos[300])
+    with pytest.raises(SystemExit, match="no AMC file"):
+        amc_clips([str(tmp_path / "missing.amc")], 10.0)
+
+
+def test_the_balance_reflex_keeps_the_free_humanoid_up_longer(learner):
+    from envs import TrackingEnv
+    from hhmm_gym.generation import sample_sequence
+
+    rng = np.random.default_rng(5)
+    refs = [sequence_motion(learner.library, sample_sequence(learner.upper, 6, rng), 30.0) for _ in range(3)]
+    plain = evaluate(ZeroPolicy(), refs, "free")
+    held = evaluate(ZeroPolicy(), refs, "free", balance=[60.0, 6.0])
+    assert held["normalised_episode_length"] > 1.5 * plain["normalised_episode_length"]
+    with pytest.raises(ValueError, match="balance"):
+        TrackingEnv(references=refs, root="free", balance=(1.0, float("nan")))
+
+
+def test_train_tracker_and_evaluate_from_the_command_line(learner, tmp_path):
+    from hhmm_gym.cli import main
+    from hhmm_gym.motion.amc import default_data_dir
+
+    learner.save(tmp_path / "learn" / "learner.npz")
+    out = tmp_path / "run"
+    amc = default_data_dir() / "14_14.amc"
+    args = ["train-tracker", "--learner", str(tmp_path / "learn"), "--root", "free", "--balance", "60", "6"]
+    args += ["--steps", "256", "--envs", "1", "--eval-every", "128", "--amc", str(amc), "--out", str(out)]
+    assert main(args) == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["balance"] == [60.0, 6.0] and cfg["amc"] == [str(amc)] and cfg["kp_scale"] == 4.0
+    assert NumpyPolicy.load(out).meta["config"]["balance"] == [60.0, 6.0]
+    assert main(["evaluate", str(out), "--sequences", "1", "--length", "3"]) == 0
+    report = json.loads((out / "evaluation.json").read_text())
+    assert set(report) >= {"policy", "pd_only", "reflex_only"} and report["balance"] == [60.0, 6.0]
+    # the reflex, the same one the policy was trained with, is applied to it and to reflex_only only
+    assert report["reflex_only"]["normalised_episode_length"] > report["pd_only"]["normalised_episode_length"]

@@ -66,3 +66,40 @@ def body_positions(qpos: np.ndarray) -> np.ndarray:
 
 def body_id(name: str) -> int:
     return int(model().body(name).id)
+
+
+FOOT_BODIES = ("lfoot", "ltoes", "rfoot", "rtoes")
+
+
+def foot_geoms(m: mujoco.MjModel) -> np.ndarray:
+    """Ids of the collision geoms of both feet and toes (capsules and spheres) in ``m``."""
+    bodies = {int(m.body(n).id) for n in FOOT_BODIES}
+    return np.array([g for g in range(m.ngeom) if int(m.geom_bodyid[g]) in bodies])
+
+
+def sole_points(m: mujoco.MjModel, d: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
+    """Lowest point of each foot geom after ``mj_kinematics``, shape (len(geoms), 3).
+
+    For a sphere its bottom; for a capsule the bottom of its lower end.
+    """
+    out = np.empty((len(geoms), 3))
+    for k, g in enumerate(geoms):
+        c = d.geom_xpos[g].copy()
+        r = float(m.geom_size[g, 0])
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            axis = d.geom_xmat[g].reshape(3, 3)[:, 2] * float(m.geom_size[g, 1])
+            c = c - axis if axis[2] > 0 else c + axis
+        elif m.geom_type[g] != mujoco.mjtGeom.mjGEOM_SPHERE:
+            raise ValueError(f"foot geom {g} is neither a sphere nor a capsule")
+        c[2] -= r
+        out[k] = c
+    return out
+
+
+def sole_height(qpos: np.ndarray) -> float:
+    """Height of the lowest point of either foot above the floor for a pose (m)."""
+    m = model()
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos
+    mujoco.mj_kinematics(m, d)
+    return float(sole_points(m, d, foot_geoms(m))[:, 2].min())

@@ -22,14 +22,25 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from .humanoid import NQ, ROOT_OFFSET_QUAT, body_id, hinge_index, hinge_names, hinge_ranges, model
+from .humanoid import (
+    NQ,
+    ROOT_OFFSET_QUAT,
+    body_id,
+    hinge_index,
+    hinge_names,
+    hinge_ranges,
+    model,
+    sole_height,
+)
 from .motion import Motion
 
 # Joint offsets (rad) from the zero pose of the model that give a relaxed
-# upright stance: arms down by the sides, feet under the hips.
+# upright stance: arms down by the sides, feet under the hips and flat on
+# the floor (at zero ankle angle the model's feet point down, heels 3.6 cm
+# up: a stance on the toes that no physical humanoid can hold).
 NEUTRAL = {
     "rhumerusrz": -1.3, "lhumerusrz": 1.3, "rradiusrx": 0.2, "lradiusrx": 0.2,
-    "rfemurrz": 0.3, "lfemurrz": -0.3,
+    "rfemurrz": 0.3, "lfemurrz": -0.3, "rfootrx": -0.19, "lfootrx": -0.19,
 }  # fmt: skip
 # Key poses, as changes from NEUTRAL.
 KEY_POSES = {
@@ -101,9 +112,11 @@ class _Poser:
         self.d = mujoco.MjData(self.m)
         self.feet = [body_id("lfoot"), body_id("rfoot")]
         self.ranges = hinge_ranges()
-        feet = self._fk(_pose_vector("neutral"), np.zeros(3))
-        # World positions of both feet in the neutral stance, ankles ANKLE_HEIGHT up.
-        self.anchor = feet + np.array([0.0, 0.0, ANKLE_HEIGHT - feet[:, 2].min()])
+        neutral = _pose_vector("neutral")
+        feet = self._fk(neutral, np.zeros(3))
+        # World positions of both feet in the neutral stance, soles on the floor.
+        q = np.concatenate([np.zeros(3), ROOT_OFFSET_QUAT, neutral])
+        self.anchor = feet - np.array([0.0, 0.0, sole_height(q)])
 
     def _fk(self, hinges: np.ndarray, root: np.ndarray) -> np.ndarray:
         self.d.qpos[:3] = root
@@ -128,7 +141,6 @@ class _Poser:
         return q
 
 
-ANKLE_HEIGHT = 0.09  # foot body origin above the floor when standing (m)
 # 1 for joints above the pelvis, 0 for the legs (whose offsets would move the feet).
 _UPPER_BODY = np.array(
     [0.0 if n[1:].startswith(("femur", "tibia", "foot", "toes")) else 1.0 for n in hinge_names()]

@@ -37,8 +37,9 @@ class TrackerConfig:
     normalised observations (not rewards: they already lie in [0, 1]).
     ``balance``: the env's ankle balance reflex gains ``(k_p, k_d)`` (None:
     off); with it the policy learns a residual on top of the reflex.
-    ``kp_scale``: the env's PD gain scale (a policy is only valid with the
-    gains it was trained with; :func:`env_settings` reads them back).
+    ``kp_scale``, ``action_filter``: the env's PD gain scale and action
+    low-pass (a policy is only valid with the env settings it was trained
+    with; :func:`env_settings` reads them back).
     """
 
     root: str = "fixed"
@@ -60,6 +61,7 @@ class TrackerConfig:
     seed: int = 0
     balance: list[float] | None = None
     kp_scale: float = 4.0
+    action_filter: float = 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -71,7 +73,11 @@ def env_settings(meta: dict) -> dict:
     Policies from before these were recorded ran with ``kp_scale`` 1 and no reflex.
     """
     cfg = meta.get("config", {})
-    return {"balance": cfg.get("balance"), "kp_scale": float(cfg.get("kp_scale", 1.0))}
+    return {
+        "balance": cfg.get("balance"),
+        "kp_scale": float(cfg.get("kp_scale", 1.0)),
+        "action_filter": float(cfg.get("action_filter", 0.0)),
+    }
 
 
 def make_env(
@@ -80,6 +86,7 @@ def make_env(
     seed: int,
     balance: list[float] | None = None,
     kp_scale: float = 4.0,
+    action_filter: float = 0.0,
 ):
     """A picklable factory of ``Tracking-v0`` over ``references`` (for SubprocVecEnv)."""
 
@@ -90,7 +97,12 @@ def make_env(
         import envs  # noqa: F401
 
         env = gym.make(
-            "hhmm_gym/Tracking-v0", references=references, root=root, balance=balance, kp_scale=kp_scale
+            "hhmm_gym/Tracking-v0",
+            references=references,
+            root=root,
+            balance=balance,
+            kp_scale=kp_scale,
+            action_filter=action_filter,
         )
         env = RecordEpisodeStatistics(env)
         env.reset(seed=seed)
@@ -223,7 +235,10 @@ def train(
     torch.set_num_threads(1)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "checkpoints"
-    fns = [make_env(references, cfg.root, cfg.seed + i, cfg.balance, cfg.kp_scale) for i in range(cfg.n_envs)]
+    fns = [
+        make_env(references, cfg.root, cfg.seed + i, cfg.balance, cfg.kp_scale, cfg.action_filter)
+        for i in range(cfg.n_envs)
+    ]
     venv = SubprocVecEnv(fns, start_method="forkserver") if cfg.n_envs > 1 else DummyVecEnv(fns)
     # the newest checkpoint whose normaliser was written too (a run killed between the two writes
     # falls back to the pair before)
@@ -273,7 +288,12 @@ def train(
     curve_path = out / "curve.csv"
 
     class Curve(BaseCallback):
-        """Evaluates the deterministic policy every ``eval_every`` steps; writes curve.csv."""
+        """Evaluates the deterministic policy every ``eval_every`` steps; writes curve.csv.
+
+        The best policy so far (normalised return on the held-out sequences) goes to ``best/``.
+        """
+
+        best = -np.inf
 
         def _on_step(self) -> bool:
             if self.num_timesteps % cfg.eval_every < cfg.n_envs:
@@ -285,6 +305,7 @@ def train(
                     episodes=cfg.eval_episodes,
                     balance=cfg.balance,
                     kp_scale=cfg.kp_scale,
+                    action_filter=cfg.action_filter,
                 )
                 new = not curve_path.exists()
                 with open(curve_path, "a", newline="") as f:
@@ -300,6 +321,11 @@ def train(
                             res["normalised_episode_length"],
                             res["normalised_return"],
                         ]
+                    )
+                if res["normalised_return"] > self.best:  # the best so far on the held-out sequences
+                    self.best = res["normalised_return"]
+                    export(self.model, self.training_env, _meta(cfg, int(self.num_timesteps))).save(
+                        out / "best"
                     )
                 log.info(
                     "%d steps: joint error %.3f rad, episode length %.2f",
@@ -340,25 +366,58 @@ def train(
     )
     model.save(str(ckpt / f"model_{model.num_timesteps}_steps"))
     venv.save(str(ckpt / f"model_vecnormalize_{model.num_timesteps}_steps.pkl"))
-    import mujoco
-    import stable_baselines3
-
-    pol = export(
-        model,
-        venv,
-        {
-            "root": cfg.root,
-            "algo": cfg.algo,
-            "steps": int(model.num_timesteps),
-            "config": cfg.to_dict(),
-            "mujoco": mujoco.__version__,
-            "stable_baselines3": stable_baselines3.__version__,
-        },
-    )
+    pol = export(model, venv, _meta(cfg, int(model.num_timesteps)))
     pol.save(out)
     venv.close()
     plot_curve(curve_path, out / "curve.png")
     return pol
+
+
+def _meta(cfg: TrackerConfig, steps: int) -> dict:
+    """What a policy's ``policy.json`` records besides its weights."""
+    import mujoco
+    import stable_baselines3
+
+    return {
+        "root": cfg.root,
+        "algo": cfg.algo,
+        "steps": steps,
+        "config": cfg.to_dict(),
+        "mujoco": mujoco.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+    }
+
+
+def export_checkpoint(run: str | Path, steps: int) -> NumpyPolicy:
+    """Export the SB3 checkpoint of ``steps`` in a train-tracker run folder as a :class:`NumpyPolicy`.
+
+    Reads SB3's zip and VecNormalize pickle: only for your own runs.
+    """
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    run = Path(run)
+    saved = json.loads((run / "config.json").read_text())
+    cfg = TrackerConfig(**{k: v for k, v in saved.items() if k in TrackerConfig.__dataclass_fields__})
+    zip_path = run / "checkpoints" / f"model_{steps}_steps.zip"
+    stats = run / "checkpoints" / f"model_vecnormalize_{steps}_steps.pkl"
+    if not zip_path.exists() or not stats.exists():
+        have = sorted(int(p.stem.split("_")[1]) for p in (run / "checkpoints").glob("model_*_steps.zip"))
+        raise FileNotFoundError(f"no complete checkpoint of {steps} steps in {run}; there are {have}")
+    model = (PPO if cfg.algo == "ppo" else SAC).load(str(zip_path), device="cpu")
+    dummy = DummyVecEnv([lambda: _spaces_only(model.observation_space, model.action_space)])
+    return export(model, VecNormalize.load(str(stats), dummy), _meta(cfg, steps))
+
+
+def _spaces_only(observation_space, action_space):
+    """A Gymnasium env that only has spaces, for loading a VecNormalize without building Tracking-v0."""
+    import gymnasium as gym
+
+    class SpacesOnly(gym.Env):
+        def __init__(self):
+            self.observation_space, self.action_space = observation_space, action_space
+
+    return SpacesOnly()
 
 
 def plot_curve(csv_path: Path, png: Path) -> Path | None:
@@ -389,6 +448,7 @@ def evaluate(
     record: bool = False,
     balance: list[float] | None = None,
     kp_scale: float = 4.0,
+    action_filter: float = 0.0,
 ) -> dict:
     """Run a policy from the first frame of each reference; the figures of issue #9.
 
@@ -406,7 +466,9 @@ def evaluate(
     """
     from envs import TrackingEnv
 
-    env = TrackingEnv(references=references, root=root, balance=balance, kp_scale=kp_scale)
+    env = TrackingEnv(
+        references=references, root=root, balance=balance, kp_scale=kp_scale, action_filter=action_filter
+    )
     errs, lengths, returns, falls, ended, executed = [], [], [], 0, 0, []
     n = len(references) if episodes is None else min(episodes, len(references))
     for i in range(n):

@@ -103,6 +103,13 @@ def add_parsers(sub) -> None:
         help="turn on Tracking-v0's ankle balance reflex with these gains (e.g. 60 6) and learn a residual",
     )
     p.add_argument("--eval-every", type=int, default=TrackerConfig().eval_every)
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="override a TrackerConfig hyperparameter, e.g. --set log_std_init=-2 (repeatable)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="go on from the last checkpoint in --out")
     p.add_argument("--out", help="run folder (default runs/tracker-<time>)")
@@ -132,6 +139,40 @@ def add_parsers(sub) -> None:
     e.set_defaults(func=run_evaluate)
 
 
+# TrackerConfig fields --set may change (the others have their own options)
+_SETTABLE = (
+    "n_steps",
+    "batch_size",
+    "n_epochs",
+    "learning_rate",
+    "gamma",
+    "gae_lambda",
+    "clip_range",
+    "log_std_init",
+    "eval_episodes",
+    "kp_scale",
+    "action_filter",
+)
+
+
+def _overrides(items: list[str]) -> dict:
+    """``["gamma=0.99", ...]`` as TrackerConfig fields of the right types."""
+    fields = TrackerConfig().to_dict()
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in _SETTABLE:
+            names = ", ".join(_SETTABLE)
+            raise SystemExit(f"hhmm-gym train-tracker: --set NAME=VALUE, NAME one of {names}; got {item!r}")
+        try:
+            out[key] = type(fields[key])(value)
+        except ValueError:
+            raise SystemExit(
+                f"hhmm-gym train-tracker: --set {key} needs a {type(fields[key]).__name__}"
+            ) from None
+    return out
+
+
 def run_train(args: argparse.Namespace) -> int:
     from hhmm_gym.cli import _run_dir
 
@@ -142,11 +183,14 @@ def run_train(args: argparse.Namespace) -> int:
         args.algo, args.root = saved["algo"], saved["root"]  # the run's own, not the command line's
         args.amc, args.clip = saved.get("amc", []), saved.get("clip", args.clip)
         args.balance = saved.get("balance")
+        kept = [f"{k}={saved[k]}" for k in _SETTABLE if k in saved]  # the run's own hyperparameters
+        args.set = kept + args.set
+    overrides = _overrides(args.set)  # refused before anything is written
     out = _run_dir(args.out, "tracker")
     refs, _ = references(args.learner, args.references, args.length, args.seed)
     refs += amc_clips(args.amc, args.clip)
     held, _ = references(args.learner, 2, args.length, args.seed + 1)
-    cfg = TrackerConfig(
+    base = dict(
         root=args.root,
         algo=args.algo,
         total_steps=args.steps,
@@ -156,6 +200,7 @@ def run_train(args: argparse.Namespace) -> int:
         seed=args.seed,
         balance=list(args.balance) if args.balance else None,
     )
+    cfg = TrackerConfig(**{**base, **overrides})
     (out / "config.json").write_text(
         json.dumps({**cfg.to_dict(), "learner": args.learner, "amc": args.amc, "clip": args.clip}, indent=2)
     )
@@ -176,7 +221,10 @@ def run_evaluate(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     env = env_settings(policy.meta)
     report = {"root": root, "sequences": args.sequences, **env}
-    runs = [("policy", policy, env), ("pd_only", ZeroPolicy(), {**env, "balance": None})]
+    runs = [
+        ("policy", policy, env),
+        ("pd_only", ZeroPolicy(), {**env, "balance": None, "action_filter": 0.0}),
+    ]
     if env["balance"]:
         runs.append(("reflex_only", ZeroPolicy(), env))
     for name, pol, settings in runs:

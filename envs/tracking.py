@@ -147,6 +147,11 @@ class TrackingEnv(gym.Env):
     its feet 3 to 5 times longer on generated sequences; a policy then
     learns a residual on top of it.
 
+    ``action_filter``: f in [0, 1), the offsets the motors get are
+    ``f * previous + (1 - f) * action`` (0: unfiltered). PPO policies
+    tend to jitter (joint speed many times the reference's); a filter keeps
+    that out of the executed motion.
+
     ## Version history
 
     * v0: first version.
@@ -170,6 +175,7 @@ class TrackingEnv(gym.Env):
         kp_scale: float = 4.0,
         max_joint_error: float = 0.6,
         balance: tuple[float, float] | None = None,
+        action_filter: float = 0.0,
         render_mode: str | None = None,
         width: int = 320,
         height: int = 320,
@@ -189,6 +195,10 @@ class TrackingEnv(gym.Env):
             if len(balance) != 2 or not np.isfinite(balance).all():
                 raise ValueError(f"balance must be None or two finite gains (k_p, k_d), got {balance}")
         self.balance = balance
+        if not 0.0 <= float(action_filter) < 1.0:
+            raise ValueError(f"action_filter must be in [0, 1), got {action_filter}")
+        self.action_filter = float(action_filter)
+        self._filtered = np.zeros(56)
         base = position_controlled_model(float(kp_scale)).opt.timestep
         # whole substeps per frame, the physics step shortened so they add up to exactly one frame
         self.substeps = max(1, int(round(1.0 / (self.rate * base))))
@@ -297,6 +307,7 @@ class TrackingEnv(gym.Env):
         else:
             start = int(self.np_random.integers(0, self._last))
         self._t = start
+        self._filtered = np.zeros(56)
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:] = self._ref_q[start]
         self.data.qvel[:] = self._ref_qvel[start]
@@ -310,10 +321,14 @@ class TrackingEnv(gym.Env):
             raise ValueError(f"action must have shape (56,) (one offset per hinge), got {a.shape}")
         if not np.isfinite(a).all():
             raise ValueError("action contains NaN or inf")
+        a = np.clip(a, -1.0, 1.0)
+        if self.action_filter > 0.0:  # first-order low-pass: a policy's jitter does not reach the motors
+            self._filtered = self.action_filter * self._filtered + (1.0 - self.action_filter) * a
+            a = self._filtered
         if self.balance is not None:
             a = a.copy()
             a[self._ankle_pitch] += self._reflex()
-        a = np.clip(a, -1.0, 1.0)
+            a = np.clip(a, -1.0, 1.0)
         t1 = self._t + 1
         target = np.clip(self._ref_q[t1, 7:] + self.action_scale * a, self._lo, self._hi)
         self.data.ctrl[:] = target[self._hinge]

@@ -226,3 +226,23 @@ def test_tracking_references_are_put_on_the_floor(short_motion):
     q[40:50, 2] += 0.2
     jump = env._prepare(Motion(q, short_motion.rate, "test", short_motion.labels, short_motion.label_names))
     np.testing.assert_allclose(jump["q"][40:50, 2] - a[40:50, 2], 0.2, atol=1e-9)
+
+
+def test_the_action_filter_low_passes_the_offsets(short_motion):
+    env = TrackingEnv(source="motion", motion=short_motion, root="fixed", action_filter=0.5)
+    env.reset(options={"start": 20})
+    a = np.zeros(56, np.float32)
+    a[20] = 1.0
+    k = int(np.flatnonzero(env._hinge == 20)[0])
+    got = []
+    for _ in range(3):
+        t1 = env._t + 1
+        env.step(a)
+        got.append((env.data.ctrl[k] - env._ref_q[t1, 7 + 20]) / env.action_scale)
+    np.testing.assert_allclose(got, [0.5, 0.75, 0.875], atol=1e-9)
+    env.reset(options={"start": 20})  # a new episode starts unfiltered
+    t1 = env._t + 1
+    env.step(a)
+    assert (env.data.ctrl[k] - env._ref_q[t1, 7 + 20]) / env.action_scale == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="action_filter"):
+        TrackingEnv(source="motion", motion=short_motion, action_filter=1.0)

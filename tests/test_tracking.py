@@ -16,6 +16,7 @@ from agents.tracker import (
     edit_distance,
     env_settings,
     evaluate,
+    export_checkpoint,
     recognised_sequence,
     train,
 )
@@ -99,6 +100,13 @@ def test_training_checkpoints_resume_and_export_match_sb3(tmp_path):
     ours = NumpyPolicy.load(tmp_path)(raw)
     np.testing.assert_allclose(ours, np.clip(sb3, -1, 1), atol=1e-5)
     venv.close()
+    # any complete checkpoint exports to the same policy; the best evaluated one was kept in best/
+    (tmp_path / "config.json").write_text(json.dumps(cfg.to_dict()))
+    again = export_checkpoint(tmp_path, 512)
+    np.testing.assert_allclose(again(raw), ours, atol=1e-6)
+    assert NumpyPolicy.load(tmp_path / "best").meta["steps"] in (128, 256, 384, 512)
+    with pytest.raises(FileNotFoundError, match="no complete checkpoint"):
+        export_checkpoint(tmp_path, 999)
 
 
 def test_policy_files_are_validated(tmp_path):

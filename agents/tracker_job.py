@@ -189,7 +189,7 @@ def run_train(args: argparse.Namespace) -> int:
     out = _run_dir(args.out, "tracker")
     refs, _ = references(args.learner, args.references, args.length, args.seed)
     refs += amc_clips(args.amc, args.clip)
-    held, _ = references(args.learner, 2, args.length, args.seed + 1)
+    held, _ = references(args.learner, 4, args.length, args.seed + 1)  # for the curve and best/
     base = dict(
         root=args.root,
         algo=args.algo,

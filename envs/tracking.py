@@ -154,7 +154,9 @@ class TrackingEnv(gym.Env):
 
     ## Version history
 
-    * v0: first version.
+    * v0: first version (unreleased; before hhmm-gym 0.1.0 it gained the
+      floor shift of references, ``kp_scale`` 4 instead of 1, ``balance``
+      and ``action_filter``; policies record the settings they need).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}

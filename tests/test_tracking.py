@@ -24,6 +24,7 @@ from hhmm_gym.generation import sequence_motion
 from hhmm_gym.motion import markov_script, paper_protocol, pose_features
 
 POLICY = Path(__file__).resolve().parents[1] / "policies" / "tracking_fixed"
+FREE_POLICY = POLICY.parent / "tracking_free"
 
 
 @pytest.fixture(scope="module")
@@ -184,3 +185,15 @@ def test_train_tracker_and_evaluate_from_the_command_line(learner, tmp_path):
     assert set(report) >= {"policy", "pd_only", "reflex_only"} and report["balance"] == [60.0, 6.0]
     # the reflex, the same one the policy was trained with, is applied to it and to reflex_only only
     assert report["reflex_only"]["normalised_episode_length"] > report["pd_only"]["normalised_episode_length"]
+
+
+@pytest.mark.skipif(not (FREE_POLICY / "policy.npz").exists(), reason="no committed free-root policy")
+def test_the_committed_free_root_policy_stays_up_longer_than_pd_alone(learner):
+    pol = NumpyPolicy.load(FREE_POLICY)
+    settings = env_settings(pol.meta)
+    assert pol.meta["root"] == "free" and settings["balance"]
+    refs = [sequence_motion(learner.library, learner.library.primitives, 30.0)]
+    res = evaluate(pol, refs, "free", **settings)
+    plain = evaluate(ZeroPolicy(), refs, "free", kp_scale=settings["kp_scale"])
+    assert np.isfinite([res["mean_joint_error"], res["normalised_return"]]).all()
+    assert res["normalised_episode_length"] > 2 * plain["normalised_episode_length"]

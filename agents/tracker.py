@@ -293,7 +293,10 @@ def train(
         The best policy so far (normalised return on the held-out sequences) goes to ``best/``.
         """
 
-        best = -np.inf
+        best = -np.inf  # on resume: the best return in the curve so far, whose policy is in best/
+        if resume and curve_path.exists() and (out / "best" / "policy.npz").exists():
+            rows = list(csv.DictReader(open(curve_path)))
+            best = max((float(r["normalised_return"]) for r in rows), default=-np.inf)
 
         def _on_step(self) -> bool:
             if self.num_timesteps % cfg.eval_every < cfg.n_envs:

@@ -105,7 +105,9 @@ def test_training_checkpoints_resume_and_export_match_sb3(tmp_path):
     (tmp_path / "config.json").write_text(json.dumps(cfg.to_dict()))
     again = export_checkpoint(tmp_path, 512)
     np.testing.assert_allclose(again(raw), ours, atol=1e-6)
-    assert NumpyPolicy.load(tmp_path / "best").meta["steps"] in (128, 256, 384, 512)
+    rows = [line.split(",") for line in (tmp_path / "curve.csv").read_text().split()[1:]]
+    best_steps = int(max(rows, key=lambda r: float(r[3]))[0])  # over both runs, not just the resumed one
+    assert NumpyPolicy.load(tmp_path / "best").meta["steps"] == best_steps
     with pytest.raises(FileNotFoundError, match="no complete checkpoint"):
         export_checkpoint(tmp_path, 999)
 

@@ -111,7 +111,11 @@ def add_parsers(sub) -> None:
         help="override a TrackerConfig hyperparameter, e.g. --set log_std_init=-2 (repeatable)",
     )
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--resume", action="store_true", help="go on from the last checkpoint in --out")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="go on from the last checkpoint in --out to --steps, with the run's own settings",
+    )
     p.add_argument("--out", help="run folder (default runs/tracker-<time>)")
     p.set_defaults(func=run_train)
     e = sub.add_parser(
@@ -179,12 +183,21 @@ def run_train(args: argparse.Namespace) -> int:
     if args.resume:
         if not args.out or not (Path(args.out) / "config.json").exists():
             raise SystemExit("hhmm-gym train-tracker: --resume needs --out, the run folder to go on with")
+        if args.set:
+            raise SystemExit(
+                "hhmm-gym train-tracker: --set cannot change a run on --resume (SB3 restores the saved "
+                "hyperparameters, and a policy is tied to the env settings it was trained with)"
+            )
         saved = json.loads((Path(args.out) / "config.json").read_text())
-        args.algo, args.root = saved["algo"], saved["root"]  # the run's own, not the command line's
+        # everything but --steps is the run's own, not the command line's: the same references,
+        # workers and env settings (runs from before kp_scale/action_filter were recorded used 1 and 0)
+        args.algo, args.root, args.learner = saved["algo"], saved["root"], saved.get("learner")
+        args.seed, args.envs, args.eval_every = saved["seed"], saved["n_envs"], saved["eval_every"]
+        args.references, args.length = saved.get("references", 8), saved.get("length", 8)
         args.amc, args.clip = saved.get("amc", []), saved.get("clip", args.clip)
         args.balance = saved.get("balance")
-        kept = [f"{k}={saved[k]}" for k in _SETTABLE if k in saved]  # the run's own hyperparameters
-        args.set = kept + args.set
+        kept = {"kp_scale": 1.0, "action_filter": 0.0, **{k: saved[k] for k in _SETTABLE if k in saved}}
+        args.set = [f"{k}={v}" for k, v in kept.items()]
     overrides = _overrides(args.set)  # refused before anything is written
     out = _run_dir(args.out, "tracker")
     refs, _ = references(args.learner, args.references, args.length, args.seed)
@@ -202,7 +215,17 @@ def run_train(args: argparse.Namespace) -> int:
     )
     cfg = TrackerConfig(**{**base, **overrides})
     (out / "config.json").write_text(
-        json.dumps({**cfg.to_dict(), "learner": args.learner, "amc": args.amc, "clip": args.clip}, indent=2)
+        json.dumps(
+            {
+                **cfg.to_dict(),
+                "learner": args.learner,
+                "references": args.references,
+                "length": args.length,
+                "amc": args.amc,
+                "clip": args.clip,
+            },
+            indent=2,
+        )
     )
     train(cfg, refs, held, out, resume=args.resume, progress=True)
     meta = json.loads((out / "policy.json").read_text())

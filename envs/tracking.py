@@ -137,10 +137,11 @@ class TrackingEnv(gym.Env):
 
     ``balance``: None (default) or ``(k_p, k_d)``, an ankle-strategy balance
     reflex (the way people stand still: lean at the ankles against the
-    centre of mass drifting): ``k_p * e + k_d * de/dt`` is added to the
+    centre of mass drifting): ``k_p * e + k_d * v`` is added to the
     action of both ankle pitch hinges (lfootrx, rfootrx) before clipping,
     with e the forward offset (m) of the centre of mass from the midpoint of
-    the ankles, along the pelvis heading: it pulls the centre of mass over
+    the ankles and v the centre of mass's forward velocity (m/s; the rate of
+    e while the feet stay put), both along the pelvis heading: it pulls the centre of mass over
     the ankles, whatever the reference does (references made kinematically
     often stand with their weight on the heels, which PD actuators cannot
     hold). With ``(60, 6)`` the PD actuators alone keep the free humanoid on
@@ -150,7 +151,8 @@ class TrackingEnv(gym.Env):
     ``action_filter``: f in [0, 1), the offsets the motors get are
     ``f * previous + (1 - f) * action`` (0: unfiltered). PPO policies
     tend to jitter (joint speed many times the reference's); a filter keeps
-    that out of the executed motion.
+    that out of the executed motion. The filtered offsets are not part of
+    the observation, so with a filter the policy sees only part of the state.
 
     ## Version history
 
@@ -249,6 +251,9 @@ class TrackingEnv(gym.Env):
         q = m.qpos.copy()
         q[:, 3:7] /= np.linalg.norm(q[:, 3:7], axis=1, keepdims=True)
         q[:, 2] -= self._clearance(q)
+        m = Motion(
+            q, m.rate, m.source, m.labels, m.label_names, m.boundaries
+        )  # features from the shifted poses
         qvel = np.zeros((T, self.model.nv))
         for t in range(T - 1):
             mujoco.mj_differentiatePos(self.model, qvel[t], 1.0 / self.rate, q[t], q[t + 1])

@@ -219,8 +219,10 @@ def test_tracking_references_are_put_on_the_floor(short_motion):
     q = short_motion.qpos.copy()
     q[:, 2] += 0.1  # floating 10 cm up
     up = Motion(q, short_motion.rate, "test", short_motion.labels, short_motion.label_names)
-    a, b = env._prepare(short_motion)["q"], env._prepare(up)["q"]
+    pa, pb = env._prepare(short_motion), env._prepare(up)
+    a, b = pa["q"], pb["q"]
     np.testing.assert_allclose(a, b, atol=1e-9)
+    np.testing.assert_allclose(pa["feat"], pb["feat"], atol=1e-9)  # the observed reference moves too
     assert abs(env._clearance(b)) < 1e-9
     # a jump stays a jump: one shift for the whole motion, not one per frame
     q[40:50, 2] += 0.2

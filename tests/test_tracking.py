@@ -138,7 +138,8 @@ def test_the_committed_policy_evaluates(learner, tmp_path):
     mp4 = _video(refs[0], res["executed"][0][:20], tmp_path / "e.mp4", size=96)
     assert mp4.stat().st_size > 1000
     meta = json.loads((POLICY / "policy.json").read_text())
-    assert meta["mujoco"] and meta["config"]["kp_scale"] == settings["kp_scale"]
+    assert meta["mujoco"] and meta["stable_baselines3"]
+    assert {"kp_scale", "action_filter", "balance"} <= set(meta["config"])  # the env settings it needs
 
 
 def test_mocap_clips_cover_the_file(tmp_path):
@@ -187,15 +188,26 @@ def test_train_tracker_and_evaluate_from_the_command_line(learner, tmp_path):
     assert set(report) >= {"policy", "pd_only", "reflex_only"} and report["balance"] == [60.0, 6.0]
     # the reflex, the same one the policy was trained with, is applied to it and to reflex_only only
     assert report["reflex_only"]["normalised_episode_length"] > report["pd_only"]["normalised_episode_length"]
+    # --resume goes on with the run's own settings, whatever the command line leaves out
+    with pytest.raises(SystemExit, match="cannot change a run"):
+        main(["train-tracker", "--resume", "--out", str(out), "--set", "gamma=0.9"])
+    assert main(["train-tracker", "--resume", "--out", str(out), "--steps", "2048"]) == 0
+    again = json.loads((out / "config.json").read_text())
+    assert {k: again[k] for k in cfg if k != "total_steps"} == {k: cfg[k] for k in cfg if k != "total_steps"}
+    assert NumpyPolicy.load(out).meta["steps"] == 2048
 
 
 @pytest.mark.skipif(not (FREE_POLICY / "policy.npz").exists(), reason="no committed free-root policy")
-def test_the_committed_free_root_policy_stays_up_longer_than_pd_alone(learner):
+def test_the_committed_free_root_policy_stays_up_longer_than_its_reflex_alone(learner):
+    from hhmm_gym.generation import sample_sequence
+
     pol = NumpyPolicy.load(FREE_POLICY)
     settings = env_settings(pol.meta)
     assert pol.meta["root"] == "free" and settings["balance"]
+    rng = np.random.default_rng(5)  # sequences of another learner than the one it was trained on
     refs = [sequence_motion(learner.library, learner.library.primitives, 30.0)]
+    refs += [sequence_motion(learner.library, sample_sequence(learner.upper, 6, rng), 30.0) for _ in range(3)]
     res = evaluate(pol, refs, "free", **settings)
-    plain = evaluate(ZeroPolicy(), refs, "free", kp_scale=settings["kp_scale"])
+    reflex = evaluate(ZeroPolicy(), refs, "free", **settings)
     assert np.isfinite([res["mean_joint_error"], res["normalised_return"]]).all()
-    assert res["normalised_episode_length"] > 2 * plain["normalised_episode_length"]
+    assert res["normalised_episode_length"] > reflex["normalised_episode_length"]  # the residual helps

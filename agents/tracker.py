@@ -66,9 +66,13 @@ class TrackerConfig:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    def env(self) -> dict:
+        """The Tracking-v0 settings of this run (``balance``, ``kp_scale``, ``action_filter``)."""
+        return env_settings({"config": self.to_dict()})
+
 
 def env_settings(meta: dict) -> dict:
-    """The Tracking-v0 settings a policy was trained with, from its ``policy.json``.
+    """The Tracking-v0 settings a policy was trained with, from its ``policy.json`` (or a run's config).
 
     Policies from before these were recorded ran with ``kp_scale`` 1 and no reflex.
     """
@@ -235,10 +239,7 @@ def train(
     torch.set_num_threads(1)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "checkpoints"
-    fns = [
-        make_env(references, cfg.root, cfg.seed + i, cfg.balance, cfg.kp_scale, cfg.action_filter)
-        for i in range(cfg.n_envs)
-    ]
+    fns = [make_env(references, cfg.root, cfg.seed + i, **cfg.env()) for i in range(cfg.n_envs)]
     venv = SubprocVecEnv(fns, start_method="forkserver") if cfg.n_envs > 1 else DummyVecEnv(fns)
     # the newest checkpoint whose normaliser was written too (a run killed between the two writes
     # falls back to the pair before)
@@ -295,21 +296,13 @@ def train(
 
         best = -np.inf  # on resume: the best return in the curve so far, whose policy is in best/
         if resume and curve_path.exists() and (out / "best" / "policy.npz").exists():
-            rows = list(csv.DictReader(open(curve_path)))
+            rows = csv.DictReader(curve_path.read_text().splitlines())
             best = max((float(r["normalised_return"]) for r in rows), default=-np.inf)
 
         def _on_step(self) -> bool:
             if self.num_timesteps % cfg.eval_every < cfg.n_envs:
                 pol = export(self.model, self.training_env, {})
-                res = evaluate(
-                    pol,
-                    eval_references,
-                    cfg.root,
-                    episodes=cfg.eval_episodes,
-                    balance=cfg.balance,
-                    kp_scale=cfg.kp_scale,
-                    action_filter=cfg.action_filter,
-                )
+                res = evaluate(pol, eval_references, cfg.root, episodes=cfg.eval_episodes, **cfg.env())
                 new = not curve_path.exists()
                 with open(curve_path, "a", newline="") as f:
                     w = csv.writer(f)
@@ -455,8 +448,8 @@ def evaluate(
 ) -> dict:
     """Run a policy from the first frame of each reference; the figures of issue #9.
 
-    ``balance``, ``kp_scale``: the env settings the policy was trained with
-    (:func:`env_settings` reads them from a policy's metadata).
+    ``balance``, ``kp_scale``, ``action_filter``: the env settings the policy
+    was trained with (:func:`env_settings` reads them from a policy's metadata).
 
     Returns
     -------

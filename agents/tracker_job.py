@@ -201,8 +201,9 @@ def run_train(args: argparse.Namespace) -> int:
         args.seed, args.envs, args.eval_every = saved["seed"], saved["n_envs"], saved["eval_every"]
         args.references, args.length = saved.get("references", 8), saved.get("length", 8)
         args.amc, args.clip = saved.get("amc", []), saved.get("clip", args.clip)
-        args.balance = saved.get("balance")
-        kept = {"kp_scale": 1.0, "action_filter": 0.0, **{k: saved[k] for k in _SETTABLE if k in saved}}
+        env = env_settings({"config": saved})
+        args.balance = env.pop("balance")
+        kept = {**{k: saved[k] for k in _SETTABLE if k in saved}, **env}
         args.set = [f"{k}={v}" for k, v in kept.items()]
     overrides = _overrides(args.set)  # refused before anything is written
     out = _run_dir(args.out, "tracker")

@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from hhmm_gym.motion import Motion, pose_features
-from hhmm_gym.motion.humanoid import foot_geoms, sole_points
+from hhmm_gym.motion.humanoid import sole_height
 
 from .sources import load_source
 
@@ -250,7 +250,10 @@ class TrackingEnv(gym.Env):
         T = m.n_frames
         q = m.qpos.copy()
         q[:, 3:7] /= np.linalg.norm(q[:, 3:7], axis=1, keepdims=True)
-        q[:, 2] -= self._clearance(q)
+        # put the lowest sole point (over all frames) on the floor, one shift for the whole motion so
+        # that jumps stay jumps: feet floating above the floor or sunk into it would make the
+        # humanoid drop or pop at the start
+        q[:, 2] -= sole_height(q, self.model)
         m = Motion(
             q, m.rate, m.source, m.labels, m.label_names, m.boundaries
         )  # features from the shifted poses
@@ -268,22 +271,6 @@ class TrackingEnv(gym.Env):
             ee[t] = d.xpos[self._ee] - d.xpos[1]
             com[t] = d.subtree_com[1]
         return {"motion": m, "q": q, "qvel": qvel, "ee": ee, "com": com, "feat": pose_features(m).values}
-
-    def _clearance(self, q: np.ndarray) -> float:
-        """How far the reference's lowest sole point (over all frames) lies above the floor (m).
-
-        The reference is shifted down by this, once per motion (not per frame,
-        so jumps stay jumps): a kinematic motion whose feet float above the
-        floor, or sink into it, would make the humanoid drop or pop at the start.
-        """
-        d = mujoco.MjData(self.model)
-        geoms = foot_geoms(self.model)
-        low = np.inf
-        for t in range(len(q)):
-            d.qpos[:] = q[t]
-            mujoco.mj_kinematics(self.model, d)
-            low = min(low, float(sole_points(self.model, d, geoms)[:, 2].min()))
-        return low
 
     def _use(self, i: int) -> None:
         pk = self._packs[i]
@@ -362,22 +349,20 @@ class TrackingEnv(gym.Env):
         }
         return self._obs(), reward, terminated, truncated, info
 
-    def _heading(self, d: mujoco.MjData) -> np.ndarray:
-        """The pelvis's forward axis (z in the CMU model) in the floor plane, unit length, shape (3,)."""
-        h = d.xmat[1].reshape(3, 3)[:, 2].copy()
-        h[2] = 0.0
-        return h / max(np.linalg.norm(h), 1e-9)
-
-    def _lean(self, d: mujoco.MjData) -> float:
-        """Forward offset (m) of the centre of mass from the midpoint of the ankles (after mj_comPos)."""
-        return float((d.subtree_com[1] - d.xpos[self._ankles].mean(0)) @ self._heading(d))
-
     def _reflex(self) -> float:
-        """The balance reflex's ankle action: k_p x lean + k_d x lean rate (CoM over the ankles)."""
+        """The balance reflex's ankle action: k_p x lean + k_d x its speed (CoM over the ankles).
+
+        Lean: forward offset (m) of the centre of mass from the midpoint of the
+        ankles; both along the pelvis's forward axis (z in the CMU model) in the floor plane.
+        """
         m, d = self.model, self.data
         mujoco.mj_subtreeVel(m, d)
-        speed = float(d.subtree_linvel[1] @ self._heading(d))
-        return self.balance[0] * self._lean(d) + self.balance[1] * speed
+        heading = d.xmat[1].reshape(3, 3)[:, 2].copy()
+        heading[2] = 0.0
+        heading /= max(np.linalg.norm(heading), 1e-9)
+        lean = float((d.subtree_com[1] - d.xpos[self._ankles].mean(0)) @ heading)
+        speed = float(d.subtree_linvel[1] @ heading)
+        return self.balance[0] * lean + self.balance[1] * speed
 
     def _pin_root(self, t: int, w: float) -> None:
         """Put the pelvis where the reference has it between frames t and t + 1 (fraction w)."""

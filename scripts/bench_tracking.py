@@ -44,33 +44,35 @@ def main() -> None:
     runs = [(Path(p), NumpyPolicy.load(p)) for p in args.policy]
     roots = sorted({p.meta["root"] for _, p in runs}) or ["fixed", "free"]
     for root in roots:
-        mine = [(str(d), p.meta, p) for d, p in runs if p.meta["root"] == root]
-        # the PD-only baseline (no reflex) and PD + reflex, with the gains of the policies given
-        keys = {(env_settings(m)["kp_scale"], tuple(env_settings(m)["balance"] or ())) for _, m, _ in mine}
-        keys = keys or {(4.0, ())}
+        # (name, training steps, policy, env settings): the policies given, PD alone with each of
+        # their gains, and PD + reflex with each reflex they were trained on
+        mine = [
+            (str(d), p.meta.get("steps"), p, env_settings(p.meta)) for d, p in runs if p.meta["root"] == root
+        ]
+        kinds = {(st["kp_scale"], tuple(st["balance"] or ())) for *_, st in mine} or {(4.0, ())}
         cands = [
-            (f"pd_only_kp{kp:g}", {"config": {"kp_scale": kp}}, ZeroPolicy())
-            for kp in sorted({k for k, _ in keys})
+            (f"pd_only_kp{kp:g}", None, ZeroPolicy(), {"kp_scale": kp, "balance": None, "action_filter": 0.0})
+            for kp in sorted({k for k, _ in kinds})
         ]
         cands += [
             (
                 f"pd_and_reflex_{b[0]:g}_{b[1]:g}_kp{kp:g}",
-                {"config": {"kp_scale": kp, "balance": list(b)}},
+                None,
                 ZeroPolicy(),
+                {"kp_scale": kp, "balance": list(b), "action_filter": 0.0},
             )
-            for kp, b in sorted(keys)
+            for kp, b in sorted(kinds)
             if b
         ]
-        for name, meta, pol in cands + mine:
+        for name, steps, pol, env in cands + mine:
             t0 = time.perf_counter()
-            env = env_settings(meta)
             res = evaluate(pol, refs, root, record=True, **env)
             executed = res.pop("executed")
             res["sequence_accuracy"] = sequence_accuracy(lr.library, refs, executed)
             res["seconds"] = time.perf_counter() - t0
             res.update(env)
-            if meta and "steps" in meta:
-                res["training_steps"] = meta.get("steps")
+            if steps is not None:
+                res["training_steps"] = steps
             out["results"][f"{root}:{name}"] = res
             print(
                 f"root={root:5s} {name:32s} mean_joint_error {res['mean_joint_error']:.3f} rad, "

@@ -1,4 +1,4 @@
-"""Shared test fixtures: random but valid HMM parameters."""
+"""Shared test helpers: random but valid HMM parameters, a learner that watched the paper protocol."""
 
 from __future__ import annotations
 
@@ -41,3 +41,17 @@ def random_model(
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+def watched(seed: int, n_frames: int = 1500):
+    """An IncrementalHHMMLearner that watched the first ``n_frames`` of the paper protocol (``seed``)."""
+    from agents import IncrementalHHMMLearner
+    from hhmm_gym.motion import paper_protocol, pose_features
+
+    m = paper_protocol(seed).slice(0, n_frames)
+    F = pose_features(m).values
+    lr = IncrementalHHMMLearner()
+    for t in range(len(F)):
+        lr.observe(F[t], m.label_name(t))
+    lr.flush()
+    return lr

@@ -214,6 +214,7 @@ def test_the_demonstrator_stands_on_flat_feet_on_the_floor():
 
 def test_tracking_references_are_put_on_the_floor(short_motion):
     from hhmm_gym.motion import Motion
+    from hhmm_gym.motion.humanoid import sole_height
 
     env = TrackingEnv(source="motion", motion=short_motion, root="free")
     q = short_motion.qpos.copy()
@@ -223,7 +224,7 @@ def test_tracking_references_are_put_on_the_floor(short_motion):
     a, b = pa["q"], pb["q"]
     np.testing.assert_allclose(a, b, atol=1e-9)
     np.testing.assert_allclose(pa["feat"], pb["feat"], atol=1e-9)  # the observed reference moves too
-    assert abs(env._clearance(b)) < 1e-9
+    assert abs(sole_height(b, env.model)) < 1e-9
     # a jump stays a jump: one shift for the whole motion, not one per frame
     q[40:50, 2] += 0.2
     jump = env._prepare(Motion(q, short_motion.rate, "test", short_motion.labels, short_motion.label_names))

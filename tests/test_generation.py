@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from agents import IncrementalHHMMLearner
 from hhmm_gym.cli import main
 from hhmm_gym.generation import join, sequence_motion
-from hhmm_gym.motion import Motion, paper_protocol, pose_features
+from hhmm_gym.motion import Motion, pose_features
+from tests.conftest import watched
 
 
 def test_join_is_continuous_in_pose_and_velocity(rng):
@@ -35,12 +35,7 @@ def test_join_is_continuous_in_pose_and_velocity(rng):
 
 @pytest.fixture(scope="module")
 def learner(tmp_path_factory):
-    m = paper_protocol(2).slice(0, 1500)
-    F = pose_features(m).values
-    lr = IncrementalHHMMLearner()
-    for t in range(len(F)):
-        lr.observe(F[t], m.label_name(t))
-    lr.flush()
+    lr = watched(2)
     path = lr.save(tmp_path_factory.mktemp("gen") / "learner.npz")
     return lr, path
 

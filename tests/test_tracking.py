@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents import IncrementalHHMMLearner
 from agents.tracker import (
     NumpyPolicy,
     TrackerConfig,
@@ -21,7 +20,8 @@ from agents.tracker import (
     train,
 )
 from hhmm_gym.generation import sequence_motion
-from hhmm_gym.motion import markov_script, paper_protocol, pose_features
+from hhmm_gym.motion import markov_script
+from tests.conftest import watched
 
 POLICY = Path(__file__).resolve().parents[1] / "policies" / "tracking_fixed"
 FREE_POLICY = POLICY.parent / "tracking_free"
@@ -29,13 +29,7 @@ FREE_POLICY = POLICY.parent / "tracking_free"
 
 @pytest.fixture(scope="module")
 def learner():
-    m = paper_protocol(0).slice(0, 1500)
-    F = pose_features(m).values
-    lr = IncrementalHHMMLearner()
-    for t in range(len(F)):
-        lr.observe(F[t], m.label_name(t))
-    lr.flush()
-    return lr
+    return watched(0)
 
 
 def test_edit_distance():

@@ -96,10 +96,22 @@ def sole_points(m: mujoco.MjModel, d: mujoco.MjData, geoms: np.ndarray) -> np.nd
     return out
 
 
-def sole_height(qpos: np.ndarray) -> float:
-    """Height of the lowest point of either foot above the floor for a pose (m)."""
-    m = model()
+def sole_height(qpos: np.ndarray, m: mujoco.MjModel | None = None) -> float:
+    """Height above the floor (m) of the lowest point of either foot.
+
+    Parameters
+    ----------
+    qpos : ndarray, shape (63,) or (T, 63)
+        A pose, or a motion: then the lowest point over all its frames.
+    m : MjModel, optional
+        A model with the CMU humanoid's feet (default: :func:`model`).
+    """
+    m = model() if m is None else m
     d = mujoco.MjData(m)
-    d.qpos[:] = qpos
-    mujoco.mj_kinematics(m, d)
-    return float(sole_points(m, d, foot_geoms(m))[:, 2].min())
+    geoms = foot_geoms(m)
+    low = np.inf
+    for q in np.atleast_2d(qpos):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        low = min(low, float(sole_points(m, d, geoms)[:, 2].min()))
+    return low

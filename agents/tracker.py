@@ -35,8 +35,9 @@ class TrackerConfig:
     (tracking rewards are dense and short-horizon), GAE 0.95, clip 0.2,
     initial log std -1 (actions start small around the PD targets), and
     normalised observations (not rewards: they already lie in [0, 1]).
-    ``balance``: the env's ankle balance reflex gains ``(k_p, k_d)`` (None:
-    off); with it the policy learns a residual on top of the reflex.
+    ``balance``: the env's balance reflex gains ``(k_p, k_d)`` at the ankles,
+    optionally with ``(k_p_side, k_d_side)`` at the hips (None: off); with it
+    the policy learns a residual on top of the reflex.
     ``kp_scale``, ``action_filter``: the env's PD gain scale and action
     low-pass (a policy is only valid with the env settings it was trained
     with; :func:`env_settings` reads them back).

@@ -76,7 +76,7 @@ def add_parsers(sub) -> None:
             "training curve. Writes policy.npz + policy.json (the actor, no pickle), curve.csv, curve.png, "
             "checkpoints/ (SB3's own, for --resume) and best/ (the best policy on the held-out sequences "
             "so far) to the run folder. Defaults are documented in agents.tracker.TrackerConfig. For a "
-            "free root, --balance 60 6 starts from a balance reflex that the policy refines."
+            "free root, --balance 45 8 30 3 starts from a balance reflex that the policy refines."
         ),
     )
     p.add_argument("--learner", help="a learn run folder or learner.npz whose sequences to track")
@@ -98,10 +98,11 @@ def add_parsers(sub) -> None:
     p.add_argument("--clip", type=float, default=10.0, help="seconds per mocap clip (default 10)")
     p.add_argument(
         "--balance",
-        nargs=2,
+        nargs="+",
         type=float,
-        metavar=("KP", "KD"),
-        help="turn on Tracking-v0's ankle balance reflex with these gains (e.g. 60 6) and learn a residual",
+        metavar="GAIN",
+        help="turn on Tracking-v0's balance reflex with these gains and learn a residual: KP KD (ankles, "
+        "forward) or KP KD KP_SIDE KD_SIDE (and the hips, sideways), e.g. 45 8 30 3",
     )
     p.add_argument(
         "--eval-every",
@@ -205,6 +206,11 @@ def run_train(args: argparse.Namespace) -> int:
         args.balance = env.pop("balance")
         kept = {**{k: saved[k] for k in _SETTABLE if k in saved}, **env}
         args.set = [f"{k}={v}" for k, v in kept.items()]
+    if args.balance and len(args.balance) not in (2, 4):
+        raise SystemExit(
+            f"hhmm-gym train-tracker: --balance takes 2 gains (KP KD) or 4 (KP KD KP_SIDE KD_SIDE), "
+            f"got {len(args.balance)}"
+        )
     overrides = _overrides(args.set)  # refused before anything is written
     out = _run_dir(args.out, "tracker")
     refs, _ = references(args.learner, args.references, args.length, args.seed)

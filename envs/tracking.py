@@ -139,14 +139,16 @@ class TrackingEnv(gym.Env):
     reflex (the way people stand still: lean at the ankles against the
     centre of mass drifting): ``k_p * e + k_d * v`` is added to the
     action of both ankle pitch hinges (lfootrx, rfootrx) before clipping,
-    with e the forward offset (m) of the centre of mass from the midpoint of
-    the ankles and v the centre of mass's forward velocity (m/s; the rate of
-    e while the feet stay put), both along the pelvis heading: it pulls the centre of mass over
-    the ankles, whatever the reference does (references made kinematically
-    often stand with their weight on the heels, which PD actuators cannot
-    hold). With ``(60, 6)`` the PD actuators alone keep the free humanoid on
-    its feet 3 to 5 times longer on generated sequences; a policy then
-    learns a residual on top of it.
+    with e how far (m) the centre of mass is ahead of where the reference
+    has it relative to the feet (its forward offset from the midpoint of
+    the ankles minus the reference's), and v how much faster (m/s) it moves
+    forward than the reference's, both along the pelvis heading. Four gains
+    ``(k_p, k_d, k_p_side, k_d_side)`` add the same sideways, in the floor
+    plane perpendicular to the heading, to both hip rolls (lfemurrz,
+    rfemurrz): the model's ankles cannot roll, so sideways balance is the
+    hips' job. With ``(45, 8, 30, 3)`` the PD actuators alone keep the free
+    humanoid up through most generated sequences (with the ankles alone it
+    soon tips over sideways); a policy then learns a residual on top of it.
 
     ``action_filter``: f in [0, 1), the offsets the motors get are
     ``f * previous + (1 - f) * action`` (0: unfiltered). PPO policies
@@ -158,6 +160,7 @@ class TrackingEnv(gym.Env):
 
     * v0: first version (unreleased; before hhmm-gym 0.1.0 it gained the
       floor shift of references, ``kp_scale`` 4 instead of 1, ``balance``
+      (relative to the reference's balance, with an optional sideways part)
       and ``action_filter``; policies record the settings they need).
     """
 
@@ -196,8 +199,11 @@ class TrackingEnv(gym.Env):
         self.metadata = {**self.metadata, "render_fps": self.rate}
         if balance is not None:
             balance = tuple(float(v) for v in balance)
-            if len(balance) != 2 or not np.isfinite(balance).all():
-                raise ValueError(f"balance must be None or two finite gains (k_p, k_d), got {balance}")
+            if len(balance) not in (2, 4) or not np.isfinite(balance).all():
+                raise ValueError(
+                    f"balance must be None, two finite gains (k_p, k_d) or four (k_p, k_d, k_p_side, "
+                    f"k_d_side), got {balance}"
+                )
         self.balance = balance
         if not 0.0 <= float(action_filter) < 1.0:
             raise ValueError(f"action_filter must be in [0, 1), got {action_filter}")
@@ -216,6 +222,7 @@ class TrackingEnv(gym.Env):
         self._ankles = np.array([self.model.body(n).id for n in ("lfoot", "rfoot")])
         names = [self.model.joint(j).name for j in range(1, self.model.njnt)]
         self._ankle_pitch = np.array([names.index("lfootrx"), names.index("rfootrx")])
+        self._hip_roll = np.array([names.index("lfemurrz"), names.index("rfemurrz")])
         self._size = (width, height)
         self._renderer = None
         n_obs = 56 + 56 + 10 + 59 * self.lookahead + 1
@@ -264,19 +271,31 @@ class TrackingEnv(gym.Env):
         d = mujoco.MjData(self.model)
         ee = np.zeros((T, len(self._ee), 3))
         com = np.zeros((T, 3))
+        # the balance reflex's reference: the CoM's offset from the ankles, forward and to the side
+        lean, rate = np.zeros((T, 2)), np.zeros((T, 2))
         for t in range(T):
             d.qpos[:] = q[t]
             mujoco.mj_kinematics(self.model, d)
             mujoco.mj_comPos(self.model, d)
             ee[t] = d.xpos[self._ee] - d.xpos[1]
             com[t] = d.subtree_com[1]
-        return {"motion": m, "q": q, "qvel": qvel, "ee": ee, "com": com, "feat": pose_features(m).values}
+            heading = _heading(d.xmat[1])
+            axes = np.stack([heading, [-heading[1], heading[0], 0.0]])
+            lean[t] = axes @ (com[t] - d.xpos[self._ankles].mean(0))
+            if t > 0:
+                rate[t - 1] = axes @ (com[t] - com[t - 1]) * self.rate
+        rate[-1] = rate[-2]
+        return {
+            "motion": m, "q": q, "qvel": qvel, "ee": ee, "com": com, "feat": pose_features(m).values,
+            "lean": lean, "lean_rate": rate,
+        }  # fmt: skip
 
     def _use(self, i: int) -> None:
         pk = self._packs[i]
         self.reference = pk["motion"]
         self._ref_q, self._ref_qvel, self._ref_ee, self._ref_com = pk["q"], pk["qvel"], pk["ee"], pk["com"]
         self._ref_feat = pk["feat"]
+        self._ref_lean, self._ref_lean_rate = pk["lean"], pk["lean_rate"]
         self._last = self.reference.n_frames - 1 - self.lookahead
         self.reference_index = i
 
@@ -321,7 +340,9 @@ class TrackingEnv(gym.Env):
             a = self._filtered
         if self.balance is not None:
             a = a.copy()
-            a[self._ankle_pitch] += self._reflex()
+            forward, side = self._reflex()
+            a[self._ankle_pitch] += forward
+            a[self._hip_roll] += side
             a = np.clip(a, -1.0, 1.0)
         t1 = self._t + 1
         target = np.clip(self._ref_q[t1, 7:] + self.action_scale * a, self._lo, self._hi)
@@ -349,20 +370,28 @@ class TrackingEnv(gym.Env):
         }
         return self._obs(), reward, terminated, truncated, info
 
-    def _reflex(self) -> float:
-        """The balance reflex's ankle action: k_p x lean + k_d x its speed (CoM over the ankles).
+    def _reflex(self) -> tuple[float, float]:
+        """The balance reflex's actions: for the ankle pitches and for the hip rolls.
 
-        Lean: forward offset (m) of the centre of mass from the midpoint of the
-        ankles; both along the pelvis's forward axis (z in the CMU model) in the floor plane.
+        Each is k_p x the CoM's offset error + k_d x its rate. Offsets: of the
+        centre of mass from the midpoint of the ankles, forward (along the
+        pelvis's forward axis, z in the CMU model, in the floor plane) and to
+        the side (perpendicular to it in the floor plane), each against the
+        reference's at this frame; rates: the CoM's velocity against the
+        reference's. Two gains: forward only.
         """
         m, d = self.model, self.data
         mujoco.mj_subtreeVel(m, d)
-        heading = d.xmat[1].reshape(3, 3)[:, 2].copy()
-        heading[2] = 0.0
-        heading /= max(np.linalg.norm(heading), 1e-9)
-        lean = float((d.subtree_com[1] - d.xpos[self._ankles].mean(0)) @ heading)
-        speed = float(d.subtree_linvel[1] @ heading)
-        return self.balance[0] * lean + self.balance[1] * speed
+        heading = _heading(d.xmat[1])
+        side = np.array([-heading[1], heading[0], 0.0])
+        offset = d.subtree_com[1] - d.xpos[self._ankles].mean(0)
+        t = self._t
+        e = np.array([offset @ heading, offset @ side]) - self._ref_lean[t]
+        v = np.array([d.subtree_linvel[1] @ heading, d.subtree_linvel[1] @ side]) - self._ref_lean_rate[t]
+        g = self.balance
+        forward = g[0] * e[0] + g[1] * v[0]
+        sideways = g[2] * e[1] + g[3] * v[1] if len(g) == 4 else 0.0
+        return float(forward), float(sideways)
 
     def _pin_root(self, t: int, w: float) -> None:
         """Put the pelvis where the reference has it between frames t and t + 1 (fraction w)."""
@@ -414,6 +443,13 @@ class TrackingEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def _heading(xmat: np.ndarray) -> np.ndarray:
+    """The pelvis's forward axis (z in the CMU model) in the floor plane, unit length, shape (3,)."""
+    h = np.asarray(xmat).reshape(3, 3)[:, 2].copy()
+    h[2] = 0.0
+    return h / max(float(np.linalg.norm(h)), 1e-9)
 
 
 def _tilt(quat: np.ndarray) -> np.ndarray:

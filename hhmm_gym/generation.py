@@ -10,6 +10,9 @@ bent by a cubic Hermite correction over its first ``blend`` frames,
 where p is the gap in pose and v the gap in velocity at the join (T the
 blend length in frames), so the joined path starts where the previous one
 ended, moving as it moved, and is back on its own course at u = 1.
+Pose features carry no position on the floor, so the joined poses get the
+root moved in the floor plane wherever that keeps the feet on the floor from
+sliding (:func:`~hhmm_gym.motion.humanoid.plant_feet`).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from .motion import Motion, features_to_qpos
+from .motion.humanoid import plant_feet
 
 
 def join(trajectories: list[np.ndarray], blend: int = 10) -> np.ndarray:
@@ -69,7 +73,7 @@ def sequence_motion(library, names: list[int], rate: float, blend: int = 10) -> 
     starts = np.cumsum([0] + [len(t) for t in trajs[:-1]])
     label_names = [library.name(p) for p in library.primitives]
     return Motion(
-        features_to_qpos(feats),
+        plant_feet(features_to_qpos(feats)),  # the root moves over the feet, not the feet under it
         rate,
         "generated:" + " ".join(label_names[i] for i in names),
         np.concatenate(labels),

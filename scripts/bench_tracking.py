@@ -56,7 +56,7 @@ def main() -> None:
         ]
         cands += [
             (
-                f"pd_and_reflex_{b[0]:g}_{b[1]:g}_kp{kp:g}",
+                "pd_and_reflex_" + "_".join(f"{g:g}" for g in b) + f"_kp{kp:g}",
                 None,
                 ZeroPolicy(),
                 {"kp_scale": kp, "balance": list(b), "action_filter": 0.0},

@@ -53,6 +53,32 @@ def test_sequence_motion_labels_and_smoothness(learner):
     assert at_joins.max() <= 1.5 * np.percentile(steps, 99)  # joins are no rougher than the primitives
 
 
+def test_generated_motion_keeps_the_feet_from_sliding(learner):
+    from hhmm_gym.motion import features_to_qpos
+    from hhmm_gym.motion.humanoid import body_id, body_positions, plant_feet
+
+    lr, _ = learner
+    m = sequence_motion(lr.library, lr.library.primitives, 30.0)
+    feet = [body_id("lfoot"), body_id("rfoot")]
+
+    def spread(qpos):
+        """How far (m) the midpoint of the feet moves over the floor."""
+        xy = np.array([body_positions(q)[feet, :2].mean(0) for q in qpos])
+        return float(np.ptp(xy, axis=0).max())
+
+    # from features alone the root stays at x = y = 0 and the feet slide as the hips move over them
+    sliding = features_to_qpos(pose_features(m).values)
+    assert spread(sliding) > 0.02
+    # planted: the paper's movements never lift a foot (each foot still moves a few mm against the
+    # other: the primitives' mean paths are not exact poses)
+    assert spread(m.qpos) < 0.002
+    # only the root's place on the floor changes, so the pose features do not
+    unplanted = pose_features(Motion(sliding, 30.0)).values
+    np.testing.assert_allclose(unplanted, pose_features(m).values, atol=1e-9)
+    with pytest.raises(ValueError, match="shape"):
+        plant_feet(m.qpos[0])
+
+
 def test_generate_cli_is_seeded_and_writes_its_files(learner, tmp_path):
     _, path = learner
     for name in ("a", "b"):

@@ -9,6 +9,7 @@ import pytest
 
 from hhmm_gym.motion import humanoid, markov_script, paper_protocol
 from hhmm_gym.motion.synthetic import (
+    BALANCE_AHEAD,
     LABEL_NAMES,
     default_markov_chain,
     generate,
@@ -56,6 +57,74 @@ def test_joint_limits_and_planted_feet(paper) -> None:
     )
     # Every pose stands on both feet; only the squat spreads them, by under 2 cm.
     assert np.ptp(feet, axis=0).max() < 0.025
+
+
+def test_the_demonstrator_keeps_its_centre_of_mass_over_its_feet() -> None:
+    import mujoco
+
+    from hhmm_gym.motion.synthetic import _pose_vector, _Poser
+
+    sequence = ["idle", "AR", "AL", "BL", "BR", "SL", "SR", "SAR", "SAL", "TL", "TR", "idle"]
+    body = generate(sequence, np.random.default_rng(4), noise=0.0)  # the body, without sensor noise
+    margin = humanoid.support_margin(body.qpos)
+    assert margin.shape == (body.n_frames,)
+    assert margin.min() > 0.03  # >= 3 cm inside the feet in every frame, squat and bow included
+    # the CoM sits BALANCE_AHEAD in front of the ankles (where no joint limit stops the lean)
+    m = humanoid.model()
+    d = mujoco.MjData(m)
+    feet = [humanoid.body_id("lfoot"), humanoid.body_id("rfoot")]
+    ahead = []
+    for q in body.qpos[::7]:
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        ahead.append(d.xpos[feet, 1].mean() - d.subtree_com[1, 1])  # facing -y
+    assert np.median(np.abs(np.array(ahead) - BALANCE_AHEAD)) < 0.002
+    # the squat posed without the lean: its weight comes within 2 cm of the heels
+    poser = _Poser()
+    a, b = _pose_vector("neutral"), _pose_vector("squat")
+    squat = [a + s * (b - a) for s in np.linspace(0.0, 1.0, 11)]
+    assert humanoid.support_margin(np.array([poser.qpos(h) for h in squat])).min() < 0.02
+    assert humanoid.support_margin(np.array([poser.balanced(h)[0] for h in squat])).min() > 0.03
+
+
+def test_support_margin_is_negative_outside_the_feet() -> None:
+    from hhmm_gym.motion.synthetic import _pose_vector, _Poser
+
+    poser = _Poser()
+    h = _pose_vector("neutral")
+    standing = poser.balanced(h)[0]
+    assert humanoid.support_margin(standing).shape == ()
+    assert float(humanoid.support_margin(standing)) > 0.03
+    for lean in (0.4, -0.4):  # the legs tilted 0.4 rad over the planted feet: forward, then back
+        tilted = h.copy()
+        tilted[poser.hips] += lean
+        tilted[poser.ankles] -= lean
+        assert float(humanoid.support_margin(poser.qpos(tilted))) < -0.05
+
+
+def test_the_bow_leans_at_the_hips_with_the_legs_as_posed() -> None:
+    import mujoco
+
+    from hhmm_gym.motion.synthetic import KEY_POSES, PELVIS_PITCH, _pose_vector, _Poser
+
+    poser = _Poser()
+    m = humanoid.model()
+    d = mujoco.MjData(m)
+    bodies = [humanoid.body_id(n) for n in ("lfemur", "ltibia", "lfoot", "rfemur", "rtibia", "rfoot")]
+
+    def legs(posture):
+        d.qpos[:] = poser.qpos(posture)
+        mujoco.mj_kinematics(m, d)
+        return d.xmat[bodies].copy(), d.xmat[1].reshape(3, 3)[:, 1].copy()  # pelvis up axis
+
+    upright, up0 = legs(_pose_vector("neutral"))
+    bowed, up1 = legs(_pose_vector("bowed"))
+    # the legs hardly move in a bow (the model's hip pitch axes are 0.04 rad off the world's x axis)
+    np.testing.assert_allclose(bowed, upright, atol=0.05)
+    tilt = float(np.arccos(np.clip(up0 @ up1, -1, 1)))
+    assert tilt == pytest.approx(KEY_POSES["bowed"][PELVIS_PITCH], abs=1e-6)
+    assert up1[1] < up0[1]  # forward is -y
 
 
 def test_markov_frequencies_converge() -> None:

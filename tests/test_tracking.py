@@ -157,11 +157,14 @@ def test_the_balance_reflex_keeps_the_free_humanoid_up_longer(learner):
 
     rng = np.random.default_rng(5)
     refs = [sequence_motion(learner.library, sample_sequence(learner.upper, 6, rng), 30.0) for _ in range(3)]
-    plain = evaluate(ZeroPolicy(), refs, "free")
-    held = evaluate(ZeroPolicy(), refs, "free", balance=[60.0, 6.0])
-    assert held["normalised_episode_length"] > 1.5 * plain["normalised_episode_length"]
-    with pytest.raises(ValueError, match="balance"):
-        TrackingEnv(references=refs, root="free", balance=(1.0, float("nan")))
+    plain = evaluate(ZeroPolicy(), refs, "free")["normalised_episode_length"]
+    forward = evaluate(ZeroPolicy(), refs, "free", balance=[45.0, 8.0])["normalised_episode_length"]
+    both = evaluate(ZeroPolicy(), refs, "free", balance=[45.0, 8.0, 30.0, 3.0])["normalised_episode_length"]
+    # the ankles hold the forward lean; without the hips' sideways reflex the body tips over sideways
+    assert both > 1.5 * plain and both > forward
+    for bad in [(1.0, float("nan")), (1.0, 2.0, 3.0)]:
+        with pytest.raises(ValueError, match="balance"):
+            TrackingEnv(references=refs, root="free", balance=bad)
 
 
 def test_train_tracker_and_evaluate_from_the_command_line(learner, tmp_path):
@@ -171,15 +174,16 @@ def test_train_tracker_and_evaluate_from_the_command_line(learner, tmp_path):
     learner.save(tmp_path / "learn" / "learner.npz")
     out = tmp_path / "run"
     amc = default_data_dir() / "14_14.amc"
-    args = ["train-tracker", "--learner", str(tmp_path / "learn"), "--root", "free", "--balance", "60", "6"]
+    args = ["train-tracker", "--learner", str(tmp_path / "learn"), "--root", "free"]
+    args += ["--balance", "45", "8", "30", "3"]
     args += ["--steps", "256", "--envs", "1", "--eval-every", "128", "--amc", str(amc), "--out", str(out)]
     assert main(args) == 0
     cfg = json.loads((out / "config.json").read_text())
-    assert cfg["balance"] == [60.0, 6.0] and cfg["amc"] == [str(amc)] and cfg["kp_scale"] == 4.0
-    assert NumpyPolicy.load(out).meta["config"]["balance"] == [60.0, 6.0]
+    assert cfg["balance"] == [45.0, 8.0, 30.0, 3.0] and cfg["amc"] == [str(amc)] and cfg["kp_scale"] == 4.0
+    assert NumpyPolicy.load(out).meta["config"]["balance"] == [45.0, 8.0, 30.0, 3.0]
     assert main(["evaluate", str(out), "--sequences", "1", "--length", "3"]) == 0
     report = json.loads((out / "evaluation.json").read_text())
-    assert set(report) >= {"policy", "pd_only", "reflex_only"} and report["balance"] == [60.0, 6.0]
+    assert set(report) >= {"policy", "pd_only", "reflex_only"} and report["balance"] == [45.0, 8.0, 30.0, 3.0]
     # the reflex, the same one the policy was trained with, is applied to it and to reflex_only only
     assert report["reflex_only"]["normalised_episode_length"] > report["pd_only"]["normalised_episode_length"]
     # --resume goes on with the run's own settings, whatever the command line leaves out

@@ -96,6 +96,111 @@ def sole_points(m: mujoco.MjModel, d: mujoco.MjData, geoms: np.ndarray) -> np.nd
     return out
 
 
+def foot_points(m: mujoco.MjModel, d: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
+    """Bottom points of the feet after ``mj_kinematics``, shape (n, 3).
+
+    Both ends of every capsule and the bottom of every sphere: a foot lying
+    flat touches the floor along the whole capsule, which its lowest point
+    alone (:func:`sole_points`) does not show.
+    """
+    out = []
+    for g in geoms:
+        c = d.geom_xpos[g] - np.array([0.0, 0.0, float(m.geom_size[g, 0])])
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            axis = d.geom_xmat[g].reshape(3, 3)[:, 2] * float(m.geom_size[g, 1])
+            out += [c - axis, c + axis]
+        else:
+            out.append(c)
+    return np.array(out)
+
+
+def support_margin(qpos: np.ndarray, contact: float = 0.01) -> np.ndarray:
+    """How far inside the feet's support polygon the centre of mass lies (m).
+
+    The support polygon is the convex hull, in the floor plane, of the foot
+    points (:func:`foot_points`) within ``contact`` of the lowest one; the
+    margin is the signed distance of the CoM's floor projection to its
+    nearest edge: positive inside, negative outside. A statically balanced
+    pose has a positive margin.
+
+    Parameters
+    ----------
+    qpos : ndarray, shape (63,) or (T, 63)
+    contact : float
+        Height (m) above the lowest foot point that still counts as touching.
+
+    Returns
+    -------
+    ndarray, shape () or (T,)
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    m = model()
+    d = mujoco.MjData(m)
+    geoms = foot_geoms(m)
+    q = np.asarray(qpos, dtype=float)
+    out = np.empty(len(np.atleast_2d(q)))
+    for t, row in enumerate(np.atleast_2d(q)):
+        d.qpos[:] = row
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        p = foot_points(m, d, geoms)
+        p = p[p[:, 2] <= p[:, 2].min() + contact, :2]
+        com = d.subtree_com[1, :2]
+        try:
+            hull = ConvexHull(p)
+        except QhullError:  # the feet touch along a line or a point: no area to stand on
+            out[t] = -float(np.min(np.linalg.norm(p - com, axis=1)))
+            continue
+        out[t] = -np.max(hull.equations[:, :2] @ com + hull.equations[:, 2])
+    return out.reshape(q.shape[:-1])
+
+
+def plant_feet(qpos: np.ndarray, contact: float = 0.02) -> np.ndarray:
+    """Move the root in the floor plane so that feet on the floor do not slide.
+
+    Poses rebuilt from pose features (:func:`~hhmm_gym.motion.features_to_qpos`)
+    have the root at x = y = 0, so when the hips move over the feet (a squat,
+    a bow) the feet slide instead. Frame by frame, the feet whose lowest point
+    is within ``contact`` (m) of the lowest foot point of the motion in both
+    frames are held still: the root moves by minus their mean horizontal
+    displacement; with no foot down (a jump) it keeps its own motion.
+
+    Parameters
+    ----------
+    qpos : ndarray, shape (T, 63)
+    contact : float
+
+    Returns
+    -------
+    ndarray, shape (T, 63)
+        A copy with root x and y changed.
+    """
+    q = np.array(qpos, dtype=float)
+    if q.ndim != 2 or q.shape[1] != NQ:
+        raise ValueError(f"qpos must have shape (T, {NQ}), got {q.shape}")
+    m = model()
+    d = mujoco.MjData(m)
+    geoms = foot_geoms(m)
+    feet = [body_id("lfoot"), body_id("rfoot")]
+    owner = np.array([0 if m.body(int(m.geom_bodyid[g])).name.startswith("l") else 1 for g in geoms])
+    pos, low = np.empty((len(q), 2, 2)), np.empty((len(q), 2))
+    for t, row in enumerate(q):
+        d.qpos[:] = row
+        mujoco.mj_kinematics(m, d)
+        pos[t] = d.xpos[feet, :2]
+        z = sole_points(m, d, geoms)[:, 2]
+        low[t] = [z[owner == k].min() for k in (0, 1)]
+    down = low <= low.min() + contact
+    shift = np.zeros((len(q), 2))
+    for t in range(1, len(q)):
+        both = down[t] & down[t - 1]
+        step = (pos[t, both] - pos[t - 1, both]).mean(0) if both.any() else np.zeros(2)
+        shift[t] = shift[t - 1] + step
+    q[:, :2] -= shift
+    return q
+
+
 def sole_height(qpos: np.ndarray, m: mujoco.MjModel | None = None) -> float:
     """Height above the floor (m) of the lowest point of either foot.
 

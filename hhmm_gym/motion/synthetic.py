@@ -11,6 +11,23 @@ after posing the joints, the root is moved so that the feet (on average;
 the standing left foot during knee raises) stay where they were in the
 neutral stance.
 
+The demonstrator balances like a person: in every frame the legs lean over
+the planted, flat feet (hips and ankles turn by the same angle, the ankle
+strategy) so that the centre of mass is just in front of the ankles
+(:data:`BALANCE_AHEAD`), inside the support polygon
+(:func:`~hhmm_gym.motion.humanoid.support_margin`). The bow and the squat
+lean the upper body forward at the hips (a pelvis pitch, not a bent spine)
+and the squat reaches the arms out, as people do, because the ankles alone
+cannot bring a squat's hips over the feet. A physics controller tracking the
+motion then does not have to fight the reference to stay up. The poses are
+also kept within what the model's motors can hold: its spine motors give
+40 N m, which holds the trunk leant forward by only about 0.3 rad, so the
+bow leans 0.5 rad (the trunk of a tracking humanoid sags a little in it) and
+the squat is a half squat (thighs 1 rad forward, the pelvis 19 cm lower).
+Sideways balance is left as posed: standing on one foot (the knee raise)
+the centre of mass stays between the feet, because the model's ankles
+cannot roll, so the standing leg cannot lean sideways with its foot flat.
+
 Two scripts: :func:`paper_protocol` (Section IV of Kulić et al.) and
 :func:`markov_script` (primitives drawn from a given Markov chain).
 """
@@ -42,13 +59,16 @@ NEUTRAL = {
     "rhumerusrz": -1.3, "lhumerusrz": 1.3, "rradiusrx": 0.2, "lradiusrx": 0.2,
     "rfemurrz": 0.3, "lfemurrz": -0.3, "rfootrx": -0.19, "lfootrx": -0.19,
 }  # fmt: skip
+# Not a joint: the pitch of the pelvis (rad, forward), by which a key pose leans at the hips.
+PELVIS_PITCH = "pelvis_pitch"
 # Key poses, as changes from NEUTRAL.
 KEY_POSES = {
     "neutral": {},
     "arms_forward": {"rhumerusrx": 1.5, "lhumerusrx": 1.5, "rradiusrx": -0.15, "lradiusrx": -0.15},
-    "bowed": {"lowerbackrx": 0.6, "upperbackrx": 0.5, "thoraxrx": 0.5, "lowerneckrx": 0.2},
-    "squat": {"rfemurrx": -1.3, "lfemurrx": -1.3, "rtibiarx": 1.9, "ltibiarx": 1.9,
-              "rfootrx": -0.5, "lfootrx": -0.5, "rhumerusrx": 0.8, "lhumerusrx": 0.8},
+    "bowed": {"pelvis_pitch": 0.5, "lowerneckrx": 0.2},
+    "squat": {"rfemurrx": -1.0, "lfemurrx": -1.0, "rtibiarx": 1.4, "ltibiarx": 1.4,
+              "rfootrx": -0.4, "lfootrx": -0.4, "rhumerusrx": 1.5, "lhumerusrx": 1.5,
+              "rradiusrx": -0.15, "lradiusrx": -0.15, "pelvis_pitch": 0.3},
     "arms_side": {"rhumerusrz": 1.2, "lhumerusrz": -1.2},
     "knee_up": {"rfemurrx": -1.4, "rtibiarx": 1.6, "rfootrx": 0.3},
     "twisted_left": {"lowerbackry": 0.35, "upperbackry": 0.25, "thoraxry": 0.2},
@@ -88,20 +108,31 @@ LABEL_NAMES = [*PRIMITIVES, IDLE]
 
 
 def _pose_vector(name: str, amplitude: float = 1.0) -> np.ndarray:
-    """Hinge angles (56,) of a key pose, its change from neutral scaled by amplitude."""
+    """Posture (57,) of a key pose, its change from neutral scaled by amplitude.
+
+    The 56 hinge angles, then the pelvis pitch (:data:`PELVIS_PITCH`, rad,
+    forward positive), with the hip pitches given relative to an upright
+    pelvis (see :meth:`_Poser.qpos`).
+    """
     if name not in KEY_POSES:
         raise ValueError(f"unknown key pose {name!r}; known: {', '.join(KEY_POSES)}")
-    h = np.zeros(56)
+    h = np.zeros(57)
     for joint, v in NEUTRAL.items():
         h[hinge_index(joint)] = v
     for joint, v in KEY_POSES[name].items():
-        h[hinge_index(joint)] += amplitude * v
+        h[56 if joint == PELVIS_PITCH else hinge_index(joint)] += amplitude * v
     return h
 
 
 def _min_jerk(n: int) -> np.ndarray:
     u = (np.arange(1, n + 1)) / n
     return 10 * u**3 - 15 * u**4 + 6 * u**5
+
+
+# How far (m) in front of the ankles the demonstrator keeps its centre of mass. A person stands
+# with it a few cm ahead of the ankles; the CMU humanoid's ankle motors give 20 N m each, so the
+# further ahead, the more of that a tracking controller spends just holding the pose still.
+BALANCE_AHEAD = 0.01
 
 
 class _Poser:
@@ -112,23 +143,104 @@ class _Poser:
         self.d = mujoco.MjData(self.m)
         self.feet = [body_id("lfoot"), body_id("rfoot")]
         self.ranges = hinge_ranges()
+        # Leaning the legs by a over the feet: hips +a, ankles -a (parallel axes, so the feet stay flat).
+        self.hips = [hinge_index("lfemurrx"), hinge_index("rfemurrx")]
+        self.ankles = [hinge_index("lfootrx"), hinge_index("rfootrx")]
         neutral = _pose_vector("neutral")
         feet = self._fk(neutral, np.zeros(3))
         # World positions of both feet in the neutral stance, soles on the floor.
-        q = np.concatenate([np.zeros(3), ROOT_OFFSET_QUAT, neutral])
+        q = np.concatenate([np.zeros(3), ROOT_OFFSET_QUAT, self._hinges(neutral)])
         self.anchor = feet - np.array([0.0, 0.0, sole_height(q)])
+        # Where the CoM goes along the facing direction (-y in the world): BALANCE_AHEAD in front of
+        # the ankles, 3-4 cm inside the heels, so the ankles hold the body with little torque.
+        self.d.qpos[:] = self.qpos(neutral)
+        mujoco.mj_kinematics(self.m, self.d)
+        self.target = float(-self.d.xpos[self.feet, 1].mean()) + BALANCE_AHEAD
 
-    def _fk(self, hinges: np.ndarray, root: np.ndarray) -> np.ndarray:
+    def _com_ahead(self, posture: np.ndarray, a: float, support: str) -> tuple[np.ndarray, float]:
+        """qpos with the legs leant by ``a`` and how far (m) its CoM lies ahead of :attr:`target`."""
+        h = posture.copy()
+        h[self.hips] += a
+        h[self.ankles] -= a
+        q = self.qpos(h, support)
+        self.d.qpos[:] = q
+        mujoco.mj_kinematics(self.m, self.d)
+        mujoco.mj_comPos(self.m, self.d)
+        return q, float(-self.d.subtree_com[1, 1]) - self.target
+
+    def balanced(
+        self, posture: np.ndarray, support: str = "both", lean: float = 0.0
+    ) -> tuple[np.ndarray, float]:
+        """Lean the legs over the planted feet so the CoM is :data:`BALANCE_AHEAD` in front of the ankles.
+
+        The ankle strategy of human balance: hips and ankles turn by the same
+        angle ``a`` in opposite directions (their axes are parallel), which
+        tilts the legs, and the body above them, about the flat feet. ``a``
+        is found by the secant method (a few forward-kinematics calls per
+        frame, warm-started from the previous frame's) and kept within the
+        joint limits; the sideways balance is left as posed.
+
+        Parameters
+        ----------
+        posture : ndarray, shape (57,)
+            Hinge angles and pelvis pitch, as :func:`_pose_vector` gives.
+        support : {"both", "left"}
+        lean : float
+            Starting guess for ``a`` (rad).
+
+        Returns
+        -------
+        qpos : ndarray, shape (63,)
+        lean : float
+            The ``a`` used.
+        """
+        hinges = self._hinges(posture)
+        lo = max(float(np.max(self.ranges[self.hips, 0] - hinges[self.hips])),
+                 float(np.max(hinges[self.ankles] - self.ranges[self.ankles, 1])))  # fmt: skip
+        hi = min(float(np.min(self.ranges[self.hips, 1] - hinges[self.hips])),
+                 float(np.min(hinges[self.ankles] - self.ranges[self.ankles, 0])))  # fmt: skip
+        a0 = float(np.clip(lean, lo, hi))
+        q0, f0 = self._com_ahead(posture, a0, support)
+        a1 = a0 + (0.02 if a0 + 0.02 <= hi else -0.02)
+        q1, f1 = self._com_ahead(posture, a1, support)
+        for _ in range(4):
+            if abs(f1) < 1e-3 or f1 == f0:
+                break
+            a0, f0, a1 = a1, f1, float(np.clip(a1 - f1 * (a1 - a0) / (f1 - f0), lo, hi))
+            if a1 == a0:
+                break
+            q1, f1 = self._com_ahead(posture, a1, support)
+        return q1, a1
+
+    def _hinges(self, posture: np.ndarray) -> np.ndarray:
+        """The 56 hinge angles of a posture: hips turned back by the pelvis pitch, within the limits."""
+        h = np.array(posture[:56], dtype=float)
+        h[self.hips] -= posture[56]
+        return np.clip(h, self.ranges[:, 0], self.ranges[:, 1])
+
+    def _root_quat(self, posture: np.ndarray) -> np.ndarray:
+        q = np.empty(4)
+        half = 0.5 * float(posture[56])
+        mujoco.mju_mulQuat(q, np.array([np.cos(half), np.sin(half), 0.0, 0.0]), ROOT_OFFSET_QUAT)
+        return q
+
+    def _fk(self, posture: np.ndarray, root: np.ndarray) -> np.ndarray:
         self.d.qpos[:3] = root
-        self.d.qpos[3:7] = ROOT_OFFSET_QUAT
-        self.d.qpos[7:] = hinges
+        self.d.qpos[3:7] = self._root_quat(posture)
+        self.d.qpos[7:] = self._hinges(posture)
         mujoco.mj_kinematics(self.m, self.d)
         return self.d.xpos[self.feet].copy()
 
-    def qpos(self, hinges: np.ndarray, support: str = "both") -> np.ndarray:
-        """Full qpos with the supporting foot (or both feet, on average) where they stood."""
-        hinges = np.clip(hinges, self.ranges[:, 0], self.ranges[:, 1])
-        feet = self._fk(hinges, np.zeros(3))
+    def qpos(self, posture: np.ndarray, support: str = "both") -> np.ndarray:
+        """Full qpos with the supporting foot (or both feet, on average) where they stood.
+
+        ``posture`` (57,): hinge angles and pelvis pitch. The pelvis pitches
+        forward about the world's left-right axis and the hip pitches turn
+        back by as much, so a pelvis pitch leans the upper body at the hips
+        and leaves the legs nearly as they were (the hip pitch axes are
+        within 0.04 rad of that axis).
+        """
+        feet = self._fk(posture, np.zeros(3))
         if support == "left":
             root = self.anchor[0] - feet[0]
         else:
@@ -136,14 +248,15 @@ class _Poser:
             root[2] = self.anchor[:, 2].min() - feet[:, 2].min()
         q = np.empty(NQ)
         q[:3] = root
-        q[3:7] = ROOT_OFFSET_QUAT
-        q[7:] = hinges
+        q[3:7] = self._root_quat(posture)
+        q[7:] = self._hinges(posture)
         return q
 
 
 # 1 for joints above the pelvis, 0 for the legs (whose offsets would move the feet).
+# (The pelvis pitch, last, does not vary either.)
 _UPPER_BODY = np.array(
-    [0.0 if n[1:].startswith(("femur", "tibia", "foot", "toes")) else 1.0 for n in hinge_names()]
+    [0.0 if n[1:].startswith(("femur", "tibia", "foot", "toes")) else 1.0 for n in hinge_names()] + [0.0]
 )
 
 
@@ -189,7 +302,7 @@ def generate(
                 raise ValueError(f"sequence[{i}]: idle must start from the neutral stance, not {pose_name!r}")
             n = max(2, int(round(rng.uniform(*idle_duration) * rate)))
             t = np.arange(n) / rate
-            sway = np.zeros((n, 56))
+            sway = np.zeros((n, 57))
             for joint, amp in (("lowerbackrx", 0.015), ("lowerbackrz", 0.01), ("headrx", 0.02)):
                 f, ph = rng.uniform(0.2, 0.5), rng.uniform(0, 2 * np.pi)
                 sway[:, hinge_index(joint)] = amp * np.sin(2 * np.pi * f * t + ph) - amp * np.sin(ph)
@@ -207,7 +320,7 @@ def generate(
                 )
             n = max(4, int(round(spec.duration * rng.uniform(0.8, 1.2) * rate)))
             amp = rng.uniform(0.9, 1.1)
-            offsets = rng.normal(0.0, 0.02, 56) * _UPPER_BODY  # posture varies; stance does not
+            offsets = rng.normal(0.0, 0.02, 57) * _UPPER_BODY  # posture varies; stance does not
             target = _pose_vector(spec.end, amp) + offsets
             seg = current + _min_jerk(n)[:, None] * (target - current)
             pose_name = spec.end
@@ -219,7 +332,10 @@ def generate(
         current = seg[-1]
     if not frames:
         raise ValueError("the sequence is empty: give at least one primitive or idle span")
-    qpos = np.stack([poser.qpos(h, sup) for h, sup in zip(frames, supports, strict=True)])
+    qpos = np.empty((len(frames), NQ))
+    lean = 0.0
+    for t, (h, sup) in enumerate(zip(frames, supports, strict=True)):
+        qpos[t], lean = poser.balanced(h, sup, lean)
     # Sensor noise: what a motion-capture pipeline measures, not what the body does.
     qpos[:, 7:] += rng.normal(0.0, noise, (len(qpos), 56))
     lo, hi = poser.ranges.T

@@ -24,6 +24,7 @@ from scipy.spatial.distance import squareform
 
 from ..hmm import GaussianHMM, ModelBank
 from ..motion import Motion, features_to_qpos
+from ..motion.humanoid import plant_feet
 from .config import LibraryConfig
 from .tree import Exemplar, Node
 
@@ -466,12 +467,12 @@ class PrimitiveLibrary:
         Motion
             Through the state means of the primitive's HMM, smoothed
             (:meth:`GaussianHMM.generate_mean_trajectory`), turned into poses
-            of the humanoid (root at the origin, facing the default way).
+            of the humanoid (starting at the origin, facing the default way,
+            feet on the floor kept from sliding: :func:`~hhmm_gym.motion.humanoid.plant_feet`).
         """
         if n_frames is None and duration is not None:
             n_frames = max(2, int(round(duration * self.rate)))
         feats = self.trajectory(pid, n_frames)
-        labels = np.full(len(feats), 0)
-        return Motion(
-            features_to_qpos(feats), self.rate, f"primitive:{self.name(pid)}", labels, [self.name(pid)]
-        )
+        qpos = plant_feet(features_to_qpos(feats))
+        name = self.name(pid)
+        return Motion(qpos, self.rate, f"primitive:{name}", np.zeros(len(feats), int), [name])

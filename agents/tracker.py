@@ -37,7 +37,10 @@ class TrackerConfig:
     normalised observations (not rewards: they already lie in [0, 1]).
     ``balance``: the env's balance reflex gains ``(k_p, k_d)`` at the ankles,
     optionally with ``(k_p_side, k_d_side)`` at the hips (None: off); with it
-    the policy learns a residual on top of the reflex.
+    the policy learns a residual on top of the reflex. For such a residual
+    (free root) use gamma 0.99, log_std_init -2 and learning_rate 1e-4: with
+    the defaults the exploration noise knocks the humanoid over and PPO makes
+    the reflex worse (measured in ``results/README.md``).
     ``kp_scale``, ``action_filter``: the env's PD gain scale and action
     low-pass (a policy is only valid with the env settings it was trained
     with; :func:`env_settings` reads them back).

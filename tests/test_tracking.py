@@ -167,6 +167,24 @@ def test_the_balance_reflex_keeps_the_free_humanoid_up_longer(learner):
             TrackingEnv(references=refs, root="free", balance=bad)
 
 
+def test_the_balance_reflex_is_quiet_on_the_reference(learner):
+    import mujoco
+
+    from envs import TrackingEnv
+
+    ref = sequence_motion(learner.library, learner.library.primitives, 30.0)
+    env = TrackingEnv(references=[ref], root="free", balance=(45.0, 0.0, 30.0, 0.0))
+    for start in (0, 40, 90):  # the humanoid exactly in the reference's pose: no offset error
+        env.reset(seed=0, options={"start": start})
+        assert max(abs(v) for v in env._reflex()) < 1e-9
+    env = TrackingEnv(references=[ref], root="free", balance=(45.0, 8.0, 30.0, 3.0))
+    env.reset(seed=0, options={"start": 40})  # its velocity against the reference's finite difference
+    assert max(abs(v) for v in env._reflex()) < 0.1
+    env.data.qpos[1] -= 0.02  # the body 2 cm forward (facing -y), feet and all: the ankles move too
+    mujoco.mj_forward(env.model, env.data)
+    assert max(abs(v) for v in env._reflex()) < 0.1
+
+
 def test_train_tracker_and_evaluate_from_the_command_line(learner, tmp_path):
     from hhmm_gym.cli import main
     from hhmm_gym.motion.amc import default_data_dir
@@ -196,16 +214,21 @@ def test_train_tracker_and_evaluate_from_the_command_line(learner, tmp_path):
 
 
 @pytest.mark.skipif(not (FREE_POLICY / "policy.npz").exists(), reason="no committed free-root policy")
-def test_the_committed_free_root_policy_stays_up_longer_than_its_reflex_alone(learner):
-    from hhmm_gym.generation import sample_sequence
+def test_the_committed_free_root_policy_does_better_than_its_reflex_alone(tmp_path):
+    from agents.tracker_job import references
+    from hhmm_gym.cli import main
 
     pol = NumpyPolicy.load(FREE_POLICY)
     settings = env_settings(pol.meta)
     assert pol.meta["root"] == "free" and settings["balance"]
-    rng = np.random.default_rng(5)  # sequences of another learner than the one it was trained on
-    refs = [sequence_motion(learner.library, learner.library.primitives, 30.0)]
-    refs += [sequence_motion(learner.library, sample_sequence(learner.upper, 6, rng), 30.0) for _ in range(3)]
+    # the benchmark's held-out sequences: the main job's learner, sequences drawn with seed 1000
+    assert main(["learn", "--no-video", "--out", str(tmp_path / "learn")]) == 0
+    refs, _ = references(str(tmp_path / "learn"), 8, 8, 1000)
     res = evaluate(pol, refs, "free", **settings)
     reflex = evaluate(ZeroPolicy(), refs, "free", **settings)
     assert np.isfinite([res["mean_joint_error"], res["normalised_return"]]).all()
-    assert res["normalised_episode_length"] > reflex["normalised_episode_length"]  # the residual helps
+    # the residual helps: it stays up longer than its reflex alone, at least 0.9 of the way, and
+    # tracks better
+    assert res["normalised_episode_length"] >= 0.9
+    assert res["normalised_episode_length"] > reflex["normalised_episode_length"]
+    assert res["normalised_return"] > reflex["normalised_return"]

@@ -320,7 +320,8 @@ def generate(
                 )
             n = max(4, int(round(spec.duration * rng.uniform(0.8, 1.2) * rate)))
             amp = rng.uniform(0.9, 1.1)
-            offsets = rng.normal(0.0, 0.02, 57) * _UPPER_BODY  # posture varies; stance does not
+            # posture varies; stance (and the pelvis pitch, last) does not
+            offsets = np.append(rng.normal(0.0, 0.02, 56), 0.0) * _UPPER_BODY
             target = _pose_vector(spec.end, amp) + offsets
             seg = current + _min_jerk(n)[:, None] * (target - current)
             pose_name = spec.end

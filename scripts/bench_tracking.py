@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from agents.tracker import NumpyPolicy, ZeroPolicy, env_settings, evaluate, sequence_accuracy
-from agents.tracker_job import references
+from agents.tracker_job import references, seen_in_training
 
 
 def main() -> None:
@@ -35,13 +35,15 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--json")
     args = ap.parse_args()
-    refs, lr = references(args.learner, args.sequences, args.length, args.seed)
+    runs = [(Path(p), NumpyPolicy.load(p)) for p in args.policy]
+    # held out: none of the sequences any of the policies was trained or validated on
+    avoid = seen_in_training(args.learner, [p for _, p in runs], args.length)
+    refs, lr = references(args.learner, args.sequences, args.length, args.seed, avoid=avoid)
     print(
         f"{len(refs)} held-out sequences, "
         f"{min(m.duration for m in refs):.1f}-{max(m.duration for m in refs):.1f} s"
     )
     out = {"command": " ".join(sys.argv), "held_out_seconds": [m.duration for m in refs], "results": {}}
-    runs = [(Path(p), NumpyPolicy.load(p)) for p in args.policy]
     roots = sorted({p.meta["root"] for _, p in runs}) or ["fixed", "free"]
     for root in roots:
         # (name, training steps, policy, env settings): the policies given, PD alone with each of

@@ -175,7 +175,8 @@ class _Poser:
 
         The ankle strategy of human balance: hips and ankles turn by the same
         angle ``a`` in opposite directions (their axes are parallel), which
-        tilts the legs, and the body above them, about the flat feet. ``a``
+        tilts the legs about the flat feet and carries the body above them
+        forward or back (the pelvis keeps its orientation). ``a``
         is found by the secant method (a few forward-kinematics calls per
         frame, warm-started from the previous frame's) and kept within the
         joint limits; the sideways balance is left as posed.
@@ -194,14 +195,21 @@ class _Poser:
         lean : float
             The ``a`` used.
         """
-        hinges = self._hinges(posture)
+        # the hips and ankles as posed, before any clipping, so that the lean never pushes one of
+        # them into its limit (then the other would turn alone and tilt the feet)
+        hinges = np.array(posture[:56], dtype=float)
+        hinges[self.hips] -= posture[56]
         lo = max(float(np.max(self.ranges[self.hips, 0] - hinges[self.hips])),
                  float(np.max(hinges[self.ankles] - self.ranges[self.ankles, 1])))  # fmt: skip
         hi = min(float(np.min(self.ranges[self.hips, 1] - hinges[self.hips])),
                  float(np.min(hinges[self.ankles] - self.ranges[self.ankles, 0])))  # fmt: skip
+        if lo > hi:  # posed outside the limits already: no room to lean
+            lo = hi = 0.0
         a0 = float(np.clip(lean, lo, hi))
         q0, f0 = self._com_ahead(posture, a0, support)
-        a1 = a0 + (0.02 if a0 + 0.02 <= hi else -0.02)
+        a1 = float(np.clip(a0 + (0.02 if a0 + 0.02 <= hi else -0.02), lo, hi))
+        if a1 == a0:
+            return q0, a0
         q1, f1 = self._com_ahead(posture, a1, support)
         for _ in range(4):
             if abs(f1) < 1e-3 or f1 == f0:

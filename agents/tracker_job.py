@@ -63,21 +63,35 @@ def references(
     return out, lr
 
 
-def seen_in_training(learner_dir: str | None, policies: list, length: int) -> list | None:
-    """The sequences ``train-tracker`` would have trained and validated each policy on (by its seed).
+def training_sets(learner_dir: str | None, n: int, length: int, seed: int) -> tuple[list, list]:
+    """What ``train-tracker`` trains on (``n`` sequences, ``seed``) and validates on (4, ``seed`` + 1).
 
-    ``references`` sequences (8 unless the run's config says otherwise, seed s) and the 4
-    validation ones (seed s + 1) of each policy; held-out sequences avoid them all. None
-    without a learner (synthetic Markov scripts are drawn per seed and do not repeat).
+    The validation sequences differ from the training ones where the learner has enough.
+    """
+    train, _ = references(learner_dir, n, length, seed)
+    try:
+        held, _ = references(learner_dir, 4, length, seed + 1, avoid=train)
+    except ValueError as err:
+        log.warning("validation sequences may repeat training ones: %s", err)
+        held, _ = references(learner_dir, 4, length, seed + 1)
+    return train, held
+
+
+def seen_in_training(learner_dir: str | None, policies: list, length: int) -> list | None:
+    """The primitive sequences each policy was trained and validated on (by its seed).
+
+    8 training sequences of each policy's seed and of seed 0 (the default), and the 4
+    validation ones of seed + 1 as drawn before validation avoided the training sequences
+    (the committed policies were validated so). None without a learner (synthetic Markov
+    scripts are drawn per seed and do not repeat).
     """
     if learner_dir is None:
         return None
     seen: list = []
-    for seed, n in sorted({(int(p.meta["config"].get("seed", 0)), 8) for p in policies} | {(0, 8)}):
-        train, _ = references(learner_dir, n, length, seed)
-        seen += [primitive_ids(m) for m in train]
-        val, _ = references(learner_dir, 4, length, seed + 1)
-        seen += [primitive_ids(m) for m in val]
+    for seed in sorted({int(p.meta["config"].get("seed", 0)) for p in policies} | {0}):
+        train, _ = references(learner_dir, 8, length, seed)
+        held, _ = references(learner_dir, 4, length, seed + 1)
+        seen += [primitive_ids(m) for m in train + held]
     return seen
 
 
@@ -256,12 +270,7 @@ def run_train(args: argparse.Namespace) -> int:
         )
     overrides = _overrides(args.set)  # refused before anything is written
     out = _run_dir(args.out, "tracker")
-    refs, _ = references(args.learner, args.references, args.length, args.seed)
-    try:  # for the curve and best/: sequences not trained on, where the learner has enough
-        held, _ = references(args.learner, 4, args.length, args.seed + 1, avoid=refs)
-    except ValueError as err:
-        log.warning("validation sequences may repeat training ones: %s", err)
-        held, _ = references(args.learner, 4, args.length, args.seed + 1)
+    refs, held = training_sets(args.learner, args.references, args.length, args.seed)  # held: curve, best/
     refs += amc_clips(args.amc, args.clip)
     base = dict(
         root=args.root,

@@ -77,23 +77,23 @@ def foot_geoms(m: mujoco.MjModel) -> np.ndarray:
     return np.array([g for g in range(m.ngeom) if int(m.geom_bodyid[g]) in bodies])
 
 
+def _geom_bottoms(m: mujoco.MjModel, d: mujoco.MjData, g: int) -> list[np.ndarray]:
+    """Bottom points of one foot geom: both ends of a capsule (lower end first), a sphere's bottom."""
+    c = d.geom_xpos[g] - np.array([0.0, 0.0, float(m.geom_size[g, 0])])
+    if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        axis = d.geom_xmat[g].reshape(3, 3)[:, 2] * float(m.geom_size[g, 1])
+        return [c - axis, c + axis] if axis[2] > 0 else [c + axis, c - axis]
+    if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_SPHERE:
+        raise ValueError(f"foot geom {g} is neither a sphere nor a capsule")
+    return [c]
+
+
 def sole_points(m: mujoco.MjModel, d: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
     """Lowest point of each foot geom after ``mj_kinematics``, shape (len(geoms), 3).
 
     For a sphere its bottom; for a capsule the bottom of its lower end.
     """
-    out = np.empty((len(geoms), 3))
-    for k, g in enumerate(geoms):
-        c = d.geom_xpos[g].copy()
-        r = float(m.geom_size[g, 0])
-        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
-            axis = d.geom_xmat[g].reshape(3, 3)[:, 2] * float(m.geom_size[g, 1])
-            c = c - axis if axis[2] > 0 else c + axis
-        elif m.geom_type[g] != mujoco.mjtGeom.mjGEOM_SPHERE:
-            raise ValueError(f"foot geom {g} is neither a sphere nor a capsule")
-        c[2] -= r
-        out[k] = c
-    return out
+    return np.array([_geom_bottoms(m, d, g)[0] for g in geoms])
 
 
 def foot_points(m: mujoco.MjModel, d: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
@@ -103,15 +103,7 @@ def foot_points(m: mujoco.MjModel, d: mujoco.MjData, geoms: np.ndarray) -> np.nd
     flat touches the floor along the whole capsule, which its lowest point
     alone (:func:`sole_points`) does not show.
     """
-    out = []
-    for g in geoms:
-        c = d.geom_xpos[g] - np.array([0.0, 0.0, float(m.geom_size[g, 0])])
-        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
-            axis = d.geom_xmat[g].reshape(3, 3)[:, 2] * float(m.geom_size[g, 1])
-            out += [c - axis, c + axis]
-        else:
-            out.append(c)
-    return np.array(out)
+    return np.array([p for g in geoms for p in _geom_bottoms(m, d, g)])
 
 
 def support_margin(qpos: np.ndarray, contact: float = 0.01) -> np.ndarray:

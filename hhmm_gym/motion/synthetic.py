@@ -197,8 +197,7 @@ class _Poser:
         """
         # the hips and ankles as posed, before any clipping, so that the lean never pushes one of
         # them into its limit (then the other would turn alone and tilt the feet)
-        hinges = np.array(posture[:56], dtype=float)
-        hinges[self.hips] -= posture[56]
+        hinges = self._hinges(posture, clip=False)
         lo = max(float(np.max(self.ranges[self.hips, 0] - hinges[self.hips])),
                  float(np.max(hinges[self.ankles] - self.ranges[self.ankles, 1])))  # fmt: skip
         hi = min(float(np.min(self.ranges[self.hips, 1] - hinges[self.hips])),
@@ -220,11 +219,11 @@ class _Poser:
             q1, f1 = self._com_ahead(posture, a1, support)
         return q1, a1
 
-    def _hinges(self, posture: np.ndarray) -> np.ndarray:
+    def _hinges(self, posture: np.ndarray, clip: bool = True) -> np.ndarray:
         """The 56 hinge angles of a posture: hips turned back by the pelvis pitch, within the limits."""
         h = np.array(posture[:56], dtype=float)
         h[self.hips] -= posture[56]
-        return np.clip(h, self.ranges[:, 0], self.ranges[:, 1])
+        return np.clip(h, self.ranges[:, 0], self.ranges[:, 1]) if clip else h
 
     def _root_quat(self, posture: np.ndarray) -> np.ndarray:
         q = np.empty(4)

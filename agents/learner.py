@@ -15,7 +15,7 @@ from hhmm_gym.upper import PartialSequences, UpperHMM
 
 log = logging.getLogger(__name__)
 FORMAT = "hhmm-gym-learner"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 @dataclass(frozen=True)

@@ -162,6 +162,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, default=3, help="paper-protocol seeds (default 3)")
     ap.add_argument("--markov", type=int, default=300, help="primitives in the Markov script (default 300)")
+    ap.add_argument("--markov-seeds", type=int, default=3, help="Markov scripts, seeds 0, 1, ... (default 3)")
     ap.add_argument(
         "--data", type=Path, default=None, help="AMC folder with labels/ (default ../shared/data/cmu)"
     )
@@ -193,23 +194,25 @@ def main() -> None:
             plot_tree(
                 lib, args.plot / f"tree_paper_{seed}.png", title=f"primitive tree, paper protocol seed {seed}"
             )
-    if args.markov:
+    for seed in range(args.markov_seeds if args.markov else 0):
         t0 = time.perf_counter()
-        m = markov_script(args.markov, seed=0)
+        m = markov_script(args.markov, seed=seed)
         lib = PrimitiveLibrary(rate=RATE, config=config)
         records = run([m], lib)
         types = sorted({n for n in m.label_names if n != "idle"})
         rep = primitive_report(lib, records, types)
         rep["seconds"] = time.perf_counter() - t0
         rep["duration_s"] = m.duration
-        result["markov"] = rep
+        result[f"markov_seed_{seed}"] = rep
         print_report(
-            f"Markov script, {args.markov} primitives over {len(types)} types, "
+            f"Markov script, seed {seed}, {args.markov} primitives over {len(types)} types, "
             f"{m.duration:.0f} s ({rep['seconds']:.1f} s)",
             rep,
         )
         if args.plot:
-            plot_tree(lib, args.plot / "tree_markov.png", title="primitive tree, Markov script")
+            plot_tree(
+                lib, args.plot / f"tree_markov_{seed}.png", title=f"primitive tree, Markov script seed {seed}"
+            )
     folder = Path(args.data) if args.data else default_data_dir()
     files = sorted(p for p in folder.glob("*.amc") if (folder / "labels" / f"{p.stem}.txt").exists())
     if files:

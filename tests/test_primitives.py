@@ -53,7 +53,7 @@ def test_loglik_vector_is_each_models_likelihood(learned):
     _, r, s = recs[-3]
     assert len(r.loglik) == lib.n_primitives
     for p in lib.primitives:
-        assert r.loglik[p] == pytest.approx(lib.model(p).score(s.frames), rel=1e-9, abs=1e-6)
+        assert r.loglik[p] == pytest.approx(lib.model(p).score(lib.observation(s.frames)), rel=1e-9, abs=1e-6)
     assert r.primitive == int(np.argmax(np.where(r.accepted, r.loglik, -np.inf)))
 
 
@@ -154,3 +154,70 @@ def test_on_real_motion_the_library_beats_kmeans_and_held_out_acceptance_recogni
     km = many_to_one_accuracy(KMeans(n_clusters=k + 1, n_init=10, random_state=0).fit_predict(X), true)
     assert acc > km  # the target: better than k-means with as many clusters (+1 for unknown)
     assert results[5][2] < results[0][2]  # held-out spread: fewer segments left unknown
+
+
+def test_observation_adds_the_direction_of_movement(learned):
+    m, lib, _ = learned
+    t = np.linspace(0, 1, 30)[:, None]
+    ramp = np.hstack([0.5 * t, np.zeros((30, 58))])
+    z = lib.observation(ramp)
+    assert z.shape == (30, 118)
+    np.testing.assert_array_equal(z[:, :59], ramp)
+    d = z[:, 59:]
+    scale = lib.config.direction_scale
+    assert np.all(np.linalg.norm(d, axis=1) <= scale + 1e-12)
+    assert np.all(d[:, 0] > 0.5 * scale) and np.allclose(d[:, 1:], 0)  # the way it moves
+    np.testing.assert_allclose(lib.observation(ramp[::-1])[:, 59:], -d[::-1], atol=1e-12)  # its return
+    assert np.all(lib.observation(np.ones((30, 59)))[:, 59:] == 0)  # still: no direction
+    assert PrimitiveLibrary(direction_scale=0).observation(ramp).shape == (30, 59)
+    assert lib.trajectory(lib.primitives[0]).shape[1] == 59  # generation gives poses only
+
+
+def test_a_movement_and_its_return_form_separate_pure_primitives():
+    from hhmm_gym.motion.synthetic import generate
+
+    # Small twists and bows, each type 16 times: a twist to the left and the
+    # twist back visit the same poses, while posture offsets that change
+    # between repetitions spread each type.
+    seq = (["TL", "TR"] * 4 + ["idle"] + ["BL", "BR"] * 4 + ["idle"]) * 4
+    m = generate(seq, np.random.default_rng(7))
+    segs, _ = segment_offline(pose_features(m).values, 30.0)
+    labelled = [(majority(m, s), s) for s in segs if not s.idle]
+    lib = PrimitiveLibrary(rate=30.0)
+    for lab, s in labelled:
+        lib.observe(s, label=lab)
+    names = sorted(lib.nodes[p].majority_label() for p in lib.primitives)
+    assert names == ["BL", "BR", "TL", "TR"]
+    for p in lib.primitives:
+        node = lib.nodes[p]
+        assert node.labels.most_common(1)[0][1] >= 0.95 * sum(node.labels.values())
+        assert len(node.exemplars) >= lib.config.min_exemplars  # every primitive keeps its own
+
+    # Why the direction: between the twist and its return, pose-only models
+    # are hardly farther apart than two repetitions of one of them.
+    def separation(scale: float) -> float:
+        enc = PrimitiveLibrary(rate=30.0, direction_scale=scale)
+        ex = [enc._encode(enc.observation(s.frames), i, lab) for i, (lab, s) in enumerate(labelled)]
+        ex = [e for e in ex if e.label in ("TL", "TR")][:16]
+        cross = np.array([[b.model.score(a.frames) / len(a.frames) for b in ex] for a in ex])
+        d = np.array([e.self_ll for e in ex])[:, None] - cross
+        D = 0.5 * (d + d.T)  # the symmetrised per-frame KL estimate of Node.distances
+        same = np.array([[a.label == b.label for b in ex] for a in ex])
+        return float(D[~same].mean() / D[same & ~np.eye(len(ex), dtype=bool)].mean())
+
+    assert separation(lib.config.direction_scale) > 1.3 * separation(0.0)  # measured 3.9 against 2.6
+
+
+def test_a_primitive_splits_only_into_two_movements():
+    lib = PrimitiveLibrary(rate=30.0)  # min_exemplars 6, tightness 0.5
+    rng = np.random.default_rng(0)
+
+    def dist(points):  # squared differences, as KL distances between Gaussians
+        return (points[:, None] - points[None, :]) ** 2, np.arange(len(points))
+
+    D, i = dist(np.r_[rng.normal(0, 0.1, 8), rng.normal(5, 0.1, 7)])
+    assert lib._splits(D, i < 8)  # two movements: the rest is one of its own
+    D, i = dist(np.r_[rng.normal(0, 0.1, 8), rng.normal(5, 0.1, 3)])
+    assert not lib._splits(D, i < 8)  # three outliers are not a primitive
+    D, i = dist(np.r_[rng.normal(0, 0.1, 8), rng.normal(0, 2.0, 10)])
+    assert not lib._splits(D, i < 8)  # the tight core of a broad primitive: the rest is no movement

@@ -19,6 +19,22 @@ class LibraryConfig:
         Seconds of movement per primitive state: a primitive gets
         round(median exemplar length / state_duration) states, at least 2 and
         at most ``primitive_states``.
+    direction_scale : float
+        The primitive HMMs observe each frame's pose features and beside
+        them the direction of movement: the velocity divided by its norm
+        plus ``direction_speed`` x sqrt(K) (a unit vector while the body
+        moves, fading out when it is still), times this many radians, so
+        the pose's variance floor serves both. Posture offsets that differ
+        between repetitions add to the distance between pose-only models of
+        small movements, and a twist to the left and the twist back visit
+        the same poses: their directions are opposite. Being a direction,
+        not a speed, it does not tell fast repetitions from slow ones.
+        0 = poses only (the paper's observation).
+    direction_speed : float
+        rad/s per feature (RMS): the speed below which the direction fades.
+    velocity_window : float
+        Seconds over which the velocity is a central difference (at least
+        one frame each side; one-sided at a segment's ends).
     min_covar : float
         Variance floor of every Gaussian, in squared feature units:
         0.06^2 (about 3.5 degrees, or 6 cm of root height), the scale at
@@ -27,25 +43,32 @@ class LibraryConfig:
     n_iter : int
         Baum-Welch iterations.
     min_exemplars : int
-        Fewest similar segments that form a new primitive.
+        Fewest similar segments that form a new primitive. A primitive also
+        keeps at least this many of its own when a child forms inside it
+        (fewer would be trimming outliers, not finding a new movement), so
+        every primitive stays one that recognises.
     max_exemplars : int
         Segments a primitive keeps (the oldest go first): bounded memory.
     max_unknown : int
         Unknown segments the root keeps while they wait to form primitives
         (more than a primitive keeps: several unknown movements interleave there).
     tightness : float
-        A cluster becomes a primitive when its complete-link diameter is
-        below ``tightness`` x its mean distance to everything else at the node
-        (the other exemplars and the node's existing primitives).
+        A cluster becomes a primitive when its average-linkage height (the
+        mean distance between the two groups it joins) is below
+        ``tightness`` x its members' mean distance to everything else at the
+        node (the other exemplars, or an existing child if that is nearer).
     split_ratio : float
-        ...and it is not the union of two sub-clusters whose own diameters
-        are both below ``split_ratio`` x its diameter (that is two primitives
-        that happen to be far from everything else, not one). Both are
-        scale-free rules: they compare the data with itself, not with a constant.
+        ...and it is not made of two groups (two or more segments each) far
+        apart for their size: anywhere in its dendrogram, a merge whose two
+        sides are both tighter than ``split_ratio`` x the merge height marks
+        two movements, not one (a bow and a twist, or a twist and its
+        return). Nor is a cluster whose last merge took in one far outlier.
+        Both are scale-free rules: they compare the data with itself, not
+        with a constant.
     radius_scale : float
-        A segment descends into a child node when its distance to the child
-        is at most ``radius_scale`` x the largest distance of the child's own
-        exemplars to it.
+        A segment descends into a child node when its distance to the child,
+        or to a primitive below it, is at most ``radius_scale`` x the largest
+        distance of that primitive's own exemplars to it.
     accept_sigmas : float
         A primitive accepts a segment whose per-frame log-likelihood is at
         least the mean over its training exemplars minus ``accept_sigmas``
@@ -70,13 +93,16 @@ class LibraryConfig:
     segment_states: int = 5
     primitive_states: int = 8
     state_duration: float = 0.3
+    direction_scale: float = 0.2
+    direction_speed: float = 0.05
+    velocity_window: float = 0.13
     min_covar: float = 0.06**2
     n_iter: int = 10
     min_exemplars: int = 6
     max_exemplars: int = 30
     max_unknown: int = 60
     tightness: float = 0.5
-    split_ratio: float = 0.25
+    split_ratio: float = 0.5
     radius_scale: float = 2.0
     accept_sigmas: float = 3.0
     accept_floor: float = 2.0
@@ -92,11 +118,15 @@ class LibraryConfig:
                 raise ValueError(f"LibraryConfig.{name} must be >= 1, got {getattr(self, name)}")
         if min(self.max_exemplars, self.max_unknown) < self.min_exemplars:
             raise ValueError("LibraryConfig.max_exemplars and max_unknown must be >= min_exemplars")
+        if self.direction_scale < 0:
+            raise ValueError(f"LibraryConfig.direction_scale must be >= 0, got {self.direction_scale}")
         if self.min_frames < max(self.segment_states, self.primitive_states):
             raise ValueError("LibraryConfig.min_frames must be >= the number of HMM states")
         for name in (
             "min_covar",
             "state_duration",
+            "velocity_window",
+            "direction_speed",
             "tightness",
             "split_ratio",
             "radius_scale",

@@ -1,15 +1,21 @@
 """The primitive library: a tree of motion-primitive HMMs grown from segments.
 
 Every motion segment is (1) scored under every known primitive, and
-recognised by the best leaf that accepts it; (2) encoded as its own small
+recognised by the best one that accepts it; (2) encoded as its own small
 left-right HMM and placed in the tree by a search from the root on the
 symmetrised KL distance (:mod:`hhmm_gym.primitives.tree`): it descends into
-the nearest child as long as it lies within that child's radius; (3) kept
-at the node it reached; then (4) the node's exemplars are clustered by
-complete linkage, and a cluster of at least ``min_exemplars`` that is tight
-relative to everything else at the node becomes a new child, a primitive
-whose HMM is trained on the cluster's segments. Nobody says how many
-primitives there are.
+the child whose subtree holds the nearest primitive that has it within its
+radius; (3) kept at the node it reached; then (4) the node's exemplars are
+clustered by average linkage, and a cluster of at least ``min_exemplars``
+that is tight relative to everything else at the node, and not made of two
+groups far apart, becomes a new child: a primitive whose HMM is trained on
+the cluster's segments. Nobody says how many primitives there are.
+
+Every node of the tree is a primitive (Kulic et al.: "each node in the tree
+represents a motion primitive"): a child forms only if its parent keeps at
+least ``min_exemplars`` segments of its own, and the parent is then
+retrained on what it kept. The primitives observe each frame's pose and its
+direction of movement (:meth:`PrimitiveLibrary.observation`).
 """
 
 from __future__ import annotations
@@ -175,16 +181,58 @@ class PrimitiveLibrary:
             raise ValueError("segment has NaN/inf frames: repair or drop them before observing")
         return x, idle
 
+    def observation(self, frames) -> np.ndarray:
+        """A segment as the primitive HMMs observe it.
+
+        Parameters
+        ----------
+        frames : ndarray, shape (T, K)
+            Pose features.
+
+        Returns
+        -------
+        ndarray, shape (T, K) or (T, 2K)
+            The pose features, then (with ``direction_scale`` > 0) the
+            direction of movement times ``direction_scale``:
+            ``v_t / (|v_t| + direction_speed sqrt(K))``, with ``v_t`` the
+            central difference over ``velocity_window`` (one-sided at the
+            segment's ends).
+        """
+        x, _ = self._frames(frames)
+        return self._augment(x)
+
+    def _augment(self, x: np.ndarray) -> np.ndarray:
+        cfg = self.config
+        if cfg.direction_scale == 0:
+            return x
+        T, K = x.shape
+        if T < 2:
+            return np.hstack([x, np.zeros_like(x)])
+        span = max(1, int(round(cfg.velocity_window * self.rate / 2)))
+        t = np.arange(T)
+        a, b = np.maximum(t - span, 0), np.minimum(t + span, T - 1)
+        v = (x[b] - x[a]) * (self.rate / (b - a))[:, None]
+        norm = np.linalg.norm(v, axis=1, keepdims=True) + cfg.direction_speed * np.sqrt(K)
+        return np.hstack([x, v * (cfg.direction_scale / norm)])
+
     def score(self, frames: np.ndarray) -> np.ndarray:
-        """Log-likelihood of a segment under every primitive, shape (M,)."""
+        """Log-likelihood of a segment (pose features, shape (T, K)) under every primitive, shape (M,)."""
+        return self._score(self.observation(frames))
+
+    def _score(self, z: np.ndarray) -> np.ndarray:
         if self.n_primitives == 0:
             return np.zeros(0)
         if self._bank is None:
             self._bank = ModelBank([self.nodes[i].model for i in self.primitives])
-        return self._bank.log_likelihood(frames)
+        return self._bank.log_likelihood(z)
 
     def recognise(self, frames: np.ndarray) -> tuple[int | None, np.ndarray, np.ndarray]:
         """Recognise without learning.
+
+        Parameters
+        ----------
+        frames : ndarray, shape (T, K)
+            Pose features.
 
         Returns
         -------
@@ -192,12 +240,13 @@ class PrimitiveLibrary:
         loglik : ndarray, shape (M,)
         accepted : ndarray of bool, shape (M,)
         """
-        x, _ = self._frames(frames)
-        ll = self.score(x)
-        per = ll / len(x)
+        return self._recognise(self.observation(frames))
+
+    def _recognise(self, z: np.ndarray) -> tuple[int | None, np.ndarray, np.ndarray]:
+        ll = self._score(z)
+        per = ll / len(z)
         acc = np.array([per[i] >= self.nodes[i].accept for i in self.primitives], dtype=bool)
-        leaf = np.array([not self.nodes[i].children for i in self.primitives], dtype=bool)
-        ok = np.flatnonzero(acc & leaf)
+        ok = np.flatnonzero(acc)
         best = int(ok[np.argmax(per[ok])]) if len(ok) else None
         return best, ll, acc
 
@@ -238,9 +287,10 @@ class PrimitiveLibrary:
             return empty
         if self.n_features is None:
             self.n_features = x.shape[1]
-        best, ll, acc = self.recognise(x)
+        z = self._augment(x)
+        best, ll, acc = self._recognise(z)
         rec = Recognition(best, ll, len(x), acc)
-        ex = self._encode(x, index, label)
+        ex = self._encode(z, index, label)
         node = self._descend(ex, ll / len(x))
         self._place(node, ex, ll / len(x))
         rec.node = node.id
@@ -269,14 +319,37 @@ class PrimitiveLibrary:
         return 0.5 * ((ex.self_ll - ll_node) + float(np.mean(node.member_ll - members)))
 
     def _descend(self, ex: Exemplar, per_frame: np.ndarray) -> Node:
+        """The node a new exemplar belongs to.
+
+        From the root, it enters the child whose subtree holds the nearest
+        primitive that has the exemplar within its radius, and goes on from
+        there; it stops where no child's subtree does. Looking into the
+        subtrees (not only at the children) finds a movement that a child
+        split off from its parent: the parent, retrained on what it kept,
+        no longer covers it.
+        """
         node = self.nodes[ROOT]
+        pos = {pid: k for k, pid in enumerate(self.primitives)}
+        dist: dict[int, float] = {}
+
+        def near(u: int) -> float:
+            if u not in dist:
+                dist[u] = self._distance(ex, self.nodes[u], per_frame[pos[u]])
+            return dist[u]
+
         while node.children:
-            pos = {pid: k for k, pid in enumerate(self.primitives)}
-            dist = {c: self._distance(ex, self.nodes[c], per_frame[pos[c]]) for c in node.children}
-            c = min(dist, key=dist.get)
-            if dist[c] > self.nodes[c].radius:
+            best: tuple[float, int] | None = None
+            for c in node.children:
+                stack = [c]
+                while stack:
+                    u = stack.pop()
+                    stack.extend(self.nodes[u].children)
+                    d = near(u)
+                    if d <= self.nodes[u].radius and (best is None or d < best[0]):
+                        best = (d, c)
+            if best is None:
                 break
-            node = self.nodes[c]
+            node = self.nodes[best[1]]
         return node
 
     def _place(self, node: Node, ex: Exemplar, per_frame: np.ndarray) -> None:
@@ -372,6 +445,24 @@ class PrimitiveLibrary:
                 cache[key] = float(np.mean(0.5 * ((ex.self_ll - theirs) + (selfs - mine))))
         return cache[key]
 
+    def _splits(self, D: np.ndarray, inside: np.ndarray) -> bool:
+        """Whether a primitive may give the cluster ``inside`` to a new child.
+
+        Only if what it keeps is a movement of its own: at least
+        ``min_exemplars`` segments (fewer would be trimming outliers), whose
+        mean distance to one another is below ``tightness`` x their mean
+        distance to the cluster. Otherwise the cluster is one end of the
+        primitive's own variation (its fastest or deepest repetitions), not
+        a new primitive.
+        """
+        cfg = self.config
+        rest = ~inside
+        r = int(rest.sum())
+        if r < cfg.min_exemplars:
+            return False
+        spread = float(D[np.ix_(rest, rest)].sum()) / (r * (r - 1))
+        return spread < cfg.tightness * float(D[np.ix_(inside, rest)].mean())
+
     def _cluster(self, node: Node, index: int) -> int | None:
         """Form a new child of ``node`` from a tight cluster of its exemplars, if there is one."""
         cfg = self.config
@@ -379,18 +470,24 @@ class PrimitiveLibrary:
         if n < cfg.min_exemplars:
             return None
         D = node.distances()
-        Z = linkage(squareform(D, checks=False), method="complete")
+        Z = linkage(squareform(D, checks=False), method="average")
         members: list[list[int]] = [[i] for i in range(n)]
         height = [0.0] * n + [float(h) for h in Z[:, 2]]
+        composite = [False] * n  # holds two groups far apart for their size
         best = None
-        for k, (a, b, h, size) in enumerate(Z):
-            members.append(members[int(a)] + members[int(b)])
-            if size < cfg.min_exemplars:
+        for a, b, h, size in Z:
+            a, b = int(a), int(b)
+            members.append(members[a] + members[b])
+            # both sides tight for how far apart they are: two movements (or one and an outlier)
+            far = max(height[a], height[b]) < cfg.split_ratio * h
+            groups = len(members[a]) >= 2 and len(members[b]) >= 2
+            composite.append(composite[a] or composite[b] or (groups and far))
+            if size < cfg.min_exemplars or composite[-1] or far:
                 continue
-            if max(height[int(a)], height[int(b)]) < cfg.split_ratio * h:
-                continue  # the union of two clusters far apart for their size: not one primitive
             inside = np.zeros(n, dtype=bool)
-            inside[members[n + k]] = True
+            inside[members[-1]] = True
+            if not node.is_root and not self._splits(D, inside):
+                continue
             seps = []
             for i in np.flatnonzero(inside):
                 vals = []
@@ -421,6 +518,8 @@ class PrimitiveLibrary:
         self.nodes[pid] = child
         node.children.append(pid)
         self._train(child)
+        if not node.is_root:
+            self._train(node)  # the parent is now the primitive of what it kept
         log.info(
             "segment %d formed primitive %s from %d segments (diameter %.3g)",
             index,
@@ -445,11 +544,13 @@ class PrimitiveLibrary:
         Returns
         -------
         ndarray, shape (n_frames, K)
+            Pose features (the model's velocity columns, if any, dropped).
         """
         model = self.model(pid)
         if n_frames is None and self.nodes[pid].exemplars:
             n_frames = max(2, int(round(np.mean([len(e.frames) for e in self.nodes[pid].exemplars]))))
-        return model.generate_mean_trajectory(n_frames)
+        traj = model.generate_mean_trajectory(n_frames)
+        return traj[:, : self.n_features] if self.n_features else traj
 
     def generate(self, pid: int, n_frames: int | None = None, duration: float | None = None) -> Motion:
         """A joint-space trajectory that performs a primitive.

@@ -22,7 +22,9 @@ class Exemplar:
 
     Attributes
     ----------
-    frames : ndarray, shape (T, K)
+    frames : ndarray, shape (T, K')
+        The segment as the primitives observe it
+        (:meth:`~hhmm_gym.primitives.PrimitiveLibrary.observation`: poses, then scaled velocities).
     model : GaussianHMM
         The segment's own small left-right HMM.
     self_ll : float

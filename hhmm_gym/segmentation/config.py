@@ -77,6 +77,16 @@ class SegmenterConfig:
         boundaries still yields segments and bounded memory.
     speed_span : float
         Span of the centred difference that measures joint speed.
+    turn_ratio : float or None
+        A moving segment is also cut where the body turns: at an interior
+        minimum of the joint speed below ``turn_ratio`` x the lower of the
+        speed peaks on either side of it (a stop between two strokes, like a
+        twist to the left and the twist back, which the window densities of
+        a repeated back-and-forth movement can merge). Zero-velocity cuts
+        after Fod, Mataric and Jenkins (2002), within the segments the
+        Kohlmorgen-Lemm step found. None: no such cuts.
+    min_stroke : float
+        Neither piece of a turning-point cut may be shorter than this.
     """
 
     window: float = 2 / 3
@@ -97,6 +107,8 @@ class SegmenterConfig:
     snap: bool = True
     max_segment: float = 30.0
     speed_span: float = 1 / 3
+    turn_ratio: float | None = 0.3
+    min_stroke: float = 0.3
 
     def __post_init__(self) -> None:
         positive = (
@@ -120,6 +132,8 @@ class SegmenterConfig:
         for name in ("sigma_scale", "switch_cost_scale", "idle_speed"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"SegmenterConfig.{name} must be > 0, got {getattr(self, name)}")
+        if self.turn_ratio is not None and not 0 < self.turn_ratio < 1:
+            raise ValueError(f"SegmenterConfig.turn_ratio must be in (0, 1) or None, got {self.turn_ratio}")
         if self.position_weight < 0 or self.min_segment < 0 or self.speed_span < 0:
             raise ValueError("SegmenterConfig: position_weight, min_segment and speed_span must be >= 0")
         if self.horizon <= self.window:
@@ -144,6 +158,8 @@ class SegmenterConfig:
             min_segment=n(self.min_segment, 1),
             max_segment=n(self.max_segment, 2),
             smooth_half=max(1, int(round(self.speed_span * rate / 2))),
+            turn_ratio=self.turn_ratio,
+            min_stroke=n(self.min_stroke, 2),
         )
 
     def to_dict(self) -> dict:
@@ -164,6 +180,8 @@ class FrameSettings:
     min_segment: int
     max_segment: int
     smooth_half: int
+    turn_ratio: float | None = None
+    min_stroke: int = 2
 
     @property
     def first_embedded(self) -> int:

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import FrameSettings, SegmenterConfig
+from .signal import speed
 from .windows import window_distance_band
 
 
@@ -26,7 +27,8 @@ class Segment:
         True for a span without significant movement.
     cut : str
         Why it ended: ``"boundary"``, ``"idle"`` (an idle span begins),
-        ``"moving"`` (an idle span ends), ``"max_segment"`` or ``"end"``.
+        ``"moving"`` (an idle span ends), ``"turn"`` (the body stops and
+        turns back: :func:`turning_points`), ``"max_segment"`` or ``"end"``.
     """
 
     start: int
@@ -127,6 +129,47 @@ class IdleRuns:
         return self.run_start
 
 
+def turning_points(frames: np.ndarray, fs: FrameSettings) -> list[int]:
+    """Where a moving segment stops and turns: interior cuts, in frames from its start.
+
+    The deepest interior minimum of the joint speed (centred over
+    ``fs.smooth_half`` frames each side) that lies below ``fs.turn_ratio`` x
+    the lower of the speed peaks before and after it is cut, leaving at
+    least ``fs.min_stroke`` frames either side; then each piece in turn.
+    The test compares the speed with itself, so it does not depend on units.
+
+    Parameters
+    ----------
+    frames : ndarray, shape (T, D)
+
+    Returns
+    -------
+    list of int
+        Sorted cut positions, each in ``[min_stroke, T - min_stroke]``.
+    """
+    if fs.turn_ratio is None or len(frames) < 2 * fs.min_stroke:
+        return []
+    s = speed(frames, fs.smooth_half, 1.0)
+    cuts: list[int] = []
+    todo = [(0, len(s))]
+    while todo:
+        a, b = todo.pop()
+        lo, hi = a + fs.min_stroke, b - fs.min_stroke
+        if hi < lo:
+            continue
+        inner = s[lo : hi + 1]
+        before = np.maximum.accumulate(s[a : hi + 1])[lo - a :]  # peak of s[a..t]
+        after = np.maximum.accumulate(s[lo:b][::-1])[::-1][: hi - lo + 1]  # peak of s[t..b-1]
+        depth = inner / np.maximum(np.minimum(before, after), 1e-300)
+        k = int(np.argmin(depth))
+        if depth[k] >= fs.turn_ratio:
+            continue
+        t = lo + k
+        cuts.append(t)
+        todo += [(a, t), (t, b)]
+    return sorted(cuts)
+
+
 _ORDER = {"idle_end": 0, "boundary": 1, "idle_start": 2}
 
 
@@ -149,9 +192,16 @@ class Assembler:
         heapq.heappush(self._events, (frame, _ORDER[kind], kind))
 
     def _emit(self, end: int, cut: str, out: list[Segment]) -> None:
-        if end > self.cursor:
-            out.append(Segment(self.cursor, end, self.get_frames(self.cursor, end), self.idle_open, cut))
-            self.cursor = end
+        if end <= self.cursor:
+            return
+        frames = self.get_frames(self.cursor, end)
+        a = self.cursor
+        if not self.idle_open:
+            for t in turning_points(frames, self.fs):
+                out.append(Segment(a, self.cursor + t, frames[a - self.cursor : t], False, "turn"))
+                a = self.cursor + t
+        out.append(Segment(a, end, frames[a - self.cursor :], self.idle_open, cut))
+        self.cursor = end
 
     def _cut_long(self, upto: int, out: list[Segment]) -> None:
         while upto - self.cursor > self.fs.max_segment:

@@ -32,8 +32,13 @@ def test_one_stroke_is_not_cut_and_a_stroke_and_its_return_are():
 
 
 def test_cuts_respect_min_stroke_and_can_be_turned_off():
-    short = strokes([0.0, 0.5, 0.0], n=6)  # strokes of 0.2 s, under min_stroke
-    assert turning_points(short, SegmenterConfig().frames(30.0)) == []
+    fs = SegmenterConfig().frames(30.0)
+    # a long stroke, then a short return of 0.2 s: any cut leaves min_stroke on both sides
+    tail = np.concatenate([strokes([0.0, 0.5])[:-1], strokes([0.5, 0.2], n=6)])
+    for x in (tail, tail[::-1].copy()):
+        cuts = turning_points(x, fs)
+        assert all(fs.min_stroke <= c <= len(x) - fs.min_stroke for c in cuts)
+    assert turning_points(tail, SegmenterConfig(min_stroke=0.5).frames(30.0)) == []  # 15 frames: no room
     off = SegmenterConfig(turn_ratio=None).frames(30.0)
     assert turning_points(strokes([0.0, 0.5, 0.0, 0.5]), off) == []
     with pytest.raises(ValueError, match="turn_ratio"):

@@ -323,7 +323,8 @@ class PrimitiveLibrary:
 
         From the root, it enters the child whose subtree holds the nearest
         primitive that has the exemplar within its radius, and goes on from
-        there; it stops where no child's subtree does. Looking into the
+        there; it stops where no child's subtree does, or where the primitive
+        it is in is nearer than any below it. Looking into the
         subtrees (not only at the children) finds a movement that a child
         split off from its parent: the parent, retrained on what it kept,
         no longer covers it.
@@ -347,8 +348,8 @@ class PrimitiveLibrary:
                     d = near(u)
                     if d <= self.nodes[u].radius and (best is None or d < best[0]):
                         best = (d, c)
-            if best is None:
-                break
+            if best is None or (not node.is_root and near(node.id) <= best[0]):
+                break  # no child's subtree has it, or this primitive is nearer
             node = self.nodes[best[1]]
         return node
 
@@ -458,7 +459,7 @@ class PrimitiveLibrary:
         cfg = self.config
         rest = ~inside
         r = int(rest.sum())
-        if r < cfg.min_exemplars:
+        if r < max(2, cfg.min_exemplars):
             return False
         spread = float(D[np.ix_(rest, rest)].sum()) / (r * (r - 1))
         return spread < cfg.tightness * float(D[np.ix_(inside, rest)].mean())
@@ -519,6 +520,7 @@ class PrimitiveLibrary:
         node.children.append(pid)
         self._train(child)
         if not node.is_root:
+            node.labels -= child.labels  # its segments went to the child
             self._train(node)  # the parent is now the primitive of what it kept
         log.info(
             "segment %d formed primitive %s from %d segments (diameter %.3g)",

@@ -86,7 +86,9 @@ class SegmenterConfig:
         after Fod, Mataric and Jenkins (2002), within the segments the
         Kohlmorgen-Lemm step found. None: no such cuts.
     min_stroke : float
-        Neither piece of a turning-point cut may be shorter than this.
+        Neither piece of a turning-point cut may be shorter than this (at
+        30 Hz 9 frames, one fewer than the primitive library encodes: such
+        a piece is skipped there as too short).
     """
 
     window: float = 2 / 3

@@ -11,6 +11,7 @@ from hhmm_gym.motion import load_cmu_trial, paper_protocol, pose_features
 from hhmm_gym.motion.humanoid import hinge_index
 from hhmm_gym.primitives import LibraryConfig, PrimitiveLibrary
 from hhmm_gym.primitives.plot import plot_tree
+from hhmm_gym.primitives.tree import Node
 from hhmm_gym.segmentation import segment_offline
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "cmu"
@@ -199,9 +200,9 @@ def test_a_movement_and_its_return_form_separate_pure_primitives():
         enc = PrimitiveLibrary(rate=30.0, direction_scale=scale)
         ex = [enc._encode(enc.observation(s.frames), i, lab) for i, (lab, s) in enumerate(labelled)]
         ex = [e for e in ex if e.label in ("TL", "TR")][:16]
-        cross = np.array([[b.model.score(a.frames) / len(a.frames) for b in ex] for a in ex])
-        d = np.array([e.self_ll for e in ex])[:, None] - cross
-        D = 0.5 * (d + d.T)  # the symmetrised per-frame KL estimate of Node.distances
+        node = Node(-1, None, exemplars=ex)
+        node.cross = np.array([[b.model.score(a.frames) / len(a.frames) for b in ex] for a in ex])
+        D = node.distances()
         same = np.array([[a.label == b.label for b in ex] for a in ex])
         return float(D[~same].mean() / D[same & ~np.eye(len(ex), dtype=bool)].mean())
 

@@ -312,9 +312,11 @@ class PrimitiveLibrary:
         )
 
     def _distance(self, ex: Exemplar, node: Node, ll_node: float) -> float:
-        """Symmetrised distance between a segment's model and a primitive's model."""
-        if not node.exemplars:  # all moved to children: the one direction we can still measure
-            return ex.self_ll - ll_node
+        """Symmetrised distance between a segment's model and a primitive's model.
+
+        Every primitive keeps at least ``min_exemplars`` segments of its own
+        (:meth:`_splits`), so both directions can be measured.
+        """
         members = self._under(ex.model, node.exemplars)
         return 0.5 * ((ex.self_ll - ll_node) + float(np.mean(node.member_ll - members)))
 
@@ -435,15 +437,11 @@ class PrimitiveLibrary:
         key = (cid, c.version, tuple(e.index for e in c.exemplars))
         cache = ex.__dict__.setdefault("_child_cache", {})
         if key not in cache:
-            if not c.exemplars:
-                ll_c = float(c.model.log_likelihood([ex.frames])[0]) / len(ex.frames)
-                cache[key] = self._distance(ex, c, ll_c)
-            else:
-                mine = self._under(ex.model, c.exemplars)  # theirs under ex's model
-                theirs = np.array([float(e.model.log_likelihood([ex.frames])[0]) for e in c.exemplars])
-                theirs /= len(ex.frames)
-                selfs = np.array([e.self_ll for e in c.exemplars])
-                cache[key] = float(np.mean(0.5 * ((ex.self_ll - theirs) + (selfs - mine))))
+            mine = self._under(ex.model, c.exemplars)  # theirs under ex's model
+            theirs = np.array([float(e.model.log_likelihood([ex.frames])[0]) for e in c.exemplars])
+            theirs /= len(ex.frames)
+            selfs = np.array([e.self_ll for e in c.exemplars])
+            cache[key] = float(np.mean(0.5 * ((ex.self_ll - theirs) + (selfs - mine))))
         return cache[key]
 
     def _splits(self, D: np.ndarray, inside: np.ndarray) -> bool:
@@ -539,9 +537,7 @@ class PrimitiveLibrary:
         ----------
         pid : int
         n_frames : int, optional
-            Default: the mean length of the primitive's exemplars (at least 2),
-            or, for a primitive whose exemplars all moved to its children, the
-            model's own expected length.
+            Default: the mean length of the primitive's exemplars (at least 2).
 
         Returns
         -------
@@ -549,7 +545,7 @@ class PrimitiveLibrary:
             Pose features (the model's velocity columns, if any, dropped).
         """
         model = self.model(pid)
-        if n_frames is None and self.nodes[pid].exemplars:
+        if n_frames is None:
             n_frames = max(2, int(round(np.mean([len(e.frames) for e in self.nodes[pid].exemplars]))))
         traj = model.generate_mean_trajectory(n_frames)
         return traj[:, : self.n_features] if self.n_features else traj

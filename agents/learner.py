@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import logging
+from collections import deque
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from hhmm_gym import backend
 from hhmm_gym.persistence import load_state, read_meta, save_state
 from hhmm_gym.primitives import LibraryConfig, PrimitiveLibrary
 from hhmm_gym.segmentation import OnlineSegmenter, SegmenterConfig
@@ -104,15 +106,16 @@ class IncrementalHHMMLearner:
         self.upper = UpperHMM(0, c.new_state_prob, c.min_visits, c.min_prob, c.prune)
         self.sequences = PartialSequences()
         self.segments: list[dict] = []
-        self.history: list[np.ndarray] = []  # frames of the last max_history segments
+        self.history: deque[np.ndarray] = deque(maxlen=c.max_history)  # frames of the last segments
         self.tables: list[dict] = []
         self.n_frames = 0
         self.finished = False
         self._labels: list = []
         self._labels_start = 0
-        self._recent: list[np.ndarray] = []
+        self._recent: deque[np.ndarray] = deque(maxlen=c.match_frames + 1)
         self._pending_prediction: np.ndarray | None = None
         self._traj: dict[int, tuple[tuple, np.ndarray]] = {}
+        self._match: tuple[list[int], np.ndarray, np.ndarray] | None = None  # act()'s paths, concatenated
         self.prediction = {"n": 0, "sse": 0.0, "copy_sse": 0.0, "velocity_sse": 0.0}
         self._velocity_prediction: np.ndarray | None = None
 
@@ -147,7 +150,7 @@ class IncrementalHHMMLearner:
             self.prediction["copy_sse"] += float(np.mean((self._recent[-1] - x) ** 2))
             self.prediction["velocity_sse"] += float(np.mean((self._velocity_prediction - x) ** 2))
             self._pending_prediction = None
-        self._recent = (self._recent + [x])[-(self.config.match_frames + 1) :]
+        self._recent.append(x)
         self._labels.append(label)
         self.n_frames += 1
         events: list[Event] = []
@@ -186,9 +189,8 @@ class IncrementalHHMMLearner:
                 "skipped": rec.skipped,
             }
         )
-        self.history.append(s.frames)
-        if len(self.history) > self.config.max_history:
-            self.history.pop(0)
+        self.history.append(s.frames)  # the deque drops the oldest beyond max_history
+        self._match = None  # the library may have changed: act() gathers the paths again
         events = [Event("segment", s.end, segment=idx)]
         if rec.primitive is not None:
             events.append(Event("recognised", s.end, segment=idx, primitive=rec.primitive))
@@ -251,22 +253,12 @@ class IncrementalHHMMLearner:
         """
         x = np.asarray(obs, dtype=np.float64)
         w = self.config.match_frames
-        recent = self._recent[-w:]
+        recent = list(self._recent)[-w:]
         # the recent step, smoothed over two frames: what the body is doing now
         vel = (x - self._recent[-3]) / 2 * horizon if len(self._recent) >= 3 else np.zeros_like(x)
         pred = x + vel
         if self.library.n_primitives and len(recent) >= 2:
-            R = np.stack(recent)
-            best = (np.inf, None, 0)
-            for pid in self.library.primitives:
-                tr = self._trajectory(pid)
-                n = min(len(R), len(tr))
-                win = np.lib.stride_tricks.sliding_window_view(tr, n, axis=0)  # (len-n+1, D, n)
-                d = np.mean((np.swapaxes(win, 1, 2) - R[-n:][None]) ** 2, axis=(1, 2))
-                k = int(np.argmin(d))
-                if d[k] < best[0]:
-                    best = (float(d[k]), pid, k + n - 1)
-            _, pid, k = best
+            pid, k = self._best_match(np.stack(recent))
             tr = self._trajectory(pid)
             if k + horizon < len(tr):
                 step = tr[k + horizon] - tr[k]
@@ -284,6 +276,31 @@ class IncrementalHHMMLearner:
         self._velocity_prediction = x + vel
         self._pending_prediction = pred if horizon == 1 and self._recent else None
         return pred
+
+    def _best_match(self, R: np.ndarray) -> tuple[int, int]:
+        """The primitive and phase whose mean trajectory best matches ``R``, the recent frames (n, D)."""
+        if backend.compiled():
+            if getattr(self, "_match", None) is None:
+                pids = self.library.primitives
+                paths = [self._trajectory(p) for p in pids]
+                offsets = np.zeros(len(paths) + 1, dtype=np.int64)
+                np.cumsum([len(p) for p in paths], out=offsets[1:])
+                self._match = (pids, np.ascontiguousarray(np.concatenate(paths)), offsets)
+            pids, paths, offsets = self._match
+            from hhmm_gym.hmm import kernels
+
+            p, k, _ = kernels.best_window_match(R, paths, offsets)
+            return pids[p], int(k)
+        best = (np.inf, None, 0)
+        for pid in self.library.primitives:
+            tr = self._trajectory(pid)
+            n = min(len(R), len(tr))
+            win = np.lib.stride_tricks.sliding_window_view(tr, n, axis=0)  # (len-n+1, D, n)
+            d = np.mean((np.swapaxes(win, 1, 2) - R[-n:][None]) ** 2, axis=(1, 2))
+            k = int(np.argmin(d))
+            if d[k] < best[0]:
+                best = (float(d[k]), pid, k + n - 1)
+        return best[1], best[2]
 
     # -------------------------------------------------------------- reporting
     def primitive_names(self) -> list[str]:
@@ -327,6 +344,10 @@ class IncrementalHHMMLearner:
         if not isinstance(obj, cls):
             raise ValueError(f"{path} does not hold an {cls.__name__}")
         obj._traj = {}
+        obj._match = None
+        # files written before these were deques held lists
+        obj.history = deque(obj.history, maxlen=obj.config.max_history)
+        obj._recent = deque(obj._recent, maxlen=obj.config.match_frames + 1)
         return obj
 
     @staticmethod

@@ -25,6 +25,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
+from .. import backend
 from .emissions import diag_log_density, floor_diag, floor_full, full_log_density
 from .recursions import backward_batch, forward_batch, viterbi
 from .validation import as_sequences
@@ -79,6 +80,12 @@ def kmeans(
             if len(members):
                 centres[c] = members.mean(0)
     return centres, labels
+
+
+def _kernels():
+    from . import kernels
+
+    return kernels
 
 
 def _expected_transitions(
@@ -308,6 +315,16 @@ class GaussianHMM:
             self.covars_ = covs
 
     def _check_fitted(self) -> None:
+        # The learned arrays already checked, kept by reference: assigning a new array to any
+        # of them (as fit does) makes the next call check again. In-place edits are not seen.
+        learned = tuple(getattr(self, a, None) for a in ("startprob_", "transmat_", "means_", "covars_"))
+        seen = getattr(self, "_checked", None)
+        if seen is not None and all(a is b for a, b in zip(learned, seen, strict=True)):
+            return
+        self._check_fitted_arrays()
+        self._checked = learned
+
+    def _check_fitted_arrays(self) -> None:
         missing = [a for a in ("startprob_", "transmat_", "means_", "covars_") if not hasattr(self, a)]
         if missing:
             raise AttributeError(f"the model is not fitted: {', '.join(missing)} not set; call fit first")
@@ -342,8 +359,28 @@ class GaussianHMM:
         ndarray, shape (T, N)
         """
         if self.covariance_type == "diag":
+            if backend.compiled():
+                return _kernels().diag_log_density(
+                    np.ascontiguousarray(X, dtype=np.float64), *self._diag_params()
+                )
             return diag_log_density(X, self.means_, self.covars_)
         return full_log_density(X, self.means_, self.covars_)
+
+    def _fused(self) -> bool:
+        """Whether the compiled whole-model loops (diagonal emissions inside the recursion) apply."""
+        return self.covariance_type == "diag" and backend.compiled()
+
+    def _diag_params(self) -> tuple[np.ndarray, np.ndarray]:
+        return (
+            np.ascontiguousarray(self.means_, dtype=np.float64),
+            np.ascontiguousarray(self.covars_, dtype=np.float64),
+        )
+
+    def _concatenated(self, seqs: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        offsets = np.zeros(len(seqs) + 1, dtype=np.int64)
+        np.cumsum([len(s) for s in seqs], out=offsets[1:])
+        X = seqs[0] if len(seqs) == 1 else np.concatenate(seqs)
+        return X, offsets
 
     def _log_params(self) -> tuple[np.ndarray, np.ndarray]:
         with np.errstate(divide="ignore"):
@@ -389,6 +426,9 @@ class GaussianHMM:
         self._check_fitted()
         seqs = self._sequences(sequences)
         lpi, lA = self._log_params()
+        if self._fused():
+            X, offsets = self._concatenated(seqs)
+            return _kernels().diag_log_likelihood(X, offsets, *self._diag_params(), lpi, lA)
         out = np.empty(len(seqs))
         for idx, log_obs, lengths in self._batches(seqs):
             _, ll = forward_batch(log_obs, lengths, lpi, lA)
@@ -457,6 +497,21 @@ class GaussianHMM:
     # ---------------------------------------------------------------- fitting
     def _accumulate(self, seqs: list[np.ndarray]) -> dict[str, np.ndarray | float]:
         """E-step: expected sufficient statistics summed over all sequences."""
+        if self._fused():
+            return self._accumulate_compiled(seqs)
+        return self._accumulate_numpy(seqs)
+
+    def _accumulate_compiled(self, seqs: list[np.ndarray]) -> dict[str, np.ndarray | float]:
+        lpi, lA = self._log_params()
+        X, offsets = self._concatenated(seqs)
+        ll, start, trans, post, obs, obs2 = _kernels().diag_estep(X, offsets, *self._diag_params(), lpi, lA)
+        bad = np.flatnonzero(~np.isfinite(ll))
+        if bad.size:
+            raise ValueError(f"sequence {int(bad[0])} has zero probability under the current model")
+        return {"ll": float(ll.sum()), "start": start, "trans": trans, "post": post, "obs": obs, "obs2": obs2}
+
+    def _accumulate_numpy(self, seqs: list[np.ndarray]) -> dict[str, np.ndarray | float]:
+        """The numpy reference of the E-step (any covariance type)."""
         N, K = self.n_states, seqs[0].shape[1]
         lpi, lA = self._log_params()
         A = self.transmat_

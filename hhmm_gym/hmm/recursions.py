@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import backend
+
 __all__ = [
     "forward",
     "backward",
@@ -167,6 +169,18 @@ def _finish(la: np.ndarray) -> np.ndarray:
     return la
 
 
+def _kernels():
+    from . import kernels
+
+    return kernels
+
+
+def _as_batch_params(log_startprob: np.ndarray, log_transmat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    lpi = np.ascontiguousarray(log_startprob, dtype=np.float64)
+    lA = np.ascontiguousarray(log_transmat, dtype=np.float64)
+    return (lpi[None] if lpi.ndim == 1 else lpi), (lA[None] if lA.ndim == 2 else lA)
+
+
 def forward_batch(
     log_obs: np.ndarray, lengths: np.ndarray, log_startprob: np.ndarray, log_transmat: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -187,6 +201,17 @@ def forward_batch(
     log_alpha : ndarray, shape (S, T, N)
     log_likelihood : ndarray, shape (S,)
     """
+    if backend.compiled():
+        lpi, lA = _as_batch_params(log_startprob, log_transmat)
+        lengths = np.ascontiguousarray(lengths, dtype=np.int64)
+        return _kernels().forward_batch(np.ascontiguousarray(log_obs, dtype=np.float64), lengths, lpi, lA)
+    return forward_batch_numpy(log_obs, lengths, log_startprob, log_transmat)
+
+
+def forward_batch_numpy(
+    log_obs: np.ndarray, lengths: np.ndarray, log_startprob: np.ndarray, log_transmat: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The numpy reference of :func:`forward_batch` (same arguments and results)."""
     S, T, N = log_obs.shape
     d = upper_band(log_transmat)
     if d is not None:
@@ -217,6 +242,14 @@ def backward_batch(log_obs: np.ndarray, log_transmat: np.ndarray) -> np.ndarray:
     -------
     log_beta : ndarray, shape (S, T, N)
     """
+    if backend.compiled():
+        _, lA = _as_batch_params(np.zeros(1), log_transmat)
+        return _kernels().backward_batch(np.ascontiguousarray(log_obs, dtype=np.float64), lA)
+    return backward_batch_numpy(log_obs, log_transmat)
+
+
+def backward_batch_numpy(log_obs: np.ndarray, log_transmat: np.ndarray) -> np.ndarray:
+    """The numpy reference of :func:`backward_batch` (same arguments and results)."""
     S, T, N = log_obs.shape
     d = upper_band(log_transmat)
     if d is not None:
@@ -325,6 +358,16 @@ def expected_transitions(
     gamma0 = np.exp(la[0] + lb[0] - ll0)
     if len(log_obs) < 2:
         return np.zeros_like(lA), gamma0, ll0
+    if backend.compiled():
+        xi = _kernels().xi_sum(
+            la[None],
+            lb[None],
+            log_obs[None],
+            np.ascontiguousarray(lA),
+            np.array([ll0]),
+            np.array([len(log_obs)]),
+        )
+        return xi, gamma0, ll0
     log_xi = la[:-1, :, None] + lA[None] + (log_obs[1:] + lb[1:])[:, None, :] - ll0
     return np.exp(log_xi).sum(axis=0), gamma0, ll0
 
@@ -347,6 +390,15 @@ def viterbi(log_obs: np.ndarray, startprob: np.ndarray, transmat: np.ndarray) ->
     log_obs = _check_log_obs(log_obs)
     T, N = log_obs.shape
     lpi, lA = _as_log_params(startprob, transmat, N)
+    if backend.compiled():
+        lp, path = _kernels().viterbi(log_obs, np.ascontiguousarray(lpi), np.ascontiguousarray(lA))
+        return float(lp), path.astype(np.intp)
+    return viterbi_numpy_log(log_obs, lpi, lA)
+
+
+def viterbi_numpy_log(log_obs: np.ndarray, lpi: np.ndarray, lA: np.ndarray) -> tuple[float, np.ndarray]:
+    """The numpy reference of :func:`viterbi`, on log parameters."""
+    T, N = log_obs.shape
     delta = lpi + log_obs[0]
     back = np.empty((T, N), dtype=np.intp)
     for t in range(1, T):

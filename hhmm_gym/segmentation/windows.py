@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import backend
+
 
 class WindowDistanceStream:
     """Window-density distances from the newest moment to every live state.
@@ -65,6 +67,14 @@ class WindowDistanceStream:
         d : ndarray, shape (t - first + 1,)
             ``d[j] = d(first + j, t)``; the last entry (the state t itself) is 0.
         """
+        if backend.compiled():
+            from . import kernels
+
+            self.t += 1
+            y = np.ascontiguousarray(y, dtype=np.float64)
+            return kernels.window_push(
+                y, self._y, self._k, self._r, self._self, self.t, self.window, self.horizon, self._inv
+            )
         W, B = self.window, self.size
         t = self.t = self.t + 1
         slot = t % B

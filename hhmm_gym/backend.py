@@ -1,0 +1,84 @@
+"""Which implementation of the hot loops runs: compiled (numba) or the numpy reference.
+
+The default is ``"numba"``: the loops in :mod:`hhmm_gym.hmm.kernels`. The
+numpy versions stay as the reference the tests compare against and as a
+fallback; choose them with the environment variable
+``HHMM_GYM_BACKEND=numpy`` (read at import), :func:`set_backend`, or the
+:func:`use_backend` context manager. Both give the same numbers (to 1e-10),
+so a benchmark can run the same work on each side by side
+(``scripts/bench_learner.py --backend numpy``).
+
+Examples
+--------
+>>> from hhmm_gym import backend
+>>> with backend.use_backend("numpy"):
+...     backend.get_backend()
+'numpy'
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+log = logging.getLogger(__name__)
+
+BACKENDS = ("numba", "numpy")
+_ENV = "HHMM_GYM_BACKEND"
+
+
+def _initial() -> str:
+    name = os.environ.get(_ENV, "numba").strip().lower() or "numba"
+    if name not in BACKENDS:
+        raise ValueError(f"{_ENV}={name!r} is not a backend; use one of {', '.join(BACKENDS)}")
+    if name == "numba":
+        try:
+            import numba  # noqa: F401
+        except ImportError:  # pragma: no cover - numba is a dependency
+            log.warning("numba is not installed: the HMM loops run in numpy (pip install numba)")
+            return "numpy"
+    return name
+
+
+_current = _initial()
+
+
+def get_backend() -> str:
+    """The backend in use: ``"numba"`` or ``"numpy"``."""
+    return _current
+
+
+def compiled() -> bool:
+    """Whether the compiled loops are in use."""
+    return _current == "numba"
+
+
+def set_backend(name: str) -> None:
+    """Choose the backend for the whole process.
+
+    Parameters
+    ----------
+    name : {"numba", "numpy"}
+
+    Raises
+    ------
+    ValueError
+        For another name.
+    """
+    global _current
+    if name not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {name!r}")
+    _current = name
+
+
+@contextmanager
+def use_backend(name: str) -> Iterator[None]:
+    """Run a block with another backend, then restore the previous one."""
+    before = _current
+    set_backend(name)
+    try:
+        yield
+    finally:
+        set_backend(before)

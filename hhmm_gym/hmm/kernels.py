@@ -1,0 +1,404 @@
+"""Compiled (numba) loops of the HMM core.
+
+Each function here has a numpy twin that stays the reference: the
+recursions in :mod:`hhmm_gym.hmm.recursions`, the emission densities in
+:mod:`hhmm_gym.hmm.emissions` and the E-step in
+:meth:`hhmm_gym.hmm.gaussian.GaussianHMM._accumulate`. The tests check that
+both give the same numbers (to 1e-10). Which one runs is chosen in
+:mod:`hhmm_gym.backend`.
+
+Why compiled loops: the learner scores thousands of short segments
+(20-100 frames) under small left-right models (2-8 states) while it
+watches. In numpy every frame of every recursion is a handful of array
+calls on arrays of a few elements, so the time goes into call overhead, not
+arithmetic; a compiled loop over frames and states does the same arithmetic
+without it. All loops are in log space, as the numpy versions are, and skip
+transitions that are exactly zero (``log A = -inf``), so a banded left-right
+model costs O(T N d), not O(T N^2).
+
+Every function is compiled on first use and cached on disk
+(``cache=True``), so only the first run on a machine pays the compile time
+(measured in ``scripts/bench_learner.py``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+LOG_2PI = math.log(2.0 * math.pi)
+NEG_INF = -np.inf
+
+
+@njit(cache=True, nogil=True)
+def _lse_row(v: np.ndarray) -> float:  # pragma: no cover - compiled
+    m = NEG_INF
+    for x in v:
+        if x > m:
+            m = x
+    if m == NEG_INF:
+        return NEG_INF
+    acc = 0.0
+    for x in v:
+        acc += math.exp(x - m)
+    return m + math.log(acc)
+
+
+@njit(cache=True, nogil=True)
+def _forward_one(
+    log_obs: np.ndarray, lpi: np.ndarray, lA: np.ndarray, la: np.ndarray
+) -> None:  # pragma: no cover
+    """``la[t, j]`` for one (T, N) sequence, written in place."""
+    T, N = log_obs.shape
+    for j in range(N):
+        la[0, j] = lpi[j] + log_obs[0, j]
+    for t in range(1, T):
+        for j in range(N):
+            m = NEG_INF
+            for i in range(N):
+                a = lA[i, j]
+                if a == NEG_INF:
+                    continue
+                v = la[t - 1, i] + a
+                if v > m:
+                    m = v
+            if m == NEG_INF:
+                la[t, j] = NEG_INF
+                continue
+            acc = 0.0
+            for i in range(N):
+                a = lA[i, j]
+                if a == NEG_INF:
+                    continue
+                acc += math.exp(la[t - 1, i] + a - m)
+            la[t, j] = m + math.log(acc) + log_obs[t, j]
+
+
+@njit(cache=True, nogil=True)
+def _backward_one(log_obs: np.ndarray, lA: np.ndarray, lb: np.ndarray) -> None:  # pragma: no cover
+    """``lb[t, i]`` for one (T, N) sequence, written in place."""
+    T, N = log_obs.shape
+    nxt = np.empty(N)
+    for i in range(N):
+        lb[T - 1, i] = 0.0
+    for t in range(T - 2, -1, -1):
+        for j in range(N):
+            nxt[j] = log_obs[t + 1, j] + lb[t + 1, j]
+        for i in range(N):
+            m = NEG_INF
+            for j in range(N):
+                a = lA[i, j]
+                if a == NEG_INF:
+                    continue
+                v = a + nxt[j]
+                if v > m:
+                    m = v
+            if m == NEG_INF:
+                lb[t, i] = NEG_INF
+                continue
+            acc = 0.0
+            for j in range(N):
+                a = lA[i, j]
+                if a == NEG_INF:
+                    continue
+                acc += math.exp(a + nxt[j] - m)
+            lb[t, i] = m + math.log(acc)
+
+
+@njit(cache=True, nogil=True)
+def forward_batch(
+    log_obs: np.ndarray, lengths: np.ndarray, log_start: np.ndarray, log_trans: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """Forward recursion for padded sequences (see ``recursions.forward_batch``).
+
+    Parameters
+    ----------
+    log_obs : ndarray, shape (S, T, N)
+    lengths : ndarray of int64, shape (S,)
+    log_start : ndarray, shape (1, N) or (S, N)
+    log_trans : ndarray, shape (1, N, N) or (S, N, N)
+
+    Returns
+    -------
+    log_alpha : ndarray, shape (S, T, N)
+    log_likelihood : ndarray, shape (S,)
+    """
+    S, T, N = log_obs.shape
+    la = np.empty((S, T, N))
+    ll = np.empty(S)
+    for s in range(S):
+        ks = s if log_start.shape[0] > 1 else 0
+        ka = s if log_trans.shape[0] > 1 else 0
+        _forward_one(log_obs[s], log_start[ks], log_trans[ka], la[s])
+        ll[s] = _lse_row(la[s, lengths[s] - 1])
+    return la, ll
+
+
+@njit(cache=True, nogil=True)
+def backward_batch(log_obs: np.ndarray, log_trans: np.ndarray) -> np.ndarray:  # pragma: no cover
+    """Backward recursion for padded sequences (see ``recursions.backward_batch``).
+
+    Parameters
+    ----------
+    log_obs : ndarray, shape (S, T, N)
+    log_trans : ndarray, shape (1, N, N) or (S, N, N)
+
+    Returns
+    -------
+    log_beta : ndarray, shape (S, T, N)
+    """
+    S, T, N = log_obs.shape
+    lb = np.empty((S, T, N))
+    for s in range(S):
+        ka = s if log_trans.shape[0] > 1 else 0
+        _backward_one(log_obs[s], log_trans[ka], lb[s])
+    return lb
+
+
+@njit(cache=True, nogil=True)
+def viterbi(
+    log_obs: np.ndarray, lpi: np.ndarray, lA: np.ndarray
+) -> tuple[float, np.ndarray]:  # pragma: no cover
+    """Most likely path of one (T, N) sequence; ties go to the lowest state, as ``np.argmax``."""
+    T, N = log_obs.shape
+    delta = np.empty(N)
+    new = np.empty(N)
+    back = np.zeros((T, N), dtype=np.int64)
+    for j in range(N):
+        delta[j] = lpi[j] + log_obs[0, j]
+    for t in range(1, T):
+        for j in range(N):
+            best = 0
+            bv = delta[0] + lA[0, j]
+            for i in range(1, N):
+                v = delta[i] + lA[i, j]
+                if v > bv:
+                    bv = v
+                    best = i
+            back[t, j] = best
+            new[j] = bv + log_obs[t, j]
+        for j in range(N):
+            delta[j] = new[j]
+    path = np.empty(T, dtype=np.int64)
+    k = 0
+    for j in range(1, N):
+        if delta[j] > delta[k]:
+            k = j
+    path[T - 1] = k
+    for t in range(T - 1, 0, -1):
+        path[t - 1] = back[t, path[t]]
+    return delta[k], path
+
+
+@njit(cache=True, nogil=True)
+def xi_sum(
+    la: np.ndarray, lb: np.ndarray, log_obs: np.ndarray, lA: np.ndarray, ll: np.ndarray, lengths: np.ndarray
+) -> np.ndarray:  # pragma: no cover - compiled
+    """``sum_{s, t < T_s - 1} P(q_t = i, q_{t+1} = j | O_s)``, shape (N, N), exactly in log space."""
+    S, T, N = log_obs.shape
+    out = np.zeros((N, N))
+    for s in range(S):
+        for t in range(lengths[s] - 1):
+            for i in range(N):
+                src = la[s, t, i] - ll[s]
+                if src == NEG_INF:
+                    continue
+                for j in range(N):
+                    a = lA[i, j]
+                    if a == NEG_INF:
+                        continue
+                    out[i, j] += math.exp(src + a + log_obs[s, t + 1, j] + lb[s, t + 1, j])
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _diag_norm(covars: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    N, K = covars.shape
+    norm = np.empty(N)
+    for i in range(N):
+        acc = 0.0
+        for k in range(K):
+            acc += math.log(covars[i, k])
+        norm[i] = -0.5 * (K * LOG_2PI + acc)
+    return norm
+
+
+@njit(cache=True, nogil=True)
+def _diag_fill(
+    X: np.ndarray, means: np.ndarray, prec: np.ndarray, norm: np.ndarray, out: np.ndarray
+) -> None:  # pragma: no cover
+    T, K = X.shape
+    N = means.shape[0]
+    for t in range(T):
+        for i in range(N):
+            q = 0.0
+            for k in range(K):
+                d = X[t, k] - means[i, k]
+                q += d * d * prec[i, k]
+            out[t, i] = norm[i] - 0.5 * q
+
+
+@njit(cache=True, nogil=True)
+def diag_log_density(X: np.ndarray, means: np.ndarray, covars: np.ndarray) -> np.ndarray:  # pragma: no cover
+    """``log N(X[t]; means[i], diag(covars[i]))``, shape (T, N)."""
+    out = np.empty((X.shape[0], means.shape[0]))
+    _diag_fill(X, means, 1.0 / covars, _diag_norm(covars), out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def diag_log_likelihood(
+    X: np.ndarray, offsets: np.ndarray, means: np.ndarray, covars: np.ndarray, lpi: np.ndarray, lA: np.ndarray
+) -> np.ndarray:  # pragma: no cover - compiled
+    """Log-likelihood of each of S concatenated sequences under one diagonal Gaussian HMM.
+
+    Parameters
+    ----------
+    X : ndarray, shape (sum T_s, K)
+        The sequences one after another; sequence s is ``X[offsets[s]:offsets[s + 1]]``.
+    offsets : ndarray of int64, shape (S + 1,)
+    means, covars : ndarray, shape (N, K)
+    lpi : ndarray, shape (N,)
+    lA : ndarray, shape (N, N)
+
+    Returns
+    -------
+    ndarray, shape (S,)
+    """
+    S = offsets.shape[0] - 1
+    N = means.shape[0]
+    prec = 1.0 / covars
+    norm = _diag_norm(covars)
+    out = np.empty(S)
+    Tmax = 0
+    for s in range(S):
+        Tmax = max(Tmax, offsets[s + 1] - offsets[s])
+    lo = np.empty((Tmax, N))
+    la = np.empty((Tmax, N))
+    for s in range(S):
+        a, b = offsets[s], offsets[s + 1]
+        T = b - a
+        _diag_fill(X[a:b], means, prec, norm, lo[:T])
+        _forward_one(lo[:T], lpi, lA, la[:T])
+        out[s] = _lse_row(la[T - 1])
+    return out
+
+
+@njit(cache=True, nogil=True)
+def diag_estep(
+    X: np.ndarray, offsets: np.ndarray, means: np.ndarray, covars: np.ndarray, lpi: np.ndarray, lA: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
+    """Baum-Welch E-step of a diagonal Gaussian HMM over S concatenated sequences.
+
+    Parameters
+    ----------
+    X, offsets, means, covars, lpi, lA
+        As :func:`diag_log_likelihood`.
+
+    Returns
+    -------
+    ll : ndarray, shape (S,)
+        Per-sequence log-likelihood; where one is -inf the statistics are not valid.
+    start : ndarray, shape (N,)
+        Summed ``P(q_0 = i | O)``.
+    trans : ndarray, shape (N, N)
+        Summed expected transitions.
+    post : ndarray, shape (N,)
+        Summed state posteriors.
+    obs, obs2 : ndarray, shape (N, K)
+        Posterior-weighted sums of the frames and of their squares.
+    """
+    S = offsets.shape[0] - 1
+    N, K = means.shape
+    prec = 1.0 / covars
+    norm = _diag_norm(covars)
+    ll = np.empty(S)
+    start = np.zeros(N)
+    trans = np.zeros((N, N))
+    post = np.zeros(N)
+    obs = np.zeros((N, K))
+    obs2 = np.zeros((N, K))
+    Tmax = 0
+    for s in range(S):
+        Tmax = max(Tmax, offsets[s + 1] - offsets[s])
+    lo = np.empty((Tmax, N))
+    la = np.empty((Tmax, N))
+    lb = np.empty((Tmax, N))
+    g = np.empty(N)
+    for s in range(S):
+        a, b = offsets[s], offsets[s + 1]
+        T = b - a
+        x = X[a:b]
+        _diag_fill(x, means, prec, norm, lo[:T])
+        _forward_one(lo[:T], lpi, lA, la[:T])
+        L = _lse_row(la[T - 1])
+        ll[s] = L
+        if L == NEG_INF:
+            continue
+        _backward_one(lo[:T], lA, lb[:T])
+        for t in range(T):
+            for i in range(N):
+                g[i] = math.exp(la[t, i] + lb[t, i] - L)
+                post[i] += g[i]
+                for k in range(K):
+                    v = x[t, k]
+                    obs[i, k] += g[i] * v
+                    obs2[i, k] += g[i] * v * v
+            if t == 0:
+                for i in range(N):
+                    start[i] += g[i]
+            if t < T - 1:
+                for i in range(N):
+                    src = la[t, i] - L
+                    if src == NEG_INF:
+                        continue
+                    for j in range(N):
+                        aij = lA[i, j]
+                        if aij == NEG_INF:
+                            continue
+                        trans[i, j] += math.exp(src + aij + lo[t + 1, j] + lb[t + 1, j])
+    return ll, start, trans, post, obs, obs2
+
+
+@njit(cache=True, nogil=True)
+def best_window_match(
+    recent: np.ndarray, paths: np.ndarray, offsets: np.ndarray
+) -> tuple[int, int, float]:  # pragma: no cover
+    """The path and phase whose window best matches the recent frames (mean squared error).
+
+    Parameters
+    ----------
+    recent : ndarray, shape (R, D)
+        The last R observed frames, oldest first.
+    paths : ndarray, shape (sum L_p, D)
+        P trajectories one after another; path p is ``paths[offsets[p]:offsets[p + 1]]``.
+    offsets : ndarray of int64, shape (P + 1,)
+
+    Returns
+    -------
+    p : int
+        The best path (the first one on a tie).
+    k : int
+        The index in path p of the frame matched with the newest recent frame.
+    d : float
+        Its mean squared error over the ``min(R, L_p)`` matched frames.
+    """
+    R, D = recent.shape
+    best_d = np.inf
+    best_p, best_k = -1, 0
+    for p in range(offsets.shape[0] - 1):
+        a, L = offsets[p], offsets[p + 1] - offsets[p]
+        n = min(R, L)
+        r0 = R - n
+        for s in range(L - n + 1):
+            acc = 0.0
+            for i in range(n):
+                for c in range(D):
+                    e = paths[a + s + i, c] - recent[r0 + i, c]
+                    acc += e * e
+            d = acc / (n * D)
+            if d < best_d:
+                best_d, best_p, best_k = d, p, s + n - 1
+    return best_p, best_k, best_d

@@ -438,11 +438,17 @@ class PrimitiveLibrary:
         cache = ex.__dict__.setdefault("_child_cache", {})
         if key not in cache:
             mine = self._under(ex.model, c.exemplars)  # theirs under ex's model
-            theirs = np.array([float(e.model.log_likelihood([ex.frames])[0]) for e in c.exemplars])
-            theirs /= len(ex.frames)
+            theirs = self._exemplar_bank(cid, key).log_likelihood(ex.frames) / len(ex.frames)
             selfs = np.array([e.self_ll for e in c.exemplars])
             cache[key] = float(np.mean(0.5 * ((ex.self_ll - theirs) + (selfs - mine))))
         return cache[key]
+
+    def _exemplar_bank(self, cid: int, key: tuple) -> ModelBank:
+        """The models of child ``cid``'s exemplars as one bank (one call scores a segment under all)."""
+        banks = self.__dict__.setdefault("_exemplar_banks", {})
+        if banks.get(cid, (None,))[0] != key:
+            banks[cid] = (key, ModelBank([e.model for e in self.nodes[cid].exemplars]))
+        return banks[cid][1]
 
     def _splits(self, D: np.ndarray, inside: np.ndarray) -> bool:
         """Whether a primitive may give the cluster ``inside`` to a new child.
@@ -474,6 +480,13 @@ class PrimitiveLibrary:
         height = [0.0] * n + [float(h) for h in Z[:, 2]]
         composite = [False] * n  # holds two groups far apart for their size
         best = None
+        near_child: dict[int, float] = {}
+
+        def nearest_child(i: int) -> float:
+            if i not in near_child:
+                near_child[i] = min(self._child_distance(node.exemplars[i], c) for c in node.children)
+            return near_child[i]
+
         for a, b, h, size in Z:
             a, b = int(a), int(b)
             members.append(members[a] + members[b])
@@ -487,17 +500,16 @@ class PrimitiveLibrary:
             inside[members[-1]] = True
             if not node.is_root and not self._splits(D, inside):
                 continue
-            seps = []
-            for i in np.flatnonzero(inside):
-                vals = []
-                if (~inside).any():
-                    vals.append(float(D[i, ~inside].mean()))
-                for c in node.children:
-                    vals.append(self._child_distance(node.exemplars[i], c))
-                if vals:
-                    seps.append(min(vals))
-            if not seps:
+            # each member's separation: its mean distance to the rest of the node, or to a child
+            idx = np.flatnonzero(inside)
+            parts = []
+            if (~inside).any():
+                parts.append(D[np.ix_(idx, np.flatnonzero(~inside))].mean(axis=1))
+            if node.children:
+                parts.append(np.array([nearest_child(i) for i in idx]))
+            if not parts:
                 continue
+            seps = np.min(parts, axis=0)
             if h < cfg.tightness * float(np.mean(seps)):
                 cand = (int(size), -h, inside)
                 if best is None or cand[:2] > best[:2]:

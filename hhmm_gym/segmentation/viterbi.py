@@ -124,10 +124,14 @@ class SwitchViterbi:
             node = self._parent[node]
         return node == ancestor
 
+    def _leaves(self) -> set[int]:
+        """Switch times of the states that can still stay (cost within C of the best)."""
+        return set(self._tau[self._cost <= self.switch_cost].tolist())
+
     def _settle(self) -> list[int]:
         # A state whose cost exceeds C switches at the next step, onto the best path: its
         # own path has no future, so only states within C of the best constrain what is settled.
-        leaves = {int(x) for x in np.unique(self._tau[self._cost <= self.switch_cost])}
+        leaves = self._leaves()
         heap = [-x for x in leaves]
         heapq.heapify(heap)
         members = set(leaves)
@@ -161,12 +165,17 @@ class SwitchViterbi:
         if self.t < 0:
             return 0
         out = self.t - 1
-        for leaf in {int(x) for x in np.unique(self._tau[self._cost <= self.switch_cost])}:
+        root, parent = self._root, self._parent
+        seen: set[int] = set()  # chains merge: walk each node once
+        for leaf in self._leaves():
             node = leaf
-            while node > self._root and self._parent.get(node, self._root) > self._root:
-                node = self._parent[node]
-            if node > self._root:
-                out = min(out, node)
+            while node > root and node not in seen:
+                p = parent.get(node, root)
+                if p <= root:
+                    out = min(out, node)
+                    break
+                seen.add(node)
+                node = p
         return out
 
     def finish(self) -> list[int]:

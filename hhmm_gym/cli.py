@@ -212,6 +212,9 @@ def build_parser() -> argparse.ArgumentParser:
     from agents.tracker_job import add_parsers as add_tracking
 
     add_tracking(sub)
+    from agents.sweep import add_parser as add_sweep
+
+    add_sweep(sub)
     return parser
 
 

@@ -1,0 +1,493 @@
+"""``hhmm-gym sweep``: grid or random search over learner settings on labelled recordings, with Ray Tune.
+
+Each trial builds an :class:`~agents.learner.IncrementalHHMMLearner` with
+some :class:`~hhmm_gym.primitives.LibraryConfig` and
+:class:`~hhmm_gym.segmentation.SegmenterConfig` fields changed, streams the
+labelled recordings through it and scores the frame labels it gave:
+
+* ``alone``: each recording from an empty learner, figures averaged (and the
+  worst recording's strict accuracy kept as ``min_strict_many_to_one_accuracy``);
+* ``in-turn``: all recordings streamed one after another into one learner.
+
+Scores (frames with no true label ignored): ``strict_many_to_one_accuracy``
+(a frame whose segment no primitive recognised counts as wrong),
+``many_to_one_accuracy`` and ``hamming`` (unknown segments a class of their
+own), each as recognised online (when the segment arrived) and ``final_*``
+(every segment re-recognised by the final library), with ``n_primitives``.
+Ray runs the trials on a local instance by default (``ray.init()``: nothing
+to start by hand) or on an existing cluster (``--address``), whose workers
+need hhmm-gym installed. Ray is an optional extra:
+``pip install -e '.[sweep]'``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import json
+import logging
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hhmm_gym.metrics import hamming, many_to_one_accuracy
+from hhmm_gym.motion import load_amc, pose_features
+from hhmm_gym.primitives import LibraryConfig
+from hhmm_gym.segmentation import SegmenterConfig
+
+from .learner import IncrementalHHMMLearner, LearnerConfig
+
+log = logging.getLogger(__name__)
+RATE = 30.0
+PROTOCOLS = ("alone", "in-turn")
+SECTIONS = {"library": LibraryConfig, "segmenter": SegmenterConfig}
+
+
+HELP = """\
+Runs the incremental learner once per setting (a grid of values, or --random N draws from
+ranges) on labelled AMC recordings and ranks the settings by frame-label scores. Each
+trial changes LibraryConfig or SegmenterConfig fields (--set library.min_exemplars=4,6).
+--protocol alone streams each recording from an empty learner and averages the scores;
+in-turn streams them one after another into one learner. Scores: strict many-to-one
+accuracy (frames of unrecognised segments count as wrong), many-to-one accuracy and
+Hamming distance with unknown segments a class of their own, each online (as recognised
+when the segment arrived) and final_* (every segment re-recognised by the final library),
+and the number of primitives. Trials run on a local Ray instance (started and stopped by
+this command) or on an existing cluster (--address; its workers need hhmm-gym installed).
+Writes results.csv, results.json and sweep.png (the metric against each setting) to the
+run folder. Needs the optional extra: pip install -c constraints.txt -e '.[sweep]'.
+Example: hhmm-gym sweep --set library.min_exemplars=3,4,6 --set library.tightness=0.4,0.5
+"""
+
+
+class SweepError(ValueError):
+    """A sweep that cannot run as asked (bad setting name or values, no data, no Ray)."""
+
+
+# ------------------------------------------------------------------ settings
+def _fields(section: str) -> dict[str, dataclasses.Field]:
+    return {f.name: f for f in dataclasses.fields(SECTIONS[section])}
+
+
+def _parse_value(text: str, default) -> object:
+    """A value of the type of the field's default (int, float, bool; None for 'none')."""
+    t = text.strip()
+    if t.lower() == "none":
+        return None
+    if isinstance(default, bool):
+        if t.lower() not in ("true", "false", "1", "0"):
+            raise SweepError(f"{text!r} is not a boolean (true/false)")
+        return t.lower() in ("true", "1")
+    try:
+        return int(t) if isinstance(default, int) else float(t)
+    except ValueError:
+        raise SweepError(f"{text!r} is not a number") from None
+
+
+def parse_setting(spec: str, random: bool) -> tuple[str, list | tuple]:
+    """``section.field=v1,v2,...`` (grid) or ``section.field=lo:hi`` (random, uniform).
+
+    Returns
+    -------
+    key : str
+        ``"library.min_exemplars"`` style.
+    values : list (grid) or (lo, hi) tuple (a random range)
+    """
+    if "=" not in spec:
+        raise SweepError(f"setting {spec!r} must look like library.min_exemplars=4,6,8")
+    key, vals = spec.split("=", 1)
+    key = key.strip()
+    section, _, name = key.partition(".")
+    if section not in SECTIONS or not name:
+        raise SweepError(f"setting {key!r} must start with 'library.' or 'segmenter.'")
+    fields = _fields(section)
+    if name not in fields:
+        raise SweepError(
+            f"{SECTIONS[section].__name__} has no field {name!r}; fields: {', '.join(sorted(fields))}"
+        )
+    default = fields[name].default
+    if random and ":" in vals:
+        lo, hi = (_parse_value(v, default) for v in vals.split(":", 1))
+        if lo is None or hi is None or not lo < hi:
+            raise SweepError(f"{key}: a random range needs lo < hi, got {vals!r}")
+        return key, (lo, hi)
+    values = [_parse_value(v, default) for v in vals.split(",") if v.strip()]
+    if not values:
+        raise SweepError(f"{key}: no values given")
+    return key, values
+
+
+def learner_config(settings: dict) -> LearnerConfig:
+    """A LearnerConfig with ``{"library.min_exemplars": 4, ...}`` applied (values checked by the configs)."""
+    parts: dict[str, dict] = {"library": {}, "segmenter": {}}
+    for key, value in settings.items():
+        section, _, name = key.partition(".")
+        if isinstance(value, float) and isinstance(_fields(section)[name].default, int):
+            value = int(round(value))
+        parts[section][name] = value
+    try:
+        return LearnerConfig(
+            library=LibraryConfig(**parts["library"]), segmenter=SegmenterConfig(**parts["segmenter"])
+        )
+    except (TypeError, ValueError) as exc:
+        raise SweepError(f"settings {settings} are not valid: {exc}") from None
+
+
+# ---------------------------------------------------------------- evaluation
+def load_recordings(data: Path, max_seconds: float | None = None) -> list[dict]:
+    """The labelled AMC recordings of ``data`` (labels in ``data/labels/NAME.txt``) as pose features.
+
+    Returns
+    -------
+    list of dict
+        ``name``, ``features`` (T, D), ``labels`` (T,) int (-1 for no label), ``label_names``.
+    """
+    data = Path(data)
+    files = sorted(data.glob("*.amc"))
+    if not files:
+        raise SweepError(f"no AMC files in {data}; give --data a folder of AMC files with labels/")
+    out = []
+    for f in files:
+        lab = data / "labels" / f"{f.stem}.txt"
+        if not lab.exists():
+            raise SweepError(f"{f.name} has no labels file {lab}; the sweep scores against true labels")
+        m = load_amc(f, rate=RATE, labels=lab)
+        if max_seconds is not None:
+            m = m.slice(0, min(m.n_frames, int(round(max_seconds * RATE))))
+        labels = np.asarray(m.labels, dtype=np.int64)
+        out.append(
+            {
+                "name": f.stem,
+                "features": pose_features(m).values,
+                "labels": labels,
+                "label_names": m.label_names,
+            }
+        )
+    return out
+
+
+def _frame_labels(
+    learner: IncrementalHHMMLearner, start: int, n: int, F: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """Per-frame primitive ids (-1 unknown or idle) for frames ``start .. start + n``: online and final."""
+    online = np.full(n, -1)
+    final = np.full(n, -1)
+    lib = learner.library
+    for s in learner.segments:
+        a, b = s["start"] - start, s["end"] - start
+        if b <= 0 or a >= n:
+            continue
+        a, b = max(a, 0), min(b, n)
+        if s["primitive"] is not None:
+            online[a:b] = s["primitive"]
+        if not s["idle"] and lib.n_primitives and b - a >= 2:
+            best, _, _ = lib.recognise(F[a:b])
+            if best is not None:
+                final[a:b] = best
+    return online, final
+
+
+def _scores(prim: np.ndarray, labels: np.ndarray, prefix: str) -> dict[str, float]:
+    keep = labels >= 0
+    p, t = prim[keep], labels[keep]
+    known = p >= 0
+    strict = 0.0
+    if known.any():  # unknown frames count as wrong: many-to-one over the recognised frames only
+        strict = many_to_one_accuracy(p[known], t[known]) * known.mean()
+    return {
+        f"{prefix}strict_many_to_one_accuracy": float(strict),
+        f"{prefix}many_to_one_accuracy": float(many_to_one_accuracy(p, t)),
+        f"{prefix}hamming": float(hamming(p, t)),
+    }
+
+
+def _stream(learner: IncrementalHHMMLearner, rec: dict) -> int:
+    start = learner.n_frames
+    F = rec["features"]
+    names = rec["label_names"]
+    for t in range(len(F)):
+        lab = rec["labels"][t]
+        learner.observe(F[t], names[lab] if lab >= 0 else None)
+    return start
+
+
+def evaluate(recordings: list[dict], settings: dict, protocol: str = "alone") -> dict[str, float]:
+    """Score one setting on labelled recordings.
+
+    Parameters
+    ----------
+    recordings : list of dict
+        From :func:`load_recordings`.
+    settings : dict
+        ``{"library.min_exemplars": 4, "segmenter.switch_cost_scale": 0.3}``.
+    protocol : {"alone", "in-turn"}
+
+    Returns
+    -------
+    dict of str to float
+        The scores named in the module notes, plus ``learn_seconds``.
+    """
+    if protocol not in PROTOCOLS:
+        raise SweepError(f"protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
+    cfg = learner_config(settings)
+    t0 = time.perf_counter()
+    rows = []
+    if protocol == "alone":
+        for rec in recordings:
+            lr = IncrementalHHMMLearner(cfg)
+            _stream(lr, rec)
+            lr.flush()
+            online, final = _frame_labels(lr, 0, len(rec["features"]), rec["features"])
+            rows.append(
+                {
+                    "n_primitives": lr.library.n_primitives,
+                    **_scores(online, rec["labels"], ""),
+                    **_scores(final, rec["labels"], "final_"),
+                }
+            )
+    else:
+        lr = IncrementalHHMMLearner(cfg)
+        starts = [_stream(lr, rec) for rec in recordings]
+        lr.flush()
+        F = np.concatenate([r["features"] for r in recordings])
+        # one label space across recordings: names, not per-file indices
+        names = sorted({n for r in recordings for n in r["label_names"]})
+        parts = []
+        for r in recordings:
+            lut = np.array([names.index(n) for n in r["label_names"]], dtype=np.int64)
+            parts.append(np.where(r["labels"] >= 0, lut[np.maximum(r["labels"], 0)], -1))
+        labels = np.concatenate(parts)
+        online, final = _frame_labels(lr, starts[0], len(F), F)
+        rows.append(
+            {
+                "n_primitives": lr.library.n_primitives,
+                **_scores(online, labels, ""),
+                **_scores(final, labels, "final_"),
+            }
+        )
+    out = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+    out["min_strict_many_to_one_accuracy"] = float(min(r["strict_many_to_one_accuracy"] for r in rows))
+    out["learn_seconds"] = time.perf_counter() - t0
+    return out
+
+
+# --------------------------------------------------------------------- sweep
+def grid_points(grid: dict[str, list]) -> list[dict]:
+    """Every combination of a grid, in order."""
+    keys = list(grid)
+    return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*(grid[k] for k in keys))]
+
+
+def _trial(config: dict, recordings: list[dict], protocol: str) -> None:  # runs in a Ray worker
+    from ray import tune
+
+    tune.report(evaluate(recordings, config, protocol))
+
+
+def run_sweep(
+    recordings: list[dict],
+    space: dict,
+    random: bool,
+    samples: int,
+    protocol: str,
+    metric: str,
+    out: Path,
+    address: str | None = None,
+    num_cpus: int | None = None,
+    seed: int = 0,
+) -> list[dict]:
+    """Run the trials on Ray Tune and return one row per trial (settings and scores).
+
+    Parameters
+    ----------
+    space : dict
+        Grid values (lists) or random ranges ((lo, hi) tuples) per ``section.field``.
+    random : bool
+        Random search (``samples`` draws, uniform in each range, or uniform over a list) instead of the grid.
+    """
+    try:
+        import ray
+        from ray import tune
+    except ImportError:
+        raise SweepError(
+            "hhmm-gym sweep needs Ray Tune, an optional extra: pip install -c constraints.txt -e '.[sweep]'"
+        ) from None
+    rng = np.random.default_rng(seed)
+    if random:  # drawn here with the seeded generator, so a sweep is reproducible
+        points = []
+        for _ in range(samples):
+            p = {}
+            for k, v in space.items():
+                p[k] = v[int(rng.integers(len(v)))] if isinstance(v, list) else float(rng.uniform(*v))
+            points.append(p)
+    else:
+        points = grid_points(space)
+    keys = list(space)
+    param_space = {"point": tune.grid_search(list(range(len(points))))}
+
+    def trial(config: dict, recordings: list[dict]) -> None:
+        _trial(points[config["point"]], recordings, protocol)
+
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(address=address, num_cpus=num_cpus, include_dashboard=False, logging_level=logging.WARNING)
+    try:
+        tuner = tune.Tuner(
+            tune.with_parameters(trial, recordings=recordings),
+            param_space=param_space,
+            tune_config=tune.TuneConfig(metric=metric, mode="min" if "hamming" in metric else "max"),
+            run_config=tune.RunConfig(name="sweep", storage_path=str((out / "ray").resolve()), verbose=0),
+        )
+        grid = tuner.fit()
+    finally:
+        if started_here:
+            ray.shutdown()
+    rows = []
+    for res in grid:
+        if res.error is not None:
+            raise SweepError(f"a trial failed: {res.error}")
+        p = points[res.config["point"]]
+        rows.append({**{k: p[k] for k in keys}, **{k: v for k, v in res.metrics.items() if k in _SCORE_KEYS}})
+    rows.sort(key=lambda r: [r[k] if r[k] is not None else -math.inf for k in keys])
+    return rows
+
+
+_SCORE_KEYS = {
+    "n_primitives",
+    "strict_many_to_one_accuracy",
+    "many_to_one_accuracy",
+    "hamming",
+    "final_strict_many_to_one_accuracy",
+    "final_many_to_one_accuracy",
+    "final_hamming",
+    "min_strict_many_to_one_accuracy",
+    "learn_seconds",
+}
+
+
+def write_results(rows: list[dict], keys: list[str], metric: str, out: Path, meta: dict) -> list[Path]:
+    """results.csv, results.json and sweep.png (the metric against each swept setting)."""
+    import csv
+
+    from hhmm_gym.figures import save_figure
+
+    cols = keys + sorted(_SCORE_KEYS)
+    with open(out / "results.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        for r in rows:
+            w.writerow({c: r.get(c) for c in cols})
+    vals = [r[metric] for r in rows]
+    best = rows[int(np.argmin(vals) if "hamming" in metric else np.argmax(vals))]
+    doc = {**meta, "metric": metric, "settings": keys, "trials": rows, "best": best}
+    (out / "results.json").write_text(json.dumps(doc, indent=2))
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.2), squeeze=False)
+    for ax, k in zip(axes[0], keys, strict=True):
+        xs = [r[k] for r in rows]
+        pts = ax.scatter(xs, vals, c=[r["n_primitives"] for r in rows], cmap="viridis")
+        ax.set_xlabel(k)
+        ax.set_ylabel(metric)
+        ax.grid(alpha=0.3)
+    fig.colorbar(pts, ax=axes[0].tolist(), label="primitives")
+    axes[0][0].set_title(f"{len(rows)} trials", fontsize=9)
+    save_figure(fig, out / "sweep.png")
+    return [out / "results.csv", out / "results.json", out / "sweep.png"]
+
+
+# ----------------------------------------------------------------------- CLI
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from hhmm_gym.motion.amc import default_data_dir
+
+    p = sub.add_parser(
+        "sweep",
+        help="grid or random search over learner settings on labelled recordings (Ray Tune)",
+        description=HELP,
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=VALUES",
+        help="a swept setting: library.min_exemplars=4,6,8 (grid), or library.tightness=0.3:0.7 with "
+        "--random (a uniform range); repeat for more settings",
+    )
+    p.add_argument("--random", type=int, default=0, metavar="N", help="N random draws instead of the grid")
+    p.add_argument("--protocol", choices=PROTOCOLS, default="alone", help="how recordings are streamed")
+    p.add_argument(
+        "--metric",
+        default="final_strict_many_to_one_accuracy",
+        choices=sorted(_SCORE_KEYS - {"learn_seconds", "n_primitives"}),
+        help="what the sweep ranks by",
+    )
+    p.add_argument("--data", type=Path, default=default_data_dir(), help="folder of AMC files with labels/")
+    p.add_argument(
+        "--max-seconds", type=float, default=None, help="use only the first seconds of each recording"
+    )
+    p.add_argument("--address", default=None, help="an existing Ray cluster (default: a local instance)")
+    p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray instance (default: all)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random draws")
+    p.add_argument("--out", help="run folder (default runs/sweep-<time>)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+
+    try:
+        return _run(args)
+    except SweepError as exc:
+        print(f"hhmm-gym sweep: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    from hhmm_gym.cli import _run_dir
+
+    if not args.set:
+        raise SweepError("nothing to sweep: give at least one --set SECTION.FIELD=VALUES")
+    if args.random < 0:
+        raise SweepError("--random must be >= 0")
+    if args.max_seconds is not None and not args.max_seconds > 0:
+        raise SweepError("--max-seconds must be > 0")
+    space = dict(parse_setting(s, random=args.random > 0) for s in args.set)
+    keys = list(space)
+    if not args.random:
+        for k, v in space.items():
+            if isinstance(v, tuple):  # pragma: no cover - parse_setting gives lists without --random
+                raise SweepError(f"{k}: a range needs --random N")
+        for point in grid_points(space):
+            learner_config(point)  # refuse bad values before Ray starts
+    recordings = load_recordings(args.data, args.max_seconds)
+    out = _run_dir(args.out, "sweep")
+    n = args.random or len(grid_points(space))
+    print(f"sweeping {n} settings of {', '.join(keys)} on {len(recordings)} recordings ({args.protocol})")
+    t0 = time.perf_counter()
+    rows = run_sweep(
+        recordings, space, args.random > 0, args.random, args.protocol, args.metric, out,
+        address=args.address, num_cpus=args.num_cpus, seed=args.seed,
+    )  # fmt: skip
+    meta = {
+        "format": "hhmm-gym-sweep",
+        "version": 1,
+        "data": str(args.data),
+        "recordings": [r["name"] for r in recordings],
+        "protocol": args.protocol,
+        "max_seconds": args.max_seconds,
+        "wall_seconds": time.perf_counter() - t0,
+    }
+    paths = write_results(rows, keys, args.metric, out, meta)
+    width = max(len(k) for k in keys)
+    print(f"\n{'  '.join(f'{k:>{width}s}' for k in keys)}  primitives  {args.metric}")
+    for r in rows:
+        cells = "  ".join(
+            f"{r[k]!s:>{width}s}" if not isinstance(r[k], float) else f"{r[k]:>{width}.3g}" for k in keys
+        )
+        print(f"{cells}  {r['n_primitives']:10.1f}  {r[args.metric]:.3f}")
+    print(f"\n{n} trials in {meta['wall_seconds']:.1f} s; wrote {', '.join(str(p) for p in paths)}")
+    return 0

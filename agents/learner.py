@@ -20,6 +20,10 @@ FORMAT = "hhmm-gym-learner"
 FORMAT_VERSION = 2
 
 
+def _mean_square(d: np.ndarray) -> float:
+    return float(d @ d) / len(d)
+
+
 @dataclass(frozen=True)
 class LearnerConfig:
     """Settings of :class:`IncrementalHHMMLearner`; each stage's own config inside.
@@ -115,7 +119,7 @@ class IncrementalHHMMLearner:
         self._recent: deque[np.ndarray] = deque(maxlen=c.match_frames + 1)
         self._pending_prediction: np.ndarray | None = None
         self._traj: dict[int, tuple[tuple, np.ndarray]] = {}
-        self._match: tuple[list[int], np.ndarray, np.ndarray] | None = None  # act()'s paths, concatenated
+        self._match: tuple | None = None  # act()'s paths, concatenated
         self.prediction = {"n": 0, "sse": 0.0, "copy_sse": 0.0, "velocity_sse": 0.0}
         self._velocity_prediction: np.ndarray | None = None
 
@@ -146,9 +150,9 @@ class IncrementalHHMMLearner:
         x = np.asarray(frame, dtype=np.float64)
         if self._pending_prediction is not None:
             self.prediction["n"] += 1
-            self.prediction["sse"] += float(np.mean((self._pending_prediction - x) ** 2))
-            self.prediction["copy_sse"] += float(np.mean((self._recent[-1] - x) ** 2))
-            self.prediction["velocity_sse"] += float(np.mean((self._velocity_prediction - x) ** 2))
+            self.prediction["sse"] += _mean_square(self._pending_prediction - x)
+            self.prediction["copy_sse"] += _mean_square(self._recent[-1] - x)
+            self.prediction["velocity_sse"] += _mean_square(self._velocity_prediction - x)
             self._pending_prediction = None
         self._recent.append(x)
         self._labels.append(label)
@@ -223,6 +227,9 @@ class IncrementalHHMMLearner:
 
     # ----------------------------------------------------------------- predict
     def _trajectory(self, pid: int) -> np.ndarray:
+        match = getattr(self, "_match", None)
+        if match is not None:  # gathered since the library last changed
+            return match[3][pid]
         node = self.library.nodes[pid]
         key = (node.version, len(node.exemplars), sum(len(e.frames) for e in node.exemplars))
         if pid not in self._traj or self._traj[pid][0] != key:
@@ -285,8 +292,9 @@ class IncrementalHHMMLearner:
                 paths = [self._trajectory(p) for p in pids]
                 offsets = np.zeros(len(paths) + 1, dtype=np.int64)
                 np.cumsum([len(p) for p in paths], out=offsets[1:])
-                self._match = (pids, np.ascontiguousarray(np.concatenate(paths)), offsets)
-            pids, paths, offsets = self._match
+                cat = np.ascontiguousarray(np.concatenate(paths))
+                self._match = (pids, cat, offsets, dict(zip(pids, paths, strict=True)))
+            pids, paths, offsets, _ = self._match
             from hhmm_gym.hmm import kernels
 
             p, k, _ = kernels.best_window_match(R, paths, offsets)

@@ -48,7 +48,7 @@ CLASSES = [
     "agents.learner:LearnerConfig",
 ]
 # Attributes that are caches, rebuilt on demand, never written.
-SKIP = {"_bank", "_child_cache", "_checked", "_match", "_exemplar_banks"}
+SKIP = {"_bank", "_child_cache", "_checked", "_match", "_exemplar_banks", "_stack_cache"}
 
 
 class FormatError(ValueError):

@@ -13,7 +13,6 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .. import backend
 from .emissions import LOG_2PI, full_log_density
 from .gaussian import GaussianHMM
 from .recursions import forward_batch
@@ -76,13 +75,6 @@ class ModelBank:
             for k, m in enumerate(models)
             if m.covariance_type == "full"
         ]
-        self._all_diag = len(diag) == M
-        if self._all_diag:  # the compiled path scores model by model on padded parameters
-            self._means = np.zeros((M, Nmax, self.n_features))
-            self._covars = np.ones((M, Nmax, self.n_features))
-            for k, m in enumerate(models):
-                self._means[k, : m.n_states] = m.means_
-                self._covars[k, : m.n_states] = m.covars_
         self._diag_model = np.array([k for k, _ in self._diag_slots], dtype=int)
         self._diag_state = np.array([j for _, j in self._diag_slots], dtype=int)
 
@@ -121,12 +113,6 @@ class ModelBank:
         ndarray, shape (M,)
         """
         (X,) = as_sequences([X], n_features=self.n_features, name="X")
-        if self._all_diag and backend.compiled():
-            from . import kernels
-
-            return kernels.diag_bank_log_likelihood(
-                X, self._means, self._covars, self._n_states, self._log_start, self._log_trans
-            )
         log_obs = self.log_emission(X)
         _, ll = forward_batch(log_obs, np.full(self.n_models, len(X)), self._log_start, self._log_trans)
         return ll

@@ -435,6 +435,26 @@ class GaussianHMM:
             out[idx] = ll
         return out
 
+    def log_likelihood_stacked(self, X: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """Log-likelihood of sequences stored one after another (no copying when compiled).
+
+        Parameters
+        ----------
+        X : ndarray, shape (sum T_s, K)
+            Finite float64 frames (checked once by the caller, not here).
+        offsets : ndarray of int64, shape (S + 1,)
+            Sequence s is ``X[offsets[s]:offsets[s + 1]]``; every one non-empty.
+
+        Returns
+        -------
+        ndarray, shape (S,)
+        """
+        self._check_fitted()
+        if self._fused() and X.shape[1] == self.n_features_:
+            lpi, lA = self._log_params()
+            return _kernels().diag_log_likelihood(X, offsets, *self._diag_params(), lpi, lA)
+        return self.log_likelihood([X[a:b] for a, b in zip(offsets[:-1], offsets[1:], strict=True)])
+
     def score(self, X: np.ndarray) -> float:
         """Log-likelihood of one sequence (or the sum over a list).
 

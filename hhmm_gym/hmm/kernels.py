@@ -253,7 +253,7 @@ def diag_log_density(X: np.ndarray, means: np.ndarray, covars: np.ndarray) -> np
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def diag_log_likelihood(
     X: np.ndarray, offsets: np.ndarray, means: np.ndarray, covars: np.ndarray, lpi: np.ndarray, lA: np.ndarray
 ) -> np.ndarray:  # pragma: no cover - compiled
@@ -291,7 +291,7 @@ def diag_log_likelihood(
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def diag_estep(
     X: np.ndarray, offsets: np.ndarray, means: np.ndarray, covars: np.ndarray, lpi: np.ndarray, lA: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
@@ -407,43 +407,3 @@ def best_window_match(
             if d < best_d:
                 best_d, best_p, best_k = d, p, s + n - 1
     return best_p, best_k, best_d
-
-
-@njit(cache=True, nogil=True)
-def diag_bank_log_likelihood(
-    X: np.ndarray,
-    means: np.ndarray,
-    covars: np.ndarray,
-    n_states: np.ndarray,
-    log_start: np.ndarray,
-    log_trans: np.ndarray,
-) -> np.ndarray:  # pragma: no cover - compiled
-    """Log-likelihood of one sequence under each of M diagonal Gaussian HMMs.
-
-    Parameters
-    ----------
-    X : ndarray, shape (T, K)
-    means, covars : ndarray, shape (M, Nmax, K)
-        Model m uses its first ``n_states[m]`` rows.
-    n_states : ndarray of int64, shape (M,)
-    log_start : ndarray, shape (M, Nmax)
-    log_trans : ndarray, shape (M, Nmax, Nmax)
-
-    Returns
-    -------
-    ndarray, shape (M,)
-    """
-    T = X.shape[0]
-    M = means.shape[0]
-    out = np.empty(M)
-    Nmax = means.shape[1]
-    lo = np.empty((T, Nmax))
-    la = np.empty((T, Nmax))
-    for m in range(M):
-        n = n_states[m]
-        mu = means[m, :n]
-        var = covars[m, :n]
-        _diag_fill(X, mu, 1.0 / var, _diag_norm(var), lo[:, :n])
-        _forward_one(lo[:, :n], log_start[m, :n], log_trans[m, :n, :n], la[:, :n])
-        out[m] = _lse_row(la[T - 1, :n])
-    return out

@@ -302,14 +302,26 @@ class PrimitiveLibrary:
         m = GaussianHMM(cfg.segment_states, min_covar=cfg.min_covar, n_iter=cfg.n_iter).fit(x)
         return Exemplar(x, m, float(m.log_likelihood([x])[0]) / len(x), index, label)
 
-    @staticmethod
-    def _under(model: GaussianHMM, exemplars: list[Exemplar]) -> np.ndarray:
+    def _under(self, model: GaussianHMM, exemplars: list[Exemplar]) -> np.ndarray:
         """Per-frame log-likelihood of each exemplar under ``model``."""
         if not exemplars:
             return np.zeros(0)
-        return model.log_likelihood([e.frames for e in exemplars]) / np.array(
-            [len(e.frames) for e in exemplars]
-        )
+        X, offsets = self._stacked(exemplars)
+        return model.log_likelihood_stacked(X, offsets) / np.diff(offsets)
+
+    def _stacked(self, exemplars: list[Exemplar]) -> tuple[np.ndarray, np.ndarray]:
+        """The exemplars' frames one after another, and where each starts; cached per list of exemplars."""
+        cache = self.__dict__.setdefault("_stack_cache", {})
+        key = tuple(map(id, exemplars))
+        hit = cache.get(key)
+        if hit is None or any(a is not b for a, b in zip(hit[0], exemplars, strict=True)):
+            if len(cache) > 512:  # old node contents: drop them all, the live ones come back at once
+                cache.clear()
+            offsets = np.zeros(len(exemplars) + 1, dtype=np.int64)
+            np.cumsum([len(e.frames) for e in exemplars], out=offsets[1:])
+            X = np.ascontiguousarray(np.concatenate([e.frames for e in exemplars]), dtype=np.float64)
+            hit = cache[key] = (tuple(exemplars), X, offsets)
+        return hit[1], hit[2]
 
     def _distance(self, ex: Exemplar, node: Node, ll_node: float) -> float:
         """Symmetrised distance between a segment's model and a primitive's model.

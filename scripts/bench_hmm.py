@@ -6,9 +6,10 @@ Cases (issue #2):
   (c) one Baum-Welch iteration on the data of (a)
 
 Prints the time of each side and speed_ratio = hmmlearn time / hhmm-gym time
-(> 1 means hhmm-gym is faster). Usage:
+(> 1 means hhmm-gym is faster), for each backend of hhmm-gym in turn: the
+numpy reference loops and the compiled (numba) ones. Usage:
 
-    python scripts/bench_hmm.py [--repeats 5] [--json results.json]
+    python scripts/bench_hmm.py [--repeats 5] [--backends numpy,numba] [--json results.json]
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import warnings
 import numpy as np
 from hmmlearn import hmm as hl
 
+from hhmm_gym import backend
 from hhmm_gym.hmm import GaussianHMM, ModelBank
 
 
@@ -56,10 +58,25 @@ def best_time(fn, repeats: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=5, help="timed repetitions; the best is kept")
+    ap.add_argument("--backends", default="numpy,numba", help="hhmm-gym backends to time, in order")
     ap.add_argument("--json", help="write the figures to this JSON file")
     args = ap.parse_args()
-    rng = np.random.default_rng(0)
     warnings.filterwarnings("ignore")  # hmmlearn warns about non-converged single iterations
+    out = {}
+    for name in args.backends.split(","):
+        if name not in backend.BACKENDS:
+            ap.error(f"unknown backend {name!r}; choose from {', '.join(backend.BACKENDS)}")
+        print(f"backend: {name}")
+        with backend.use_backend(name):
+            out[name] = run_cases(args.repeats)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=2)
+
+
+def run_cases(repeats: int) -> dict[str, dict[str, float]]:
+    """Time the three cases against hmmlearn with the current backend."""
+    rng = np.random.default_rng(0)
 
     model = make_model(rng)
     seqs = [model.sample(200, random_state=rng)[0] for _ in range(100)]
@@ -68,8 +85,8 @@ def main() -> None:
     results: dict[str, dict[str, float]] = {}
 
     # (a) batch scoring
-    ours = best_time(lambda: model.log_likelihood(seqs), args.repeats)
-    peer = best_time(lambda: ref.score(X, lengths), args.repeats)
+    ours = best_time(lambda: model.log_likelihood(seqs), repeats)
+    peer = best_time(lambda: ref.score(X, lengths), repeats)
     results["batch_scoring"] = {"hhmm_gym_s": ours, "hmmlearn_s": peer, "speed_ratio": peer / ours}
     assert np.isclose(model.log_likelihood(seqs).sum(), ref.score(X, lengths), rtol=1e-8)
 
@@ -94,9 +111,9 @@ def main() -> None:
             for r in refs:
                 r.score(x)
 
-    t_bank = best_time(ours_b, args.repeats) / (reps * 30)
-    t_loop = best_time(ours_loop, args.repeats) / (reps * 30)
-    t_peer = best_time(peer_b, args.repeats) / (reps * 30)
+    t_bank = best_time(ours_b, repeats) / (reps * 30)
+    t_loop = best_time(ours_loop, repeats) / (reps * 30)
+    t_peer = best_time(peer_b, repeats) / (reps * 30)
     np.testing.assert_allclose(bank.log_likelihood(x), [r.score(x) for r in refs], rtol=1e-8)
     results["recognition_scoring_per_model"] = {
         "hhmm_gym_bank_s": t_bank,
@@ -116,8 +133,8 @@ def main() -> None:
         r = to_hmmlearn(make_model(np.random.default_rng(1)), params="stmc")
         r.fit(X, lengths)
 
-    ours = best_time(ours_c, args.repeats)
-    peer = best_time(peer_c, args.repeats)
+    ours = best_time(ours_c, repeats)
+    peer = best_time(peer_c, repeats)
     results["baum_welch_iteration"] = {"hhmm_gym_s": ours, "hmmlearn_s": peer, "speed_ratio": peer / ours}
 
     a = results["batch_scoring"]
@@ -134,9 +151,7 @@ def main() -> None:
         k = 1e3 if unit == "ms" else 1e6
         print(f"{name:34s} {ours_s * k:10.2f}{unit} {peer_s * k:10.2f}{unit} {peer_s / ours_s:11.2f}x")
     print("(b) times are per (segment, model) pair; speed_ratio = hmmlearn time / hhmm-gym time")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=2)
+    return results
 
 
 if __name__ == "__main__":

@@ -227,9 +227,7 @@ def main() -> None:
     ap.add_argument("--minutes", type=int, default=60, help="length of the long stream (minutes)")
     ap.add_argument("--sizes", default="20,50,200", help="library sizes (primitives)")
     ap.add_argument("--backends", default="numpy,numba", help="backends to time, in this order")
-    ap.add_argument(
-        "--stream-backends", default="numba", help="backends for the long stream (numpy takes long)"
-    )
+    ap.add_argument("--stream-backends", default="numpy,numba", help="backends for the long stream")
     ap.add_argument("--data", type=Path, default=CMU, help="folder with the CMU AMC files and labels/")
     ap.add_argument("--json", type=Path, help="write the figures to this JSON file")
     args = ap.parse_args()

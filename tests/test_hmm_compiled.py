@@ -222,3 +222,18 @@ def test_whole_learner_agrees(rng: np.random.Generator) -> None:
     ]
     close(a.upper.transmat_, b.upper.transmat_)
     close(pa, pb)
+
+
+def test_checked_parameters_are_checked_again_when_replaced(rng: np.random.Generator) -> None:
+    """The validation cache holds the arrays it checked: a new array assigned is checked anew."""
+    m = random_model(3, 2, "left-right", "diag", rng)
+    x = rng.normal(size=(10, 2))
+    m.score(x)
+    bad = m.transmat_.copy()
+    bad[0] = [0.5, 0.2, 0.0]  # row sums to 0.7
+    m.transmat_ = bad
+    with pytest.raises(ValueError, match="must sum to 1"):
+        m.score(x)
+    m.covars_ = np.full((3, 2), np.nan)
+    with pytest.raises(ValueError):
+        m.score(x)

@@ -13,6 +13,7 @@ import numpy as np
 from tqdm import tqdm
 
 from envs import DemoStreamEnv
+from hhmm_gym import backend
 from hhmm_gym.figures import plt
 from hhmm_gym.hmm.gaussian import kmeans
 from hhmm_gym.metrics import hamming, many_to_one_accuracy
@@ -211,6 +212,11 @@ def run(args: argparse.Namespace) -> int:
     if learner.finished:
         print("the checkpoint is of a finished stream; reporting it")
     total = env.motion.n_frames
+    compile_s = backend.warm_up()
+    if compile_s > 0.5:
+        print(
+            f"compiled the numba kernels in {compile_s:.1f} s (first run on this machine; cached from now on)"
+        )
     t0 = time.perf_counter()
     every = int(round(args.checkpoint_every * rate)) if args.checkpoint_every > 0 else 0
     stop = total if args.stop_at is None else min(total, int(round(args.stop_at * rate)))

@@ -73,6 +73,27 @@ def set_backend(name: str) -> None:
     _current = name
 
 
+def warm_up() -> float:
+    """Compile the kernels now (or load them from numba's on-disk cache); seconds it took.
+
+    The first use on a machine compiles them (a few seconds); later
+    processes load them from the cache in ``__pycache__``. Call it before
+    timing a run so that compilation is reported on its own. With the numpy
+    backend it does nothing.
+    """
+    if not compiled():
+        return 0.0
+    import time
+
+    from .hmm import kernels
+    from .segmentation import kernels as segmentation_kernels
+
+    t0 = time.perf_counter()
+    kernels.warm_up()
+    segmentation_kernels.warm_up()
+    return time.perf_counter() - t0
+
+
 @contextmanager
 def use_backend(name: str) -> Iterator[None]:
     """Run a block with another backend, then restore the previous one."""

@@ -77,8 +77,8 @@ def motion_case(name: str, motion, backends: list[str], warm: bool) -> dict:
     out: dict = {"frames": motion.n_frames, "seconds_of_motion": secs}
     for b in backends:
         with backend.use_backend(b):
-            if warm and b == "numba":
-                stream(F[:600], labels[:600])  # compile (or load the cache) outside the timing
+            if warm:
+                backend.warm_up()  # compile (or load the cache) outside the timing
             total, _ = stream(F, labels)
         out[b] = {"wall_s": total, "realtime_factor": secs / total, "us_per_frame": 1e6 * total / len(F)}
         print(
@@ -89,6 +89,11 @@ def motion_case(name: str, motion, backends: list[str], warm: bool) -> dict:
         out["speed_ratio"] = out["numpy"]["wall_s"] / out["numba"]["wall_s"]
         print(f"  {name:6s} speed_ratio (numpy time / numba time) {out['speed_ratio']:.2f}")
     return out
+
+
+def _spread(costs: dict[int, float]) -> float | None:
+    """max / min - 1 of the per-frame costs (None for fewer than two)."""
+    return max(costs.values()) / min(costs.values()) - 1 if len(costs) > 1 else None
 
 
 def long_stream(minutes: int, backends: list[str]) -> dict:
@@ -102,15 +107,14 @@ def long_stream(minutes: int, backends: list[str]) -> dict:
     for b in backends:
         with backend.use_backend(b):
             total, costs = stream(F, labels, marks)
-        flat = max(costs.values()) / min(costs.values()) - 1 if costs else None
+        flat = _spread(costs)
         out[b] = {
             "wall_s": total,
             "realtime_factor": m.n_frames / RATE / total,
             "us_per_frame_at_minute": {str(k): 1e6 * v for k, v in costs.items()},
-            "spread_after_minute_1": (
-                max(v for k, v in costs.items() if k > 1) / costs[1] - 1 if len(costs) > 1 else None
-            ),
             "max_over_min": flat,
+            # once the library holds every primitive (about minute 10 here) the cost should stay flat
+            "spread_from_minute_10": _spread({k: v for k, v in costs.items() if k >= 10}),
         }
         cells = "  ".join(f"min {k}: {1e6 * v:5.0f} us" for k, v in costs.items())
         print(f"  stream {b:6s} {total:7.1f} s  {m.n_frames / RATE / total:6.1f}x  {cells}")
@@ -185,22 +189,14 @@ def library_case(sizes: list[int], backends: list[str], K: int = 62, reps: int =
 _COMPILE_PROBE = """
 import time
 t0 = time.perf_counter()
-from agents import IncrementalHHMMLearner
-from hhmm_gym.motion import paper_protocol, pose_features
-m = paper_protocol(0).slice(0, 900)
-F = pose_features(m).values
+from hhmm_gym import backend
 t1 = time.perf_counter()
-lr = IncrementalHHMMLearner()
-for t in range(len(F)):
-    lr.observe(F[t], m.label_name(t))
-    lr.act(F[t])
-lr.flush()
-print(time.perf_counter() - t1)
+print(t1 - t0, backend.warm_up())
 """
 
 
 def compile_case() -> dict:
-    """Seconds for the first 30 s of the paper protocol in a fresh interpreter: empty numba cache vs warm."""
+    """Seconds to compile every kernel in a fresh interpreter with an empty numba cache, then cached."""
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache, "HHMM_GYM_BACKEND": "numba"}
         runs = []
@@ -210,11 +206,11 @@ def compile_case() -> dict:
             )
             if res.returncode:
                 raise RuntimeError(res.stderr)
-            runs.append(float(res.stdout.strip().splitlines()[-1]))
-    out = {"cold_s": runs[0], "warm_s": runs[1], "compile_s": runs[0] - runs[1]}
+            runs.append([float(v) for v in res.stdout.split()[-2:]])
+    out = {"import_s": runs[1][0], "compile_s": runs[0][1], "cached_s": runs[1][1]}
     print(
-        f"  compile: first use {runs[0]:.2f} s, cached {runs[1]:.2f} s "
-        f"-> compile time {out['compile_s']:.2f} s"
+        f"  compile: every kernel compiled in {out['compile_s']:.2f} s on first use, "
+        f"loaded from the cache in {out['cached_s']:.2f} s"
     )
     return out
 

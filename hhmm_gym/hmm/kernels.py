@@ -407,3 +407,22 @@ def best_window_match(
             if d < best_d:
                 best_d, best_p, best_k = d, p, s + n - 1
     return best_p, best_k, best_d
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel above, on tiny inputs."""
+    X = np.linspace(0.0, 1.0, 24).reshape(6, 4)
+    means, covars = X[:3].copy(), np.ones((3, 4))
+    with np.errstate(divide="ignore"):
+        lpi = np.log(np.array([1.0, 0.0, 0.0]))
+        lA = np.log(np.array([[0.5, 0.5, 0.0], [0.0, 0.5, 0.5], [0.0, 0.0, 1.0]]))
+    offsets = np.array([0, 3, 6], dtype=np.int64)
+    lengths = np.array([3, 3], dtype=np.int64)
+    diag_log_likelihood(X, offsets, means, covars, lpi, lA)
+    diag_estep(X, offsets, means, covars, lpi, lA)
+    lo = np.stack([diag_log_density(X[:3], means, covars), diag_log_density(X[3:], means, covars)])
+    la, ll = forward_batch(lo, lengths, lpi[None], lA[None])
+    lb = backward_batch(lo, lA[None])
+    xi_sum(la, lb, lo, lA, ll, lengths)
+    viterbi(lo[0], lpi, lA)
+    best_window_match(X[:2], X, offsets)

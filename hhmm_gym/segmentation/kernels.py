@@ -95,3 +95,9 @@ def window_push(
         d[j] = v if v > 0.0 else 0.0
     d[n - 1] = 0.0
     return first, d
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) :func:`window_push` on a tiny input."""
+    B, D = 6, 3
+    window_push(np.zeros(D), np.zeros((B, D)), np.zeros((B, B)), np.zeros(B), np.zeros(B), 0, 2, 4, 1.0)

@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import argparse
 import csv
+import hashlib
 import json
 import logging
+import math
+import signal
 import time
 from pathlib import Path
 
@@ -20,6 +23,7 @@ from hhmm_gym.metrics import hamming, many_to_one_accuracy
 from hhmm_gym.motion import pose_features
 from hhmm_gym.primitives import LibraryConfig
 from hhmm_gym.primitives.plot import plot_tree
+from hhmm_gym.runs import RunFolder
 from hhmm_gym.segmentation import Segment
 from hhmm_gym.segmentation.plot import plot_segmentation
 from hhmm_gym.upper import format_table, plot_table
@@ -74,9 +78,21 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--checkpoint-every",
         type=float,
-        default=30.0,
+        default=None,
         metavar="SECONDS",
-        help="save the learner every so many seconds of motion (default 30; 0: only at the end)",
+        help="save the learner every so many seconds of motion (default 30, or the resumed run's; "
+        "0: only at the end)",
+    )
+    p.add_argument(
+        "--skip-bad-frames",
+        action="store_true",
+        help="drop frames with implausible values (an AMC angle beyond 1080 degrees, a feature beyond "
+        "+-100) and count them, instead of stopping at the first",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace what a non-empty --out folder holds (default: refuse)",
     )
     p.add_argument(
         "--resume",
@@ -171,14 +187,24 @@ def run_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+class JobError(ValueError):
+    """A learn run that cannot go on as asked; the command line prints it as one line."""
+
+
 def _source_args(args: argparse.Namespace) -> dict:
     if args.source == "amc":
         if not args.files:
-            raise SystemExit("hhmm-gym learn: --source amc needs one or more AMC files")
-        return {"source": "amc", "files": [str(Path(f).resolve()) for f in args.files]}
+            raise JobError("--source amc needs one or more AMC files")
+        missing = [f for f in args.files if not Path(f).is_file()]
+        if missing:
+            raise JobError(f"no such AMC file: {missing[0]}")
+        src = {"source": "amc", "files": [str(Path(f).resolve()) for f in args.files]}
+        if args.skip_bad_frames:
+            src["bad_frames"] = "skip"
+        return src
     if args.files:
-        raise SystemExit("hhmm-gym learn: files are only read with --source amc")
-    if args.markov:
+        raise JobError("files are only read with --source amc")
+    if args.markov is not None:
         return {
             "source": "synthetic",
             "script": "markov",
@@ -188,82 +214,201 @@ def _source_args(args: argparse.Namespace) -> dict:
     return {"source": "synthetic", "script": "paper", "seed": args.seed}
 
 
-def run(args: argparse.Namespace) -> int:
-    from hhmm_gym.cli import _run_dir
+def _check_options(args: argparse.Namespace) -> None:
+    """Every numeric option in range, before anything is created."""
+    if args.markov is not None and args.markov < 1:
+        raise JobError(f"--markov must be >= 1 (primitives in the script), got {args.markov}")
+    if args.seed < 0:
+        raise JobError(f"--seed must be >= 0, got {args.seed}")
+    if args.min_exemplars < 2:
+        raise JobError(
+            f"--min-exemplars must be >= 2 (segments in common form a primitive), got {args.min_exemplars}"
+        )
+    every = args.checkpoint_every
+    if every is not None and not (math.isfinite(every) and every >= 0):
+        raise JobError(f"--checkpoint-every must be a finite number of seconds >= 0, got {every}")
+    if args.stop_at is not None and not (math.isfinite(args.stop_at) and args.stop_at > 0):
+        raise JobError(f"--stop-at must be a finite number of seconds > 0, got {args.stop_at}")
 
+
+def source_fingerprint(src: dict) -> dict:
+    """What a resumed run must find unchanged: each AMC file's size and SHA-256, and the source settings."""
+    files = []
+    for f in src.get("files", []):
+        h = hashlib.sha256()
+        with open(f, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                h.update(chunk)
+        files.append({"path": f, "size": Path(f).stat().st_size, "sha256": h.hexdigest()})
+    return {"settings": {k: v for k, v in src.items() if k != "files"}, "files": files}
+
+
+class _Interrupt:
+    """SIGINT / SIGTERM during streaming: finish the frame, checkpoint, exit cleanly."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._old: dict = {}
+
+    def __enter__(self) -> _Interrupt:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread: leave the default handling
+                pass
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        self.signum = signum
+
+    def __exit__(self, *exc) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def run(args: argparse.Namespace) -> int:
     if not getattr(args, "verbose", False):  # the progress bar and its event lines say it all
         log.setLevel(logging.WARNING)
+    _check_options(args)
     if args.resume:
         ckpt = Path(args.resume) / CHECKPOINT
+        if not ckpt.is_file():
+            raise JobError(f"--resume {args.resume}: no {CHECKPOINT} there to resume")
         learner = IncrementalHHMMLearner.load(ckpt)
         extra = IncrementalHHMMLearner.read_extra(ckpt)
         src = extra["source_args"]
-        out = _run_dir(args.out or args.resume, "learn")
+        if "fingerprint" in extra and source_fingerprint(src) != extra["fingerprint"]:
+            raise JobError(
+                f"the source of {ckpt} changed since the checkpoint (a file was replaced, edited or "
+                "truncated); resuming would mix two recordings: start a new run instead"
+            )
+        every_s = (
+            args.checkpoint_every
+            if args.checkpoint_every is not None
+            else extra.get("checkpoint_every", 30.0)
+        )
+        skip = bool(extra.get("skip_bad_frames", False)) or args.skip_bad_frames
+        folder = RunFolder(args.out or args.resume, "learn", resume=True)
         print(f"resuming {ckpt} at frame {learner.n_frames} ({src})")
     else:
         src = _source_args(args)
-        out = _run_dir(args.out, "learn")
         learner = IncrementalHHMMLearner(
             LearnerConfig(library=LibraryConfig(min_exemplars=args.min_exemplars))
         )
+        every_s = 30.0 if args.checkpoint_every is None else args.checkpoint_every
+        skip = args.skip_bad_frames
+        folder = RunFolder(args.out, "learn", overwrite=args.overwrite)
+    with folder, _Interrupt() as interrupt:
+        return _stream(args, learner, src, folder.path, every_s, skip, interrupt)
+
+
+def _stream(
+    args: argparse.Namespace,
+    learner: IncrementalHHMMLearner,
+    src: dict,
+    out: Path,
+    every_s: float,
+    skip: bool,
+    interrupt: _Interrupt,
+) -> int:
     env = DemoStreamEnv(**src)
     rate = env.rate
     start = learner.n_frames
+    extra = {
+        "source_args": src,
+        "fingerprint": source_fingerprint(src),
+        "checkpoint_every": every_s,
+        "skip_bad_frames": skip,
+    }
     if learner.finished:
         print("the checkpoint is of a finished stream; reporting it")
     total = env.motion.n_frames
+    if start > total:
+        raise JobError(f"the checkpoint is at frame {start}, but the source has only {total} frames")
     compile_s = backend.warm_up()
     if compile_s > 0.5:
         print(
             f"compiled the numba kernels in {compile_s:.1f} s (first run on this machine; cached from now on)"
         )
     t0 = time.perf_counter()
-    every = int(round(args.checkpoint_every * rate)) if args.checkpoint_every > 0 else 0
+    every = int(round(every_s * rate)) if every_s > 0 else 0
     stop = total if args.stop_at is None else min(total, int(round(args.stop_at * rate)))
-    if not learner.finished and start < stop and start >= env.n_steps:
-        # only frames with no prediction target are left (the env cannot start there): feed them as they are
-        F = pose_features(env.motion).values
-        for t in range(start, stop):
-            learner.observe(F[t], env.motion.label_name(t))
-        if stop >= total:
-            learner.flush()
-    elif not learner.finished and start < stop:
-        obs, info = env.reset(seed=args.seed, options={"start": start})
-        bar = tqdm(total=stop, initial=start, unit="frame", desc="learning", dynamic_ncols=True)
-        frame = start
-        while True:
-            for ev in learner.observe(obs, info.get("label")):
-                if ev.kind == "formed":
-                    tqdm.write(
-                        f"  {frame / rate:7.1f} s  primitive {learner.library.name(ev.primitive)} formed"
-                    )
-                elif ev.kind == "update":
-                    names = " ".join(learner.library.name(i).split(":")[-1] for i in ev.sequence)
-                    tqdm.write(
-                        f"  {frame / rate:7.1f} s  upper HMM trained on a sequence of "
-                        f"{len(ev.sequence)}: {names}"
-                    )
-            frame += 1
-            bar.update(1)
-            bar.set_postfix(
-                primitives=learner.library.n_primitives, sequences=len(learner.tables), refresh=False
-            )
-            if frame >= total:
-                break
-            action = learner.act(obs)  # before any save: the checkpoint holds this prediction
-            if every and frame % every == 0:
-                learner.save(out / CHECKPOINT, extra={"source_args": src})
-            if frame >= stop:
-                break
-            obs, _, _, truncated, info = env.step(action)
-            if truncated and frame == total - 1:
-                continue  # the last frame is observed above on the next pass
-        bar.close()
-        if frame >= total:
-            learner.flush()
+    skipped = 0
+
+    def observe(obs, label) -> list:
+        nonlocal skipped
+        try:
+            return learner.observe(obs, label)
+        except ValueError as exc:
+            if not skip:
+                learner.save(out / CHECKPOINT, extra=extra)
+                raise JobError(
+                    f"{exc}\nthe learner is saved as it was before this frame; drop such frames with "
+                    f"--skip-bad-frames (hhmm-gym learn --resume {out} --skip-bad-frames)"
+                ) from None
+            skipped += 1
+            return []
+
+    frame = start
+    if interrupt.signum is None:
+        if not learner.finished and start < stop and start >= env.n_steps:
+            # only frames with no prediction target are left (the env cannot start there): feed them
+            F = pose_features(env.motion).values
+            for t in range(start, stop):
+                observe(F[t], env.motion.label_name(t))
+            frame = stop
+            if stop >= total:
+                learner.flush()
+        elif not learner.finished and start < stop:
+            obs, info = env.reset(seed=args.seed, options={"start": start})
+            bar = tqdm(total=stop, initial=start, unit="frame", desc="learning", dynamic_ncols=True)
+            while True:
+                for ev in observe(obs, info.get("label")):
+                    if ev.kind == "formed":
+                        tqdm.write(
+                            f"  {frame / rate:7.1f} s  primitive {learner.library.name(ev.primitive)} formed"
+                        )
+                    elif ev.kind == "update":
+                        names = " ".join(learner.library.name(i).split(":")[-1] for i in ev.sequence)
+                        tqdm.write(
+                            f"  {frame / rate:7.1f} s  upper HMM trained on a sequence of "
+                            f"{len(ev.sequence)}: {names}"
+                        )
+                frame += 1
+                bar.update(1)
+                bar.set_postfix(
+                    primitives=learner.library.n_primitives, sequences=len(learner.tables), refresh=False
+                )
+                if frame >= total:
+                    break
+                action = learner.act(obs)  # before any save: the checkpoint holds this prediction
+                if interrupt.signum is not None:
+                    break
+                if every and frame % every == 0:
+                    learner.save(out / CHECKPOINT, extra=extra)
+                if frame >= stop:
+                    break
+                obs, _, _, truncated, info = env.step(
+                    np.clip(action, env.action_space.low, env.action_space.high)
+                )
+                if truncated and frame == total - 1:
+                    continue  # the last frame is observed above on the next pass
+            bar.close()
+            if frame >= total and interrupt.signum is None:
+                learner.flush()
     wall = time.perf_counter() - t0
-    learner.save(out / CHECKPOINT, extra={"source_args": src})
+    learner.save(out / CHECKPOINT, extra=extra)
+    if interrupt.signum is not None:
+        name = signal.Signals(interrupt.signum).name
+        print(
+            f"\n{name}: stopped at frame {learner.n_frames} ({learner.n_frames / rate:.1f} s of motion); "
+            f"the learner is saved in {out / CHECKPOINT}\nresume with: hhmm-gym learn --resume {out}"
+        )
+        return 128 + interrupt.signum
+    if skipped:
+        print(f"skipped {skipped} bad frames (--skip-bad-frames)")
     report = _report(learner, env, out, wall, frame_count=learner.n_frames - start, video=not args.no_video)
+    report["skipped_frames"] = skipped
     (out / "report.json").write_text(json.dumps(report, indent=2, default=float))
     print(
         f"\nwrote {out}/ (learner.npz, report.json, assignments.csv, PNGs"

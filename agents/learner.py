@@ -146,6 +146,8 @@ class IncrementalHHMMLearner:
         """
         if self.finished:
             raise RuntimeError("this learner was flushed (end of stream); load a checkpoint to go on")
+        if label is not None and not isinstance(label, str):
+            raise ValueError(f"label must be a str or None, got {type(label).__name__}; nothing was stored")
         segs = self.segmenter.push(frame)  # validates first: a bad frame changes nothing
         x = np.asarray(frame, dtype=np.float64)
         if self._pending_prediction is not None:
@@ -258,7 +260,9 @@ class IncrementalHHMMLearner:
         -------
         ndarray, shape (D,)
         """
-        x = np.asarray(obs, dtype=np.float64)
+        x = self._check_obs(obs)
+        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
+            raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
         w = self.config.match_frames
         recent = list(self._recent)[-w:]
         # the recent step, smoothed over two frames: what the body is doing now
@@ -283,6 +287,23 @@ class IncrementalHHMMLearner:
         self._velocity_prediction = x + vel
         self._pending_prediction = pred if horizon == 1 and self._recent else None
         return pred
+
+    def _check_obs(self, obs) -> np.ndarray:
+        """``act``'s frame (normally the one just observed): the same checks as ``observe``'s."""
+        try:
+            x = np.asarray(obs, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"obs is not a numeric frame: {exc}") from None
+        D = len(self._recent[-1]) if self._recent else (x.shape[0] if x.ndim == 1 else -1)
+        if x.shape != (D,) or D == 0:
+            want = f"({D},)" if D > 0 else "(D,), one feature vector"
+            raise ValueError(f"obs must be one frame of shape {want}, got shape {x.shape}")
+        if not np.isfinite(x).all():
+            raise ValueError("obs contains NaN or inf; act() on the frame given to observe()")
+        limit = self.config.segmenter.max_abs_value
+        if np.abs(x).max() > limit:
+            raise ValueError(f"obs has a feature outside +-{limit:g}, not a pose")
+        return x
 
     def _best_match(self, R: np.ndarray) -> tuple[int, int]:
         """The primitive and phase whose mean trajectory best matches ``R``, the recent frames (n, D)."""

@@ -12,7 +12,7 @@ from gymnasium import spaces
 from hhmm_gym.motion import Motion, feature_names, pose_features
 from hhmm_gym.motion.humanoid import model as humanoid_model
 
-from .sources import load_source
+from .sources import check_options, load_source
 
 
 class DemoStreamEnv(gym.Env):
@@ -72,7 +72,8 @@ class DemoStreamEnv(gym.Env):
     "markov"), ``seed``, ``n_primitives``, ``files``, ``motion``: see
     :func:`envs.sources.load_source`. ``reset(options={"motion": m})``
     swaps the motion. ``rate`` (frames per second, default 30),
-    ``horizon`` (default 1), ``render_mode`` ("rgb_array").
+    ``horizon`` (default 1), ``render_mode`` ("rgb_array"), ``bad_frames``
+    ("error" or "skip": AMC frames with implausible values refused or dropped).
 
     ## Version history
 
@@ -94,9 +95,12 @@ class DemoStreamEnv(gym.Env):
         render_mode: str | None = None,
         width: int = 320,
         height: int = 320,
+        bad_frames: str = "error",
     ) -> None:
         if int(horizon) < 1:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
+        if not (np.isfinite(rate) and rate > 0):
+            raise ValueError(f"rate must be a finite number > 0, got {rate}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.rate, self.horizon = float(rate), int(horizon)
@@ -110,7 +114,9 @@ class DemoStreamEnv(gym.Env):
         self.action_space = spaces.Box(-10.0, 10.0, (n,), np.float64)
         self.model = humanoid_model()
         self.data = mujoco.MjData(self.model)
-        self._set_motion(load_source(source, script, seed, n_primitives, files, motion, self.rate))
+        self._set_motion(
+            load_source(source, script, seed, n_primitives, files, motion, self.rate, bad_frames=bad_frames)
+        )
         self._t = 0
 
     def _set_motion(self, m: Motion) -> None:
@@ -147,7 +153,7 @@ class DemoStreamEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        options = options or {}
+        options = check_options(options)
         new = load_source("motion", motion=options["motion"], rate=self.rate) if "motion" in options else None
         n_steps = (new.n_frames if new is not None else self.motion.n_frames) - self.horizon
         start = int(options.get("start", 0))
@@ -156,10 +162,13 @@ class DemoStreamEnv(gym.Env):
         if new is not None:  # only once everything is checked: a refused reset changes nothing
             self._set_motion(new)
         self._t = start
+        self._done = False
         self._pose()
         return self._obs(), self._info()
 
     def step(self, action):
+        if getattr(self, "_done", True):
+            raise RuntimeError("the episode has ended (or was never started): call reset() before step()")
         a = np.asarray(action, dtype=np.float64)
         if a.shape != self.action_space.shape:
             raise ValueError(
@@ -167,12 +176,20 @@ class DemoStreamEnv(gym.Env):
             )
         if not np.isfinite(a).all():
             raise ValueError("action contains NaN or inf")
+        lo, hi = self.action_space.low, self.action_space.high
+        if (a < lo).any() or (a > hi).any():
+            i = int(np.flatnonzero((a < lo) | (a > hi))[0])
+            raise ValueError(
+                f"action[{i}] = {a[i]:.6g} is outside the action space [{lo[i]:g}, {hi[i]:g}] "
+                "(pose features in radians and metres)"
+            )
         target = self._features[self._t + self.horizon]
         reward = -float(np.mean((a - target) ** 2))
         copy = -float(np.mean((self._features[self._t] - target) ** 2))
         self._t += 1
         self._pose()
         truncated = self._t + self.horizon >= self.motion.n_frames
+        self._done = truncated
         info = self._info()
         info["copy_reward"] = copy
         return self._obs(), reward, False, truncated, info

@@ -21,6 +21,7 @@ def load_source(
     files: Sequence[str | Path] | None = None,
     motion: Motion | None = None,
     rate: float = 30.0,
+    bad_frames: str = "error",
 ) -> Motion:
     """The motion an environment plays or tracks.
 
@@ -39,6 +40,9 @@ def load_source(
     motion : Motion
     rate : float
         Frames per second; other motions are resampled to it.
+    bad_frames : {"error", "skip"}
+        AMC frames with implausible values refused or dropped
+        (:func:`hhmm_gym.motion.parse_amc_values`).
 
     Raises
     ------
@@ -62,7 +66,7 @@ def load_source(
         for f in files:
             f = Path(f)
             lab = f.parent / "labels" / f"{f.stem}.txt"
-            parts.append(load_amc(f, rate=rate, labels=lab if lab.exists() else False))
+            parts.append(load_amc(f, rate=rate, labels=lab if lab.exists() else False, bad_frames=bad_frames))
         m = parts[0] if len(parts) == 1 else concatenate(parts)
     else:
         if not isinstance(motion, Motion):
@@ -99,3 +103,12 @@ def concatenate(parts: list[Motion]) -> Motion:
         names,
         np.unique(np.concatenate(bounds)).astype(int),
     )
+
+
+def check_options(options) -> dict:
+    """An env's ``reset`` options: None or a dict, else a clear error."""
+    if options is None:
+        return {}
+    if not isinstance(options, dict):
+        raise ValueError(f"options must be a dict (or None), got {type(options).__name__}")
+    return options

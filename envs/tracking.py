@@ -12,7 +12,7 @@ from gymnasium import spaces
 from hhmm_gym.motion import Motion, pose_features
 from hhmm_gym.motion.humanoid import sole_height
 
-from .sources import load_source
+from .sources import check_options, load_source
 
 END_EFFECTORS = ("lhand", "rhand", "lfoot", "rfoot", "head")
 REWARD_WEIGHTS = {"pose": 0.65, "velocity": 0.1, "end_effector": 0.15, "com": 0.1}
@@ -191,8 +191,16 @@ class TrackingEnv(gym.Env):
             raise ValueError(f"root must be 'free' or 'fixed', got {root!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if int(lookahead) < 1 or not action_scale > 0:
-            raise ValueError("lookahead must be >= 1 and action_scale > 0")
+        if int(lookahead) < 1:
+            raise ValueError(f"lookahead must be >= 1, got {lookahead}")
+        for name, v in (
+            ("rate", rate),
+            ("action_scale", action_scale),
+            ("kp_scale", kp_scale),
+            ("max_joint_error", max_joint_error),
+        ):
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v}")
         self.root, self.rate, self.lookahead = root, float(rate), int(lookahead)
         self.action_scale, self.max_joint_error = float(action_scale), float(max_joint_error)
         self.render_mode = render_mode
@@ -302,7 +310,7 @@ class TrackingEnv(gym.Env):
     # ----------------------------------------------------------------------- api
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        options = options or {}
+        options = check_options(options)
         packs = [self._prepare(options["motion"])] if "motion" in options else self._next_packs
         if "reference" in options:
             i = int(options["reference"])
@@ -320,6 +328,7 @@ class TrackingEnv(gym.Env):
         else:
             start = int(self.np_random.integers(0, self._last))
         self._t = start
+        self._done = False
         self._filtered = np.zeros(56)
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:] = self._ref_q[start]
@@ -329,6 +338,8 @@ class TrackingEnv(gym.Env):
         return self._obs(), {"frame": start, "time": start / self.rate, "reference": self.reference_index}
 
     def step(self, action):
+        if getattr(self, "_done", True):
+            raise RuntimeError("the episode has ended (or was never started): call reset() before step()")
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (56,):
             raise ValueError(f"action must have shape (56,) (one offset per hinge), got {a.shape}")
@@ -361,6 +372,7 @@ class TrackingEnv(gym.Env):
         fell = self.root == "free" and self.data.qpos[2] < 0.5 * self._ref_q[t1, 2]
         terminated = bool(err > self.max_joint_error or fell)
         truncated = bool(not terminated and self._t >= self._last)
+        self._done = terminated or truncated
         info = {
             "frame": self._t,
             "time": self._t / self.rate,

@@ -20,12 +20,24 @@ from .hmm import GaussianHMM, ModelBank
 logger = logging.getLogger("hhmm_gym")
 
 
+_created: list[Path] = []  # run folders this process made, removed again if a failed command left them empty
+
+
 def _run_dir(out: str | None, name: str) -> Path:
     if out is None:
         out = Path("runs") / f"{name}-{datetime.now():%Y%m%d-%H%M%S}"
     path = Path(out)
+    if not path.exists():
+        _created.append(path)
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+def _drop_empty_run_dirs() -> None:
+    while _created:
+        path = _created.pop()
+        if path.is_dir() and not any(path.iterdir()):
+            path.rmdir()
 
 
 def cmd_hmm_demo(args: argparse.Namespace) -> int:
@@ -219,11 +231,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one subcommand; a bad input or setting is one line on stderr and exit status 2."""
+    from .runs import RunFolderError
+
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
     logger.setLevel(logging.DEBUG if args.verbose else logging.INFO)
-    return int(args.func(args))
+    try:
+        return int(args.func(args))
+    except (ValueError, FileNotFoundError, RunFolderError) as exc:  # AMCError, FormatError, JobError...
+        if args.verbose:
+            raise
+        print(f"hhmm-gym {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        _drop_empty_run_dirs()
 
 
 if __name__ == "__main__":

@@ -49,6 +49,44 @@ CLASSES = [
 ]
 # Attributes that are caches, rebuilt on demand, never written.
 SKIP = {"_bank", "_child_cache", "_checked", "_match", "_exemplar_banks", "_stack_cache"}
+# The attributes each class may have in a file; anything else is refused on save and on load.
+# A dataclass's fields are its allow-list.
+ATTRIBUTES = {
+    "hhmm_gym.segmentation.segmenter:OnlineSegmenter": {
+        "_asm", "_calib_frame", "_cap", "_finished", "_frames", "_frames_start", "_held", "_idle", "_keep",
+        "_kl_start", "_moving", "_pending", "_reach", "_smooth", "_viterbi", "_windows", "_xhist", "_xspan",
+        "_zhist", "config", "fs", "n_features", "n_frames", "rate", "sigma_", "switch_cost_",
+    },
+    "hhmm_gym.segmentation.segmenter:_Series": {"data", "keep", "n", "start"},
+    "hhmm_gym.segmentation.stages:IdleRuns": {"confirmed", "min_idle", "next", "run_start", "threshold"},
+    "hhmm_gym.segmentation.stages:Assembler": {"_events", "cursor", "fs", "get_frames", "idle_open"},
+    "hhmm_gym.segmentation.windows:WindowDistanceStream": {
+        "_inv", "_k", "_r", "_self", "_y", "horizon", "n_dims", "sigma", "size", "t", "window",
+    },
+    "hhmm_gym.segmentation.viterbi:SwitchViterbi": {
+        "_cost", "_first", "_parent", "_root", "_tau", "forced", "horizon", "max_pending", "settle_delays",
+        "settled", "switch_cost", "t",
+    },
+    "hhmm_gym.primitives.library:PrimitiveLibrary": {"config", "n_features", "n_observed", "nodes", "rate"},
+    "hhmm_gym.hmm.gaussian:GaussianHMM": {
+        "converged_", "covariance_type", "covars_", "history_", "init_params", "max_jump", "means_",
+        "min_covar", "n_iter", "n_iter_", "n_states", "params", "random_state", "startprob_", "tol",
+        "topology", "transmat_",
+    },
+    "hhmm_gym.upper.model:UpperHMM": {
+        "min_prob", "min_visits", "n_iter", "n_sequences_", "new_state_prob", "prune", "row_counts_",
+        "startprob_", "trained_", "transmat_",
+    },
+    "hhmm_gym.upper.graph:TransitionGraph": {"counts_", "start_counts_"},
+    "hhmm_gym.upper.sequences:PartialSequences": {"_ids", "_last_ids", "_rows", "finished"},
+    "agents.learner:IncrementalHHMMLearner": {
+        "_labels", "_labels_start", "_pending_prediction", "_recent", "_traj", "_velocity_prediction",
+        "config", "finished", "history", "library", "n_frames", "prediction", "segmenter", "segments",
+        "sequences", "tables", "upper",
+    },
+}  # fmt: skip
+# Bound methods a file may refer to (a callback held by an object), as (class, method name).
+METHODS = {("hhmm_gym.segmentation.segmenter:OnlineSegmenter", "_get_frames")}
 
 
 class FormatError(ValueError):
@@ -91,6 +129,8 @@ class _Packer:
         if isinstance(x, dict):
             return {"__dict__": [[self.pack(k), self.pack(v)] for k, v in x.items()]}
         if isinstance(x, types.MethodType):
+            if (_name(x.__self__), x.__func__.__name__) not in METHODS:
+                raise TypeError(f"cannot save the method {x.__func__.__qualname__} (not in METHODS)")
             return {"__method__": x.__func__.__name__, "self": self.pack(x.__self__)}
         name = _name(x)
         if name in CLASSES:
@@ -99,15 +139,27 @@ class _Packer:
             ref = len(self.memo)
             self.memo[id(x)] = ref
             self.keep.append(x)
+            unknown = set(vars(x)) - SKIP - _allowed(name)
+            if unknown:
+                raise TypeError(f"cannot save {name} attribute(s) {sorted(unknown)} (not in ATTRIBUTES)")
             attrs = {k: self.pack(v) for k, v in vars(x).items() if k not in SKIP}
             return {"__object__": name, "ref": ref, "attrs": attrs}
         raise TypeError(f"cannot save a {type(x).__name__} (not in hhmm_gym.persistence.CLASSES)")
+
+
+def _allowed(name: str) -> set[str]:
+    if name in ATTRIBUTES:
+        return ATTRIBUTES[name]
+    module, qual = name.split(":")
+    cls = getattr(importlib.import_module(module), qual)
+    return {f.name for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls) else set()
 
 
 class _Unpacker:
     def __init__(self, arrays) -> None:
         self.arrays = arrays
         self.objects: dict[int, Any] = {}
+        self.loaded: list[tuple[str, Any]] = []
 
     def unpack(self, x: Any) -> Any:
         if isinstance(x, list):
@@ -129,11 +181,21 @@ class _Unpacker:
         if "__ref__" in x:
             return self.objects[x["__ref__"]]
         if "__method__" in x:
-            return getattr(self.unpack(x["self"]), x["__method__"])
+            owner = self.unpack(x["self"])
+            if (_name(owner), x["__method__"]) not in METHODS:
+                raise FormatError(
+                    f"the file refers to method {x['__method__']!r} of {_name(owner)}, which is not loaded"
+                )
+            return getattr(owner, x["__method__"])
         if "__object__" in x:
             name = x["__object__"]
             if name not in CLASSES:
                 raise FormatError(f"the file asks for class {name!r}, which hhmm-gym does not load")
+            if not isinstance(x.get("attrs"), dict) or not isinstance(x.get("ref"), int):
+                raise FormatError(f"a {name} entry without its attributes")
+            unknown = set(x["attrs"]) - _allowed(name)
+            if unknown:
+                raise FormatError(f"the file gives {name} unknown attribute(s) {sorted(unknown)[:5]}")
             module, qual = name.split(":")
             cls = getattr(importlib.import_module(module), qual)
             obj = cls.__new__(cls)
@@ -146,12 +208,19 @@ class _Unpacker:
                 obj.__dict__.update(attrs)
             if name.endswith(":PrimitiveLibrary"):
                 obj.__dict__["_bank"] = None  # a cache, rebuilt on first use
+            self.loaded.append((name, obj))
             return obj
         raise FormatError(f"unknown entry in the file: {sorted(x)[:3]}")
 
 
 def _hashable(k: Any) -> Any:
     return tuple(_hashable(v) for v in k) if isinstance(k, list) else k
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def save_state(obj: Any, path: str | Path, kind: str, version: int, extra: dict | None = None) -> Path:
@@ -178,6 +247,7 @@ def save_state(obj: Any, path: str | Path, kind: str, version: int, extra: dict 
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600: give it every other output's mode
         with os.fdopen(fd, "wb") as f:
             np.savez(f, **arrays)
             f.flush()
@@ -227,8 +297,108 @@ def load_state(path: str | Path, kind: str, version: int) -> Any:
     z, meta = _open(path, kind, version)
     try:
         with z:
-            return _Unpacker(z).unpack(meta["state"])
-    except FormatError:
-        raise
+            u = _Unpacker(z)
+            obj = u.unpack(meta["state"])
+        for name, o in u.loaded:
+            check_loaded(name, o)
+        return obj
+    except FormatError as exc:
+        raise FormatError(f"{path}: {exc}") from None
     except Exception as exc:
         raise FormatError(f"{path} could not be read back: {exc}") from None
+
+
+def _fail(name: str, what: str) -> None:
+    raise FormatError(f"{name.split(':')[1]} {what}")
+
+
+def _array(name: str, obj: Any, attr: str, shape: tuple, kind: str = "f") -> np.ndarray:
+    a = getattr(obj, attr, None)
+    if not isinstance(a, np.ndarray) or a.dtype.kind not in ("f", "i", "u", "b") or a.shape != shape:
+        _fail(
+            name,
+            f"{attr} must be a numeric array of shape {shape}, got {getattr(a, 'shape', type(a).__name__)}",
+        )
+    if kind == "f" and not np.isfinite(a).all():
+        _fail(name, f"{attr} holds NaN or inf")
+    return a
+
+
+def _stochastic(name: str, obj: Any, attr: str, shape: tuple) -> None:
+    a = _array(name, obj, attr, shape)
+    if a.size and ((a < 0).any() or not np.allclose(a.sum(axis=-1), 1.0)):
+        _fail(name, f"{attr} must be non-negative with rows summing to 1")
+
+
+def _int(name: str, obj: Any, attr: str, lo: int = 0) -> int:
+    v = getattr(obj, attr, None)
+    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+        _fail(name, f"{attr} must be an integer >= {lo}, got {v!r}")
+    return v
+
+
+def check_loaded(name: str, obj: Any) -> None:
+    """Check a loaded object's structure: required attributes, shapes, dtypes and ranges.
+
+    Raises
+    ------
+    FormatError
+        Naming the class and attribute.
+    """
+    cls = type(obj)
+    if dataclasses.is_dataclass(cls):
+        for f in dataclasses.fields(cls):
+            if f.name not in vars(obj) and f.default is dataclasses.MISSING:
+                _fail(name, f"has no {f.name}")
+        post = getattr(obj, "__post_init__", None)
+        if post is not None:  # the configs check their own fields
+            try:
+                post()
+            except (TypeError, ValueError) as exc:
+                _fail(name, f"settings are not valid: {exc}")
+    if name.endswith(":GaussianHMM"):
+        N = _int(name, obj, "n_states", 1)
+        if hasattr(obj, "means_"):
+            means = _array(
+                name, obj, "means_", (N, np.shape(obj.means_)[-1] if np.ndim(obj.means_) == 2 else -1)
+            )
+            K = means.shape[1]
+            _stochastic(name, obj, "startprob_", (N,))
+            _stochastic(name, obj, "transmat_", (N, N))
+            shape = (N, K, K) if obj.covariance_type == "full" else (N, K)
+            cov = _array(name, obj, "covars_", shape)
+            pos = (cov > 0).all() if obj.covariance_type == "diag" else (np.linalg.eigvalsh(cov) > 0).all()
+            if not pos:
+                _fail(name, "covars_ must be positive (definite)")
+    elif name.endswith(":UpperHMM"):
+        n = np.shape(getattr(obj, "transmat_", None))
+        N = n[0] if len(n) == 2 else -1
+        _stochastic(name, obj, "transmat_", (N, N))
+        _array(name, obj, "startprob_", (N,))
+        _array(name, obj, "trained_", (N,), kind="b")
+        counts = _array(name, obj, "row_counts_", (N,), kind="i")
+        if (counts < 0).any():
+            _fail(name, "row_counts_ must be non-negative")
+        _int(name, obj, "n_sequences_")
+    elif name.endswith(":IncrementalHHMMLearner"):
+        for attr in ATTRIBUTES[name]:
+            if attr not in vars(obj):
+                _fail(name, f"has no {attr}")
+        _int(name, obj, "n_frames")
+        for attr, want in (
+            ("config", "agents.learner:LearnerConfig"),
+            ("library", "hhmm_gym.primitives.library:PrimitiveLibrary"),
+            ("segmenter", "hhmm_gym.segmentation.segmenter:OnlineSegmenter"),
+            ("upper", "hhmm_gym.upper.model:UpperHMM"),
+        ):
+            if _name(getattr(obj, attr)) != want:
+                _fail(name, f"{attr} must be a {want.split(':')[1]}")
+        if obj.segmenter.n_frames != obj.n_frames:
+            _fail(name, f"n_frames {obj.n_frames} disagrees with its segmenter's {obj.segmenter.n_frames}")
+    elif name.endswith(":PrimitiveLibrary"):
+        nodes = getattr(obj, "nodes", None)
+        if not isinstance(nodes, dict) or -1 not in nodes:
+            _fail(name, "nodes must be a dict holding the root (-1)")
+        _int(name, obj, "n_observed")
+    elif name.endswith(":OnlineSegmenter"):
+        _int(name, obj, "n_frames")

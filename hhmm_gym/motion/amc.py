@@ -49,18 +49,44 @@ class AMCError(ValueError):
     """A malformed AMC or label file; the message names the file and line."""
 
 
-def parse_amc_values(path: str | Path) -> np.ndarray:
+# Plausible channel values (after conversion to degrees): a joint turned more than three
+# times round, or a root 1 km from the origin, is a corrupt value, not motion.
+MAX_ANGLE_DEG = 1080.0
+MAX_ROOT_TRANSLATION = 1e5
+_CHANNEL_NAMES = [f"{bone} channel {c + 1}" for bone, n in AMC_BONES for c in range(n)]
+BAD_FRAMES = ("error", "skip")
+
+
+def _read_text(path: Path) -> str:
+    """The file's text: UTF-8 (a BOM is dropped); only comments may hold non-ASCII characters."""
+    raw = path.read_bytes()
+    if b"\x00" in raw:
+        raise AMCError(f"{path}: not a text AMC file (it holds NUL bytes)")
+    text = raw.decode("utf-8-sig", errors="replace")
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        if not line.isascii() and not line.lstrip().startswith("#"):
+            raise AMCError(f"{path}:{lineno}: non-ASCII characters outside a comment: {line.strip()[:40]!r}")
+    return text
+
+
+def parse_amc_values(path: str | Path, bad_frames: str = "error") -> np.ndarray:
     """Read and validate an AMC file strictly.
 
     Parameters
     ----------
     path : str or Path
+    bad_frames : {"error", "skip"}
+        What to do with a frame holding an implausible value (an angle
+        beyond +-:data:`MAX_ANGLE_DEG` degrees, a root translation beyond
+        +-:data:`MAX_ROOT_TRANSLATION`): refuse the file, naming the frame
+        and channel, or drop the frame (counted in the log). See
+        :func:`parse_amc` for which frames were kept.
 
     Returns
     -------
     ndarray, shape (T, 62)
         Channel values per frame in file order (degrees, root translation
-        in AMC units).
+        in AMC units). A ``:RADIANS`` file's angles are converted to degrees.
 
     Raises
     ------
@@ -69,24 +95,39 @@ def parse_amc_values(path: str | Path) -> np.ndarray:
     AMCError
         Naming the file and line: text where a number should be, a wrong
         channel count, a bone out of order, a frame number out of sequence,
-        a truncated last frame, or no frames at all.
+        a truncated last frame, an implausible value, or no frames at all.
     """
+    return parse_amc(path, bad_frames)[0]
+
+
+def parse_amc(path: str | Path, bad_frames: str = "error") -> tuple[np.ndarray, np.ndarray]:
+    """:func:`parse_amc_values`, and which of the file's frames it kept.
+
+    Returns
+    -------
+    values : ndarray, shape (T, 62)
+    kept : ndarray of bool, shape (n_file_frames,)
+        False for frames dropped with ``bad_frames="skip"``.
+    """
+    if bad_frames not in BAD_FRAMES:
+        raise ValueError(f"bad_frames must be one of {', '.join(BAD_FRAMES)}, got {bad_frames!r}")
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such AMC file")
-    try:
-        text = path.read_text(encoding="ascii", errors="strict")
-    except UnicodeDecodeError as exc:
-        raise AMCError(f"{path}: not a text AMC file (byte {exc.start} is not ASCII)") from None
+    text = _read_text(path)
     frames: list[list[float]] = []
+    starts: list[int] = []  # line of each frame number
     current: list[float] | None = None
     bone = 0
     expected_frame = 1
+    radians = False
     for lineno, raw in enumerate(text.splitlines(), start=1):
         line = raw.strip()
         if not line or line.startswith("#") or line.startswith(":"):
             if line.startswith(":") and (frames or current is not None):
                 raise AMCError(f"{path}:{lineno}: header keyword inside the frame data")
+            if line.upper().startswith(":RAD"):
+                radians = True
             continue
         tokens = line.split()
         if len(tokens) == 1 and tokens[0].isdigit():
@@ -99,6 +140,7 @@ def parse_amc_values(path: str | Path) -> np.ndarray:
                 frames.append(current)
             if int(tokens[0]) != expected_frame:
                 raise AMCError(f"{path}:{lineno}: frame number {tokens[0]}, expected {expected_frame}")
+            starts.append(lineno)
             expected_frame += 1
             current, bone = [], 0
             continue
@@ -129,7 +171,30 @@ def parse_amc_values(path: str | Path) -> np.ndarray:
         frames.append(current)
     if not frames:
         raise AMCError(f"{path}: no frames found (an AMC file lists frame numbers followed by bone lines)")
-    return np.array(frames)
+    values = np.array(frames)
+    if radians:
+        logger.info("%s: angles in radians (:RADIANS), converted to degrees", path)
+        values[:, 3:] = np.degrees(values[:, 3:])
+    limit = np.full(values.shape[1], MAX_ANGLE_DEG)
+    limit[:3] = MAX_ROOT_TRANSLATION
+    bad = np.abs(values) > limit
+    kept = ~bad.any(axis=1)
+    if not kept.all():
+        f, c = np.argwhere(bad)[0]
+        if bad_frames == "error":
+            unit = "in AMC units" if c < 3 else "degrees"
+            raise AMCError(
+                f"{path}:{starts[f]}: frame {f + 1}, {_CHANNEL_NAMES[c]}: {values[f, c]:.6g} {unit} is "
+                f"outside +-{limit[c]:g}, not a pose ({int((~kept).sum())} such frames); repair the file, "
+                "or drop those frames (hhmm-gym learn --skip-bad-frames)"
+            )
+        logger.warning(
+            "%s: dropped %d frames with implausible values (first: frame %d)", path, (~kept).sum(), f + 1
+        )
+        values = values[kept]
+        if len(values) == 0:
+            raise AMCError(f"{path}: every frame holds an implausible value")
+    return values, kept
 
 
 def _amc_to_qpos(values: np.ndarray) -> np.ndarray:
@@ -173,7 +238,10 @@ def load_labels(path: str | Path, n_amc_frames: int) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such label file")
-    tokens = path.read_text().split()
+    try:
+        tokens = path.read_text(encoding="utf-8-sig").split()
+    except UnicodeDecodeError as exc:
+        raise AMCError(f"{path}: not a text label file (byte {exc.start} is not UTF-8)") from None
     try:
         raw = np.array([int(t) for t in tokens], dtype=int)
     except ValueError:
@@ -190,7 +258,9 @@ def load_labels(path: str | Path, n_amc_frames: int) -> np.ndarray:
     return np.repeat(raw - 1, FRAMES_PER_LABEL)[:n_amc_frames]
 
 
-def load_amc(path: str | Path, rate: float = 30.0, labels: str | Path | None | bool = None) -> Motion:
+def load_amc(
+    path: str | Path, rate: float = 30.0, labels: str | Path | None | bool = None, bad_frames: str = "error"
+) -> Motion:
     """Load a CMU AMC file onto the humanoid, resampled to ``rate``.
 
     Parameters
@@ -207,16 +277,18 @@ def load_amc(path: str | Path, rate: float = 30.0, labels: str | Path | None | b
     Motion
         With exercise labels (names from :data:`EXERCISE_NAMES`) where a
         label file was found.
+    bad_frames : {"error", "skip"}
+        Frames with implausible values refused or dropped (:func:`parse_amc_values`).
     """
     path = Path(path)
-    values = parse_amc_values(path)
+    values, kept = parse_amc(path, bad_frames)
     qpos = _amc_to_qpos(values)
     label_arr = None
     if labels is None:
         guess = path.parent / "labels" / f"{path.stem}.txt"
         labels = guess if guess.is_file() else False
     if labels is not False:
-        label_arr = load_labels(labels, len(values))
+        label_arr = load_labels(labels, len(kept))[kept]
     full = Motion(qpos, AMC_RATE, source=path.name, labels=label_arr, label_names=list(EXERCISE_NAMES))
     if label_arr is not None:
         full.boundaries = np.flatnonzero(np.diff(label_arr)) + 1

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class LibraryConfig:
@@ -113,9 +115,25 @@ class LibraryConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("segment_states", "primitive_states", "n_iter", "min_exemplars", "retrain_every"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"LibraryConfig.{name} must be >= 1, got {getattr(self, name)}")
+        for name in (
+            "segment_states",
+            "primitive_states",
+            "n_iter",
+            "retrain_every",
+            "max_exemplars",
+            "max_unknown",
+        ):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"LibraryConfig.{name} must be an integer >= 1, got {v!r}")
+        if not isinstance(self.min_exemplars, (int, np.integer)) or self.min_exemplars < 2:
+            raise ValueError(
+                f"LibraryConfig.min_exemplars must be an integer >= 2 (a primitive is what several "
+                f"segments have in common), got {self.min_exemplars!r}"
+            )
+        for name, v in self.to_dict().items():
+            if isinstance(v, float) and not np.isfinite(v):
+                raise ValueError(f"LibraryConfig.{name} must be finite, got {v}")
         if min(self.max_exemplars, self.max_unknown) < self.min_exemplars:
             raise ValueError("LibraryConfig.max_exemplars and max_unknown must be >= min_exemplars")
         if self.direction_scale < 0:

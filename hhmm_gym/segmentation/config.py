@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 
@@ -89,6 +90,10 @@ class SegmenterConfig:
         Neither piece of a turning-point cut may be shorter than this (at
         30 Hz 9 frames, one fewer than the primitive library encodes: such
         a piece is skipped there as too short).
+    max_abs_value : float
+        A frame with a feature beyond +-this is refused (pose features are
+        angles in radians and heights in metres: 100 is 16 turns; a larger
+        value is a corrupt frame, not motion).
     """
 
     window: float = 2 / 3
@@ -111,8 +116,14 @@ class SegmenterConfig:
     speed_span: float = 1 / 3
     turn_ratio: float | None = 0.3
     min_stroke: float = 0.3
+    max_abs_value: float = 100.0
 
     def __post_init__(self) -> None:
+        for name, v in asdict(self).items():
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ValueError(f"SegmenterConfig.{name} must be finite, got {v}")
+        if not self.max_abs_value > 0:
+            raise ValueError(f"SegmenterConfig.max_abs_value must be > 0, got {self.max_abs_value}")
         positive = (
             "window",
             "embed_lag",

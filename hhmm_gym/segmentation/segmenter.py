@@ -235,6 +235,15 @@ class OnlineSegmenter:
                 f"frame {self.n_frames} has NaN/inf in features {bad[:10].tolist()}: drop or repair the "
                 "frame (e.g. hold the last good value) and push the next one; nothing was stored"
             )
+        limit = self.config.max_abs_value
+        big = np.flatnonzero(np.abs(x) > limit)
+        if len(big):
+            i = int(big[0])
+            raise ValueError(
+                f"frame {self.n_frames}, feature {i}: {x[i]:.6g} is outside +-{limit:g}, not a pose "
+                f"({len(big)} such features); drop or repair the frame and push the next one; "
+                "nothing was stored"
+            )
         return x
 
     def _new_embedded(self, f: int, y: np.ndarray) -> None:

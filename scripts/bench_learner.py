@@ -46,13 +46,26 @@ RATE = 30.0
 CMU = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu"
 
 
-def stream(F: np.ndarray, labels: list, marks: list[int] | None = None) -> tuple[float, dict[int, float]]:
+def rss_mb() -> float:
+    """Resident memory of this process (MB), from /proc (0 where there is none)."""
+    try:
+        pages = int(Path("/proc/self/statm").read_text().split()[1])
+    except (OSError, IndexError, ValueError):
+        return 0.0
+    return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def stream(
+    F: np.ndarray, labels: list, marks: list[int] | None = None, memory: dict | None = None
+) -> tuple[float, dict[int, float]]:
     """Feed frames through a new learner (observe + act); total seconds and per-frame cost per mark.
 
-    ``marks`` are minute numbers: the mean cost per frame over the frames of that minute.
+    ``marks`` are minute numbers: the mean cost per frame over the frames of that minute;
+    ``memory`` (if given) receives the resident memory (MB) at the end of each marked minute.
     """
     lr = IncrementalHHMMLearner()
     per_min = int(60 * RATE)
+    ends = {m * per_min - 1: m for m in marks or []}
     times = np.empty(len(F))
     t_start = time.perf_counter()
     for t in range(len(F)):
@@ -60,6 +73,8 @@ def stream(F: np.ndarray, labels: list, marks: list[int] | None = None) -> tuple
         lr.observe(F[t], labels[t])
         lr.act(F[t])
         times[t] = time.perf_counter() - t0
+        if memory is not None and t in ends:
+            memory[ends[t]] = rss_mb()
     lr.flush()
     total = time.perf_counter() - t_start
     costs = {}
@@ -105,18 +120,20 @@ def long_stream(minutes: int, backends: list[str]) -> dict:
     marks = sorted({1, 10, 30, 60, minutes} & set(range(1, minutes + 1)))
     out: dict = {"minutes": m.n_frames / RATE / 60, "marks": marks}
     for b in backends:
+        memory: dict[int, float] = {}
         with backend.use_backend(b):
-            total, costs = stream(F, labels, marks)
+            total, costs = stream(F, labels, marks, memory)
         flat = _spread(costs)
         out[b] = {
             "wall_s": total,
             "realtime_factor": m.n_frames / RATE / total,
             "us_per_frame_at_minute": {str(k): 1e6 * v for k, v in costs.items()},
+            "rss_mb_at_minute": {str(k): v for k, v in memory.items()},
             "max_over_min": flat,
             # once the library holds every primitive (about minute 10 here) the cost should stay flat
             "spread_from_minute_10": _spread({k: v for k, v in costs.items() if k >= 10}),
         }
-        cells = "  ".join(f"min {k}: {1e6 * v:5.0f} us" for k, v in costs.items())
+        cells = "  ".join(f"min {k}: {1e6 * v:5.0f} us {memory.get(k, 0):4.0f} MB" for k, v in costs.items())
         print(f"  stream {b:6s} {total:7.1f} s  {m.n_frames / RATE / total:6.1f}x  {cells}")
     return out
 

@@ -506,3 +506,30 @@ def test_kill_at_random_points_and_resume_gives_the_uninterrupted_model(tmp_path
             IncrementalHHMMLearner.load(full / "learner.npz"),
             IncrementalHHMMLearner.load(out / "learner.npz"),
         )
+
+
+def test_the_job_refuses_a_bad_amc_frame_then_skips_it_when_asked(tmp_path: Path, capsys) -> None:
+    src = default_data_dir()
+    lines = (src / "13_30.amc").read_text().splitlines(keepends=True)
+    head = [i for i, line in enumerate(lines) if line.strip() == "1201"][0]  # 10 s
+    lines, seen = lines[:head], 0
+    for i, line in enumerate(lines):
+        parts = line.split()
+        if parts and parts[0] == "lowerback":
+            seen += 1
+            if seen == 300:  # frame 300's first lower-back angle
+                lines[i] = " ".join([parts[0], "1e30", *parts[2:]]) + "\n"
+    amc = tmp_path / "bad.amc"
+    amc.write_text("".join(lines))
+    out = tmp_path / "run"
+    assert main(["learn", "--source", "amc", str(amc), "--no-video", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "frame 300, lowerback channel 1: 1e+30 degrees" in err and "--skip-bad-frames" in err
+    assert not out.exists()
+    assert (
+        main(["learn", "--source", "amc", str(amc), "--no-video", "--out", str(out), "--skip-bad-frames"])
+        == 0
+    )
+    lr = IncrementalHHMMLearner.load(out / "learner.npz")
+    assert lr.n_frames == load_amc(amc, labels=False, bad_frames="skip").n_frames > 250
+    assert IncrementalHHMMLearner.read_extra(out / "learner.npz")["skip_bad_frames"] is True

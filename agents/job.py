@@ -50,7 +50,9 @@ def add_parser(sub) -> None:
             "prediction error against copying the current frame. Writes to the run folder: "
             "learner.npz (the whole learner, checkpointed while streaming; --resume goes on from "
             "it), report.json, assignments.csv (one row per frame), table_*.png, segmentation.png, "
-            "tree.png and one MP4 per learned primitive."
+            "tree.png and one MP4 per learned primitive. Ctrl-C (SIGINT) or SIGTERM finishes the frame, "
+            "writes the checkpoint and prints the --resume command; a folder that holds another run "
+            "is refused (--overwrite replaces it), and one in use by a live run too."
         ),
     )
     p.add_argument(

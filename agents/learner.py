@@ -52,6 +52,26 @@ class LearnerConfig:
     match_frames: int = 5
     max_history: int = 5000
 
+    def __post_init__(self) -> None:
+        if not (isinstance(self.rate, (int, float)) and np.isfinite(self.rate) and self.rate > 0):
+            raise ValueError(f"LearnerConfig.rate must be a finite number > 0, got {self.rate!r}")
+        for name in ("match_frames", "max_history"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"LearnerConfig.{name} must be an integer >= 1, got {v!r}")
+        for name in ("new_state_prob", "min_prob"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0 < v < 1):
+                raise ValueError(f"LearnerConfig.{name} must be in (0, 1), got {v!r}")
+        for name in ("min_visits", "prune"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                raise ValueError(f"LearnerConfig.{name} must be a finite number >= 0, got {v!r}")
+        if not isinstance(self.segmenter, SegmenterConfig) or not isinstance(self.library, LibraryConfig):
+            raise ValueError(
+                "LearnerConfig.segmenter and .library must be a SegmenterConfig and a LibraryConfig"
+            )
+
     def to_dict(self) -> dict:
         return asdict(self)
 

@@ -1,5 +1,5 @@
 """The ``hhmm-gym`` command line: ``learn`` (the main job), ``generate``, ``train-tracker``,
-``evaluate``, and the checks ``demo`` and ``hmm-demo``; each says what it does and what it
+``evaluate``, ``sweep``, and the checks ``demo`` and ``hmm-demo``; each says what it does and what it
 writes in its ``--help``.
 """
 

@@ -114,6 +114,17 @@ def test_every_library_field_is_checked(field: str, value) -> None:
         LibraryConfig(**{field: value})
 
 
+@pytest.mark.parametrize(
+    "kw",
+    [{"rate": 0.0}, {"rate": float("inf")}, {"match_frames": 0}, {"new_state_prob": 1.5}, {"prune": -1.0}],
+)
+def test_every_learner_field_is_checked(kw: dict) -> None:
+    from agents import LearnerConfig
+
+    with pytest.raises(ValueError, match=f"LearnerConfig.{next(iter(kw))}"):
+        LearnerConfig(**kw)
+
+
 # ------------------------------------------------------------ 3. fingerprints
 @pytest.fixture
 def trial(tmp_path: Path) -> Path:

@@ -393,7 +393,7 @@ def write_results(rows: list[dict], keys: list[str], metric: str, out: Path, met
         ax.set_xlabel(k)
         ax.set_ylabel(metric)
         ax.grid(alpha=0.3)
-    fig.colorbar(pts, ax=axes[0].tolist(), label="primitives")
+    fig.colorbar(pts, ax=axes[0][-1], label="primitives")
     axes[0][0].set_title(f"{len(rows)} trials", fontsize=9)
     save_figure(fig, out / "sweep.png")
     return [out / "results.csv", out / "results.json", out / "sweep.png"]

@@ -28,6 +28,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import ruptures as rpt  # noqa: E402
 
+from hhmm_gym import backend  # noqa: E402
 from hhmm_gym.metrics import label_changes  # noqa: E402
 from hhmm_gym.motion import load_cmu_trial, pose_features  # noqa: E402
 from hhmm_gym.segmentation import OnlineSegmenter, segment_offline  # noqa: E402
@@ -51,6 +52,7 @@ def main() -> None:
     ap.add_argument("--long-minutes", type=float, default=30.0, help="length of the long stream (default 30)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
+    backend.warm_up()  # compile (or load the cached) kernels outside the timing
     out: dict = {"trials": {}}
     feats = []
     print(

@@ -544,3 +544,18 @@ def test_the_job_refuses_a_bad_amc_frame_then_skips_it_when_asked(tmp_path: Path
     lr = IncrementalHHMMLearner.load(out / "learner.npz")
     assert lr.n_frames == load_amc(amc, labels=False, bad_frames="skip").n_frames > 250
     assert IncrementalHHMMLearner.read_extra(out / "learner.npz")["skip_bad_frames"] is True
+
+
+def test_two_runs_into_one_folder_the_second_is_refused(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    first = _learn(
+        ["--markov", "300", "--seed", "5", "--no-video", "--checkpoint-every", "1", "--out", str(out)]
+    )
+    _wait_for_checkpoint(out, first)
+    assert first.poll() is None
+    second = _learn(["--markov", "3", "--no-video", "--overwrite", "--out", str(out)])
+    text, _ = second.communicate(timeout=60)
+    assert second.returncode == 2 and f"in use by another run (process {first.pid})" in text
+    first.send_signal(signal.SIGTERM)
+    first.communicate(timeout=60)
+    assert IncrementalHHMMLearner.load(out / "learner.npz").n_frames > 0  # the first run's work is intact

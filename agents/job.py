@@ -17,6 +17,7 @@ from tqdm import tqdm
 
 from envs import DemoStreamEnv
 from hhmm_gym import backend
+from hhmm_gym.errors import BadFrameError
 from hhmm_gym.figures import plt
 from hhmm_gym.hmm.gaussian import kmeans
 from hhmm_gym.metrics import hamming, many_to_one_accuracy
@@ -272,6 +273,7 @@ def run(args: argparse.Namespace) -> int:
     if not getattr(args, "verbose", False):  # the progress bar and its event lines say it all
         log.setLevel(logging.WARNING)
     _check_options(args)
+    skipped: list[int] = []  # source frames dropped by --skip-bad-frames
     if args.resume:
         ckpt = Path(args.resume) / CHECKPOINT
         if not ckpt.is_file():
@@ -290,7 +292,11 @@ def run(args: argparse.Namespace) -> int:
             else extra.get("checkpoint_every", 30.0)
         )
         skip = bool(extra.get("skip_bad_frames", False)) or args.skip_bad_frames
-        folder = RunFolder(args.out or args.resume, "learn", resume=True)
+        skipped = [int(f) for f in extra.get("skipped_frames", [])]
+        start = int(extra.get("source_frame", learner.n_frames))
+        if start - len(skipped) != learner.n_frames:
+            raise JobError(f"{ckpt}: its source position and frame count disagree; start a new run instead")
+        same = args.out is None or Path(args.out).resolve() == Path(args.resume).resolve()
         print(f"resuming {ckpt} at frame {learner.n_frames} ({src})")
     else:
         src = _source_args(args)
@@ -298,35 +304,44 @@ def run(args: argparse.Namespace) -> int:
             LearnerConfig(library=LibraryConfig(min_exemplars=args.min_exemplars))
         )
         every_s = 30.0 if args.checkpoint_every is None else args.checkpoint_every
-        skip = args.skip_bad_frames
-        folder = RunFolder(args.out, "learn", overwrite=args.overwrite)
-    with folder, _Interrupt() as interrupt:
-        return _stream(args, learner, src, folder.path, every_s, skip, interrupt)
+        skip, start, same = args.skip_bad_frames, 0, False
+    env = DemoStreamEnv(**src)  # the source is read before the folder is touched (--overwrite included)
+    if start > env.motion.n_frames:
+        raise JobError(
+            f"the checkpoint is at frame {start}, but the source has only {env.motion.n_frames} frames"
+        )
+    # resuming into the same folder keeps it; into another one, that folder starts a run of its own
+    with RunFolder(args.out or args.resume, "learn", resume=same, overwrite=args.overwrite) as folder:
+        return _stream(args, learner, env, src, folder.path, every_s, skip, start, skipped)
 
 
 def _stream(
     args: argparse.Namespace,
     learner: IncrementalHHMMLearner,
+    env: DemoStreamEnv,
     src: dict,
     out: Path,
     every_s: float,
     skip: bool,
-    interrupt: _Interrupt,
+    start: int,
+    skipped: list[int],
 ) -> int:
-    env = DemoStreamEnv(**src)
     rate = env.rate
-    start = learner.n_frames
-    extra = {
-        "source_args": src,
-        "fingerprint": source_fingerprint(src),
-        "checkpoint_every": every_s,
-        "skip_bad_frames": skip,
-    }
+    fingerprint = source_fingerprint(src)
+
+    def extra(frame: int) -> dict:
+        return {
+            "source_args": src,
+            "fingerprint": fingerprint,
+            "checkpoint_every": every_s,
+            "skip_bad_frames": skip,
+            "source_frame": frame,
+            "skipped_frames": list(skipped),
+        }
+
     if learner.finished:
         print("the checkpoint is of a finished stream; reporting it")
     total = env.motion.n_frames
-    if start > total:
-        raise JobError(f"the checkpoint is at frame {start}, but the source has only {total} frames")
     compile_s = backend.warm_up()
     if compile_s > 0.5:
         print(
@@ -335,37 +350,40 @@ def _stream(
     t0 = time.perf_counter()
     every = int(round(every_s * rate)) if every_s > 0 else 0
     stop = total if args.stop_at is None else min(total, int(round(args.stop_at * rate)))
-    skipped = 0
+    n_before = len(skipped)
+    frame = start
 
-    def observe(obs, label) -> list:
-        nonlocal skipped
+    def observe(obs, label) -> list | None:
+        """The learner's events for this frame, or None for a frame refused and skipped."""
         try:
             return learner.observe(obs, label)
-        except ValueError as exc:
+        except BadFrameError as exc:
             if not skip:
-                learner.save(out / CHECKPOINT, extra=extra)
+                learner.save(out / CHECKPOINT, extra=extra(frame))
                 raise JobError(
                     f"{exc}\nthe learner is saved as it was before this frame; drop such frames with "
                     f"--skip-bad-frames (hhmm-gym learn --resume {out} --skip-bad-frames)"
                 ) from None
-            skipped += 1
-            return []
+            skipped.append(frame)
+            return None
 
-    frame = start
-    if interrupt.signum is None:
+    with _Interrupt() as interrupt:
         if not learner.finished and start < stop and start >= env.n_steps:
             # only frames with no prediction target are left (the env cannot start there): feed them
             F = pose_features(env.motion).values
             for t in range(start, stop):
+                frame = t
                 observe(F[t], env.motion.label_name(t))
             frame = stop
             if stop >= total:
                 learner.flush()
-        elif not learner.finished and start < stop:
+        elif not learner.finished and start < stop and interrupt.signum is None:
             obs, info = env.reset(seed=args.seed, options={"start": start})
             bar = tqdm(total=stop, initial=start, unit="frame", desc="learning", dynamic_ncols=True)
+            lo, hi = env.action_space.low, env.action_space.high
             while True:
-                for ev in observe(obs, info.get("label")):
+                events = observe(obs, info.get("label"))
+                for ev in events or []:
                     if ev.kind == "formed":
                         tqdm.write(
                             f"  {frame / rate:7.1f} s  primitive {learner.library.name(ev.primitive)} formed"
@@ -383,23 +401,22 @@ def _stream(
                 )
                 if frame >= total:
                     break
-                action = learner.act(obs)  # before any save: the checkpoint holds this prediction
+                # before any save: the checkpoint holds this prediction (none for a skipped frame)
+                action = learner.act(obs) if events is not None else np.asarray(obs)
                 if interrupt.signum is not None:
                     break
                 if every and frame % every == 0:
-                    learner.save(out / CHECKPOINT, extra=extra)
+                    learner.save(out / CHECKPOINT, extra=extra(frame))
                 if frame >= stop:
                     break
-                obs, _, _, truncated, info = env.step(
-                    np.clip(action, env.action_space.low, env.action_space.high)
-                )
+                obs, _, _, truncated, info = env.step(np.clip(action, lo, hi))
                 if truncated and frame == total - 1:
                     continue  # the last frame is observed above on the next pass
             bar.close()
             if frame >= total and interrupt.signum is None:
                 learner.flush()
-    wall = time.perf_counter() - t0
-    learner.save(out / CHECKPOINT, extra=extra)
+        wall = time.perf_counter() - t0
+        learner.save(out / CHECKPOINT, extra=extra(frame))
     if interrupt.signum is not None:
         name = signal.Signals(interrupt.signum).name
         print(
@@ -407,10 +424,19 @@ def _stream(
             f"the learner is saved in {out / CHECKPOINT}\nresume with: hhmm-gym learn --resume {out}"
         )
         return 128 + interrupt.signum
-    if skipped:
-        print(f"skipped {skipped} bad frames (--skip-bad-frames)")
-    report = _report(learner, env, out, wall, frame_count=learner.n_frames - start, video=not args.no_video)
-    report["skipped_frames"] = skipped
+    if len(skipped) > n_before:
+        print(f"skipped {len(skipped) - n_before} bad frames (--skip-bad-frames)")
+    index = np.delete(np.arange(total), skipped)[: learner.n_frames]  # learner frame -> source frame
+    report = _report(
+        learner,
+        env,
+        out,
+        wall,
+        frame_count=learner.n_frames - (start - n_before),
+        video=not args.no_video,
+        index=index,
+    )
+    report["skipped_frames"] = len(skipped)
     (out / "report.json").write_text(json.dumps(report, indent=2, default=float))
     print(
         f"\nwrote {out}/ (learner.npz, report.json, assignments.csv, PNGs"
@@ -431,7 +457,13 @@ def _kmeans(X: np.ndarray, k: int, restarts: int = 5) -> np.ndarray:
 
 
 def _report(
-    learner: IncrementalHHMMLearner, env: DemoStreamEnv, out: Path, wall: float, frame_count: int, video: bool
+    learner: IncrementalHHMMLearner,
+    env: DemoStreamEnv,
+    out: Path,
+    wall: float,
+    frame_count: int,
+    video: bool,
+    index: np.ndarray | None = None,
 ) -> dict:
     lib, m, rate = learner.library, env.motion, env.rate
     names = [lib.name(p) for p in lib.primitives]
@@ -478,7 +510,9 @@ def _report(
         seg_id[s["start"] : s["end"]] = i
         if s["primitive"] is not None:
             prim[s["start"] : s["end"]] = s["primitive"]
-    labels = m.labels[:n] if m.labels is not None else None
+    if index is None:
+        index = np.arange(n)  # learner frame t is source frame index[t] (they differ after skipped frames)
+    labels = m.labels[index] if m.labels is not None else None
     with open(out / "assignments.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["frame", "time_s", "segment", "primitive", "label"])
@@ -503,7 +537,7 @@ def _report(
         )
     if labels is not None and (labels >= 0).any():
         feats = pose_features(m)
-        F = feats.values[:n]
+        F = feats.values[index]
         k = max(len(names), 1)
         km = _kmeans(F, k)
         keep = labels >= 0
@@ -521,7 +555,7 @@ def _report(
         )
         segs = [Segment(s["start"], s["end"], None, s["idle"]) for s in learner.segments]
         plot_segmentation(
-            feats.values[:n],
+            F,
             feats.names,
             rate,
             segs,

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from hhmm_gym import backend
+from hhmm_gym.errors import BadFrameError
 from hhmm_gym.persistence import load_state, read_meta, save_state
 from hhmm_gym.primitives import LibraryConfig, PrimitiveLibrary
 from hhmm_gym.segmentation import OnlineSegmenter, SegmenterConfig
@@ -167,7 +168,9 @@ class IncrementalHHMMLearner:
         if self.finished:
             raise RuntimeError("this learner was flushed (end of stream); load a checkpoint to go on")
         if label is not None and not isinstance(label, str):
-            raise ValueError(f"label must be a str or None, got {type(label).__name__}; nothing was stored")
+            raise BadFrameError(
+                f"label must be a str or None, got {type(label).__name__}; nothing was stored"
+            )
         segs = self.segmenter.push(frame)  # validates first: a bad frame changes nothing
         x = np.asarray(frame, dtype=np.float64)
         if self._pending_prediction is not None:
@@ -338,6 +341,10 @@ class IncrementalHHMMLearner:
             pids, paths, offsets, _ = self._match
             from hhmm_gym.hmm import kernels
 
+            if paths.shape[1] != R.shape[1]:  # compiled code does not check bounds
+                raise ValueError(
+                    f"the primitives' paths have {paths.shape[1]} features, the frames {R.shape[1]}"
+                )
             p, k, _ = kernels.best_window_match(R, paths, offsets)
             return pids[p], int(k)
         best = (np.inf, None, 0)

@@ -325,6 +325,8 @@ def run_sweep(
             points.append(p)
     else:
         points = grid_points(space)
+    for p in points:
+        learner_config(p)  # refuse a bad value (a drawn one too) before Ray starts
     keys = list(space)
     param_space = {"point": tune.grid_search(list(range(len(points))))}
 

@@ -217,10 +217,13 @@ def _hashable(k: Any) -> Any:
     return tuple(_hashable(v) for v in k) if isinstance(k, list) else k
 
 
-def _umask() -> int:
-    mask = os.umask(0)
+def _read_umask() -> int:
+    mask = os.umask(0)  # the only way to read it; done once, at import
     os.umask(mask)
     return mask
+
+
+_UMASK = _read_umask()
 
 
 def save_state(obj: Any, path: str | Path, kind: str, version: int, extra: dict | None = None) -> Path:
@@ -247,7 +250,7 @@ def save_state(obj: Any, path: str | Path, kind: str, version: int, extra: dict 
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600: give it every other output's mode
+        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600: give it every other output's mode
         with os.fdopen(fd, "wb") as f:
             np.savez(f, **arrays)
             f.flush()
@@ -402,3 +405,16 @@ def check_loaded(name: str, obj: Any) -> None:
         _int(name, obj, "n_observed")
     elif name.endswith(":OnlineSegmenter"):
         _int(name, obj, "n_frames")
+    elif name.endswith(":WindowDistanceStream"):  # its buffers go to compiled code: sizes must agree
+        W, H, D = _int(name, obj, "window", 1), _int(name, obj, "horizon", 1), _int(name, obj, "n_dims", 1)
+        B = _int(name, obj, "size", 1)
+        if B != W + H:
+            _fail(name, f"size {B} is not window + horizon ({W} + {H})")
+        _int(name, obj, "t", -1)
+        for attr, shape in (("_y", (B, D)), ("_k", (B, B)), ("_r", (B,)), ("_self", (B,))):
+            a = _array(name, obj, attr, shape)
+            if a.dtype != np.float64:
+                _fail(name, f"{attr} must be float64, got {a.dtype}")
+        inv = getattr(obj, "_inv", None)
+        if not isinstance(inv, float) or not np.isfinite(inv) or inv <= 0:
+            _fail(name, f"_inv must be a finite float > 0, got {inv!r}")

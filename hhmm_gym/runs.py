@@ -4,11 +4,12 @@ A run folder holds one run's outputs (``learner.npz``, ``report.json``,
 PNGs, MP4s). :class:`RunFolder` keeps two runs from mixing there:
 
 * a folder that already holds files is refused unless the run resumes it or
-  the caller asked to overwrite it (then the old outputs are removed first,
-  so no stale file is left beside the new ones);
-* while a run is live it holds ``.hhmm-gym.lock`` (created exclusively,
-  with the owner's process id): a second run into the same folder is
-  refused; a lock whose process is gone is taken over;
+  the caller asked to overwrite it (then the previous run's outputs are
+  removed first, so no stale file is left beside the new ones; a folder
+  holding anything else is refused all the same);
+* while a run is live it holds a ``flock`` on ``.hhmm-gym.lock`` (the
+  file names the owner's process id): a second run into the same folder is
+  refused; the lock of a process that is gone is free again;
 * temporary files left by a process killed mid-write (``*.tmp``) are removed;
 * a folder this run created and left empty (it failed before writing) is
   removed again.
@@ -16,28 +17,20 @@ PNGs, MP4s). :class:`RunFolder` keeps two runs from mixing there:
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import os
-import shutil
 from datetime import datetime
 from pathlib import Path
 
 log = logging.getLogger(__name__)
 LOCK = ".hhmm-gym.lock"
+# What ``hhmm-gym learn`` writes into its folder (what --overwrite may remove).
+RUN_OUTPUTS = ("learner.npz", "report.json", "assignments.csv", "*.png", "*.mp4")
 
 
 class RunFolderError(RuntimeError):
     """A run folder that cannot be used as asked (holds another run, or is in use)."""
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # exists, owned by someone else
-        return True
-    return True
 
 
 class RunFolder:
@@ -52,13 +45,25 @@ class RunFolder:
     resume : bool
         The run continues what the folder holds (its files are kept).
     overwrite : bool
-        Remove what a non-empty folder holds instead of refusing it.
+        Remove a previous run's outputs instead of refusing the folder. Only
+        files named in ``outputs`` are removed; a folder holding anything
+        else (another kind of file, a sub-folder) is refused all the same, so
+        ``--out ~ --overwrite`` deletes nothing.
+    outputs : tuple of str
+        Glob patterns of the files a run writes.
 
     Raises
     ------
     RunFolderError
         The folder holds files and neither ``resume`` nor ``overwrite`` was
-        given, or another live run holds its lock.
+        given (or it holds what is not a run's output), or another live run
+        holds its lock.
+
+    Notes
+    -----
+    The lock is an advisory ``flock`` on ``.hhmm-gym.lock``, held while the
+    process lives: the kernel drops it when the process ends, killed or not,
+    so a lock left by a dead run is taken over without guessing from a pid.
 
     Examples
     --------
@@ -67,7 +72,12 @@ class RunFolder:
     """
 
     def __init__(
-        self, out: str | Path | None, name: str, resume: bool = False, overwrite: bool = False
+        self,
+        out: str | Path | None,
+        name: str,
+        resume: bool = False,
+        overwrite: bool = False,
+        outputs: tuple[str, ...] = RUN_OUTPUTS,
     ) -> None:
         if out is None:
             out = Path("runs") / f"{name}-{datetime.now():%Y%m%d-%H%M%S}"
@@ -77,45 +87,57 @@ class RunFolder:
         self.created = not self.path.exists()
         self.path.mkdir(parents=True, exist_ok=True)
         self._lock = self.path / LOCK
+        self._fd: int | None = None
         self._take_lock()
         try:
             self._clean_orphans()
             held = [p for p in self.path.iterdir() if p.name != LOCK]
             if held and not resume:
+                names = ", ".join(sorted(p.name for p in held)[:5]) + (", ..." if len(held) > 5 else "")
                 if not overwrite:
-                    names = ", ".join(sorted(p.name for p in held)[:5])
                     raise RunFolderError(
-                        f"{self.path} already holds a run ({names}{', ...' if len(held) > 5 else ''}); "
+                        f"{self.path} already holds a run ({names}); "
                         "give another --out, --resume it, or --overwrite to replace it"
                     )
+                foreign = [p for p in held if not (p.is_file() and any(p.match(g) for g in outputs))]
+                if foreign:
+                    listed = ", ".join(sorted(p.name for p in foreign)[:5])
+                    raise RunFolderError(
+                        f"{self.path} holds what is not a run's output ({listed}); "
+                        "--overwrite replaces only a previous run: give another --out"
+                    )
                 for p in held:
-                    shutil.rmtree(p) if p.is_dir() else p.unlink()
-                log.info("removed the old contents of %s", self.path)
+                    p.unlink()
+                log.info("removed the previous run's outputs from %s", self.path)
         except BaseException:
             self.release()
             raise
 
     def _take_lock(self) -> None:
-        for _ in range(2):
+        for _ in range(5):
+            fd = os.open(self._lock, os.O_CREAT | os.O_RDWR, 0o644)
             try:
-                fd = os.open(self._lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
                 try:
-                    pid = int(self._lock.read_text().strip() or "0")
-                except (OSError, ValueError):
-                    pid = 0
-                if pid and pid != os.getpid() and _alive(pid):
-                    raise RunFolderError(
-                        f"{self.path} is in use by another run (process {pid}); "
-                        "wait for it or use another --out"
-                    ) from None
-                log.warning("taking over the stale lock of %s (process %s is gone)", self.path, pid or "?")
-                self._lock.unlink(missing_ok=True)
+                    pid = os.read(fd, 32).decode().strip() or "?"
+                finally:
+                    os.close(fd)
+                raise RunFolderError(
+                    f"{self.path} is in use by another run (process {pid}); wait for it or use another --out"
+                ) from None
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self._lock).st_ino
+            except FileNotFoundError:
+                same = False
+            if not same:  # the holder removed the file as we opened it: lock the new one
+                os.close(fd)
                 continue
-            with os.fdopen(fd, "w") as f:
-                f.write(str(os.getpid()))
+            os.ftruncate(fd, 0)
+            os.write(fd, str(os.getpid()).encode())
+            self._fd = fd
             return
-        raise RunFolderError(f"could not lock {self.path}")  # pragma: no cover - a race lost twice
+        raise RunFolderError(f"could not lock {self.path}")  # pragma: no cover - lost the race five times
 
     def _clean_orphans(self) -> None:
         for p in self.path.glob("*.tmp"):
@@ -124,7 +146,10 @@ class RunFolder:
 
     def release(self) -> None:
         """Drop the lock, and the folder itself if this run created it and wrote nothing."""
-        self._lock.unlink(missing_ok=True)
+        if self._fd is not None:
+            self._lock.unlink(missing_ok=True)  # while still holding it: nobody else owns this file
+            os.close(self._fd)
+            self._fd = None
         if self.created and self.path.is_dir() and not any(self.path.iterdir()):
             self.path.rmdir()
 

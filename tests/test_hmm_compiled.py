@@ -118,7 +118,7 @@ def test_fit_and_score_agree(topology: str, jump: int, rng: np.random.Generator)
 
 
 def test_state_never_visited_keeps_its_parameters(rng: np.random.Generator) -> None:
-    """A left-right model with more states than a short sequence can use beyond the first ones."""
+    """States no sequence can reach (the chain never leaves states 0-1) keep their parameters."""
     m = random_model(4, 2, "ergodic", "diag", rng)
     m.transmat_ = np.array(
         [[0.9, 0.1, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.5, 0.5], [0.0, 0.0, 0.5, 0.5]]

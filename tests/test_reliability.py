@@ -222,6 +222,12 @@ EDITS = {
         -a[_obj(m, ":GaussianHMM")[0]["attrs"]["covars_"]["__array__"]],
     ),
     "an invalid config": lambda m, a: _obj(m, ":LibraryConfig")[0]["attrs"].__setitem__("min_exemplars", 1),
+    "window buffers smaller than their size": lambda m, a: a.__setitem__(
+        _obj(m, ":WindowDistanceStream")[0]["attrs"]["_k"]["__array__"], np.zeros((2, 2))
+    ),
+    "a window size that is not window + horizon": lambda m, a: _obj(m, ":WindowDistanceStream")[0][
+        "attrs"
+    ].__setitem__("size", 10**6),
 }
 
 
@@ -232,7 +238,18 @@ def test_the_loader_refuses_a_crafted_file(saved: Path, tmp_path: Path, what: st
         IncrementalHHMMLearner.load(bad)
 
 
-LEARNED = ("startprob_", "transmat_", "means_", "covars_", "row_counts_", "trained_")
+LEARNED = (
+    "startprob_",
+    "transmat_",
+    "means_",
+    "covars_",
+    "row_counts_",
+    "trained_",
+    "_y",
+    "_k",
+    "_r",
+    "_self",
+)
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -285,6 +302,8 @@ def test_fuzz_mutated_arrays_are_refused_or_load_into_a_sound_model(
     assert np.isfinite(A).all() and (A >= 0).all() and np.allclose(A.sum(1), 1.0)
     seg = np.zeros((30, lr.library.n_features))
     assert not np.isnan(lr.library.score(seg)).any()
+    for x in np.zeros((5, lr.segmenter.n_features)):  # the compiled segmenter runs on what was loaded
+        lr.observe(x)
 
 
 # -------------------------------------------------------------- 5. run folders
@@ -292,25 +311,71 @@ def test_a_run_folder_holding_a_run_is_refused_unless_overwritten(tmp_path: Path
     out = tmp_path / "run"
     args = ["learn", "--markov", "3", "--seed", "1", "--no-video", "--out", str(out)]
     assert main(args) == 0
-    (out / "stale.txt").write_text("from an older run")
+    (out / "table_9.png").write_bytes(b"a stale table of an older, longer run")
     assert main(args) == 2
     assert "already holds a run" in capsys.readouterr().err
-    assert (out / "stale.txt").exists()
+    assert (out / "table_9.png").exists()
     assert main([*args, "--overwrite"]) == 0
-    assert not (out / "stale.txt").exists() and (out / "learner.npz").exists()
+    assert not (out / "table_9.png").exists() and (out / "learner.npz").exists()
     assert not (out / LOCK).exists()
 
 
+def test_overwrite_removes_only_a_previous_runs_outputs(tmp_path: Path, capsys) -> None:
+    home = tmp_path / "home"
+    (home / "papers").mkdir(parents=True)
+    (home / "notes.txt").write_text("mine")
+    assert main(["learn", "--markov", "3", "--no-video", "--overwrite", "--out", str(home)]) == 2
+    assert "not a run's output" in capsys.readouterr().err
+    assert (home / "notes.txt").read_text() == "mine" and (home / "papers").is_dir()
+
+
+def test_overwrite_checks_the_source_before_removing_anything(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    assert main(["learn", "--markov", "3", "--seed", "1", "--no-video", "--out", str(out)]) == 0
+    before = sorted(p.name for p in out.iterdir())
+    broken = tmp_path / "broken.amc"
+    broken.write_text("1\nroot 1 2\n")
+    assert (
+        main(["learn", "--source", "amc", str(broken), "--overwrite", "--no-video", "--out", str(out)]) == 2
+    )
+    assert sorted(p.name for p in out.iterdir()) == before
+
+
+def test_resume_into_another_folder_is_a_new_run_there(tmp_path: Path, capsys) -> None:
+    a, b = tmp_path / "a", tmp_path / "b"
+    base = ["learn", "--markov", "4", "--seed", "1", "--no-video"]
+    assert main([*base, "--out", str(a), "--stop-at", "4"]) == 0
+    b.mkdir()
+    (b / "report_other.json").write_text("{}")
+    assert main(["learn", "--resume", str(a), "--no-video", "--out", str(b)]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    (b / "report_other.json").unlink()
+    assert main(["learn", "--resume", str(a), "--no-video", "--out", str(b)]) == 0
+    assert (b / "learner.npz").exists() and IncrementalHHMMLearner.load(b / "learner.npz").finished
+
+
 def test_a_live_run_holds_its_folder(tmp_path: Path) -> None:
-    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import time; from hhmm_gym.runs import RunFolder; "
+            f"r = RunFolder({str(tmp_path)!r}, 'learn', resume=True); "
+            "print('held', flush=True); time.sleep(60)",
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
-        (tmp_path / LOCK).write_text(str(sleeper.pid))
-        with pytest.raises(RunFolderError, match=f"in use by another run \\(process {sleeper.pid}\\)"):
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(RunFolderError, match=f"in use by another run \\(process {holder.pid}\\)"):
             RunFolder(tmp_path, "learn", resume=True)
     finally:
-        sleeper.kill()
-        sleeper.wait()
-    with RunFolder(tmp_path, "learn", resume=True):  # its process is gone: the stale lock is taken over
+        holder.kill()
+        holder.wait()
+    assert (tmp_path / LOCK).exists()  # a killed holder leaves the file, but not the lock
+    with RunFolder(tmp_path, "learn", resume=True):
         assert (tmp_path / LOCK).read_text() == str(os.getpid())
     assert not (tmp_path / LOCK).exists()
 
@@ -559,3 +624,38 @@ def test_two_runs_into_one_folder_the_second_is_refused(tmp_path: Path) -> None:
     first.send_signal(signal.SIGTERM)
     first.communicate(timeout=60)
     assert IncrementalHHMMLearner.load(out / "learner.npz").n_frames > 0  # the first run's work is intact
+
+
+def test_skip_bad_frames_skips_what_the_learner_refuses_and_resumes_in_place(tmp_path: Path, capsys) -> None:
+    """A root 3000 units up passes the AMC bounds but not the learner's (a root height of 76 m)."""
+    src = default_data_dir()
+    lines = (src / "13_30.amc").read_text().splitlines(keepends=True)
+    head = [i for i, line in enumerate(lines) if line.strip() == "1201"][0]  # 10 s
+    lines, seen = lines[:head], 0
+    for i, line in enumerate(lines):
+        parts = line.split()
+        if parts and parts[0] == "root":
+            seen += 1
+            if 400 <= seen <= 404:
+                lines[i] = " ".join([parts[0], parts[1], "3000", *parts[3:]]) + "\n"
+    amc = tmp_path / "high.amc"
+    amc.write_text("".join(lines))
+    out = tmp_path / "run"
+    assert main(["learn", "--source", "amc", str(amc), "--no-video", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "not a pose" in err and f"--resume {out} --skip-bad-frames" in err
+    stopped = IncrementalHHMMLearner.load(out / "learner.npz")
+    assert 0 < stopped.n_frames < 110  # saved as it was before the bad frame
+    assert main(["learn", "--resume", str(out), "--skip-bad-frames", "--no-video"]) == 0
+    resumed = IncrementalHHMMLearner.load(out / "learner.npz")
+    extra = IncrementalHHMMLearner.read_extra(out / "learner.npz")
+    n_source = load_amc(amc, labels=False).n_frames
+    assert extra["skipped_frames"] and resumed.n_frames == n_source - len(extra["skipped_frames"])
+    fresh = tmp_path / "fresh"
+    assert (
+        main(["learn", "--source", "amc", str(amc), "--skip-bad-frames", "--no-video", "--out", str(fresh)])
+        == 0
+    )
+    same_model(IncrementalHHMMLearner.load(fresh / "learner.npz"), resumed)
+    report = json.loads((fresh / "report.json").read_text())
+    assert report["skipped_frames"] == len(extra["skipped_frames"])

@@ -32,6 +32,7 @@ from collections import deque
 
 import numpy as np
 
+from ..errors import BadFrameError
 from .config import FrameSettings, SegmenterConfig
 from .signal import compress, delay_embed, segmenter_signal, snap_to_minimum, speed, speed_between
 from .stages import Assembler, IdleRuns, Segment, calibrate
@@ -219,19 +220,21 @@ class OnlineSegmenter:
         try:
             x = np.array(frame, dtype=np.float64)
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"frame {self.n_frames} is not numeric: {exc}") from None
+            raise BadFrameError(f"frame {self.n_frames} is not numeric: {exc}") from None
         if x.ndim != 1:
-            raise ValueError(f"frame {self.n_frames} must be 1-D (one feature vector), got shape {x.shape}")
+            raise BadFrameError(
+                f"frame {self.n_frames} must be 1-D (one feature vector), got shape {x.shape}"
+            )
         if self.n_features is not None and len(x) != self.n_features:
-            raise ValueError(
+            raise BadFrameError(
                 f"frame {self.n_frames} has {len(x)} features, expected {self.n_features} "
                 "(the length of the first frame); push frames from the same feature extractor"
             )
         if len(x) == 0:
-            raise ValueError(f"frame {self.n_frames} is empty")
+            raise BadFrameError(f"frame {self.n_frames} is empty")
         bad = np.flatnonzero(~np.isfinite(x))
         if len(bad):
-            raise ValueError(
+            raise BadFrameError(
                 f"frame {self.n_frames} has NaN/inf in features {bad[:10].tolist()}: drop or repair the "
                 "frame (e.g. hold the last good value) and push the next one; nothing was stored"
             )
@@ -239,7 +242,7 @@ class OnlineSegmenter:
         big = np.flatnonzero(np.abs(x) > limit)
         if len(big):
             i = int(big[0])
-            raise ValueError(
+            raise BadFrameError(
                 f"frame {self.n_frames}, feature {i}: {x[i]:.6g} is outside +-{limit:g}, not a pose "
                 f"({len(big)} such features); drop or repair the frame and push the next one; "
                 "nothing was stored"

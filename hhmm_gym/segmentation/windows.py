@@ -70,8 +70,17 @@ class WindowDistanceStream:
         if backend.compiled():
             from . import kernels
 
-            self.t += 1
             y = np.ascontiguousarray(y, dtype=np.float64)
+            B = self.size
+            if (
+                y.shape != (self.n_dims,)
+                or self._y.shape != (B, self.n_dims)
+                or self._k.shape != (B, B)
+                or self._r.shape != (B,)
+                or self._self.shape != (B,)
+            ):  # compiled code does not check bounds: refuse what would write past a buffer
+                raise ValueError(f"window buffers of the wrong size for {B} states of {self.n_dims} values")
+            self.t += 1
             return kernels.window_push(
                 y, self._y, self._k, self._r, self._self, self.t, self.window, self.horizon, self._inv
             )

@@ -293,6 +293,10 @@ def run(args: argparse.Namespace) -> int:
         )
         skip = bool(extra.get("skip_bad_frames", False)) or args.skip_bad_frames
         skipped = [int(f) for f in extra.get("skipped_frames", [])]
+        if skip and "source_frame" not in extra:
+            raise JobError(
+                f"{ckpt} skipped frames but does not say where in the source it stopped; start a new run"
+            )
         start = int(extra.get("source_frame", learner.n_frames))
         if start - len(skipped) != learner.n_frames:
             raise JobError(f"{ckpt}: its source position and frame count disagree; start a new run instead")
@@ -365,6 +369,7 @@ def _stream(
                     f"--skip-bad-frames (hhmm-gym learn --resume {out} --skip-bad-frames)"
                 ) from None
             skipped.append(frame)
+            learner.drop_prediction()  # it was for the frame just skipped: score nothing against it
             return None
 
     with _Interrupt() as interrupt:
@@ -375,8 +380,6 @@ def _stream(
                 frame = t
                 observe(F[t], env.motion.label_name(t))
             frame = stop
-            if stop >= total:
-                learner.flush()
         elif not learner.finished and start < stop and interrupt.signum is None:
             obs, info = env.reset(seed=args.seed, options={"start": start})
             bar = tqdm(total=stop, initial=start, unit="frame", desc="learning", dynamic_ncols=True)
@@ -402,7 +405,7 @@ def _stream(
                 if frame >= total:
                     break
                 # before any save: the checkpoint holds this prediction (none for a skipped frame)
-                action = learner.act(obs) if events is not None else np.asarray(obs)
+                action = learner.act(obs) if events is not None else np.nan_to_num(np.asarray(obs, float))
                 if interrupt.signum is not None:
                     break
                 if every and frame % every == 0:
@@ -413,8 +416,8 @@ def _stream(
                 if truncated and frame == total - 1:
                     continue  # the last frame is observed above on the next pass
             bar.close()
-            if frame >= total and interrupt.signum is None:
-                learner.flush()
+        if frame >= total and not learner.finished and interrupt.signum is None:
+            learner.flush()  # also when a resume finds the whole source already observed
         wall = time.perf_counter() - t0
         learner.save(out / CHECKPOINT, extra=extra(frame))
     if interrupt.signum is not None:
@@ -515,10 +518,10 @@ def _report(
     labels = m.labels[index] if m.labels is not None else None
     with open(out / "assignments.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["frame", "time_s", "segment", "primitive", "label"])
-        for t in range(n):
+        w.writerow(["frame", "source_frame", "time_s", "segment", "primitive", "label"])
+        for t in range(n):  # frame: as the learner counted; source_frame, time_s: in the recording
             lab = m.label_names[labels[t]] if labels is not None and labels[t] >= 0 else ""
-            w.writerow([t, f"{t / rate:.4f}", seg_id[t], prim[t], lab])
+            w.writerow([t, index[t], f"{index[t] / rate:.4f}", seg_id[t], prim[t], lab])
     p = learner.prediction
     if p["n"]:
         n_p = p["n"]

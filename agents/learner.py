@@ -311,6 +311,10 @@ class IncrementalHHMMLearner:
         self._pending_prediction = pred if horizon == 1 and self._recent else None
         return pred
 
+    def drop_prediction(self) -> None:
+        """Forget the pending prediction (its frame will not come: the caller skipped it)."""
+        self._pending_prediction = None
+
     def _check_obs(self, obs) -> np.ndarray:
         """``act``'s frame (normally the one just observed): the same checks as ``observe``'s."""
         try:

@@ -17,6 +17,7 @@ PNGs, MP4s). :class:`RunFolder` keeps two runs from mixing there:
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import logging
 import os
@@ -26,7 +27,19 @@ from pathlib import Path
 log = logging.getLogger(__name__)
 LOCK = ".hhmm-gym.lock"
 # What ``hhmm-gym learn`` writes into its folder (what --overwrite may remove).
-RUN_OUTPUTS = ("learner.npz", "report.json", "assignments.csv", "*.png", "*.mp4")
+RUN_OUTPUTS = (
+    "learner.npz",
+    "report.json",
+    "assignments.csv",
+    "table_*.png",
+    "segmentation.png",
+    "tree.png",
+    "primitive_*.mp4",
+    "learner.npz.*.tmp",
+)
+# Files only a run writes: a folder without one of them is not a run's, whatever else it holds.
+RUN_MARKERS = ("learner.npz", "report.json")
+ORPHANS = "learner.npz.*.tmp"  # what a write killed midway leaves (persistence.save_state)
 
 
 class RunFolderError(RuntimeError):
@@ -90,7 +103,6 @@ class RunFolder:
         self._fd: int | None = None
         self._take_lock()
         try:
-            self._clean_orphans()
             held = [p for p in self.path.iterdir() if p.name != LOCK]
             if held and not resume:
                 names = ", ".join(sorted(p.name for p in held)[:5]) + (", ..." if len(held) > 5 else "")
@@ -100,6 +112,8 @@ class RunFolder:
                         "give another --out, --resume it, or --overwrite to replace it"
                     )
                 foreign = [p for p in held if not (p.is_file() and any(p.match(g) for g in outputs))]
+                if not any((self.path / m).is_file() for m in RUN_MARKERS):
+                    foreign = foreign or held
                 if foreign:
                     listed = ", ".join(sorted(p.name for p in foreign)[:5])
                     raise RunFolderError(
@@ -109,38 +123,52 @@ class RunFolder:
                 for p in held:
                     p.unlink()
                 log.info("removed the previous run's outputs from %s", self.path)
+            self._clean_orphans()  # the folder is ours now
         except BaseException:
             self.release()
             raise
 
     def _take_lock(self) -> None:
         for _ in range(5):
-            fd = os.open(self._lock, os.O_CREAT | os.O_RDWR, 0o644)
+            try:
+                fd = os.open(self._lock, os.O_CREAT | os.O_RDWR | os.O_NOFOLLOW, 0o644)
+            except OSError as exc:
+                raise RunFolderError(f"cannot open the lock file {self._lock}: {exc}") from None
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
+            except OSError as exc:
+                if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN):
+                    os.close(fd)
+                    raise RunFolderError(
+                        f"cannot lock {self.path} ({exc}); use a folder on a local disk"
+                    ) from None
                 try:
-                    pid = os.read(fd, 32).decode().strip() or "?"
+                    pid = os.read(fd, 32).decode(errors="replace").strip() or "?"
                 finally:
                     os.close(fd)
                 raise RunFolderError(
                     f"{self.path} is in use by another run (process {pid}); wait for it or use another --out"
                 ) from None
             try:
-                same = os.fstat(fd).st_ino == os.stat(self._lock).st_ino
-            except FileNotFoundError:
-                same = False
+                try:
+                    same = os.fstat(fd).st_ino == os.stat(self._lock).st_ino
+                except FileNotFoundError:
+                    same = False
+                if same:
+                    os.ftruncate(fd, 0)
+                    os.write(fd, str(os.getpid()).encode())
+            except OSError:
+                os.close(fd)
+                raise
             if not same:  # the holder removed the file as we opened it: lock the new one
                 os.close(fd)
                 continue
-            os.ftruncate(fd, 0)
-            os.write(fd, str(os.getpid()).encode())
             self._fd = fd
             return
         raise RunFolderError(f"could not lock {self.path}")  # pragma: no cover - lost the race five times
 
     def _clean_orphans(self) -> None:
-        for p in self.path.glob("*.tmp"):
+        for p in self.path.glob(ORPHANS):
             log.info("removing %s, left by a run killed while writing", p)
             p.unlink(missing_ok=True)
 

@@ -329,6 +329,17 @@ def test_overwrite_removes_only_a_previous_runs_outputs(tmp_path: Path, capsys) 
     assert (home / "notes.txt").read_text() == "mine" and (home / "papers").is_dir()
 
 
+def test_overwrite_never_empties_a_folder_of_pictures(tmp_path: Path) -> None:
+    pics = tmp_path / "Pictures"
+    pics.mkdir()
+    for name in ("holiday.png", "wedding.mp4", "draft.tmp"):
+        (pics / name).write_bytes(b"precious")
+    for kw in ({}, {"overwrite": True}):
+        with pytest.raises(RunFolderError):
+            RunFolder(pics, "learn", **kw)
+    assert sorted(p.name for p in pics.iterdir()) == ["draft.tmp", "holiday.png", "wedding.mp4"]
+
+
 def test_overwrite_checks_the_source_before_removing_anything(tmp_path: Path) -> None:
     out = tmp_path / "run"
     assert main(["learn", "--markov", "3", "--seed", "1", "--no-video", "--out", str(out)]) == 0
@@ -659,3 +670,8 @@ def test_skip_bad_frames_skips_what_the_learner_refuses_and_resumes_in_place(tmp
     same_model(IncrementalHHMMLearner.load(fresh / "learner.npz"), resumed)
     report = json.loads((fresh / "report.json").read_text())
     assert report["skipped_frames"] == len(extra["skipped_frames"])
+    # no prediction is scored against a frame other than its own: none for a skipped frame, none
+    # for the frame after a skipped run (its prediction was made for the skipped one)
+    sk = extra["skipped_frames"]
+    runs = sum(1 for i, f in enumerate(sk) if i == 0 or f != sk[i - 1] + 1)
+    assert resumed.prediction["n"] == resumed.n_frames - 1 - runs

@@ -149,6 +149,7 @@ def test_the_main_job_writes_its_run_folder(tmp_path, capsys):
     rows = list(csv.DictReader(open(out / "assignments.csv")))
     assert len(rows) == rep["frames"] and rows[0].keys() == {
         "frame",
+        "source_frame",
         "time_s",
         "segment",
         "primitive",

@@ -595,19 +595,27 @@ def test_kill_at_random_points_and_resume_gives_the_uninterrupted_model(tmp_path
         )
 
 
-def test_the_job_refuses_a_bad_amc_frame_then_skips_it_when_asked(tmp_path: Path, capsys) -> None:
-    src = default_data_dir()
-    lines = (src / "13_30.amc").read_text().splitlines(keepends=True)
-    head = [i for i, line in enumerate(lines) if line.strip() == "1201"][0]  # 10 s
+def edited_clip(dst: Path, bone: str, frames: range, edit) -> Path:
+    """The first 10 s of CMU trial 13_30 with ``bone``'s line of the given (1-based) frames edited.
+
+    ``edit`` takes the line's tokens (the bone name first) and returns the new tokens.
+    """
+    lines = (default_data_dir() / "13_30.amc").read_text().splitlines(keepends=True)
+    head = [i for i, line in enumerate(lines) if line.strip() == "1201"][0]
     lines, seen = lines[:head], 0
     for i, line in enumerate(lines):
         parts = line.split()
-        if parts and parts[0] == "lowerback":
+        if parts and parts[0] == bone:
             seen += 1
-            if seen == 300:  # frame 300's first lower-back angle
-                lines[i] = " ".join([parts[0], "1e30", *parts[2:]]) + "\n"
-    amc = tmp_path / "bad.amc"
-    amc.write_text("".join(lines))
+            if seen in frames:
+                lines[i] = " ".join(edit(parts)) + "\n"
+    dst.write_text("".join(lines))
+    return dst
+
+
+def test_the_job_refuses_a_bad_amc_frame_then_skips_it_when_asked(tmp_path: Path, capsys) -> None:
+    # frame 300's first lower-back angle
+    amc = edited_clip(tmp_path / "bad.amc", "lowerback", range(300, 301), lambda p: [p[0], "1e30", *p[2:]])
     out = tmp_path / "run"
     assert main(["learn", "--source", "amc", str(amc), "--no-video", "--out", str(out)]) == 2
     err = capsys.readouterr().err
@@ -639,18 +647,7 @@ def test_two_runs_into_one_folder_the_second_is_refused(tmp_path: Path) -> None:
 
 def test_skip_bad_frames_skips_what_the_learner_refuses_and_resumes_in_place(tmp_path: Path, capsys) -> None:
     """A root 3000 units up passes the AMC bounds but not the learner's (a root height of 76 m)."""
-    src = default_data_dir()
-    lines = (src / "13_30.amc").read_text().splitlines(keepends=True)
-    head = [i for i, line in enumerate(lines) if line.strip() == "1201"][0]  # 10 s
-    lines, seen = lines[:head], 0
-    for i, line in enumerate(lines):
-        parts = line.split()
-        if parts and parts[0] == "root":
-            seen += 1
-            if 400 <= seen <= 404:
-                lines[i] = " ".join([parts[0], parts[1], "3000", *parts[3:]]) + "\n"
-    amc = tmp_path / "high.amc"
-    amc.write_text("".join(lines))
+    amc = edited_clip(tmp_path / "high.amc", "root", range(400, 405), lambda p: [p[0], p[1], "3000", *p[3:]])
     out = tmp_path / "run"
     assert main(["learn", "--source", "amc", str(amc), "--no-video", "--out", str(out)]) == 2
     err = capsys.readouterr().err

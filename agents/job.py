@@ -281,7 +281,8 @@ def run(args: argparse.Namespace) -> int:
         learner = IncrementalHHMMLearner.load(ckpt)
         extra = IncrementalHHMMLearner.read_extra(ckpt)
         src = extra["source_args"]
-        if "fingerprint" in extra and source_fingerprint(src) != extra["fingerprint"]:
+        fingerprint = source_fingerprint(src)
+        if "fingerprint" in extra and fingerprint != extra["fingerprint"]:
             raise JobError(
                 f"the source of {ckpt} changed since the checkpoint (a file was replaced, edited or "
                 "truncated); resuming would mix two recordings: start a new run instead"
@@ -304,6 +305,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"resuming {ckpt} at frame {learner.n_frames} ({src})")
     else:
         src = _source_args(args)
+        fingerprint = source_fingerprint(src)
         learner = IncrementalHHMMLearner(
             LearnerConfig(library=LibraryConfig(min_exemplars=args.min_exemplars))
         )
@@ -316,7 +318,7 @@ def run(args: argparse.Namespace) -> int:
         )
     # resuming into the same folder keeps it; into another one, that folder starts a run of its own
     with RunFolder(args.out or args.resume, "learn", resume=same, overwrite=args.overwrite) as folder:
-        return _stream(args, learner, env, src, folder.path, every_s, skip, start, skipped)
+        return _stream(args, learner, env, src, fingerprint, folder.path, every_s, skip, start, skipped)
 
 
 def _stream(
@@ -324,6 +326,7 @@ def _stream(
     learner: IncrementalHHMMLearner,
     env: DemoStreamEnv,
     src: dict,
+    fingerprint: dict,
     out: Path,
     every_s: float,
     skip: bool,
@@ -331,7 +334,6 @@ def _stream(
     skipped: list[int],
 ) -> int:
     rate = env.rate
-    fingerprint = source_fingerprint(src)
 
     def extra(frame: int) -> dict:
         return {

@@ -11,6 +11,7 @@ import numpy as np
 
 from hhmm_gym import backend
 from hhmm_gym.errors import BadFrameError
+from hhmm_gym.hmm.validation import stacked
 from hhmm_gym.persistence import load_state, read_meta, save_state
 from hhmm_gym.primitives import LibraryConfig, PrimitiveLibrary
 from hhmm_gym.segmentation import OnlineSegmenter, SegmenterConfig
@@ -338,9 +339,7 @@ class IncrementalHHMMLearner:
             if getattr(self, "_match", None) is None:
                 pids = self.library.primitives
                 paths = [self._trajectory(p) for p in pids]
-                offsets = np.zeros(len(paths) + 1, dtype=np.int64)
-                np.cumsum([len(p) for p in paths], out=offsets[1:])
-                cat = np.ascontiguousarray(np.concatenate(paths))
+                cat, offsets = stacked(paths)
                 self._match = (pids, cat, offsets, dict(zip(pids, paths, strict=True)))
             pids, paths, offsets, _ = self._match
             from hhmm_gym.hmm import kernels

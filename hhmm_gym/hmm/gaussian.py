@@ -27,8 +27,8 @@ from scipy.ndimage import gaussian_filter1d
 
 from .. import backend
 from .emissions import diag_log_density, floor_diag, floor_full, full_log_density
-from .recursions import backward_batch, forward_batch, viterbi
-from .validation import as_sequences
+from .recursions import _kernels, backward_batch, forward_batch, viterbi
+from .validation import as_sequences, stacked
 
 logger = logging.getLogger(__name__)
 
@@ -80,12 +80,6 @@ def kmeans(
             if len(members):
                 centres[c] = members.mean(0)
     return centres, labels
-
-
-def _kernels():
-    from . import kernels
-
-    return kernels
 
 
 def _expected_transitions(
@@ -376,12 +370,6 @@ class GaussianHMM:
             np.ascontiguousarray(self.covars_, dtype=np.float64),
         )
 
-    def _concatenated(self, seqs: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        offsets = np.zeros(len(seqs) + 1, dtype=np.int64)
-        np.cumsum([len(s) for s in seqs], out=offsets[1:])
-        X = seqs[0] if len(seqs) == 1 else np.concatenate(seqs)
-        return X, offsets
-
     def _log_params(self) -> tuple[np.ndarray, np.ndarray]:
         with np.errstate(divide="ignore"):
             return np.log(self.startprob_), np.log(self.transmat_)
@@ -427,7 +415,7 @@ class GaussianHMM:
         seqs = self._sequences(sequences)
         lpi, lA = self._log_params()
         if self._fused():
-            X, offsets = self._concatenated(seqs)
+            X, offsets = stacked(seqs)
             return _kernels().diag_log_likelihood(X, offsets, *self._diag_params(), lpi, lA)
         out = np.empty(len(seqs))
         for idx, log_obs, lengths in self._batches(seqs):
@@ -523,7 +511,7 @@ class GaussianHMM:
 
     def _accumulate_compiled(self, seqs: list[np.ndarray]) -> dict[str, np.ndarray | float]:
         lpi, lA = self._log_params()
-        X, offsets = self._concatenated(seqs)
+        X, offsets = stacked(seqs)
         ll, start, trans, post, obs, obs2 = _kernels().diag_estep(X, offsets, *self._diag_params(), lpi, lA)
         bad = np.flatnonzero(~np.isfinite(ll))
         if bad.size:

@@ -50,7 +50,12 @@ def _lse_row(v: np.ndarray) -> float:  # pragma: no cover - compiled
 def _forward_one(
     log_obs: np.ndarray, lpi: np.ndarray, lA: np.ndarray, la: np.ndarray
 ) -> None:  # pragma: no cover
-    """``la[t, j]`` for one (T, N) sequence, written in place."""
+    """``la[t, j]`` for one (T, N) sequence, written in place.
+
+    The log-sum-exp over allowed transitions is written out here and in
+    :func:`_backward_one` rather than shared: as a called helper it measured
+    12% slower per Baum-Welch iteration (scripts/bench_hmm.py).
+    """
     T, N = log_obs.shape
     for j in range(N):
         la[0, j] = lpi[j] + log_obs[0, j]

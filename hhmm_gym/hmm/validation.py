@@ -69,3 +69,22 @@ def as_sequences(
             n_features = K
         out.append(a)
     return out
+
+
+def stacked(arrays: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Arrays one after another along axis 0, and where each starts (as the compiled kernels take them).
+
+    Parameters
+    ----------
+    arrays : sequence of ndarray, each shape (T_i, K)
+
+    Returns
+    -------
+    X : ndarray, shape (sum T_i, K), C-contiguous float64
+    offsets : ndarray of int64, shape (len(arrays) + 1,)
+        Array i is ``X[offsets[i]:offsets[i + 1]]``.
+    """
+    offsets = np.zeros(len(arrays) + 1, dtype=np.int64)
+    np.cumsum([len(a) for a in arrays], out=offsets[1:])
+    X = arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
+    return np.ascontiguousarray(X, dtype=np.float64), offsets

@@ -29,6 +29,7 @@ from scipy.cluster.hierarchy import linkage
 from scipy.spatial.distance import squareform
 
 from ..hmm import GaussianHMM, ModelBank
+from ..hmm.validation import stacked
 from ..motion import Motion, features_to_qpos
 from ..motion.humanoid import plant_feet
 from .config import LibraryConfig
@@ -317,9 +318,7 @@ class PrimitiveLibrary:
         if hit is None or any(a is not b for a, b in zip(hit[0], exemplars, strict=True)):
             if len(cache) > 512:  # old node contents: drop them all, the live ones come back at once
                 cache.clear()
-            offsets = np.zeros(len(exemplars) + 1, dtype=np.int64)
-            np.cumsum([len(e.frames) for e in exemplars], out=offsets[1:])
-            X = np.ascontiguousarray(np.concatenate([e.frames for e in exemplars]), dtype=np.float64)
+            X, offsets = stacked([e.frames for e in exemplars])
             hit = cache[key] = (tuple(exemplars), X, offsets)
         return hit[1], hit[2]
 

@@ -88,6 +88,15 @@ class LibraryConfig:
     still_range : float
         A segment whose every feature moves less than this (peak to peak) is
         skipped as still.
+    merge : bool
+        A cluster that forms a primitive joins an existing primitive instead
+        when each accepts at least ``merge_accept`` of the other's segments:
+        the same movement, found twice.
+    merge_accept : float
+        In (0, 1].
+    rerecognise : bool
+        Once a primitive forms (or grows by a merge), the root's unknown
+        segments it now recognises become its exemplars.
     seed : int
         Seeds the sampling used in generation; learning is deterministic.
     """
@@ -112,6 +121,9 @@ class LibraryConfig:
     retrain_every: int = 5
     min_frames: int = 10
     still_range: float = 0.02
+    merge: bool = True
+    merge_accept: float = 0.5
+    rerecognise: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -136,6 +148,11 @@ class LibraryConfig:
                 raise ValueError(f"LibraryConfig.{name} must be finite, got {v}")
         if min(self.max_exemplars, self.max_unknown) < self.min_exemplars:
             raise ValueError("LibraryConfig.max_exemplars and max_unknown must be >= min_exemplars")
+        if not 0 < self.merge_accept <= 1:
+            raise ValueError(f"LibraryConfig.merge_accept must be in (0, 1], got {self.merge_accept}")
+        for name in ("merge", "rerecognise"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"LibraryConfig.{name} must be True or False, got {getattr(self, name)!r}")
         if self.direction_scale < 0:
             raise ValueError(f"LibraryConfig.direction_scale must be >= 0, got {self.direction_scale}")
         if self.min_frames < max(self.segment_states, self.primitive_states):

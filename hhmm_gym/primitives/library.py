@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.cluster.hierarchy import linkage
@@ -55,6 +55,12 @@ class Recognition:
         Which primitives accept it.
     formed : int or None
         A primitive this observation completed.
+    merged : int or None
+        The existing primitive that a cluster this observation completed
+        turned out to be (``merge``): the cluster joined it instead of forming.
+    adopted : list of int
+        Observation indices of the root's unknown segments that the new or
+        grown primitive recognised and took in (``rerecognise``).
     node : int or None
         Where it was placed in the tree (-1 = root).
     skipped : str or None
@@ -68,6 +74,8 @@ class Recognition:
     formed: int | None = None
     node: int | None = None
     skipped: str | None = None
+    merged: int | None = None
+    adopted: list[int] = field(default_factory=list)
 
     @property
     def known(self) -> bool:
@@ -295,7 +303,13 @@ class PrimitiveLibrary:
         node = self._descend(ex, ll / len(x))
         self._place(node, ex, ll / len(x))
         rec.node = node.id
-        rec.formed = self._cluster(node, index)
+        pid = self._cluster(node, index)
+        if pid is not None and self.config.merge:
+            rec.merged = self._merge_new(pid)
+        grown = rec.merged if rec.merged is not None else pid
+        rec.formed = pid if rec.merged is None else None
+        if grown is not None and self.config.rerecognise:
+            rec.adopted = self._rerecognise(grown)
         return rec
 
     def _encode(self, x: np.ndarray, index: int, label: str | None) -> Exemplar:
@@ -469,7 +483,8 @@ class PrimitiveLibrary:
         mean distance to one another is below ``tightness`` x their mean
         distance to the cluster. Otherwise the cluster is one end of the
         primitive's own variation (its fastest or deepest repetitions), not
-        a new primitive.
+        a new primitive (and if it forms anyway, :meth:`_merge_new` may give
+        it back to the parent).
         """
         cfg = self.config
         rest = ~inside
@@ -483,7 +498,7 @@ class PrimitiveLibrary:
         """Form a new child of ``node`` from a tight cluster of its exemplars, if there is one."""
         cfg = self.config
         n = len(node.exemplars)
-        if n < cfg.min_exemplars:
+        if n < cfg.min_exemplars or node.hold > 0:
             return None
         D = node.distances()
         Z = linkage(squareform(D, checks=False), method="average")
@@ -551,6 +566,150 @@ class PrimitiveLibrary:
             -best[1],
         )
         return pid
+
+    def _accepted(self, pid: int, exemplars: list[Exemplar]) -> np.ndarray:
+        """Which of ``exemplars`` primitive ``pid`` accepts, shape (len(exemplars),) bool."""
+        node = self.nodes[pid]
+        return self._under(node.model, exemplars) >= node.accept
+
+    def _member_spread(self, node: Node) -> np.ndarray:
+        """Each exemplar's mean distance to the node's other exemplars, shape (n,)."""
+        D = node.distances()
+        n = len(D)
+        return D.sum(axis=1) / max(n - 1, 1)
+
+    def _between(self, a: Node, b: Node) -> float:
+        """Mean exemplar-to-exemplar distance between two primitives' segments (like with like)."""
+        return float(np.mean([self._child_distance(e, b.id) for e in a.exemplars]))
+
+    def _merge_new(self, pid: int) -> int | None:
+        """Merge the primitive that just formed into an existing one of the same movement.
+
+        Primitives may form from few, loosely similar segments (``min_exemplars``);
+        repetitions of the movement that the first one does not yet accept
+        then gather at the root and form a second primitive of the same
+        movement. The clustering's own rule decides: two groups are two
+        movements when each is tighter than ``split_ratio`` x the distance
+        between them (:meth:`_cluster`'s composite test), so the new
+        primitive is the same movement as an existing one (its parent too:
+        the split was then one end of the parent's own variation, and the
+        parent forms no child again until it has gained ``min_exemplars``
+        new segments) when the mean distance between their segments is
+        at most ``1 / split_ratio`` x the larger of their mean inner
+        distances, and each primitive accepts at least ``merge_accept`` of
+        the other's segments (a broad model accepts a narrow one's segments,
+        but not the other way round: on real motion two exercises can be
+        that near for their spread). Its segments then go to the nearest
+        such primitive, which is retrained, and the new id is given back (no
+        other id changes).
+
+        Returns
+        -------
+        int or None
+            The primitive it was merged into.
+        """
+        new = self.nodes[pid]
+        inner_new = float(np.mean(self._member_spread(new)))
+        best: tuple[float, int] | None = None
+        for q in self.primitives:
+            if q == pid or len(self.nodes[q].exemplars) < 2:
+                continue
+            old = self.nodes[q]
+            between = 0.5 * (self._between(new, old) + self._between(old, new))
+            inner = max(inner_new, float(np.mean(self._member_spread(old))))
+            ratio = between / max(inner, 1e-12)
+            if self.config.split_ratio * ratio > 1.0 or (best is not None and ratio >= best[0]):
+                continue
+            share = self.config.merge_accept
+            if np.mean(self._accepted(q, new.exemplars)) < share:
+                continue
+            if np.mean(self._accepted(pid, old.exemplars)) < share:
+                continue
+            best = (ratio, q)
+        if best is None:
+            return None
+        q = best[1]
+        parent = self.nodes[new.parent]
+        parent.children.remove(pid)
+        for c in new.children:  # (a child formed this very step has none, but keep the tree whole)
+            self.nodes[c].parent = q
+            self.nodes[q].children.append(c)
+        del self.nodes[pid]
+        self._adopt(self.nodes[q], new.exemplars)
+        if q == parent.id:
+            parent.hold = self.config.min_exemplars
+        self._bank = None
+        log.info(
+            "the new cluster is primitive %s's movement (distance %.2f x their spread): merged into it",
+            self.name(q),
+            best[0],
+        )
+        return q
+
+    def _adopt(self, node: Node, exemplars: list[Exemplar]) -> None:
+        """Add ``exemplars`` to ``node`` (cross likelihoods filled in), keep the newest, retrain."""
+        for ex in exemplars:
+            under_members = np.array(
+                [float(e.model.log_likelihood([ex.frames])[0]) / len(ex.frames) for e in node.exemplars]
+            )
+            node.add(ex, under_members, self._under(ex.model, node.exemplars), 0.0)
+            if ex.label is not None:
+                node.labels[ex.label] += 1
+        order = np.argsort([e.index for e in node.exemplars], kind="stable")
+        if np.any(order != np.arange(len(order))):  # keep observation order: the oldest go first
+            node.exemplars = [node.exemplars[i] for i in order]
+            node.cross = node.cross[np.ix_(order, order)]
+            node.member_ll = node.member_ll[order]
+        while len(node.exemplars) > self.config.max_exemplars:
+            keep = np.ones(len(node.exemplars), dtype=bool)
+            keep[0] = False
+            node.remove(keep)
+        self._train(node)
+
+    def _rerecognise(self, pid: int) -> list[int]:
+        """Give primitive ``pid`` the root's unknown segments it now recognises.
+
+        The root keeps the segments no primitive accepted when they came;
+        once a primitive forms (or grows by a merge) some of them are its
+        earlier repetitions. Each one that ``pid`` accepts, and that no
+        other primitive scores higher while accepting it, and that is no
+        farther from ``pid``'s segments (mean distance) than the farthest
+        of them, moves to ``pid`` as an exemplar (the primitive is retrained once). One pass: the
+        retrained model is not applied again.
+
+        Returns
+        -------
+        list of int
+            The observation indices of the segments taken in.
+        """
+        root = self.nodes[ROOT]
+        if not root.exemplars or pid not in self.nodes:
+            return []
+        X, offsets = self._stacked(root.exemplars)
+        per = self._bank_scores(X, offsets)  # (n, M) per frame
+        pos = self.primitives.index(pid)
+        accept = np.array([self.nodes[q].accept for q in self.primitives])
+        ok = per >= accept[None, :]
+        masked = np.where(ok, per, -np.inf)
+        take = ok[:, pos] & (np.argmax(masked, axis=1) == pos)
+        if take.any():  # and no farther from its segments than the farthest of them: no broadening
+            far = float(np.max(self._member_spread(self.nodes[pid])))
+            for i in np.flatnonzero(take):
+                take[i] = self._child_distance(root.exemplars[i], pid) <= far
+        if not take.any():
+            return []
+        moved = root.remove(~take)
+        self._adopt(self.nodes[pid], moved)
+        log.info("primitive %s took in %d of the root's unknown segments", self.name(pid), len(moved))
+        return [e.index for e in moved]
+
+    def _bank_scores(self, X: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """Per-frame log-likelihood of stacked segments under every primitive, shape (n, M)."""
+        lens = np.diff(offsets)
+        out = np.empty((len(lens), self.n_primitives))
+        for k, q in enumerate(self.primitives):
+            out[:, k] = self.nodes[q].model.log_likelihood_stacked(X, offsets) / lens
+        return out
 
     # ---------------------------------------------------------------- generation
     def trajectory(self, pid: int, n_frames: int | None = None) -> np.ndarray:

@@ -1,0 +1,265 @@
+"""Evaluate the whole learner on labelled real motion (issue #16).
+
+For a folder of labelled AMC recordings (``--data DIR``, labels in
+``DIR/labels/NAME.txt``, as in ``../shared/data/cmu``), two protocols:
+
+1. **alone**: each recording streamed on its own, from an empty learner;
+2. **in turn** (leave one recording out): every other recording streamed,
+   then the remaining one, scored on that last recording only; every
+   recording takes its turn as the last.
+
+Each case reports the primitives (and the exercise each mostly covers), and
+frame labels two ways: **online** (each segment's primitive as recognised
+when it arrived) and **final** (every segment re-recognised by the final
+library). Scores per frame: many-to-one accuracy **strict** (unknown and idle
+frames count as wrong) and **lenient** (unknown a class of its own), and
+Hungarian Hamming distance, strict (unknown frames wrong) and lenient. Two
+baselines in the same run, on the same frames, with the same k (the number
+of primitives the learner ended with): k-means on the pose features, and
+ruptures ``KernelCPD`` (rbf) given the true number of change points, each of
+its segments labelled by its majority k-means cluster. Per-exercise
+confusion: for each exercise, where its frames went.
+
+Several settings (``--grid NAME=V1,V2``, repeatable; ``--set NAME=V`` for
+fixed ones; keys as in ``hhmm-gym sweep``: ``library.min_exemplars``) give
+the spread over settings; the JSON keeps every one.
+
+Usage:
+    python scripts/eval_cmu.py [--data DIR] [--json PATH] [--grid library.tightness=0.8,0.9]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import ruptures as rpt
+from scipy.optimize import linear_sum_assignment
+from sklearn.cluster import KMeans
+from tqdm import tqdm
+
+from agents.learner import IncrementalHHMMLearner
+from agents.sweep import learner_config, load_recordings, parse_setting
+from hhmm_gym.metrics import label_changes, many_to_one_accuracy
+from hhmm_gym.motion.amc import default_data_dir
+
+
+def strict_scores(pred: np.ndarray, true: np.ndarray) -> dict[str, float]:
+    """Many-to-one accuracy and Hungarian Hamming distance, unknown frames (-1) wrong and as a class.
+
+    Parameters
+    ----------
+    pred, true : ndarray of int, shape (T,)
+        Primitive per frame (-1 unknown) and true exercise (frames with a
+        negative true label are ignored).
+    """
+    keep = true >= 0
+    p, t = pred[keep], true[keep]
+    n = len(t)
+    known = p >= 0
+    m2o = sum(np.bincount(t[known & (p == k)]).max() for k in np.unique(p[known])) / n if known.any() else 0.0
+    pu, pi = np.unique(p, return_inverse=True)
+    tu, ti = np.unique(t, return_inverse=True)
+    overlap = np.zeros((len(pu), len(tu)))
+    np.add.at(overlap, (pi, ti), 1)
+    lenient_ham = 1.0 - overlap[linear_sum_assignment(-overlap)].sum() / n
+    ov = overlap[pu >= 0]
+    strict_ham = 1.0 - (ov[linear_sum_assignment(-ov)].sum() / n if len(ov) else 0.0)
+    return {
+        "strict_many_to_one_accuracy": float(m2o),
+        "many_to_one_accuracy": float(many_to_one_accuracy(p, t)),
+        "strict_hamming": float(strict_ham),
+        "hamming": float(lenient_ham),
+        "unknown_fraction": float(1 - known.mean()),
+    }
+
+
+def baselines(F: np.ndarray, true: np.ndarray, k: int, seed: int = 0) -> dict[str, dict]:
+    """k-means (k clusters) and ruptures KernelCPD (true change-point count) + k-means, scored alike."""
+    k = max(int(k), 1)
+    km = KMeans(n_clusters=k, n_init=10, random_state=seed).fit_predict(F)
+    n_bkps = len(label_changes(true[true >= 0]))
+    step = 3  # KernelCPD is quadratic in frames: every third frame (10 Hz at 30 Hz)
+    algo = rpt.KernelCPD(kernel="rbf", min_size=3).fit(F[::step])
+    bkps = [min(b * step, len(F)) for b in algo.predict(n_bkps=n_bkps)] if n_bkps else [len(F)]
+    rp = np.empty(len(F), dtype=np.int64)
+    a = 0
+    for b in bkps:
+        rp[a:b] = np.bincount(km[a:b], minlength=k).argmax()
+        a = b
+    return {"kmeans": strict_scores(km, true), "ruptures_kmeans": strict_scores(rp, true)}
+
+
+def frame_labels(lr: IncrementalHHMMLearner, start: int, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Online and final primitive per frame (-1 unknown or idle) for frames ``start ..`` of the stream."""
+    n = len(F)
+    online, final = np.full(n, -1), np.full(n, -1)
+    lib = lr.library
+    for s in lr.segments:
+        a, b = max(s["start"] - start, 0), min(s["end"] - start, n)
+        if b <= a:
+            continue
+        if s["primitive"] is not None:
+            online[a:b] = s["primitive"]
+        if not s["idle"] and lib.n_primitives and b - a >= 2:
+            best = lib.recognise(F[a:b])[0]
+            if best is not None:
+                final[a:b] = best
+    return online, final
+
+
+def confusion(pred: np.ndarray, true: np.ndarray, names: list[str], lr) -> dict[str, dict[str, float]]:
+    """For each exercise, the fraction of its frames per primitive name (``unknown`` for -1)."""
+    out = {}
+    for j in np.unique(true[true >= 0]):
+        c = Counter(pred[true == j].tolist())
+        tot = sum(c.values())
+        out[names[j]] = {
+            ("unknown" if p < 0 else lr.library.name(p)): round(v / tot, 4) for p, v in c.most_common()
+        }
+    return out
+
+
+def primitives(lr: IncrementalHHMMLearner) -> list[dict]:
+    lib = lr.library
+    return [
+        {
+            "id": p,
+            "exercise": lib.nodes[p].majority_label(),
+            "purity": (
+                lib.nodes[p].labels.most_common(1)[0][1] / sum(lib.nodes[p].labels.values())
+                if lib.nodes[p].labels
+                else None
+            ),
+            "segments": int(sum(lib.nodes[p].labels.values())),
+            "parent": lib.nodes[p].parent,
+        }
+        for p in lib.primitives
+    ]
+
+
+def stream(lr: IncrementalHHMMLearner, rec: dict) -> int:
+    start = lr.n_frames
+    names = rec["label_names"]
+    for x, lab in zip(rec["features"], rec["labels"], strict=True):
+        lr.observe(x, names[lab] if lab >= 0 else None)
+    return start
+
+
+def case(lr: IncrementalHHMMLearner, rec: dict, start: int, seed: int) -> dict:
+    """Scores of the frames of ``rec`` (streamed from frame ``start``) after the learner was flushed."""
+    F, true = rec["features"], rec["labels"]
+    online, final = frame_labels(lr, start, F)
+    k = lr.library.n_primitives
+    return {
+        "recording": rec["name"],
+        "n_primitives": k,
+        "primitives": primitives(lr),
+        "online": strict_scores(online, true),
+        "final": strict_scores(final, true),
+        **baselines(F, true, k, seed),
+        "online_confusion": confusion(online, true, rec["label_names"], lr),
+        "final_confusion": confusion(final, true, rec["label_names"], lr),
+    }
+
+
+def evaluate(recordings: list[dict], settings: dict, seed: int = 0) -> dict:
+    """Both protocols for one setting."""
+    cfg = learner_config(settings)
+    out: dict = {"settings": settings, "alone": [], "in_turn": []}
+    t0 = time.perf_counter()
+    for rec in recordings:
+        lr = IncrementalHHMMLearner(cfg)
+        stream(lr, rec)
+        lr.flush()
+        out["alone"].append(case(lr, rec, 0, seed))
+    for i, rec in enumerate(recordings):
+        lr = IncrementalHHMMLearner(cfg)
+        for other in recordings[:i] + recordings[i + 1 :]:
+            stream(lr, other)
+        start = stream(lr, rec)
+        lr.flush()
+        c = case(lr, rec, start, seed)
+        c["streamed_before"] = [r["name"] for r in recordings if r is not rec]
+        out["in_turn"].append(c)
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def summary(result: dict) -> dict:
+    """Means and minima over the recordings of each protocol."""
+    s = {}
+    for proto in ("alone", "in_turn"):
+        rows = result[proto]
+        for part in ("online", "final", "kmeans", "ruptures_kmeans"):
+            for key in ("strict_many_to_one_accuracy", "many_to_one_accuracy", "strict_hamming"):
+                vals = [r[part][key] for r in rows]
+                s[f"{proto}_{part}_{key}_mean"] = float(np.mean(vals))
+                s[f"{proto}_{part}_{key}_min"] = float(np.min(vals))
+                s[f"{proto}_{part}_{key}_max"] = float(np.max(vals))
+    return s
+
+
+def print_result(result: dict) -> None:
+    print(f"\nsettings {result['settings'] or 'defaults'} ({result['seconds']:.1f} s)")
+    head = f"  {'case':<22} {'k':>3}  {'online s/l':>11}  {'final s/l':>11}  {'kmeans':>6}  {'rpt+km':>6}"
+    head += f"  {'hamming final/km/rpt':>21}"
+    print(head)
+    for proto in ("alone", "in_turn"):
+        for r in result[proto]:
+            o, f, km, rp = r["online"], r["final"], r["kmeans"], r["ruptures_kmeans"]
+            print(
+                f"  {proto + ' ' + r['recording']:<22} {r['n_primitives']:>3}  "
+                f"{o['strict_many_to_one_accuracy']:.2f}/{o['many_to_one_accuracy']:.2f}    "
+                f"{f['strict_many_to_one_accuracy']:.2f}/{f['many_to_one_accuracy']:.2f}    "
+                f"{km['strict_many_to_one_accuracy']:.2f}    {rp['strict_many_to_one_accuracy']:.2f}  "
+                f"  {f['strict_hamming']:.2f}/{km['strict_hamming']:.2f}/{rp['strict_hamming']:.2f}"
+            )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, default=None, help="AMC folder with labels/ (default ../shared/data/cmu)")
+    ap.add_argument("--json", type=Path, help="write every result here")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a fixed setting")
+    ap.add_argument(
+        "--grid", action="append", default=[], metavar="NAME=V1,V2", help="settings tried in turn (repeatable)"
+    )
+    ap.add_argument("--seed", type=int, default=0, help="k-means seed (the learner is deterministic)")
+    args = ap.parse_args()
+    recordings = load_recordings(args.data or default_data_dir())
+    fixed = {}
+    for spec in args.set:
+        name, vals = parse_setting(spec, random=False)
+        fixed[name] = vals[0]
+    grid = dict(parse_setting(spec, random=False) for spec in args.grid)
+    points = [dict(zip(grid, combo, strict=True)) for combo in itertools.product(*grid.values())] or [{}]
+    results = []
+    for pt in tqdm(points, desc="settings", disable=len(points) == 1):
+        res = evaluate(recordings, {**fixed, **pt}, args.seed)
+        res["summary"] = summary(res)
+        results.append(res)
+        print_result(res)
+    if len(results) > 1:
+        print("\nspread over settings (alone final strict min / in-turn online, final strict min):")
+        for res in results:
+            s = res["summary"]
+            print(
+                f"  {res['settings']}: {s['alone_final_strict_many_to_one_accuracy_min']:.2f} / "
+                f"{s['in_turn_online_strict_many_to_one_accuracy_min']:.2f}, "
+                f"{s['in_turn_final_strict_many_to_one_accuracy_min']:.2f}"
+            )
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        doc = {"recordings": [r["name"] for r in recordings], "results": results}
+        args.json.write_text(json.dumps(doc, indent=2, default=float))
+        print(f"\nwrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()

@@ -20,7 +20,7 @@ from hhmm_gym import backend
 from hhmm_gym.errors import BadFrameError
 from hhmm_gym.figures import plt
 from hhmm_gym.hmm.gaussian import kmeans
-from hhmm_gym.metrics import hamming, many_to_one_accuracy
+from hhmm_gym.metrics import hamming, many_to_one_accuracy, strict_scores
 from hhmm_gym.motion import pose_features
 from hhmm_gym.primitives import LibraryConfig
 from hhmm_gym.primitives.plot import plot_tree
@@ -450,6 +450,23 @@ def _stream(
     return 0
 
 
+def _final_labels(learner: IncrementalHHMMLearner, n: int) -> np.ndarray:
+    """Primitive per learner frame (-1 unknown or idle), every segment re-recognised by the final library."""
+    out = np.full(n, -1)
+    lib = learner.library
+    frames = list(learner.history)[-len(learner.segments) :] if learner.history else []
+    first = len(learner.segments) - len(frames)
+    for i, s in enumerate(learner.segments):
+        if s["idle"] or not lib.n_primitives or i < first or s["end"] > n:
+            continue
+        x = frames[i - first]
+        if len(x) >= 2:
+            best = lib.recognise(x)[0]
+            if best is not None:
+                out[s["start"] : s["end"]] = best
+    return out
+
+
 def _kmeans(X: np.ndarray, k: int, restarts: int = 5) -> np.ndarray:
     """k-means labels (k-means++ seeding, best of a few seeded restarts): the baseline anyone could run."""
     best, labels = np.inf, None
@@ -548,15 +565,18 @@ def _report(
         keep = labels >= 0
         rep["many_to_one_accuracy"] = many_to_one_accuracy(prim[keep], labels[keep])
         rep["hamming"] = hamming(prim[keep], labels[keep])
-        rep["kmeans"] = {
-            "k": k,
-            "many_to_one_accuracy": many_to_one_accuracy(km[keep], labels[keep]),
-            "hamming": hamming(km[keep], labels[keep]),
-        }
+        final = _final_labels(learner, n)
+        rep["online"] = strict_scores(prim, labels)
+        rep["final"] = strict_scores(final, labels)
+        rep["kmeans"] = {"k": k, **strict_scores(km, labels)}
+        on, fi, kms = rep["online"], rep["final"], rep["kmeans"]
         print(
-            f"frames (unknown and idle segments as a class of their own): many-to-one accuracy "
-            f"{rep['many_to_one_accuracy']:.3f}, Hamming {rep['hamming']:.3f}; k-means (k={k}): "
-            f"{rep['kmeans']['many_to_one_accuracy']:.3f}, {rep['kmeans']['hamming']:.3f}"
+            "frames, many-to-one accuracy strict (unknown and idle frames wrong) / lenient (unknown a "
+            f"class of its own), Hamming strict: online {on['strict_many_to_one_accuracy']:.3f} / "
+            f"{on['many_to_one_accuracy']:.3f}, {on['strict_hamming']:.3f}; final library "
+            f"{fi['strict_many_to_one_accuracy']:.3f} / {fi['many_to_one_accuracy']:.3f}, "
+            f"{fi['strict_hamming']:.3f}; k-means (k={k}) {kms['strict_many_to_one_accuracy']:.3f}, "
+            f"{kms['strict_hamming']:.3f}"
         )
         segs = [Segment(s["start"], s["end"], None, s["idle"]) for s in learner.segments]
         plot_segmentation(

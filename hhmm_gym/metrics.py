@@ -107,3 +107,47 @@ def hamming(estimated, true) -> float:
     np.add.at(overlap, (ei, ti), 1)
     r, c = linear_sum_assignment(-overlap)
     return 1.0 - overlap[r, c].sum() / len(t)
+
+
+def strict_scores(pred: np.ndarray, true: np.ndarray) -> dict[str, float]:
+    """Many-to-one accuracy and Hungarian Hamming distance, unknown frames (-1) wrong and as a class.
+
+    Parameters
+    ----------
+    pred, true : ndarray of int, shape (T,)
+        Primitive per frame (-1 unknown) and true exercise (frames with a
+        negative true label are ignored).
+
+    Returns
+    -------
+    dict
+        ``strict_many_to_one_accuracy`` (each primitive mapped to its
+        majority label, unknown frames wrong), ``many_to_one_accuracy``
+        (unknown a class of its own), ``strict_hamming`` (one-to-one map of
+        primitives to labels, unknown frames wrong), ``hamming`` (unknown a
+        class of its own) and ``unknown_fraction``.
+    """
+    pred, true = np.asarray(pred), np.asarray(true)
+    if pred.shape != true.shape or pred.ndim != 1:
+        raise ValueError(f"pred {pred.shape} and true {true.shape} must be equal-length 1-D label arrays")
+    if not (true >= 0).any():
+        raise ValueError("no labelled frames (every true label is negative)")
+    keep = true >= 0
+    p, t = pred[keep], true[keep]
+    n = len(t)
+    known = p >= 0
+    m2o = sum(np.bincount(t[known & (p == k)]).max() for k in np.unique(p[known])) / n if known.any() else 0.0
+    pu, pi = np.unique(p, return_inverse=True)
+    tu, ti = np.unique(t, return_inverse=True)
+    overlap = np.zeros((len(pu), len(tu)))
+    np.add.at(overlap, (pi, ti), 1)
+    lenient_ham = 1.0 - overlap[linear_sum_assignment(-overlap)].sum() / n
+    ov = overlap[pu >= 0]
+    strict_ham = 1.0 - (ov[linear_sum_assignment(-ov)].sum() / n if len(ov) else 0.0)
+    return {
+        "strict_many_to_one_accuracy": float(m2o),
+        "many_to_one_accuracy": float(many_to_one_accuracy(p, t)),
+        "strict_hamming": float(strict_ham),
+        "hamming": float(lenient_ham),
+        "unknown_fraction": float(1 - known.mean()),
+    }

@@ -39,44 +39,13 @@ from pathlib import Path
 
 import numpy as np
 import ruptures as rpt
-from scipy.optimize import linear_sum_assignment
 from sklearn.cluster import KMeans
 from tqdm import tqdm
 
 from agents.learner import IncrementalHHMMLearner
 from agents.sweep import learner_config, load_recordings, parse_setting
-from hhmm_gym.metrics import label_changes, many_to_one_accuracy
+from hhmm_gym.metrics import label_changes, strict_scores
 from hhmm_gym.motion.amc import default_data_dir
-
-
-def strict_scores(pred: np.ndarray, true: np.ndarray) -> dict[str, float]:
-    """Many-to-one accuracy and Hungarian Hamming distance, unknown frames (-1) wrong and as a class.
-
-    Parameters
-    ----------
-    pred, true : ndarray of int, shape (T,)
-        Primitive per frame (-1 unknown) and true exercise (frames with a
-        negative true label are ignored).
-    """
-    keep = true >= 0
-    p, t = pred[keep], true[keep]
-    n = len(t)
-    known = p >= 0
-    m2o = sum(np.bincount(t[known & (p == k)]).max() for k in np.unique(p[known])) / n if known.any() else 0.0
-    pu, pi = np.unique(p, return_inverse=True)
-    tu, ti = np.unique(t, return_inverse=True)
-    overlap = np.zeros((len(pu), len(tu)))
-    np.add.at(overlap, (pi, ti), 1)
-    lenient_ham = 1.0 - overlap[linear_sum_assignment(-overlap)].sum() / n
-    ov = overlap[pu >= 0]
-    strict_ham = 1.0 - (ov[linear_sum_assignment(-ov)].sum() / n if len(ov) else 0.0)
-    return {
-        "strict_many_to_one_accuracy": float(m2o),
-        "many_to_one_accuracy": float(many_to_one_accuracy(p, t)),
-        "strict_hamming": float(strict_ham),
-        "hamming": float(lenient_ham),
-        "unknown_fraction": float(1 - known.mean()),
-    }
 
 
 def baselines(F: np.ndarray, true: np.ndarray, k: int, seed: int = 0) -> dict[str, dict]:
@@ -224,11 +193,17 @@ def print_result(result: dict) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", type=Path, default=None, help="AMC folder with labels/ (default ../shared/data/cmu)")
+    ap.add_argument(
+        "--data", type=Path, default=None, help="AMC folder with labels/ (default ../shared/data/cmu)"
+    )
     ap.add_argument("--json", type=Path, help="write every result here")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a fixed setting")
     ap.add_argument(
-        "--grid", action="append", default=[], metavar="NAME=V1,V2", help="settings tried in turn (repeatable)"
+        "--grid",
+        action="append",
+        default=[],
+        metavar="NAME=V1,V2",
+        help="settings tried in turn (repeatable)",
     )
     ap.add_argument("--seed", type=int, default=0, help="k-means seed (the learner is deterministic)")
     args = ap.parse_args()

@@ -31,3 +31,21 @@ def test_many_to_one_and_hamming():
         hamming(est[:-1], true)
     with pytest.raises(ValueError, match="no labelled"):
         many_to_one_accuracy(est, -np.ones(8, int))
+
+
+def test_strict_scores_count_unknown_frames_as_wrong():
+    from hhmm_gym.metrics import strict_scores
+
+    true = np.array([0, 0, 0, 0, 1, 1, 1, 1])
+    pred = np.array([5, 5, -1, -1, 7, 7, 7, -1])
+    s = strict_scores(pred, true)
+    pred2 = np.array([5, 5, 5, -1, 7, 7, 7, 7])  # unknown a class: alone it can still win a label
+    assert strict_scores(pred2, true)["hamming"] == pytest.approx(1 / 8)
+    assert s["strict_many_to_one_accuracy"] == pytest.approx(5 / 8)
+    # unknown a class of its own: it maps to label 0 (2 frames) and gains them
+    assert s["many_to_one_accuracy"] == pytest.approx(7 / 8)
+    assert s["strict_hamming"] == pytest.approx(3 / 8)
+    assert s["hamming"] == pytest.approx(3 / 8)  # one-to-one: 5 (or -1) -> 0, 7 -> 1
+    assert s["unknown_fraction"] == pytest.approx(3 / 8)
+    with pytest.raises(ValueError, match="equal-length"):
+        strict_scores(pred[:-1], true)

@@ -50,12 +50,21 @@ def test_the_six_primitives_form_once_and_are_recognised(learned):
 
 
 def test_loglik_vector_is_each_models_likelihood(learned):
-    m, lib, recs = learned
-    _, r, s = recs[-3]
-    assert len(r.loglik) == lib.n_primitives
-    for p in lib.primitives:
-        assert r.loglik[p] == pytest.approx(lib.model(p).score(lib.observation(s.frames)), rel=1e-9, abs=1e-6)
-    assert r.primitive == int(np.argmax(np.where(r.accepted, r.loglik, -np.inf)))
+    m, _, recs = learned
+    lib = PrimitiveLibrary(rate=30.0)  # the same stream again, checked against the models of the moment
+    checked = 0
+    for _, _, s in recs:
+        want = [lib.model(p).score(lib.observation(s.frames)) for p in lib.primitives]
+        r = lib.observe(s)
+        if r.skipped or not want:
+            continue
+        assert len(r.loglik) == len(want)
+        assert r.loglik == pytest.approx(np.array(want), rel=1e-9, abs=1e-6)
+        assert r.primitive == (
+            int(np.argmax(np.where(r.accepted, r.loglik, -np.inf))) if r.accepted.any() else None
+        )
+        checked += 1
+    assert checked > 40
 
 
 def test_generated_primitive_moves_like_its_exemplars(learned):
@@ -210,7 +219,7 @@ def test_a_movement_and_its_return_form_separate_pure_primitives():
 
 
 def test_a_primitive_splits_only_into_two_movements():
-    lib = PrimitiveLibrary(rate=30.0)  # min_exemplars 6, tightness 0.5
+    lib = PrimitiveLibrary(rate=30.0, min_exemplars=6, tightness=0.5)
     rng = np.random.default_rng(0)
 
     def dist(points):  # squared differences, as KL distances between Gaussians
@@ -222,3 +231,11 @@ def test_a_primitive_splits_only_into_two_movements():
     assert not lib._splits(D, i < 8)  # three outliers are not a primitive
     D, i = dist(np.r_[rng.normal(0, 0.1, 8), rng.normal(0, 2.0, 10)])
     assert not lib._splits(D, i < 8)  # the tight core of a broad primitive: the rest is no movement
+    # the defaults (3 segments, 0.9): three are a movement of their own, two are outliers
+    lib = PrimitiveLibrary(rate=30.0)
+    D, i = dist(np.r_[rng.normal(0, 0.1, 8), rng.normal(5, 0.1, 3)])
+    assert lib._splits(D, i < 8)
+    D, i = dist(np.r_[rng.normal(0, 0.1, 8), rng.normal(5, 0.1, 2)])
+    assert not lib._splits(D, i < 8)
+    D, i = dist(np.r_[rng.normal(0, 0.1, 8), rng.normal(0, 2.0, 10)])
+    assert not lib._splits(D, i < 8)

@@ -109,10 +109,10 @@ class LibraryConfig:
     velocity_window: float = 0.13
     min_covar: float = 0.06**2
     n_iter: int = 10
-    min_exemplars: int = 6
+    min_exemplars: int = 3
     max_exemplars: int = 30
     max_unknown: int = 60
-    tightness: float = 0.5
+    tightness: float = 0.9
     split_ratio: float = 0.5
     radius_scale: float = 2.0
     accept_sigmas: float = 3.0

@@ -620,10 +620,9 @@ class PrimitiveLibrary:
             ratio = between / max(inner, 1e-12)
             if self.config.split_ratio * ratio > 1.0 or (best is not None and ratio >= best[0]):
                 continue
+            a, b = self._accepted(q, new.exemplars), self._accepted(pid, old.exemplars)
             share = self.config.merge_accept
-            if np.mean(self._accepted(q, new.exemplars)) < share:
-                continue
-            if np.mean(self._accepted(pid, old.exemplars)) < share:
+            if min(a.mean(), b.mean()) < share / 2 or (a.sum() + b.sum()) / (len(a) + len(b)) < share:
                 continue
             best = (ratio, q)
         if best is None:
@@ -672,10 +671,10 @@ class PrimitiveLibrary:
         The root keeps the segments no primitive accepted when they came;
         once a primitive forms (or grows by a merge) some of them are its
         earlier repetitions. Each one that ``pid`` accepts, and that no
-        other primitive scores higher while accepting it, and that is no
-        farther from ``pid``'s segments (mean distance) than the farthest
-        of them, moves to ``pid`` as an exemplar (the primitive is retrained once). One pass: the
-        retrained model is not applied again.
+        other primitive scores higher while accepting it (it would be
+        recognised as ``pid`` if it arrived now), moves to ``pid`` as an
+        exemplar (the primitive is retrained once). One pass: the retrained
+        model is not applied again.
 
         Returns
         -------
@@ -692,10 +691,6 @@ class PrimitiveLibrary:
         ok = per >= accept[None, :]
         masked = np.where(ok, per, -np.inf)
         take = ok[:, pos] & (np.argmax(masked, axis=1) == pos)
-        if take.any():  # and no farther from its segments than the farthest of them: no broadening
-            far = float(np.max(self._member_spread(self.nodes[pid])))
-            for i in np.flatnonzero(take):
-                take[i] = self._child_distance(root.exemplars[i], pid) <= far
         if not take.any():
             return []
         moved = root.remove(~take)

@@ -1,0 +1,136 @@
+"""The library's corrective mechanisms (issue #16): merging, re-recognition, splitting a primitive.
+
+Small constructed cases. Merging and re-recognition each fail with their
+switch off (``merge=False``, ``rerecognise=False``); splitting is the tree's
+own growth (a child forms inside a primitive), checked on a mixed primitive.
+Segments are 30 frames of 6 features: movement A raises feature 0 from 0 to 1
+(a half cosine), movement B feature 2; 0.02 noise on every feature, and a
+posture offset on feature 4 where a case needs one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hhmm_gym.motion import paper_protocol, pose_features
+from hhmm_gym.primitives import LibraryConfig, PrimitiveLibrary
+from hhmm_gym.segmentation import OnlineSegmenter
+
+K, T = 6, 30
+
+
+def seg(joint: int, rng: np.random.Generator, offset: float = 0.0, amp: float = 1.0) -> np.ndarray:
+    x = rng.normal(0.0, 0.02, (T, K))
+    x[:, 4] += offset
+    x[:, joint] += amp * (1 - np.cos(np.pi * np.linspace(0, 1, T))) / 2
+    return x
+
+
+def two_primitives(rng, **cfg) -> PrimitiveLibrary:
+    """A (P1) and B (P0), three repetitions each, interleaved."""
+    lib = PrimitiveLibrary(n_features=K, rate=30.0, min_exemplars=3, **cfg)
+    for _ in range(3):
+        lib.observe(seg(0, rng), label="A")
+        lib.observe(seg(2, rng), label="B")
+    assert lib.n_primitives == 2
+    return lib
+
+
+def found_again(lib: PrimitiveLibrary, rng, offset: float) -> list:
+    """Four more repetitions of A that reach the root (as when the primitive, formed from few
+    segments, does not yet cover them), with a posture offset."""
+    lib._descend = lambda ex, per_frame: lib.nodes[-1]
+    return [lib.observe(seg(0, rng, offset=offset), label="A") for _ in range(4)]
+
+
+@pytest.mark.parametrize("merge", [True, False])
+def test_a_movement_found_twice_is_merged(merge):
+    lib = two_primitives(np.random.default_rng(0), merge=merge)
+    a = next(p for p in lib.primitives if lib.nodes[p].majority_label() == "A")
+    n_a = len(lib.nodes[a].exemplars)
+    recs = found_again(lib, np.random.default_rng(1), offset=0.02)
+    if merge:
+        assert lib.n_primitives == 2
+        assert [r.merged for r in recs if r.merged is not None] == [a]
+        assert all(r.formed is None for r in recs)
+        assert len(lib.nodes[a].exemplars) > n_a  # it took the cluster in and was retrained
+        assert lib.nodes[a].labels == {"A": len(lib.nodes[a].exemplars)}
+    else:  # the same movement twice
+        assert lib.n_primitives == 3
+        assert sorted(lib.nodes[p].majority_label() for p in lib.primitives) == ["A", "A", "B"]
+
+
+def test_a_different_posture_is_not_merged():
+    """0.15 rad of posture offset (2.5x the variance floor's scale): a movement of its own."""
+    lib = two_primitives(np.random.default_rng(0))
+    recs = found_again(lib, np.random.default_rng(1), offset=0.15)
+    assert lib.n_primitives == 3
+    assert all(r.merged is None for r in recs)
+    assert sum(r.formed is not None for r in recs) == 1
+
+
+def test_merge_keeps_the_paper_protocol_at_six_primitives():
+    """Primitives form from 3 segments; without merging, the paper protocol grows duplicates."""
+    feats = pose_features(paper_protocol(0)).values
+    seg_ = OnlineSegmenter(rate=30.0)
+    segments = [s for x in feats for s in seg_.push(x)] + seg_.flush()
+    counts = {}
+    for merge in (True, False):
+        lib = PrimitiveLibrary(rate=30.0, config=LibraryConfig(merge=merge))
+        for s in segments:
+            lib.observe(s)
+        counts[merge] = lib.n_primitives
+    assert counts[True] == 6
+    assert counts[False] > 6
+
+
+@pytest.mark.parametrize("rerecognise", [True, False])
+def test_root_segments_are_re_recognised_when_a_primitive_forms(rerecognise):
+    """An early repetition of A with a posture offset waits at the root, outside the cluster
+    that forms A; the new primitive recognises it and takes it in."""
+    rng = np.random.default_rng(0)
+    lib = PrimitiveLibrary(n_features=K, rate=30.0, min_exemplars=3, rerecognise=rerecognise)
+    lib.observe(seg(0, rng, offset=0.09), label="A early")
+    for _ in range(3):
+        lib.observe(seg(2, rng), label="B")
+    recs = [lib.observe(seg(0, rng), label="A") for _ in range(3)]
+    formed = [r for r in recs if r.formed is not None]
+    assert len(formed) == 1
+    a = formed[0].formed
+    root = [e.label for e in lib.nodes[-1].exemplars]
+    if rerecognise:
+        assert formed[0].adopted == [0]  # observation 0, the early repetition
+        assert root == []
+        assert lib.nodes[a].labels["A early"] == 1
+        # and it is recognised as A now
+        assert lib.recognise(lib.nodes[a].exemplars[0].frames[:, :K])[0] == a
+    else:
+        assert root == ["A early"]
+        assert formed[0].adopted == []
+
+
+def test_a_mixed_primitive_is_split():
+    """A loose first primitive takes A and a variant A' (feature 3 raised too); once A' has
+    shown itself apart from A, it splits off as a child and the parent keeps A."""
+    rng = np.random.default_rng(0)
+    lib = PrimitiveLibrary(n_features=K, rate=30.0, min_exemplars=3)
+
+    def variant() -> np.ndarray:
+        x = seg(0, rng)
+        x[:, 3] += 0.5 * (1 - np.cos(np.pi * np.linspace(0, 1, T))) / 2
+        return x
+
+    for _ in range(3):
+        lib.observe(seg(0, rng), label="A")
+        lib.observe(seg(2, rng), label="B")
+    a = next(p for p in lib.primitives if lib.nodes[p].majority_label() == "A")
+    for _ in range(8):
+        lib.observe(variant(), label="A'")
+        lib.observe(seg(0, rng), label="A")
+    kinds = {lib.nodes[p].majority_label(): p for p in lib.primitives}
+    assert set(kinds) == {"A", "A'", "B"}
+    for p in lib.primitives:
+        lab = lib.nodes[p].labels
+        assert lab.most_common(1)[0][1] / sum(lab.values()) >= 0.9
+    assert kinds["A"] == a

@@ -81,6 +81,8 @@ def _parse_value(text: str, default) -> object:
         if t.lower() not in ("true", "false", "1", "0"):
             raise SweepError(f"{text!r} is not a boolean (true/false)")
         return t.lower() in ("true", "1")
+    if isinstance(default, str):
+        return t
     try:
         return int(t) if isinstance(default, int) else float(t)
     except ValueError:

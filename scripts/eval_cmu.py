@@ -43,7 +43,7 @@ from sklearn.cluster import KMeans
 from tqdm import tqdm
 
 from agents.learner import IncrementalHHMMLearner
-from agents.sweep import learner_config, load_recordings, parse_setting
+from agents.sweep import SweepError, learner_config, load_recordings, parse_setting
 from hhmm_gym.metrics import label_changes, strict_scores
 from hhmm_gym.motion.amc import default_data_dir
 
@@ -191,7 +191,7 @@ def print_result(result: dict) -> None:
             )
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument(
         "--data", type=Path, default=None, help="AMC folder with labels/ (default ../shared/data/cmu)"
@@ -206,8 +206,14 @@ def main() -> None:
         help="settings tried in turn (repeatable)",
     )
     ap.add_argument("--seed", type=int, default=0, help="k-means seed (the learner is deterministic)")
-    args = ap.parse_args()
-    recordings = load_recordings(args.data or default_data_dir())
+    ap.add_argument("--max-seconds", type=float, help="use only the first seconds of each recording")
+    args = ap.parse_args(argv)
+    try:
+        recordings = load_recordings(args.data or default_data_dir(), args.max_seconds)
+    except SweepError as exc:
+        raise SystemExit(f"eval_cmu: {exc}") from None
+    if len(recordings) < 2:
+        raise SystemExit("eval_cmu: the in-turn protocol needs at least two labelled recordings")
     fixed = {}
     for spec in args.set:
         name, vals = parse_setting(spec, random=False)

@@ -134,3 +134,31 @@ def test_a_mixed_primitive_is_split():
         lab = lib.nodes[p].labels
         assert lab.most_common(1)[0][1] / sum(lab.values()) >= 0.9
     assert kinds["A"] == a
+
+
+@pytest.mark.parametrize("recognition", ["distance", "likelihood"])
+def test_a_broad_primitive_does_not_take_what_a_narrow_one_accepts(recognition):
+    """A narrow primitive (4 repetitions of A) and a broad one (A at amplitudes 0.3-1.7 and
+    postures -0.4..0.4): a repetition of A with a 0.15 posture offset is accepted by both.
+    The broad model gives it the higher likelihood (the paper's rule picks it); the
+    symmetrised distance also asks how well the segment's model explains the broad
+    primitive's own segments, and picks the narrow one."""
+    from hhmm_gym.primitives.tree import Node
+
+    rng = np.random.default_rng(0)
+    lib = PrimitiveLibrary(n_features=K, rate=30.0, recognition=recognition)
+    groups = [
+        [seg(0, rng) for _ in range(4)],
+        [seg(0, rng, offset=o, amp=a) for o, a in zip(np.linspace(-0.4, 0.4, 8), rng.uniform(0.3, 1.7, 8))],
+    ]
+    for pid, segs in enumerate(groups):
+        node = Node(pid, -1, formed_at=0)
+        lib.nodes[pid] = node
+        lib.nodes[-1].children.append(pid)
+        lib._adopt(node, [lib._encode(lib._augment(x), i, None) for i, x in enumerate(segs)])
+    got = []
+    for _ in range(10):
+        p, ll, acc = lib.recognise(seg(0, rng, offset=0.15))
+        assert acc.all()
+        got.append(p)
+    assert got == ([0] * 10 if recognition == "distance" else [1] * 10)

@@ -88,6 +88,15 @@ class LibraryConfig:
     still_range : float
         A segment whose every feature moves less than this (peak to peak) is
         skipped as still.
+    recognition : {"distance", "likelihood"}
+        Among the primitives that accept a segment, the one it is
+        recognised as: the nearest by the symmetrised distance between the
+        segment's own model and the primitive (``"distance"``), or the one
+        with the highest likelihood (``"likelihood"``, the paper's rule). A
+        primitive of a large movement (a jumping jack moves every limb)
+        is broad, so it gives many segments a high likelihood; the
+        distance also asks how well the segment's model explains the
+        primitive's own segments.
     merge : bool
         A cluster that forms a primitive joins an existing primitive instead
         when each accepts at least ``merge_accept`` of the other's segments:
@@ -121,6 +130,7 @@ class LibraryConfig:
     retrain_every: int = 5
     min_frames: int = 10
     still_range: float = 0.02
+    recognition: str = "distance"
     merge: bool = True
     merge_accept: float = 0.5
     rerecognise: bool = True
@@ -150,6 +160,10 @@ class LibraryConfig:
             raise ValueError("LibraryConfig.max_exemplars and max_unknown must be >= min_exemplars")
         if not 0 < self.merge_accept <= 1:
             raise ValueError(f"LibraryConfig.merge_accept must be in (0, 1], got {self.merge_accept}")
+        if self.recognition not in ("distance", "likelihood"):
+            raise ValueError(
+                f"LibraryConfig.recognition must be 'distance' or 'likelihood', got {self.recognition!r}"
+            )
         for name in ("merge", "rerecognise"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"LibraryConfig.{name} must be True or False, got {getattr(self, name)!r}")

@@ -249,15 +249,29 @@ class PrimitiveLibrary:
         loglik : ndarray, shape (M,)
         accepted : ndarray of bool, shape (M,)
         """
-        return self._recognise(self.observation(frames))
+        z = self.observation(frames)
+        return self._recognise(z, None)
 
-    def _recognise(self, z: np.ndarray) -> tuple[int | None, np.ndarray, np.ndarray]:
+    def _recognise(self, z: np.ndarray, ex: Exemplar | None) -> tuple[int | None, np.ndarray, np.ndarray]:
         ll = self._score(z)
         per = ll / len(z)
         acc = np.array([per[i] >= self.nodes[i].accept for i in self.primitives], dtype=bool)
+        return self._pick(per, acc, z, ex), ll, acc
+
+    def _pick(self, per: np.ndarray, acc: np.ndarray, z: np.ndarray, ex: Exemplar | None) -> int | None:
+        """The primitive a segment is recognised as, from its per-frame scores ``per`` and acceptances.
+
+        ``ex`` is the segment's own model (encoded here if None and needed).
+        """
         ok = np.flatnonzero(acc)
-        best = int(ok[np.argmax(per[ok])]) if len(ok) else None
-        return best, ll, acc
+        if len(ok) == 0:
+            return None
+        if len(ok) == 1 or self.config.recognition == "likelihood":
+            return int(ok[np.argmax(per[ok])])
+        if ex is None:
+            ex = self._encode(z, -1, None)
+        d = [self._distance(ex, self.nodes[self.primitives[k]], float(per[k])) for k in ok]
+        return int(ok[int(np.argmin(d))])
 
     # ------------------------------------------------------------------ learning
     def observe(self, segment, label: str | None = None) -> Recognition:
@@ -297,9 +311,9 @@ class PrimitiveLibrary:
         if self.n_features is None:
             self.n_features = x.shape[1]
         z = self._augment(x)
-        best, ll, acc = self._recognise(z)
-        rec = Recognition(best, ll, len(x), acc)
         ex = self._encode(z, index, label)
+        best, ll, acc = self._recognise(z, ex)
+        rec = Recognition(best, ll, len(x), acc)
         node = self._descend(ex, ll / len(x))
         self._place(node, ex, ll / len(x))
         rec.node = node.id
@@ -670,9 +684,8 @@ class PrimitiveLibrary:
 
         The root keeps the segments no primitive accepted when they came;
         once a primitive forms (or grows by a merge) some of them are its
-        earlier repetitions. Each one that ``pid`` accepts, and that no
-        other primitive scores higher while accepting it (it would be
-        recognised as ``pid`` if it arrived now), moves to ``pid`` as an
+        earlier repetitions. Each one that would be recognised as ``pid`` if
+        it arrived now (:meth:`_pick`) moves to ``pid`` as an
         exemplar (the primitive is retrained once). One pass: the retrained
         model is not applied again.
 
@@ -689,8 +702,10 @@ class PrimitiveLibrary:
         pos = self.primitives.index(pid)
         accept = np.array([self.nodes[q].accept for q in self.primitives])
         ok = per >= accept[None, :]
-        masked = np.where(ok, per, -np.inf)
-        take = ok[:, pos] & (np.argmax(masked, axis=1) == pos)
+        take = ok[:, pos].copy()
+        for i in np.flatnonzero(take):  # recognised as pid if it arrived now
+            ex = root.exemplars[i]
+            take[i] = self._pick(per[i], ok[i], ex.frames, ex) == pos
         if not take.any():
             return []
         moved = root.remove(~take)

@@ -1,0 +1,74 @@
+"""scripts/eval_cmu.py on the first seconds of two CMU trials: both protocols, baselines, JSON."""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT.parent / "shared" / "data" / "cmu"
+sys.path.insert(0, str(ROOT / "scripts"))
+import eval_cmu  # noqa: E402
+
+pytestmark = pytest.mark.skipif(not (DATA / "13_29.amc").exists(), reason="needs ../shared/data/cmu")
+
+
+@pytest.fixture(scope="module")
+def two(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cmu")
+    (d / "labels").mkdir()
+    for name in ("13_29", "14_14"):
+        (d / f"{name}.amc").symlink_to(DATA / f"{name}.amc")
+        (d / "labels" / f"{name}.txt").symlink_to(DATA / "labels" / f"{name}.txt")
+    return d
+
+
+def keys(obj):
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield k
+            yield from keys(v)
+    elif isinstance(obj, list):
+        for v in obj:
+            yield from keys(v)
+
+
+def test_both_protocols_with_baselines(two, tmp_path):
+    out = tmp_path / "eval.json"
+    eval_cmu.main(["--data", str(two), "--max-seconds", "25", "--json", str(out)])
+    doc = json.loads(out.read_text())
+    assert doc["recordings"] == ["13_29", "14_14"]
+    res = doc["results"][0]
+    assert [c["recording"] for c in res["alone"]] == ["13_29", "14_14"]
+    assert [c["recording"] for c in res["in_turn"]] == ["13_29", "14_14"]
+    assert res["in_turn"][0]["streamed_before"] == ["14_14"]
+    for case in res["alone"] + res["in_turn"]:
+        for part in ("online", "final", "kmeans", "ruptures_kmeans"):
+            s = case[part]
+            assert 0 <= s["strict_many_to_one_accuracy"] <= s["many_to_one_accuracy"] <= 1
+            assert s["strict_hamming"] >= s["hamming"] - 1e-12
+        assert case["kmeans"]["unknown_fraction"] == 0  # baselines label every frame
+        assert case["n_primitives"] == len(case["primitives"])
+        # the confusion rows are fractions of each exercise's frames
+        for row in case["final_confusion"].values():
+            assert sum(row.values()) == pytest.approx(1, abs=1e-3)
+    assert all(re.fullmatch(r"[a-z0-9_]+|P\d+(:\S+)?|unknown|[A-Z][A-Za-z]+", k) for k in keys(res))
+    assert all(re.fullmatch(r"[a-z0-9_]+", k) for k in res["summary"])
+
+
+def test_strict_scores_and_baselines_on_known_labels():
+    true = np.repeat([0, 1, 2], 60)
+    F = np.repeat(np.eye(3), 60, axis=0) + np.random.default_rng(0).normal(0, 0.01, (180, 3))
+    b = eval_cmu.baselines(F, true, 3)
+    assert b["kmeans"]["strict_many_to_one_accuracy"] == 1.0
+    assert b["ruptures_kmeans"]["strict_hamming"] == pytest.approx(0, abs=0.03)
+
+
+def test_a_missing_folder_is_a_clear_error(tmp_path):
+    with pytest.raises(SystemExit, match="no AMC files"):
+        eval_cmu.main(["--data", str(tmp_path)])

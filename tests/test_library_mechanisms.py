@@ -149,7 +149,10 @@ def test_a_broad_primitive_does_not_take_what_a_narrow_one_accepts(recognition):
     lib = PrimitiveLibrary(n_features=K, rate=30.0, recognition=recognition)
     groups = [
         [seg(0, rng) for _ in range(4)],
-        [seg(0, rng, offset=o, amp=a) for o, a in zip(np.linspace(-0.4, 0.4, 8), rng.uniform(0.3, 1.7, 8))],
+        [
+            seg(0, rng, offset=o, amp=a)
+            for o, a in zip(np.linspace(-0.4, 0.4, 8), rng.uniform(0.3, 1.7, 8), strict=True)
+        ],
     ]
     for pid, segs in enumerate(groups):
         node = Node(pid, -1, formed_at=0)

@@ -624,21 +624,21 @@ class PrimitiveLibrary:
         """
         new = self.nodes[pid]
         inner_new = float(np.mean(self._member_spread(new)))
+        share = self.config.merge_accept
         best: tuple[float, int] | None = None
         for q in self.primitives:
             if q == pid or len(self.nodes[q].exemplars) < 2:
                 continue
             old = self.nodes[q]
+            # acceptance first: a few likelihoods, where the distance needs every pair of segments
+            a, b = self._accepted(q, new.exemplars), self._accepted(pid, old.exemplars)
+            if min(a.mean(), b.mean()) < share / 2 or (a.sum() + b.sum()) / (len(a) + len(b)) < share:
+                continue
             between = 0.5 * (self._between(new, old) + self._between(old, new))
             inner = max(inner_new, float(np.mean(self._member_spread(old))))
             ratio = between / max(inner, 1e-12)
-            if self.config.split_ratio * ratio > 1.0 or (best is not None and ratio >= best[0]):
-                continue
-            a, b = self._accepted(q, new.exemplars), self._accepted(pid, old.exemplars)
-            share = self.config.merge_accept
-            if min(a.mean(), b.mean()) < share / 2 or (a.sum() + b.sum()) / (len(a) + len(b)) < share:
-                continue
-            best = (ratio, q)
+            if self.config.split_ratio * ratio <= 1.0 and (best is None or ratio < best[0]):
+                best = (ratio, q)
         if best is None:
             return None
         q = best[1]

@@ -140,7 +140,11 @@ def case(lr: IncrementalHHMMLearner, rec: dict, start: int, seed: int) -> dict:
 def evaluate(recordings: list[dict], settings: dict, seed: int = 0) -> dict:
     """Both protocols for one setting."""
     cfg = learner_config(settings)
-    out: dict = {"settings": settings, "alone": [], "in_turn": []}
+    nested: dict[str, dict] = {}
+    for key, value in settings.items():  # {"library": {"tightness": 0.9}}: snake_case keys throughout
+        section, _, name = key.partition(".")
+        nested.setdefault(section, {})[name] = value
+    out: dict = {"settings": nested, "alone": [], "in_turn": []}
     t0 = time.perf_counter()
     for rec in recordings:
         lr = IncrementalHHMMLearner(cfg)
@@ -191,6 +195,62 @@ def print_result(result: dict) -> None:
             )
 
 
+def markdown(doc: dict) -> str:
+    """The results as Markdown: every case of the first setting, then the spread over all settings."""
+    first = doc["results"][0]
+    lines = [
+        f"Recordings: {', '.join(doc['recordings'])}. Setting: {first['settings'] or 'defaults'} "
+        f"({first['seconds']:.0f} s for both protocols).",
+        "",
+        "Strict = unknown and idle frames wrong; lenient = unknown a class of its own. Baselines with the "
+        "same k (the learner's primitives): k-means, and ruptures KernelCPD (true number of change "
+        "points) + majority k-means cluster per segment.",
+        "",
+        "| case | k | online strict / lenient | final strict / lenient | k-means strict | rpt+km strict "
+        "| Hamming final / online / k-means / rpt+km |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for proto in ("alone", "in_turn"):
+        for r in first[proto]:
+            o, f, km, rp = r["online"], r["final"], r["kmeans"], r["ruptures_kmeans"]
+            lines.append(
+                f"| {proto.replace('_', ' ')} {r['recording']} | {r['n_primitives']} "
+                f"| {o['strict_many_to_one_accuracy']:.2f} / {o['many_to_one_accuracy']:.2f} "
+                f"| {f['strict_many_to_one_accuracy']:.2f} / {f['many_to_one_accuracy']:.2f} "
+                f"| {km['strict_many_to_one_accuracy']:.2f} | {rp['strict_many_to_one_accuracy']:.2f} "
+                f"| {f['strict_hamming']:.2f} / {o['strict_hamming']:.2f} / {km['strict_hamming']:.2f} / "
+                f"{rp['strict_hamming']:.2f} |"
+            )
+    if len(doc["results"]) > 1:
+        lines += [
+            "",
+            "Spread over settings (strict many-to-one accuracy; mean and lowest over the recordings):",
+            "",
+            "| setting | alone final | alone k-means | in turn online | in turn final | in turn k-means "
+            "| in turn Hamming final / k-means / rpt+km |",
+            "| --- | --- | --- | --- | --- | --- | --- |",
+        ]
+        for res in doc["results"]:
+            s = res["summary"]
+
+            def mm(key: str, s: dict = s) -> str:
+                return f"{s[key + '_mean']:.2f} ({s[key + '_min']:.2f})"
+
+            acc = "strict_many_to_one_accuracy"
+            name = ", ".join(f"{k}={v}" for sec in res["settings"].values() for k, v in sec.items())
+            name = name or "defaults"
+            ham = [
+                s[f"in_turn_{part}_strict_hamming_mean"] for part in ("final", "kmeans", "ruptures_kmeans")
+            ]
+            lines.append(
+                f"| {name} "
+                f"| {mm('alone_final_' + acc)} | {mm('alone_kmeans_' + acc)} | {mm('in_turn_online_' + acc)} "
+                f"| {mm('in_turn_final_' + acc)} | {mm('in_turn_kmeans_' + acc)} "
+                f"| {ham[0]:.2f} / {ham[1]:.2f} / {ham[2]:.2f} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument(
@@ -207,6 +267,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     ap.add_argument("--seed", type=int, default=0, help="k-means seed (the learner is deterministic)")
     ap.add_argument("--max-seconds", type=float, help="use only the first seconds of each recording")
+    ap.add_argument("--markdown", type=Path, help="write the tables as Markdown here too")
     args = ap.parse_args(argv)
     try:
         recordings = load_recordings(args.data or default_data_dir(), args.max_seconds)
@@ -235,11 +296,15 @@ def main(argv: list[str] | None = None) -> None:
                 f"{s['in_turn_online_strict_many_to_one_accuracy_min']:.2f}, "
                 f"{s['in_turn_final_strict_many_to_one_accuracy_min']:.2f}"
             )
+    doc = {"recordings": [r["name"] for r in recordings], "results": results}
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        doc = {"recordings": [r["name"] for r in recordings], "results": results}
         args.json.write_text(json.dumps(doc, indent=2, default=float))
         print(f"\nwrote {args.json}")
+    if args.markdown:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text(markdown(doc))
+        print(f"wrote {args.markdown}")
 
 
 if __name__ == "__main__":

@@ -40,8 +40,16 @@ def keys(obj):
 
 def test_both_protocols_with_baselines(two, tmp_path):
     out = tmp_path / "eval.json"
-    eval_cmu.main(["--data", str(two), "--max-seconds", "25", "--json", str(out)])
+    md = tmp_path / "eval.md"
+    eval_cmu.main(
+        ["--data", str(two), "--max-seconds", "25", "--json", str(out), "--markdown", str(md)]
+        + ["--grid", "library.tightness=0.8,0.9"]
+    )
     doc = json.loads(out.read_text())
+    assert len(doc["results"]) == 2
+    rows = [line for line in md.read_text().splitlines() if line.startswith("| ")]
+    assert sum(r.startswith("| alone ") or r.startswith("| in turn ") for r in rows) == 4
+    assert sum(r.startswith("| tightness=") for r in rows) == 2
     assert doc["recordings"] == ["13_29", "14_14"]
     res = doc["results"][0]
     assert [c["recording"] for c in res["alone"]] == ["13_29", "14_14"]

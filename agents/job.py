@@ -457,7 +457,7 @@ def _final_labels(learner: IncrementalHHMMLearner, n: int) -> np.ndarray:
     frames = list(learner.history)[-len(learner.segments) :] if learner.history else []
     first = len(learner.segments) - len(frames)
     for i, s in enumerate(learner.segments):
-        if s["idle"] or not lib.n_primitives or i < first or s["end"] > n:
+        if s["idle"] or s.get("skipped") or not lib.n_primitives or i < first or s["end"] > n:
             continue
         x = frames[i - first]
         if len(x) >= 2:

@@ -185,7 +185,7 @@ def _frame_labels(
         a, b = max(a, 0), min(b, n)
         if s["primitive"] is not None:
             online[a:b] = s["primitive"]
-        if not s["idle"] and lib.n_primitives and b - a >= 2:
+        if not s["idle"] and not s.get("skipped") and lib.n_primitives and b - a >= 2:
             best, _, _ = lib.recognise(F[a:b])
             if best is not None:
                 final[a:b] = best

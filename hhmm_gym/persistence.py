@@ -50,6 +50,16 @@ CLASSES = [
 # Attributes that are caches, rebuilt on demand, never written.
 SKIP = {"_bank", "_child_cache", "_checked", "_match", "_exemplar_banks", "_stack_cache"}
 # The attributes each class may have in a file; anything else is refused on save and on load.
+# Fields added after files were first written, and the value that keeps an older file's behaviour
+# (the class default would switch a saved learner to the new rules as it goes on learning).
+LEGACY: dict[str, dict[str, object]] = {
+    "hhmm_gym.primitives.config:LibraryConfig": {
+        "recognition": "likelihood",
+        "merge": False,
+        "rerecognise": False,
+    },
+}
+
 # A dataclass's fields are its allow-list.
 ATTRIBUTES = {
     "hhmm_gym.segmentation.segmenter:OnlineSegmenter": {
@@ -201,6 +211,8 @@ class _Unpacker:
             obj = cls.__new__(cls)
             self.objects[x["ref"]] = obj
             attrs = {k: self.unpack(v) for k, v in x["attrs"].items()}
+            for k, v in LEGACY.get(name, {}).items():  # a file from before the field: its old behaviour
+                attrs.setdefault(k, v)
             if dataclasses.is_dataclass(cls) and cls.__dataclass_params__.frozen:
                 for k, v in attrs.items():
                     object.__setattr__(obj, k, v)

@@ -22,7 +22,8 @@ confusion: for each exercise, where its frames went.
 
 Several settings (``--grid NAME=V1,V2``, repeatable; ``--set NAME=V`` for
 fixed ones; keys as in ``hhmm-gym sweep``: ``library.min_exemplars``) give
-the spread over settings; the JSON keeps every one.
+the spread over settings; the JSON keeps every one (the primitives and
+confusions of the first only).
 
 Usage:
     python scripts/eval_cmu.py [--data DIR] [--json PATH] [--grid library.tightness=0.8,0.9]
@@ -52,9 +53,10 @@ def baselines(F: np.ndarray, true: np.ndarray, k: int, seed: int = 0) -> dict[st
     """k-means (k clusters) and ruptures KernelCPD (true change-point count) + k-means, scored alike."""
     k = max(int(k), 1)
     km = KMeans(n_clusters=k, n_init=10, random_state=seed).fit_predict(F)
-    n_bkps = len(label_changes(true[true >= 0]))
-    step = 3  # KernelCPD is quadratic in frames: every third frame (10 Hz at 30 Hz)
-    algo = rpt.KernelCPD(kernel="rbf", min_size=3).fit(F[::step])
+    step, min_size = 3, 3  # KernelCPD is quadratic in frames: every third frame (10 Hz at 30 Hz)
+    # every change of label, unlabelled spans (-1) included, at most what the frames can hold
+    n_bkps = min(len(label_changes(true)), len(F[::step]) // min_size - 1)
+    algo = rpt.KernelCPD(kernel="rbf", min_size=min_size).fit(F[::step])
     bkps = [min(b * step, len(F)) for b in algo.predict(n_bkps=n_bkps)] if n_bkps else [len(F)]
     rp = np.empty(len(F), dtype=np.int64)
     a = 0
@@ -75,7 +77,7 @@ def frame_labels(lr: IncrementalHHMMLearner, start: int, F: np.ndarray) -> tuple
             continue
         if s["primitive"] is not None:
             online[a:b] = s["primitive"]
-        if not s["idle"] and lib.n_primitives and b - a >= 2:
+        if not s["idle"] and not s.get("skipped") and lib.n_primitives and b - a >= 2:
             best = lib.recognise(F[a:b])[0]
             if best is not None:
                 final[a:b] = best
@@ -296,6 +298,13 @@ def main(argv: list[str] | None = None) -> None:
                 f"{s['in_turn_online_strict_many_to_one_accuracy_min']:.2f}, "
                 f"{s['in_turn_final_strict_many_to_one_accuracy_min']:.2f}"
             )
+    for res in results[1:]:  # the other settings: their scores (the first keeps every detail)
+        for case in res["alone"] + res["in_turn"]:
+            for key in ("primitives", "online_confusion", "final_confusion"):
+                case.pop(key)
+            for part in ("online", "final", "kmeans", "ruptures_kmeans"):
+                case[part] = {k: round(v, 4) for k, v in case[part].items()}
+        res["summary"] = {k: round(v, 4) for k, v in res["summary"].items()}
     doc = {"recordings": [r["name"] for r in recordings], "results": results}
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

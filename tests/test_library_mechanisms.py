@@ -165,3 +165,53 @@ def test_a_broad_primitive_does_not_take_what_a_narrow_one_accepts(recognition):
         assert acc.all()
         got.append(p)
     assert got == ([0] * 10 if recognition == "distance" else [1] * 10)
+
+
+def test_a_short_segment_is_recognised_without_its_own_model():
+    """Fewer frames than a segment model has states: the distance rule cannot encode it, the
+    likelihood rule decides (found by review: recognise() raised on 3-frame segments)."""
+    lib = two_primitives(np.random.default_rng(0))
+    x = seg(0, np.random.default_rng(5))[:3]
+    p, _, acc = lib.recognise(x)
+    assert acc.sum() >= 1
+    assert p is None or acc[p]
+
+
+def test_a_learner_saved_before_the_merge_rules_keeps_its_rules(tmp_path):
+    """An older file has no recognition/merge/rerecognise fields: it goes on with the old rules."""
+    import json
+
+    from agents.learner import IncrementalHHMMLearner
+
+    lr = IncrementalHHMMLearner()
+    for x in np.random.default_rng(0).normal(0, 0.1, (40, K)):
+        lr.observe(x)
+    path = lr.save(tmp_path / "new.npz")
+    with np.load(path) as f:
+        arrays = {k: f[k] for k in f.files}
+    meta = json.loads(arrays["__meta__"].tobytes())
+    text = json.dumps(meta)
+    found = []
+
+    def strip(node):
+        if isinstance(node, dict):
+            if node.get("class") == "hhmm_gym.primitives.config:LibraryConfig" or (
+                "attrs" in node and "merge_accept" in node["attrs"]
+            ):
+                for k in ("recognition", "merge", "rerecognise"):
+                    found.append(node["attrs"].pop(k, None) is not None)
+            for v in node.values():
+                strip(v)
+        elif isinstance(node, list):
+            for v in node:
+                strip(v)
+
+    strip(meta)
+    assert found and all(found), text[:300]
+    arrays["__meta__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    old = tmp_path / "old.npz"
+    np.savez(old, **arrays)
+    cfg = IncrementalHHMMLearner.load(old).library.config
+    assert (cfg.recognition, cfg.merge, cfg.rerecognise) == ("likelihood", False, False)
+    cfg = IncrementalHHMMLearner.load(path).library.config
+    assert (cfg.recognition, cfg.merge, cfg.rerecognise) == ("distance", True, True)

@@ -261,12 +261,14 @@ class PrimitiveLibrary:
     def _pick(self, per: np.ndarray, acc: np.ndarray, z: np.ndarray, ex: Exemplar | None) -> int | None:
         """The primitive a segment is recognised as, from its per-frame scores ``per`` and acceptances.
 
-        ``ex`` is the segment's own model (encoded here if None and needed).
+        ``ex`` is the segment's own model (encoded here if None and needed; a
+        segment too short to encode falls back to the likelihood rule).
         """
         ok = np.flatnonzero(acc)
         if len(ok) == 0:
             return None
-        if len(ok) == 1 or self.config.recognition == "likelihood":
+        short = ex is None and len(z) < self.config.segment_states  # too short for its own model
+        if len(ok) == 1 or self.config.recognition == "likelihood" or short:
             return int(ok[np.argmax(per[ok])])
         if ex is None:
             ex = self._encode(z, -1, None)
@@ -661,6 +663,7 @@ class PrimitiveLibrary:
 
     def _adopt(self, node: Node, exemplars: list[Exemplar]) -> None:
         """Add ``exemplars`` to ``node`` (cross likelihoods filled in), keep the newest, retrain."""
+        hold = node.hold  # taking segments in is not the node gaining new ones
         for ex in exemplars:
             under_members = np.array(
                 [float(e.model.log_likelihood([ex.frames])[0]) / len(ex.frames) for e in node.exemplars]
@@ -677,6 +680,7 @@ class PrimitiveLibrary:
             keep = np.ones(len(node.exemplars), dtype=bool)
             keep[0] = False
             node.remove(keep)
+        node.hold = hold
         self._train(node)
 
     def _rerecognise(self, pid: int) -> list[int]:
@@ -706,6 +710,10 @@ class PrimitiveLibrary:
         for i in np.flatnonzero(take):  # recognised as pid if it arrived now
             ex = root.exemplars[i]
             take[i] = self._pick(per[i], ok[i], ex.frames, ex) == pos
+        room = self.config.max_exemplars - len(self.nodes[pid].exemplars)
+        idx = np.flatnonzero(take)
+        if room < len(idx):  # no more than it keeps: the newest (the oldest would go first)
+            take[idx[: len(idx) - max(room, 0)]] = False
         if not take.any():
             return []
         moved = root.remove(~take)

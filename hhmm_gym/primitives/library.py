@@ -514,7 +514,7 @@ class PrimitiveLibrary:
         """Form a new child of ``node`` from a tight cluster of its exemplars, if there is one."""
         cfg = self.config
         n = len(node.exemplars)
-        if n < cfg.min_exemplars or node.hold > 0:
+        if n < cfg.min_exemplars:
             return None
         D = node.distances()
         Z = linkage(squareform(D, checks=False), method="average")
@@ -608,9 +608,7 @@ class PrimitiveLibrary:
         movements when each is tighter than ``split_ratio`` x the distance
         between them (:meth:`_cluster`'s composite test), so the new
         primitive is the same movement as an existing one (its parent too:
-        the split was then one end of the parent's own variation, and the
-        parent forms no child again until it has gained ``min_exemplars``
-        new segments) when the mean distance between their segments is
+        the split was then one end of the parent's own variation) when the mean distance between their segments is
         at most ``1 / split_ratio`` x the larger of their mean inner
         distances, and each primitive accepts at least ``merge_accept`` of
         the other's segments (a broad model accepts a narrow one's segments,
@@ -651,8 +649,6 @@ class PrimitiveLibrary:
             self.nodes[q].children.append(c)
         del self.nodes[pid]
         self._adopt(self.nodes[q], new.exemplars)
-        if q == parent.id:
-            parent.hold = self.config.min_exemplars
         self._bank = None
         log.info(
             "the new cluster is primitive %s's movement (distance %.2f x their spread): merged into it",
@@ -663,7 +659,6 @@ class PrimitiveLibrary:
 
     def _adopt(self, node: Node, exemplars: list[Exemplar]) -> None:
         """Add ``exemplars`` to ``node`` (cross likelihoods filled in), keep the newest, retrain."""
-        hold = node.hold  # taking segments in is not the node gaining new ones
         for ex in exemplars:
             under_members = np.array(
                 [float(e.model.log_likelihood([ex.frames])[0]) / len(ex.frames) for e in node.exemplars]
@@ -680,7 +675,6 @@ class PrimitiveLibrary:
             keep = np.ones(len(node.exemplars), dtype=bool)
             keep[0] = False
             node.remove(keep)
-        node.hold = hold
         self._train(node)
 
     def _rerecognise(self, pid: int) -> list[int]:

@@ -66,9 +66,6 @@ class Node:
         Observation index at which the primitive formed.
     labels : Counter
         True labels of every segment ever assigned to it (reports only).
-    hold : int
-        New exemplars to gain before a child may form here again (after a
-        child that formed was merged back into it).
     """
 
     id: int
@@ -84,7 +81,6 @@ class Node:
     formed_at: int = -1
     added_since_training: int = 0
     labels: Counter = field(default_factory=Counter)
-    hold: int = 0
 
     @property
     def is_root(self) -> bool:
@@ -120,7 +116,6 @@ class Node:
         self.cross = cross
         self.member_ll = np.append(self.member_ll, ll_node)
         self.added_since_training += 1
-        self.hold = max(self.hold - 1, 0)
 
     def remove(self, keep: np.ndarray) -> list[Exemplar]:
         """Keep the exemplars where ``keep`` is True; return the others."""

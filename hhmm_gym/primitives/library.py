@@ -608,8 +608,8 @@ class PrimitiveLibrary:
         movements when each is tighter than ``split_ratio`` x the distance
         between them (:meth:`_cluster`'s composite test), so the new
         primitive is the same movement as an existing one (its parent too:
-        the split was then one end of the parent's own variation) when the mean distance between their segments is
-        at most ``1 / split_ratio`` x the larger of their mean inner
+        the split was then one end of the parent's own variation) when the
+        mean distance between their segments is at most ``1 / split_ratio`` x the larger of their mean inner
         distances, and each primitive accepts at least ``merge_accept`` of
         the other's segments (a broad model accepts a narrow one's segments,
         but not the other way round: on real motion two exercises can be

@@ -99,10 +99,11 @@ class LibraryConfig:
         primitive's own segments.
     merge : bool
         A cluster that forms a primitive joins an existing primitive instead
-        when each accepts at least ``merge_accept`` of the other's segments:
-        the same movement, found twice.
+        when they are the same movement, found twice
+        (:meth:`PrimitiveLibrary._merge_new`).
     merge_accept : float
-        In (0, 1].
+        In (0, 1]: the share of both primitives' segments the other accepts
+        (and half of it from each side) for a merge.
     rerecognise : bool
         Once a primitive forms (or grows by a merge), the root's unknown
         segments it now recognises become its exemplars.

@@ -609,11 +609,12 @@ class PrimitiveLibrary:
         between them (:meth:`_cluster`'s composite test), so the new
         primitive is the same movement as an existing one (its parent too:
         the split was then one end of the parent's own variation) when the
-        mean distance between their segments is at most ``1 / split_ratio`` x the larger of their mean inner
-        distances, and each primitive accepts at least ``merge_accept`` of
-        the other's segments (a broad model accepts a narrow one's segments,
-        but not the other way round: on real motion two exercises can be
-        that near for their spread). Its segments then go to the nearest
+        mean distance between their segments is at most ``1 / split_ratio``
+        x the larger of their mean inner distances, and they accept each
+        other's segments: each at least ``merge_accept / 2`` of the other's,
+        and ``merge_accept`` of all of them together (a broad model accepts a
+        narrow one's segments, but not the other way round: on real motion
+        two exercises can be that near for their spread). Its segments then go to the nearest
         such primitive, which is retrained, and the new id is given back (no
         other id changes).
 

@@ -308,7 +308,8 @@ def main(argv: list[str] | None = None) -> None:
     doc = {"recordings": [r["name"] for r in recordings], "results": results}
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(doc, indent=2, default=float))
+        indent = 2 if len(results) == 1 else None  # a grid: one line, it is read by programs
+        args.json.write_text(json.dumps(doc, indent=indent, default=float))
         print(f"\nwrote {args.json}")
     if args.markdown:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)

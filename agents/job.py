@@ -393,6 +393,11 @@ def _stream(
                         tqdm.write(
                             f"  {frame / rate:7.1f} s  primitive {learner.library.name(ev.primitive)} formed"
                         )
+                    elif ev.kind == "merged":
+                        tqdm.write(
+                            f"  {frame / rate:7.1f} s  two primitives were one movement: merged into "
+                            f"{learner.library.name(ev.primitive)}"
+                        )
                     elif ev.kind == "update":
                         names = " ".join(learner.library.name(i).split(":")[-1] for i in ev.sequence)
                         tqdm.write(
@@ -504,11 +509,16 @@ def _report(
     }
     for k, t in enumerate(learner.tables, start=1):
         n = len(t["trained"])
+        ids = t.get("ids", list(range(n)))  # after merges: which primitive each row is now
         seq = " ".join(short[i] for i in t["sequence"])
         print(f"\nupper HMM after incremental training sequence {k} (at {t['frame'] / rate:.1f} s: {seq})")
-        print(format_table(t["transmat"], short[:n], t["trained"]))
+        print(format_table(t["transmat"], [short[i] for i in ids], t["trained"]))
         plot_table(
-            t["transmat"], short[:n], out / f"table_{k}.png", t["trained"], title=f"after sequence {k}"
+            t["transmat"],
+            [short[i] for i in ids],
+            out / f"table_{k}.png",
+            t["trained"],
+            title=f"after sequence {k}",
         )
         rep["tables"].append(
             {

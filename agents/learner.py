@@ -84,8 +84,10 @@ class Event:
 
     ``kind`` is ``"segment"`` (a segment came out of the segmenter; ``segment``
     is its index in :attr:`IncrementalHHMMLearner.segments`), ``"recognised"``
-    (``primitive``), ``"formed"`` (a new ``primitive``) or ``"update"`` (the
-    upper HMM trained on a partial sequence of ``sequence`` primitive ids).
+    (``primitive``), ``"formed"`` (a new ``primitive``), ``"merged"`` (two
+    primitives were one movement and are now ``primitive``; ids above the
+    other one shift down) or ``"update"`` (the upper HMM trained on a
+    partial sequence of ``sequence`` primitive ids).
     """
 
     kind: str
@@ -227,11 +229,29 @@ class IncrementalHHMMLearner:
         if rec.formed is not None:
             events.append(Event("formed", s.end, segment=idx, primitive=rec.formed))
         done = self.sequences.feed(rec)
-        while self.upper.n_states < self.library.n_primitives:
+        while self.upper.n_states < self.library.n_primitives + (rec.renumbered is not None):
             self.upper.add_state()
         if done is not None:
-            events.append(self._update(done))
+            events.append(self._update(done))  # in the ids from before a merge: it came before it
+        if rec.renumbered is not None:
+            self._renumber(*rec.renumbered)
+            events.append(Event("merged", s.end, segment=idx, primitive=rec.renumbered[0]))
         return events
+
+    def _renumber(self, keep: int, drop: int) -> None:
+        """Primitive ``drop`` was merged into ``keep``: the upper HMM and the records follow."""
+        self.upper.merge_states(keep, drop)
+
+        def m(i):
+            return i if i is None or i < drop else (keep if i == drop else i - 1)
+
+        for rec in self.segments:
+            rec["primitive"], rec["formed"] = m(rec["primitive"]), m(rec["formed"])
+        for t in self.tables:  # what each row and column of an earlier table is now
+            t["ids"] = [m(i) for i in t.get("ids", range(len(t["trained"])))]
+            t["sequence"] = [m(i) for i in t["sequence"]]
+        self._traj = {}
+        self._match = None
 
     def _update(self, seg_loglik: np.ndarray) -> Event:
         while self.upper.n_states < seg_loglik.shape[1]:

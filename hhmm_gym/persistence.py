@@ -57,6 +57,7 @@ LEGACY: dict[str, dict[str, object]] = {
         "recognition": "likelihood",
         "merge": False,
         "rerecognise": False,
+        "merge_existing": False,
     },
 }
 

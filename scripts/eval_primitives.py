@@ -62,6 +62,13 @@ def run(motions: list, lib: PrimitiveLibrary) -> list[dict]:
             true = m.label_names[int(np.argmax(counts))]
             clean = counts.max() >= 0.8 * len(lab)
             r = lib.observe(s, label=None if s.idle else true)
+            if r.renumbered is not None:  # two primitives merged: the records (this one too) follow
+                keep, drop = r.renumbered
+                for old in records + [{"rec": r}]:
+                    for name in ("primitive", "formed"):
+                        i = getattr(old["rec"], name)
+                        if i is not None and i >= drop:
+                            setattr(old["rec"], name, keep if i == drop else i - 1)
             records.append({"segment": s, "true": true, "clean": bool(clean), "rec": r, "motion": m})
     return records
 
@@ -179,7 +186,13 @@ def main() -> None:
     overrides = {}
     for item in args.set:
         key, _, value = item.partition("=")
-        overrides[key] = type(getattr(LibraryConfig(), key))(value)
+        default = getattr(LibraryConfig(), key)
+        if isinstance(default, bool):
+            if value.lower() not in ("true", "false", "1", "0"):
+                ap.error(f"--set {key} takes true or false, got {value!r}")
+            overrides[key] = value.lower() in ("true", "1")
+        else:
+            overrides[key] = type(default)(value)
     config = LibraryConfig(**overrides)
     result: dict = {}
     for seed in range(args.seeds):

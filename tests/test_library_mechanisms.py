@@ -215,3 +215,78 @@ def test_a_learner_saved_before_the_merge_rules_keeps_its_rules(tmp_path):
     assert (cfg.recognition, cfg.merge, cfg.rerecognise) == ("likelihood", False, False)
     cfg = IncrementalHHMMLearner.load(path).library.config
     assert (cfg.recognition, cfg.merge, cfg.rerecognise) == ("distance", True, True)
+
+
+def test_two_existing_primitives_of_one_movement_are_merged_and_ids_shift():
+    """merge(): the younger primitive's segments go to the older one, ids above it shift down,
+    the tree stays whole and recognition uses the new ids."""
+    rng = np.random.default_rng(0)
+    lib = PrimitiveLibrary(n_features=K, rate=30.0, min_exemplars=3, merge=False)
+    for _ in range(3):
+        lib.observe(seg(0, rng), label="A")
+        lib.observe(seg(2, rng), label="B")
+    found_again(lib, np.random.default_rng(1), offset=0.02)  # a second A primitive (merge off)
+    for _ in range(3):
+        lib.observe(seg(5, rng), label="C")  # and one more movement after it
+    names = {p: lib.nodes[p].majority_label() for p in lib.primitives}
+    a1, a2 = sorted(p for p, n in names.items() if n == "A")
+    c = next(p for p, n in names.items() if n == "C")
+    assert c > a2
+    n_a = len(lib.nodes[a1].exemplars) + len(lib.nodes[a2].exemplars)
+    remap = lib.merge(a1, a2)
+    assert remap[a2] == a1 and remap[c] == c - 1
+    assert lib.primitives == list(range(len(names) - 1))
+    assert lib.nodes[a1].labels["A"] == sum(1 for _ in range(n_a))
+    assert lib.nodes[c - 1].majority_label() == "C"
+    for p in lib.primitives:  # the tree is whole
+        node = lib.nodes[p]
+        assert node.id == p and p in lib.nodes[node.parent].children
+    assert lib.recognise(seg(5, rng))[0] == c - 1
+    assert lib.recognise(seg(0, rng))[0] == a1
+    with pytest.raises(ValueError, match="cannot merge"):
+        lib.merge(a1, 99)
+
+
+def test_the_learner_follows_a_merge_of_two_primitives():
+    """The upper HMM merges the two states and the segment records take the new ids."""
+    from agents.learner import IncrementalHHMMLearner
+
+    lr = IncrementalHHMMLearner()
+    lr.library = PrimitiveLibrary(n_features=K, rate=30.0, min_exemplars=3, merge=False)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        for j in (0, 2):
+            lr.library.observe(seg(j, rng))
+    for _ in range(3):
+        lr.library.observe(seg(5, rng))
+    M = lr.library.n_primitives
+    while lr.upper.n_states < M:
+        lr.upper.add_state()
+    lr.upper.transmat_ = np.full((M, M), 1.0 / M)
+    lr.upper.trained_[:] = True
+    lr.upper.row_counts_[:] = 1
+    lr.segments = [{"primitive": p, "formed": None} for p in range(M)]
+    lr.tables = [{"sequence": list(range(M)), "trained": np.ones(M, bool), "transmat": np.eye(M)}]
+    lr.library.merge(0, 1)
+    lr._renumber(0, 1)
+    assert lr.upper.n_states == M - 1
+    np.testing.assert_allclose(lr.upper.transmat_.sum(axis=1), 1.0)
+    assert lr.upper.transmat_[0, 0] > lr.upper.transmat_[0, 1]  # into 0 or 1 now both go to 0
+    assert [s["primitive"] for s in lr.segments] == [0, 0] + list(range(1, M - 1))
+    assert lr.tables[0]["ids"] == [0, 0] + list(range(1, M - 1))
+
+
+@pytest.mark.parametrize("merge_existing", [True, False])
+def test_primitives_that_grew_alike_are_merged_when_retrained(merge_existing):
+    lib = two_primitives(np.random.default_rng(0), merge=False, merge_existing=merge_existing)
+    found_again(lib, np.random.default_rng(1), offset=0.02)
+    assert lib.n_primitives == 3
+    del lib._descend  # from here on segments find their way as usual
+    rng = np.random.default_rng(2)
+    recs = [lib.observe(seg(0, rng, offset=0.01), label="A") for _ in range(12)]
+    merged = [r.renumbered for r in recs if r.renumbered is not None]
+    if merge_existing:
+        assert len(merged) == 1 and lib.n_primitives == 2
+        assert sorted(lib.nodes[p].majority_label() for p in lib.primitives) == ["A", "B"]
+    else:
+        assert merged == [] and lib.n_primitives == 3

@@ -104,6 +104,16 @@ class LibraryConfig:
     merge_accept : float
         In (0, 1]: the share of both primitives' segments the other accepts
         (and half of it from each side) for a merge.
+    merge_existing : bool
+        Also check a primitive each time it is retrained against the
+        existing ones (its parent and children included), by the same rule,
+        and merge the younger of a pair into the older
+        (:meth:`PrimitiveLibrary.merge`; ids above it shift down, and the
+        learner's upper HMM merges the two states). Off by default: on the
+        synthetic scripts it removes the one duplicate primitive left (Markov
+        seed 1), but over the CMU settings grid it lowered in-turn strict
+        accuracy (online 0.626 to 0.559, final 0.756 to 0.691, means over 18
+        settings), merging across exercises as primitives broaden.
     rerecognise : bool
         Once a primitive forms (or grows by a merge), the root's unknown
         segments it now recognises become its exemplars.
@@ -135,6 +145,7 @@ class LibraryConfig:
     merge: bool = True
     merge_accept: float = 0.5
     rerecognise: bool = True
+    merge_existing: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -165,7 +176,7 @@ class LibraryConfig:
             raise ValueError(
                 f"LibraryConfig.recognition must be 'distance' or 'likelihood', got {self.recognition!r}"
             )
-        for name in ("merge", "rerecognise"):
+        for name in ("merge", "rerecognise", "merge_existing"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"LibraryConfig.{name} must be True or False, got {getattr(self, name)!r}")
         if self.direction_scale < 0:

@@ -61,6 +61,11 @@ class Recognition:
     adopted : list of int
         Observation indices of the root's unknown segments that the new or
         grown primitive recognised and took in (``rerecognise``).
+    renumbered : tuple of int or None
+        ``(keep, drop)``: two existing primitives were found to be one
+        movement and ``drop`` was merged into ``keep``; every id above
+        ``drop`` is now one lower (``primitive``, ``loglik`` and
+        ``accepted`` still use the ids from before).
     node : int or None
         Where it was placed in the tree (-1 = root).
     skipped : str or None
@@ -76,6 +81,7 @@ class Recognition:
     skipped: str | None = None
     merged: int | None = None
     adopted: list[int] = field(default_factory=list)
+    renumbered: tuple[int, int] | None = None
 
     @property
     def known(self) -> bool:
@@ -317,6 +323,7 @@ class PrimitiveLibrary:
         best, ll, acc = self._recognise(z, ex)
         rec = Recognition(best, ll, len(x), acc)
         node = self._descend(ex, ll / len(x))
+        version = node.version
         self._place(node, ex, ll / len(x))
         rec.node = node.id
         pid = self._cluster(node, index)
@@ -326,6 +333,8 @@ class PrimitiveLibrary:
         rec.formed = pid if rec.merged is None else None
         if grown is not None and self.config.rerecognise:
             rec.adopted = self._rerecognise(grown)
+        if grown is None and not node.is_root and self.config.merge_existing and node.version != version:
+            rec.renumbered = self._merge_existing(node.id)
         return rec
 
     def _encode(self, x: np.ndarray, index: int, label: str | None) -> Exemplar:
@@ -624,22 +633,7 @@ class PrimitiveLibrary:
             The primitive it was merged into.
         """
         new = self.nodes[pid]
-        inner_new = float(np.mean(self._member_spread(new)))
-        share = self.config.merge_accept
-        best: tuple[float, int] | None = None
-        for q in self.primitives:
-            if q == pid or len(self.nodes[q].exemplars) < 2:
-                continue
-            old = self.nodes[q]
-            # acceptance first: a few likelihoods, where the distance needs every pair of segments
-            a, b = self._accepted(q, new.exemplars), self._accepted(pid, old.exemplars)
-            if min(a.mean(), b.mean()) < share / 2 or (a.sum() + b.sum()) / (len(a) + len(b)) < share:
-                continue
-            between = 0.5 * (self._between(new, old) + self._between(old, new))
-            inner = max(inner_new, float(np.mean(self._member_spread(old))))
-            ratio = between / max(inner, 1e-12)
-            if self.config.split_ratio * ratio <= 1.0 and (best is None or ratio < best[0]):
-                best = (ratio, q)
+        best = self._same_movement(pid, [q for q in self.primitives if q != pid])
         if best is None:
             return None
         q = best[1]
@@ -657,6 +651,119 @@ class PrimitiveLibrary:
             best[0],
         )
         return q
+
+    def _same_movement(self, pid: int, others: list[int]) -> tuple[float, int] | None:
+        """The primitive of ``others`` that is ``pid``'s movement (:meth:`_merge_new`'s rule), or None.
+
+        Returns
+        -------
+        (ratio, id) or None
+            The nearest such primitive and its distance over the spread.
+        """
+        new = self.nodes[pid]
+        inner_new = float(np.mean(self._member_spread(new)))
+        share = self.config.merge_accept
+        best: tuple[float, int] | None = None
+        for q in others:
+            old = self.nodes[q]
+            if len(old.exemplars) < 2:
+                continue
+            # acceptance first: a few likelihoods, where the distance needs every pair of segments
+            a, b = self._accepted(q, new.exemplars), self._accepted(pid, old.exemplars)
+            if min(a.mean(), b.mean()) < share / 2 or (a.sum() + b.sum()) / (len(a) + len(b)) < share:
+                continue
+            between = 0.5 * (self._between(new, old) + self._between(old, new))
+            inner = max(inner_new, float(np.mean(self._member_spread(old))))
+            ratio = between / max(inner, 1e-12)
+            if self.config.split_ratio * ratio <= 1.0 and (best is None or ratio < best[0]):
+                best = (ratio, q)
+        return best
+
+    def _ancestors(self, pid: int) -> set[int]:
+        out, u = set(), self.nodes[pid].parent
+        while u is not None and u != ROOT:
+            out.add(u)
+            u = self.nodes[u].parent
+        return out
+
+    def _merge_existing(self, pid: int) -> tuple[int, int] | None:
+        """Merge a primitive that was just retrained with an existing one of the same movement.
+
+        Two primitives of one movement can both form (the first did not yet
+        accept the second's segments) and become alike as they learn. When
+        ``pid`` is retrained it is checked against its parent, its children
+        and every primitive that is neither its ancestor nor its descendant,
+        by :meth:`_merge_new`'s rule; the younger of the two is merged into the older
+        (:meth:`merge`).
+
+        Returns
+        -------
+        (keep, drop) or None
+        """
+        near = {self.nodes[pid].parent, *self.nodes[pid].children}  # a parent and child may merge
+        up = self._ancestors(pid)
+        others = [
+            q
+            for q in self.primitives
+            if q != pid and (q in near or (q not in up and pid not in self._ancestors(q)))
+        ]
+        best = self._same_movement(pid, others)
+        if best is None:
+            return None
+        keep, drop = sorted((pid, best[1]))
+        self.merge(keep, drop)
+        log.info("primitives P%d and P%d are one movement: merged into P%d", keep, drop, keep)
+        return keep, drop
+
+    def merge(self, keep: int, drop: int) -> np.ndarray:
+        """Merge primitive ``drop`` into ``keep``; every id above ``drop`` becomes one lower.
+
+        ``keep`` takes ``drop``'s segments (retrained) and children. They may
+        be parent and child, but not further ancestor and descendant.
+
+        Returns
+        -------
+        ndarray of int, shape (M,)
+            The new id of every old id (``drop`` -> ``keep``'s new id).
+        """
+        if keep == drop or keep not in self.nodes or drop not in self.nodes or min(keep, drop) < 0:
+            raise ValueError(f"cannot merge primitive {drop} into {keep}; known: {self.primitives}")
+        direct = self.nodes[drop].parent == keep or self.nodes[keep].parent == drop
+        if not direct and (drop in self._ancestors(keep) or keep in self._ancestors(drop)):
+            raise ValueError(f"primitives {keep} and {drop} are ancestor and descendant: not merged")
+        if self.nodes[keep].parent == drop:  # the child stays, in its parent's place
+            k = self.nodes[keep]
+            up = self.nodes[self.nodes[drop].parent]
+            self.nodes[drop].children.remove(keep)
+            up.children[up.children.index(drop)] = keep
+            up.children.append(drop)  # removed again below
+            k.parent = up.id
+        k, d = self.nodes[keep], self.nodes[drop]
+        M = max(self.nodes) + 1  # ids 0 .. M-1 before
+        labels = k.labels + d.labels
+        self.nodes[d.parent].children.remove(drop)
+        for c in d.children:
+            self.nodes[c].parent = keep
+            k.children.append(c)
+        del self.nodes[drop]
+        self._adopt(k, d.exemplars)
+        k.labels = labels
+        remap = np.array([i if i < drop else i - 1 for i in range(M)])
+        remap[drop] = remap[keep]
+        nodes: dict[int, Node] = {}
+        for nid, node in self.nodes.items():
+            new_id = ROOT if nid == ROOT else int(remap[nid])
+            node.id = new_id
+            if node.parent is not None and node.parent != ROOT:
+                node.parent = int(remap[node.parent])
+            node.children = [int(remap[c]) for c in node.children]
+            nodes[new_id] = node
+            for e in node.exemplars:  # distances cached by child id
+                e.__dict__.pop("_child_cache", None)
+        self.nodes = dict(sorted(nodes.items()))
+        self.__dict__.pop("_exemplar_banks", None)
+        self._bank = None
+        return remap
 
     def _adopt(self, node: Node, exemplars: list[Exemplar]) -> None:
         """Add ``exemplars`` to ``node`` (cross likelihoods filled in), keep the newest, retrain."""

@@ -213,6 +213,33 @@ class UpperHMM:
         self.row_counts_ = np.append(self.row_counts_, 0)
         return N
 
+    def merge_states(self, keep: int, drop: int) -> None:
+        """Merge state ``drop`` into ``keep`` (their primitives were merged); later states shift down.
+
+        Transitions into either go to the merged state; its row is the
+        mean of the two rows weighted by the sequences that trained each
+        (a row never trained counts only if neither was), floored and
+        renormalised like every row.
+        """
+        N = self.n_states
+        if not (0 <= keep < N and 0 <= drop < N) or keep == drop:
+            raise ValueError(f"cannot merge states {keep} and {drop} of {N}")
+        A, pi = self.transmat_.copy(), self.startprob_.copy()
+        w = np.array([self.row_counts_[keep], self.row_counts_[drop]], dtype=float)
+        if w.sum() == 0:
+            w[:] = 1.0
+        A[keep] = (w[0] * A[keep] + w[1] * A[drop]) / w.sum()
+        A[:, keep] += A[:, drop]
+        pi[keep] += pi[drop]
+        rest = np.array([i for i in range(N) if i != drop])
+        A = A[np.ix_(rest, rest)]
+        self.transmat_ = np.vstack([self._floor(row) for row in A]) if len(A) else A
+        self.startprob_ = self._floor(pi[rest])
+        self.trained_[keep] |= self.trained_[drop]
+        self.row_counts_[keep] += self.row_counts_[drop]
+        self.trained_ = self.trained_[rest]
+        self.row_counts_ = self.row_counts_[rest]
+
     # --------------------------------------------------------------- learning
     def affected_states(self, seg_loglik: np.ndarray) -> np.ndarray:
         """States within ``prune`` nats of the best in at least one segment, sorted."""

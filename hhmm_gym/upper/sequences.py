@@ -45,7 +45,8 @@ class PartialSequences:
             self._ids.append(int(rec.primitive))
         else:
             done = self._close()
-        if rec.formed is not None and done is None:
+        changed = rec.formed is not None or getattr(rec, "renumbered", None) is not None
+        if changed and done is None:  # the upper HMM gains or merges states: widths change
             done = self._close()
         return done
 

@@ -86,8 +86,9 @@ class Event:
     is its index in :attr:`IncrementalHHMMLearner.segments`), ``"recognised"``
     (``primitive``), ``"formed"`` (a new ``primitive``), ``"merged"`` (two
     primitives were one movement and are now ``primitive``; ids above the
-    other one shift down) or ``"update"`` (the upper HMM trained on a
-    partial sequence of ``sequence`` primitive ids).
+    other one shift down: events returned before it keep the ids of their
+    time, :attr:`IncrementalHHMMLearner.segments` follows) or ``"update"``
+    (the upper HMM trained on a partial sequence of ``sequence`` primitive ids).
     """
 
     kind: str
@@ -234,16 +235,21 @@ class IncrementalHHMMLearner:
         if done is not None:
             events.append(self._update(done))  # in the ids from before a merge: it came before it
         if rec.renumbered is not None:
-            self._renumber(*rec.renumbered)
+            self._renumber(*rec.renumbered, events)
             events.append(Event("merged", s.end, segment=idx, primitive=rec.renumbered[0]))
         return events
 
-    def _renumber(self, keep: int, drop: int) -> None:
-        """Primitive ``drop`` was merged into ``keep``: the upper HMM and the records follow."""
+    def _renumber(self, keep: int, drop: int, events: list[Event] = ()) -> None:
+        """Primitive ``drop`` was merged into ``keep``: the upper HMM, the records and ``events`` follow."""
         self.upper.merge_states(keep, drop)
 
         def m(i):
             return i if i is None or i < drop else (keep if i == drop else i - 1)
+
+        for ev in events:
+            ev.primitive = m(ev.primitive)
+            if ev.sequence is not None:
+                ev.sequence = [m(i) for i in ev.sequence]
 
         for rec in self.segments:
             rec["primitive"], rec["formed"] = m(rec["primitive"]), m(rec["formed"])

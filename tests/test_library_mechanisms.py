@@ -290,3 +290,31 @@ def test_primitives_that_grew_alike_are_merged_when_retrained(merge_existing):
         assert sorted(lib.nodes[p].majority_label() for p in lib.primitives) == ["A", "B"]
     else:
         assert merged == [] and lib.n_primitives == 3
+
+
+def test_a_stream_with_merges_of_existing_primitives_stays_consistent():
+    """Markov script seed 1 with merge_existing: its second SL primitive is merged into the
+    first while streaming; the upper HMM, the records, the tables and the events stay in step."""
+    from agents.learner import IncrementalHHMMLearner, LearnerConfig
+    from hhmm_gym.motion.synthetic import markov_script
+
+    lr = IncrementalHHMMLearner(LearnerConfig(library=LibraryConfig(merge_existing=True)))
+    m = markov_script(300, seed=1)
+    events = []
+    for x, lab in zip(pose_features(m).values, m.labels, strict=True):
+        events += lr.observe(x, m.label_names[lab])
+    events += lr.flush()
+    M = lr.library.n_primitives
+    assert any(e.kind == "merged" for e in events)
+    assert M == 12 and lr.upper.n_states == M
+    assert lr.library.primitives == list(range(M))
+    assert all(s["primitive"] is None or 0 <= s["primitive"] < M for s in lr.segments)
+    for t in lr.tables:
+        assert all(0 <= i < M for i in t.get("ids", range(len(t["trained"]))))
+        assert all(0 <= i < M for i in t["sequence"])
+    last = max(i for i, e in enumerate(events) if e.kind == "merged")
+    for e in events[last:]:  # events carry the ids of their time: after the last merge, today's
+        assert e.primitive is None or e.primitive < M
+    # the records agree with the library: most SL segments are recognised as the one SL primitive
+    sl = [p for p in lr.library.primitives if lr.library.nodes[p].majority_label() == "SL"]
+    assert len(sl) == 1

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hhmm_gym.metrics import hamming, many_to_one_accuracy
+from hhmm_gym.metrics import strict_scores
 from hhmm_gym.motion import load_amc, pose_features
 from hhmm_gym.primitives import LibraryConfig
 from hhmm_gym.segmentation import SegmenterConfig
@@ -72,7 +72,7 @@ def _fields(section: str) -> dict[str, dataclasses.Field]:
     return {f.name: f for f in dataclasses.fields(SECTIONS[section])}
 
 
-def _parse_value(text: str, default) -> object:
+def parse_value(text: str, default) -> object:
     """A value of the type of the field's default (int, float, bool; None for 'none')."""
     t = text.strip()
     if t.lower() == "none":
@@ -112,11 +112,11 @@ def parse_setting(spec: str, random: bool) -> tuple[str, list | tuple]:
         )
     default = fields[name].default
     if random and ":" in vals:
-        lo, hi = (_parse_value(v, default) for v in vals.split(":", 1))
+        lo, hi = (parse_value(v, default) for v in vals.split(":", 1))
         if lo is None or hi is None or not lo < hi:
             raise SweepError(f"{key}: a random range needs lo < hi, got {vals!r}")
         return key, (lo, hi)
-    values = [_parse_value(v, default) for v in vals.split(",") if v.strip()]
+    values = [parse_value(v, default) for v in vals.split(",") if v.strip()]
     if not values:
         raise SweepError(f"{key}: no values given")
     return key, values
@@ -171,7 +171,7 @@ def load_recordings(data: Path, max_seconds: float | None = None) -> list[dict]:
     return out
 
 
-def _frame_labels(
+def frame_labels(
     learner: IncrementalHHMMLearner, start: int, n: int, F: np.ndarray
 ) -> tuple[np.ndarray, ...]:
     """Per-frame primitive ids (-1 unknown or idle) for frames ``start .. start + n``: online and final."""
@@ -193,20 +193,13 @@ def _frame_labels(
 
 
 def _scores(prim: np.ndarray, labels: np.ndarray, prefix: str) -> dict[str, float]:
-    keep = labels >= 0
-    p, t = prim[keep], labels[keep]
-    known = p >= 0
-    strict = 0.0
-    if known.any():  # unknown frames count as wrong: many-to-one over the recognised frames only
-        strict = many_to_one_accuracy(p[known], t[known]) * known.mean()
-    return {
-        f"{prefix}strict_many_to_one_accuracy": float(strict),
-        f"{prefix}many_to_one_accuracy": float(many_to_one_accuracy(p, t)),
-        f"{prefix}hamming": float(hamming(p, t)),
-    }
+    """Strict and lenient many-to-one accuracy, lenient Hamming (:func:`hhmm_gym.metrics.strict_scores`)."""
+    sc = strict_scores(prim, labels)
+    return {prefix + k: sc[k] for k in ("strict_many_to_one_accuracy", "many_to_one_accuracy", "hamming")}
 
 
-def _stream(learner: IncrementalHHMMLearner, rec: dict) -> int:
+def stream_recording(learner: IncrementalHHMMLearner, rec: dict) -> int:
+    """Stream one recording (from :func:`load_recordings`) frame by frame; return its first frame."""
     start = learner.n_frames
     F = rec["features"]
     names = rec["label_names"]
@@ -240,9 +233,9 @@ def evaluate(recordings: list[dict], settings: dict, protocol: str = "alone") ->
     if protocol == "alone":
         for rec in recordings:
             lr = IncrementalHHMMLearner(cfg)
-            _stream(lr, rec)
+            stream_recording(lr, rec)
             lr.flush()
-            online, final = _frame_labels(lr, 0, len(rec["features"]), rec["features"])
+            online, final = frame_labels(lr, 0, len(rec["features"]), rec["features"])
             rows.append(
                 {
                     "n_primitives": lr.library.n_primitives,
@@ -252,7 +245,7 @@ def evaluate(recordings: list[dict], settings: dict, protocol: str = "alone") ->
             )
     else:
         lr = IncrementalHHMMLearner(cfg)
-        starts = [_stream(lr, rec) for rec in recordings]
+        starts = [stream_recording(lr, rec) for rec in recordings]
         lr.flush()
         F = np.concatenate([r["features"] for r in recordings])
         # one label space across recordings: names, not per-file indices
@@ -262,7 +255,7 @@ def evaluate(recordings: list[dict], settings: dict, protocol: str = "alone") ->
             lut = np.array([names.index(n) for n in r["label_names"]], dtype=np.int64)
             parts.append(np.where(r["labels"] >= 0, lut[np.maximum(r["labels"], 0)], -1))
         labels = np.concatenate(parts)
-        online, final = _frame_labels(lr, starts[0], len(F), F)
+        online, final = frame_labels(lr, starts[0], len(F), F)
         rows.append(
             {
                 "n_primitives": lr.library.n_primitives,

@@ -44,7 +44,14 @@ from sklearn.cluster import KMeans
 from tqdm import tqdm
 
 from agents.learner import IncrementalHHMMLearner
-from agents.sweep import SweepError, learner_config, load_recordings, parse_setting
+from agents.sweep import (
+    SweepError,
+    frame_labels,
+    learner_config,
+    load_recordings,
+    parse_setting,
+    stream_recording,
+)
 from hhmm_gym.metrics import label_changes, strict_scores
 from hhmm_gym.motion.amc import default_data_dir
 
@@ -64,24 +71,6 @@ def baselines(F: np.ndarray, true: np.ndarray, k: int, seed: int = 0) -> dict[st
         rp[a:b] = np.bincount(km[a:b], minlength=k).argmax()
         a = b
     return {"kmeans": strict_scores(km, true), "ruptures_kmeans": strict_scores(rp, true)}
-
-
-def frame_labels(lr: IncrementalHHMMLearner, start: int, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Online and final primitive per frame (-1 unknown or idle) for frames ``start ..`` of the stream."""
-    n = len(F)
-    online, final = np.full(n, -1), np.full(n, -1)
-    lib = lr.library
-    for s in lr.segments:
-        a, b = max(s["start"] - start, 0), min(s["end"] - start, n)
-        if b <= a:
-            continue
-        if s["primitive"] is not None:
-            online[a:b] = s["primitive"]
-        if not s["idle"] and not s.get("skipped") and lib.n_primitives and b - a >= 2:
-            best = lib.recognise(F[a:b])[0]
-            if best is not None:
-                final[a:b] = best
-    return online, final
 
 
 def confusion(pred: np.ndarray, true: np.ndarray, names: list[str], lr) -> dict[str, dict[str, float]]:
@@ -114,18 +103,10 @@ def primitives(lr: IncrementalHHMMLearner) -> list[dict]:
     ]
 
 
-def stream(lr: IncrementalHHMMLearner, rec: dict) -> int:
-    start = lr.n_frames
-    names = rec["label_names"]
-    for x, lab in zip(rec["features"], rec["labels"], strict=True):
-        lr.observe(x, names[lab] if lab >= 0 else None)
-    return start
-
-
 def case(lr: IncrementalHHMMLearner, rec: dict, start: int, seed: int) -> dict:
     """Scores of the frames of ``rec`` (streamed from frame ``start``) after the learner was flushed."""
     F, true = rec["features"], rec["labels"]
-    online, final = frame_labels(lr, start, F)
+    online, final = frame_labels(lr, start, len(F), F)
     k = lr.library.n_primitives
     return {
         "recording": rec["name"],
@@ -150,14 +131,14 @@ def evaluate(recordings: list[dict], settings: dict, seed: int = 0) -> dict:
     t0 = time.perf_counter()
     for rec in recordings:
         lr = IncrementalHHMMLearner(cfg)
-        stream(lr, rec)
+        stream_recording(lr, rec)
         lr.flush()
         out["alone"].append(case(lr, rec, 0, seed))
     for i, rec in enumerate(recordings):
         lr = IncrementalHHMMLearner(cfg)
         for other in recordings[:i] + recordings[i + 1 :]:
-            stream(lr, other)
-        start = stream(lr, rec)
+            stream_recording(lr, other)
+        start = stream_recording(lr, rec)
         lr.flush()
         c = case(lr, rec, start, seed)
         c["streamed_before"] = [r["name"] for r in recordings if r is not rec]

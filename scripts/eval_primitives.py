@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from sklearn.cluster import KMeans
 
+from agents.sweep import SweepError, parse_value
 from hhmm_gym.metrics import many_to_one_accuracy
 from hhmm_gym.motion import load_amc, paper_protocol, pose_features
 from hhmm_gym.motion.amc import default_data_dir
@@ -186,13 +187,10 @@ def main() -> None:
     overrides = {}
     for item in args.set:
         key, _, value = item.partition("=")
-        default = getattr(LibraryConfig(), key)
-        if isinstance(default, bool):
-            if value.lower() not in ("true", "false", "1", "0"):
-                ap.error(f"--set {key} takes true or false, got {value!r}")
-            overrides[key] = value.lower() in ("true", "1")
-        else:
-            overrides[key] = type(default)(value)
+        try:
+            overrides[key] = parse_value(value, getattr(LibraryConfig(), key))
+        except SweepError as exc:
+            ap.error(f"--set {key}: {exc}")
     config = LibraryConfig(**overrides)
     result: dict = {}
     for seed in range(args.seeds):

@@ -405,10 +405,15 @@ class PrimitiveLibrary:
             node = self.nodes[best[1]]
         return node
 
-    def _place(self, node: Node, ex: Exemplar, per_frame: np.ndarray) -> None:
-        under_members = np.array(
+    @staticmethod
+    def _under_members(ex: Exemplar, node: Node) -> np.ndarray:
+        """Per-frame log-likelihood of ``ex`` under each of the node's exemplar models, shape (n,)."""
+        return np.array(
             [float(e.model.log_likelihood([ex.frames])[0]) / len(ex.frames) for e in node.exemplars]
         )
+
+    def _place(self, node: Node, ex: Exemplar, per_frame: np.ndarray) -> None:
+        under_members = self._under_members(ex, node)
         members_under = self._under(ex.model, node.exemplars)
         ll_node = 0.0
         if not node.is_root:
@@ -768,10 +773,7 @@ class PrimitiveLibrary:
     def _adopt(self, node: Node, exemplars: list[Exemplar]) -> None:
         """Add ``exemplars`` to ``node`` (cross likelihoods filled in), keep the newest, retrain."""
         for ex in exemplars:
-            under_members = np.array(
-                [float(e.model.log_likelihood([ex.frames])[0]) / len(ex.frames) for e in node.exemplars]
-            )
-            node.add(ex, under_members, self._under(ex.model, node.exemplars), 0.0)
+            node.add(ex, self._under_members(ex, node), self._under(ex.model, node.exemplars), 0.0)
             if ex.label is not None:
                 node.labels[ex.label] += 1
         order = np.argsort([e.index for e in node.exemplars], kind="stable")

@@ -144,7 +144,7 @@ def _primitive_id(learner: IncrementalHHMMLearner, token: str) -> int:
     if token.isdigit() and int(token) in lib.nodes:
         return int(token)
     for p in lib.primitives:
-        if lib.name(p) == token or lib.name(p).split(":")[-1] == token:
+        if token in (lib.name(p), lib.name(p).split(":")[-1], f"P{p}"):
             return p
     known = ", ".join(lib.name(p) for p in lib.primitives)
     raise SystemExit(f"hhmm-gym generate: no primitive {token!r}; known: {known}")

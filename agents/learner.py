@@ -439,3 +439,21 @@ class IncrementalHHMMLearner:
     def read_extra(path: str | Path) -> dict:
         """The metadata saved beside a learner."""
         return read_meta(path, FORMAT, FORMAT_VERSION)
+
+
+def watch(motion, config: LearnerConfig | None = None) -> IncrementalHHMMLearner:
+    """A new learner that watched a whole :class:`~hhmm_gym.motion.Motion` (pose features, frame by frame).
+
+    The motion's labels, where it has them, only name the primitives.
+    The learner is flushed at the end of the motion.
+    """
+    from hhmm_gym.motion import pose_features
+
+    learner = IncrementalHHMMLearner(config)
+    if abs(motion.rate - learner.config.rate) > 1e-9:
+        raise ValueError(f"the motion is at {motion.rate} Hz, the learner at {learner.config.rate} Hz")
+    F = pose_features(motion).values
+    for t in range(len(F)):
+        learner.observe(F[t], motion.label_name(t))
+    learner.flush()
+    return learner

@@ -1,6 +1,6 @@
-"""The ``hhmm-gym`` command line: ``learn`` (the main job), ``generate``, ``train-tracker``,
-``evaluate``, ``sweep``, and the checks ``demo`` and ``hmm-demo``; each says what it does and what it
-writes in its ``--help``.
+"""The ``hhmm-gym`` command line: ``learn`` (the main job), ``generate``, ``evaluate-generation``,
+``train-tracker``, ``evaluate``, ``sweep``, and the checks ``demo`` and ``hmm-demo``; each says what it
+does and what it writes in its ``--help``.
 """
 
 from __future__ import annotations
@@ -224,6 +224,9 @@ def build_parser() -> argparse.ArgumentParser:
     from agents.tracker_job import add_parsers as add_tracking
 
     add_tracking(sub)
+    from agents.generation_job import add_parser as add_generation
+
+    add_generation(sub)
     from agents.sweep import add_parser as add_sweep
 
     add_sweep(sub)

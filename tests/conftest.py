@@ -45,13 +45,7 @@ def rng() -> np.random.Generator:
 
 def watched(seed: int, n_frames: int = 1500):
     """An IncrementalHHMMLearner that watched the first ``n_frames`` of the paper protocol (``seed``)."""
-    from agents import IncrementalHHMMLearner
-    from hhmm_gym.motion import paper_protocol, pose_features
+    from agents import watch
+    from hhmm_gym.motion import paper_protocol
 
-    m = paper_protocol(seed).slice(0, n_frames)
-    F = pose_features(m).values
-    lr = IncrementalHHMMLearner()
-    for t in range(len(F)):
-        lr.observe(F[t], m.label_name(t))
-    lr.flush()
-    return lr
+    return watch(paper_protocol(seed).slice(0, n_frames))

@@ -169,6 +169,32 @@ def plant_feet(qpos: np.ndarray, contact: float = 0.02) -> np.ndarray:
         A copy with root x and y changed.
     """
     q = np.array(qpos, dtype=float)
+    pos, low = foot_tracks(q)
+    down = low <= low.min() + contact
+    shift = np.zeros((len(q), 2))
+    for t in range(1, len(q)):
+        both = down[t] & down[t - 1]
+        step = (pos[t, both] - pos[t - 1, both]).mean(0) if both.any() else np.zeros(2)
+        shift[t] = shift[t - 1] + step
+    q[:, :2] -= shift
+    return q
+
+
+def foot_tracks(qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where the feet are in every frame.
+
+    Parameters
+    ----------
+    qpos : ndarray, shape (T, 63)
+
+    Returns
+    -------
+    position : ndarray, shape (T, 2, 2)
+        Floor-plane (x, y) position of the left and right foot bodies (m).
+    low : ndarray, shape (T, 2)
+        Height of the lowest sole point of the left and right foot (and toes), m.
+    """
+    q = np.asarray(qpos, dtype=float)
     if q.ndim != 2 or q.shape[1] != NQ:
         raise ValueError(f"qpos must have shape (T, {NQ}), got {q.shape}")
     m = model()
@@ -183,14 +209,7 @@ def plant_feet(qpos: np.ndarray, contact: float = 0.02) -> np.ndarray:
         pos[t] = d.xpos[feet, :2]
         z = sole_points(m, d, geoms)[:, 2]
         low[t] = [z[owner == k].min() for k in (0, 1)]
-    down = low <= low.min() + contact
-    shift = np.zeros((len(q), 2))
-    for t in range(1, len(q)):
-        both = down[t] & down[t - 1]
-        step = (pos[t, both] - pos[t - 1, both]).mean(0) if both.any() else np.zeros(2)
-        shift[t] = shift[t - 1] + step
-    q[:, :2] -= shift
-    return q
+    return pos, low
 
 
 def sole_height(qpos: np.ndarray, m: mujoco.MjModel | None = None) -> float:

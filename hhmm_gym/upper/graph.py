@@ -58,9 +58,18 @@ class TransitionGraph:
         """Count the transitions of one partial sequence; return the recognised ids."""
         L = check_loglik(seg_loglik, self.n_states, min_len=2)
         ids = np.argmax(L, axis=1)
+        self.add_sequence(ids)
+        return ids
+
+    def add_sequence(self, ids) -> None:
+        """Count the transitions of a sequence of recognised primitive ids (at least one)."""
+        ids = np.asarray(ids, dtype=int)
+        if ids.ndim != 1 or len(ids) == 0 or ids.min() < 0 or ids.max() >= self.n_states:
+            raise ValueError(
+                f"ids must be a non-empty list of ints in 0..{self.n_states - 1}, got {ids.tolist()}"
+            )
         np.add.at(self.counts_, (ids[:-1], ids[1:]), 1.0)
         self.start_counts_[ids[0]] += 1
-        return ids
 
     def sample(
         self, n: int, random_state: int | np.random.Generator | None = None, start: int | None = None

@@ -1,0 +1,245 @@
+"""Evaluate sequence generation: what the learner generates against what it watched.
+
+Three cases, each over a spread of seeds or folds:
+
+* ``paper``: the synthetic demonstrator performs the paper's protocol (seed s
+  watched, seed s + 1 held out);
+* ``markov``: a Markov-chain script of ``--markov`` primitives (seed s
+  watched, s + 1 held out), where the true chain is known;
+* ``cmu``: the shared CMU trials, two watched one after another and the
+  third held out (each of the three folds).
+
+For each it runs :func:`hhmm_gym.evaluation.generation_report` (both levels,
+all baselines) and writes ``results/eval_generation.json`` (every run),
+``results/eval_generation.md`` (the tables) and, for the first seed or
+fold of each case, the pictures in ``results/generation/<case>/``.
+
+    python scripts/eval_generation.py                 # all cases, ~5 min on 2 cores
+    python scripts/eval_generation.py --cases paper --seeds 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from agents import watch  # noqa: E402
+from agents.generation_job import summary_lines, write_outputs  # noqa: E402
+from envs.sources import concatenate  # noqa: E402
+from hhmm_gym.evaluation import GenerationSettings, generation_report  # noqa: E402
+from hhmm_gym.motion import load_amc, markov_script, paper_protocol  # noqa: E402
+from hhmm_gym.motion.amc import default_data_dir  # noqa: E402
+from hhmm_gym.motion.synthetic import default_markov_chain  # noqa: E402
+
+CASES = ("paper", "markov", "cmu")
+TRIALS = ("13_29", "13_30", "14_14")
+ORDER = ("upper_hmm", "offline_hmm", "graph", "unigram", "uniform")
+MOTION = ("hmm_mean", "replay_medoid", "key_poses", "time_reversed")
+WHOLE = ("hmm_mean", "hard_cut", "replay_medoid", "key_poses", "demonstrator")
+
+
+def cmu(name: str, data: Path):
+    f = data / f"{name}.amc"
+    return load_amc(f, rate=30.0, labels=data / "labels" / f"{name}.txt")
+
+
+def runs_for(case: str, seeds: int, markov: int, data: Path):
+    """(label, watched, held_out, true_chain) for each seed or fold of a case."""
+    if case == "paper":
+        for s in range(seeds):
+            yield f"seed {s}", paper_protocol(s), paper_protocol(s + 1), None
+    elif case == "markov":
+        for s in range(seeds):
+            yield f"seed {s}", markov_script(markov, s), markov_script(markov, s + 1), default_markov_chain()
+    else:
+        for held in TRIALS:
+            rest = [t for t in TRIALS if t != held]
+            yield (
+                f"watch {'+'.join(rest)}, hold out {held}",
+                concatenate([cmu(t, data) for t in rest]),
+                cmu(held, data),
+                None,
+            )
+
+
+def table_rows(case: str, label: str, r: dict) -> dict:
+    seq, mot = r["sequences"], r["motion"]
+    row = {"case": case, "run": label, "primitives": len(r["primitives"]), "floor": seq["floor"]}
+    row["order"] = {
+        g: {
+            "unigram_tv": e["unigram_tv"],
+            "bigram_tv": e["bigram_tv"],
+            "loglik": e["log_likelihood"]["per_symbol"],
+            "stopped_early": e["lengths"]["stopped_early"],
+            **({"true_chain_tv": e["true_chain"]["weighted_row_tv"]} if "true_chain" in e else {}),
+        }
+        for g, e in seq["generators"].items()
+    }
+    if "true_chain" in seq:
+        row["observed_true_chain_tv"] = seq["true_chain"]["observed"]["weighted_row_tv"]
+    row["dtw"] = mot["summary"]["dtw"]
+    row["range_ratio"] = mot["summary"]["range_ratio"]
+    row["whole"] = {**mot["whole"]["generators"], "demonstrator": mot["whole"]["demonstrator"]}
+    return row
+
+
+def _f(x, fmt=".3f") -> str:
+    return "-" if x is None else format(x, fmt)
+
+
+def _spread(vals: list[float], fmt: str = ".3f") -> str:
+    """Mean (min to max), or the one value when they agree."""
+    v = [x for x in vals if x is not None]
+    if not v:
+        return "-"
+    lo, mean, hi = (format(x, fmt) for x in (min(v), np.mean(v), max(v)))
+    return mean if lo == hi else f"{mean} ({lo} to {hi})"
+
+
+def markdown(rows: list[dict], meta: dict) -> str:
+    out = [
+        "# Sequence generation against the demonstrator",
+        "",
+        f"`{meta['command']}` ({meta['seconds']:.0f} s). Mean (min-max) over the runs of each case: "
+        "seeds for the synthetic demonstrator (seed s watched, s + 1 held out), folds for CMU "
+        "(two trials watched, the third held out).",
+        "",
+        "## Order: generated primitive sequences against the observed ones",
+        "",
+        "Total-variation distance of unigram and bigram distributions of generated runs (as many "
+        "and as long as the observed runs, x20) to the observed runs; the floor is the distance of "
+        "runs drawn from the first-order chain the observed runs define (as many as observed) to them: "
+        "the sampling noise of the measure for a Markov demonstrator (a scripted one, like the paper "
+        "protocol, is more regular than a chain, and the floor then overstates the noise). "
+        "Log-likelihood per primitive of the observed runs (nats, in sample). Markov: weighted TV "
+        "of each generator's transitions to the true chain's.",
+        "",
+    ]
+    for case in dict.fromkeys(r["case"] for r in rows):
+        rs = [r for r in rows if r["case"] == case]
+        markov = "true_chain_tv" in rs[0]["order"]["upper_hmm"]
+        out += [
+            f"### {case} ({len(rs)} runs, {_spread([r['primitives'] for r in rs], '.1f')} primitives, "
+            f"{_spread([r['dtw']['primitives_scored'] for r in rs], '.1f')} with held-out executions "
+            "to score)",
+            "",
+            "| generator | unigram TV | bigram TV | log-lik / primitive | stops early |"
+            + (" true-chain TV |" if markov else ""),
+            "| --- | --- | --- | --- | --- |" + (" --- |" if markov else ""),
+        ]
+        for g in ORDER:
+            have = [r for r in rs if g in r["order"]]
+            if not have:
+                continue
+            line = (
+                f"| {g} | {_spread([r['order'][g]['unigram_tv'] for r in have])} | "
+                f"{_spread([r['order'][g]['bigram_tv'] for r in have])} | "
+                f"{_spread([r['order'][g]['loglik'] for r in have])} | "
+                f"{_spread([r['order'][g]['stopped_early'] for r in have])} |"
+            )
+            if markov:
+                line += f" {_spread([r['order'][g]['true_chain_tv'] for r in have])} |"
+            out.append(line)
+        out.append(
+            "| floor (runs drawn from the observed runs' chain) | "
+            f"{_spread([r['floor']['unigram_tv'] for r in rs])} | "
+            f"{_spread([r['floor']['bigram_tv'] for r in rs])} | | |"
+            + (f" observed: {_spread([r['observed_true_chain_tv'] for r in rs])} |" if markov else "")
+        )
+        out += [
+            "",
+            "Motion, per primitive: DTW distance (rad, per frame) to held-out real executions "
+            "recognised as the primitive; floor = between two real executions, ceiling = the "
+            "generated path to other primitives' executions; normalised = (d - floor) / (ceiling - floor); "
+            "range of motion kept = the path's range (norm over joints of max - min) over the real "
+            "executions' mean range.",
+            "",
+            "| generator | DTW (rad) | normalised | range of motion kept |",
+            "| --- | --- | --- | --- |",
+        ]
+        for g in MOTION:
+            rng_kept = (
+                _spread([r["range_ratio"].get(g) for r in rs]) if g != "time_reversed" else "as hmm_mean"
+            )
+            out.append(
+                f"| {g} | {_spread([r['dtw'][g] for r in rs])} | "
+                f"{_spread([r['dtw']['normalised'][g] for r in rs])} | {rng_kept} |"
+            )
+        out.append(
+            f"| floor / ceiling | {_spread([r['dtw']['floor'] for r in rs])} / "
+            f"{_spread([r['dtw']['ceiling'] for r in rs])} | | |"
+        )
+        out += [
+            "",
+            "Whole generated sequences (sampled from the upper HMM), beside the watched demonstration:",
+            "",
+            "| motion | jerk (rad/s^3) | jerk, smoothed 2 frames | joint-limit violations "
+            "| foot sliding (cm/s) | join acceleration ratio |",
+            "| --- | --- | --- | --- | --- | --- |",
+        ]
+        for g in WHOLE:
+            w = [r["whole"][g] for r in rs]
+            out.append(
+                f"| {g} | {_spread([x['jerk_rad_s3'] for x in w])} | "
+                f"{_spread([x['jerk_smoothed_rad_s3'] for x in w])} | "
+                f"{_spread([x['joint_limits']['fraction'] for x in w])} | "
+                f"{_spread([x['foot_sliding']['cm_per_s'] for x in w])} | "
+                f"{_spread([x['joins']['ratio'] for x in w])} |"
+            )
+        out.append("")
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--cases", nargs="+", choices=CASES, default=list(CASES))
+    p.add_argument("--seeds", type=int, default=3, help="seeds per synthetic case (default 3)")
+    p.add_argument("--markov", type=int, default=200, help="primitives in the Markov script (default 200)")
+    p.add_argument("--data", type=Path, default=None, help="CMU folder (default ../shared/data/cmu)")
+    p.add_argument("--out", type=Path, default=ROOT / "results", help="where to write (default results/)")
+    p.add_argument("--no-pictures", action="store_true")
+    p.add_argument("--video", action="store_true", help="also write each case's generated.mp4")
+    args = p.parse_args(argv)
+    data = args.data or default_data_dir()
+    t0 = time.perf_counter()
+    rows, full = [], []
+    for case in args.cases:
+        for k, (label, watched_motion, held, chain) in enumerate(
+            runs_for(case, args.seeds, args.markov, data)
+        ):
+            t1 = time.perf_counter()
+            learner = watch(watched_motion)
+            result = generation_report(learner, watched_motion, held, chain, GenerationSettings(seed=k))
+            took = time.perf_counter() - t1
+            print(f"== {case}, {label}: {learner.library.n_primitives} primitives ({took:.0f} s)")
+            for line in summary_lines(result.report):
+                print("   " + line)
+            if k == 0 and not args.no_pictures:
+                folder = args.out / "generation" / case
+                folder.mkdir(parents=True, exist_ok=True)
+                write_outputs(result, folder, video=args.video)
+                (folder / "generation.json").unlink()  # the report is in eval_generation.json
+            rows.append(table_rows(case, label, result.report))
+            full.append({"case": case, "run": label, "report": result.report})
+    meta = {
+        "command": "python scripts/eval_generation.py "
+        + " ".join(argv if argv is not None else sys.argv[1:]),
+        "seconds": time.perf_counter() - t0,
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "eval_generation.json").write_text(json.dumps({**meta, "runs": full}))
+    (args.out / "eval_generation.md").write_text(markdown(rows, meta))
+    print(f"wrote {args.out / 'eval_generation.json'} and {args.out / 'eval_generation.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

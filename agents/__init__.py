@@ -1,5 +1,5 @@
 """Agents: the incremental HHMM learner, the main job, and the SB3 tracking policy (``agents.tracker``)."""
 
-from .learner import Event, IncrementalHHMMLearner, LearnerConfig, watch
+from hhmm_gym.learner import Event, IncrementalHHMMLearner, LearnerConfig, watch
 
 __all__ = ["Event", "IncrementalHHMMLearner", "LearnerConfig", "watch"]

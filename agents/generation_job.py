@@ -10,11 +10,10 @@ from pathlib import Path
 from envs.sources import load_source
 from hhmm_gym.evaluation import GenerationSettings, generation_report
 from hhmm_gym.evaluation.report import GenerationResult
+from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.motion import Motion
 from hhmm_gym.motion.synthetic import default_markov_chain
-from hhmm_gym.runs import RunFolder
-
-from .learner import IncrementalHHMMLearner
+from hhmm_gym.runs import JobError, RunFolder, command_settings, package_versions
 
 log = logging.getLogger(__name__)
 
@@ -43,17 +42,12 @@ folder.
 """
 
 
-class GenerationJobError(ValueError):
-    """Inputs the command cannot evaluate; printed as one line."""
-
-
 def add_parser(sub) -> None:
     """Add ``evaluate-generation`` to the ``hhmm-gym`` subcommands."""
     p = sub.add_parser(
         "evaluate-generation",
         help="compare generated primitive sequences and motion with what the learner watched",
         description=DESCRIPTION,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("run", help="a learn run folder (or its learner.npz)")
     p.add_argument(
@@ -69,12 +63,10 @@ def add_parser(sub) -> None:
         type=int,
         help="seed of the held-out synthetic performance (default: the watched seed + 1)",
     )
-    p.add_argument("--repeats", type=int, default=20, help="generated runs per observed run (default 20)")
-    p.add_argument("--sequences", type=int, default=3, help="generated motions (default 3)")
-    p.add_argument(
-        "--sequence-length", type=int, default=10, help="primitives per generated motion (default 10)"
-    )
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--repeats", type=int, default=20, help="generated runs per observed run")
+    p.add_argument("--sequences", type=int, default=3, help="generated motions")
+    p.add_argument("--sequence-length", type=int, default=10, help="primitives per generated motion")
+    p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--no-video", action="store_true", help="skip generated.mp4")
     p.add_argument("--out", help="run folder (default runs/evaluate-generation-<time>)")
     p.set_defaults(func=run)
@@ -85,30 +77,26 @@ def load_inputs(run_dir: str | Path, held_out: list[str] | None = None, held_out
 
     Raises
     ------
-    GenerationJobError
+    JobError
         No learner there, or the source cannot be read again.
     """
     path = Path(run_dir)
     file = path / "learner.npz" if path.is_dir() else path
     if not file.is_file():
-        raise GenerationJobError(
-            f"{run_dir}: no learner.npz there; give a folder written by 'hhmm-gym learn'"
-        )
+        raise JobError(f"{run_dir}: no learner.npz there; give a folder written by 'hhmm-gym learn'")
     learner = IncrementalHHMMLearner.load(file)
     src = dict(IncrementalHHMMLearner.read_extra(file).get("source_args") or {})
     if not src:
-        raise GenerationJobError(
-            f"{file} does not say what it watched (no source_args); re-run 'hhmm-gym learn'"
-        )
+        raise JobError(f"{file} does not say what it watched (no source_args); re-run 'hhmm-gym learn'")
     if src.get("source") == "amc":
         missing = [f for f in src["files"] if not Path(f).is_file()]
         if missing:
-            raise GenerationJobError(f"the watched AMC file {missing[0]} is gone; the evaluation needs it")
+            raise JobError(f"the watched AMC file {missing[0]} is gone; the evaluation needs it")
     rate = learner.config.rate
     watched = load_source(**src, rate=rate)
     extra = IncrementalHHMMLearner.read_extra(file)
     if extra.get("skipped_frames"):
-        raise GenerationJobError(
+        raise JobError(
             f"{file} skipped bad source frames while learning; its segments no longer line up with the "
             "source, so its generation cannot be compared with it"
         )
@@ -120,7 +108,7 @@ def load_inputs(run_dir: str | Path, held_out: list[str] | None = None, held_out
     if held_out:
         missing = [f for f in held_out if not Path(f).is_file()]
         if missing:
-            raise GenerationJobError(f"no such AMC file: {missing[0]}")
+            raise JobError(f"no such AMC file: {missing[0]}")
         held = load_source("amc", files=held_out, rate=rate)
     elif src.get("source") == "synthetic":
         seed = src.get("seed", 0) + 1 if held_out_seed is None else held_out_seed
@@ -168,13 +156,24 @@ def summary_lines(report: dict) -> list[str]:
         lines.append(line)
     if "true_chain" in seq:
         lines.append(f"{'observed':14s} true-chain TV {seq['true_chain']['observed']['weighted_row_tv']:.3f}")
+    if "held_out" in seq:
+        h = seq["held_out"]
+        lines.append(
+            f"against the held-out runs ({h['runs']} runs, floor bigram TV {h['floor']['bigram_tv']:.3f}): "
+            + ", ".join(f"{g} {e['held_out']['bigram_tv']:.3f}" for g, e in seq["generators"].items())
+        )
     mot = report["motion"]
     d = mot["summary"]["dtw"]
-    lines.append(
-        f"motion ({mot['real_executions_from']}, {d['primitives_scored']} primitives), DTW rad: "
-        + ", ".join(f"{g} {d[g]:.3f}" for g in ("hmm_mean", "replay_medoid", "key_poses", "time_reversed"))
-        + (f"; floor {d['floor']:.3f}, ceiling {d['ceiling']:.3f}" if d["floor"] is not None else "")
-    )
+    if d["primitives_scored"]:
+        lines.append(
+            f"motion ({mot['real_executions_from']}, {d['primitives_scored']} primitives), DTW rad: "
+            + ", ".join(
+                f"{g} {d[g]:.3f}" for g in ("hmm_mean", "replay_medoid", "key_poses", "time_reversed")
+            )
+            + f"; floor {d['floor']:.3f}, ceiling {d['ceiling']:.3f}"
+        )
+    else:
+        lines.append(f"motion ({mot['real_executions_from']}): no primitive has two real executions to score")
     rr = mot["summary"]["range_ratio"]
     if rr["hmm_mean"] is not None:
         lines.append(
@@ -204,6 +203,8 @@ def run(args: argparse.Namespace) -> int:
     learner, watched, held, chain = load_inputs(args.run, args.held_out, args.held_out_seed)
     result = generation_report(learner, watched, held, chain, settings)  # before any folder is made
     result.report["run"] = str(Path(args.run).resolve())
+    result.report["command"] = command_settings(args)
+    result.report["packages"] = package_versions()
     with RunFolder(args.out, "evaluate-generation") as folder:
         paths = write_outputs(result, folder.path, video=not args.no_video)
     for line in summary_lines(result.report):

@@ -20,16 +20,15 @@ from hhmm_gym import backend
 from hhmm_gym.errors import BadFrameError
 from hhmm_gym.figures import plt
 from hhmm_gym.hmm.gaussian import kmeans
+from hhmm_gym.learner import IncrementalHHMMLearner, LearnerConfig
 from hhmm_gym.metrics import hamming, many_to_one_accuracy, strict_scores
 from hhmm_gym.motion import pose_features
 from hhmm_gym.primitives import LibraryConfig
 from hhmm_gym.primitives.plot import plot_tree
-from hhmm_gym.runs import RunFolder
+from hhmm_gym.runs import JobError, RunFolder, command_settings, new_run_dir, output_header
 from hhmm_gym.segmentation import Segment
 from hhmm_gym.segmentation.plot import plot_segmentation
 from hhmm_gym.upper import format_table, plot_table
-
-from .learner import IncrementalHHMMLearner, LearnerConfig
 
 log = logging.getLogger("hhmm_gym")
 CHECKPOINT = "learner.npz"
@@ -71,12 +70,12 @@ def add_parser(sub) -> None:
         metavar="N",
         help="a Markov-chain script of N primitives instead of the paper's protocol (synthetic source)",
     )
-    p.add_argument("--seed", type=int, default=0, help="demonstrator seed (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="demonstrator seed")
     p.add_argument(
         "--min-exemplars",
         type=int,
         default=LibraryConfig().min_exemplars,
-        help=f"similar segments that form a primitive (default {LibraryConfig().min_exemplars})",
+        help="similar segments that form a primitive",
     )
     p.add_argument(
         "--checkpoint-every",
@@ -125,15 +124,13 @@ def add_generate_parser(sub) -> None:
         ),
     )
     p.add_argument("learner", help="a learner.npz (or the run folder holding one)")
-    p.add_argument("--primitives", type=int, default=10, help="primitives to sample (default 10)")
+    p.add_argument("--primitives", type=int, default=10, help="primitives to sample")
     p.add_argument(
         "--sequence", help='primitive names or ids instead of sampling, e.g. "AR AL BL BR" or "0 1 2"'
     )
     p.add_argument("--start", help="the first primitive (name or id) of a sampled sequence")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument(
-        "--blend", type=int, default=10, help="frames over which each join is smoothed (default 10)"
-    )
+    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument("--blend", type=int, default=10, help="frames over which each join is smoothed")
     p.add_argument("--no-video", action="store_true", help="skip the MP4")
     p.add_argument("--out", help="run folder (default runs/generate-<time>)")
     p.set_defaults(func=run_generate)
@@ -147,23 +144,22 @@ def _primitive_id(learner: IncrementalHHMMLearner, token: str) -> int:
         if token in (lib.name(p), lib.name(p).split(":")[-1], f"P{p}"):
             return p
     known = ", ".join(lib.name(p) for p in lib.primitives)
-    raise SystemExit(f"hhmm-gym generate: no primitive {token!r}; known: {known}")
+    raise JobError(f"no primitive {token!r}; known: {known}")
 
 
 def run_generate(args: argparse.Namespace) -> int:
-    from hhmm_gym.cli import _run_dir
     from hhmm_gym.generation import sample_sequence, sequence_motion
 
     path = Path(args.learner)
     learner = IncrementalHHMMLearner.load(path)
     if learner.library.n_primitives == 0:
-        raise SystemExit("hhmm-gym generate: the learner has no primitives yet")
-    out = _run_dir(args.out, "generate")
+        raise JobError("the learner has no primitives yet")
+    out = new_run_dir(args.out, "generate")
     if args.sequence:
         ids = [_primitive_id(learner, t) for t in args.sequence.replace(",", " ").split()]
     else:
         if not learner.upper.trained_.any():
-            raise SystemExit("hhmm-gym generate: the upper HMM has no trained row yet; give --sequence")
+            raise JobError("the upper HMM has no trained row yet; give --sequence")
         start = _primitive_id(learner, args.start) if args.start else None
         ids = sample_sequence(learner.upper, args.primitives, np.random.default_rng(args.seed), start=start)
     m = sequence_motion(learner.library, ids, learner.config.rate, blend=args.blend)
@@ -172,6 +168,7 @@ def run_generate(args: argparse.Namespace) -> int:
     (out / "sequence.json").write_text(
         json.dumps(
             {
+                **output_header("hhmm-gym/generated-sequence", 1, command_settings(args)),
                 "ids": ids,
                 "names": names,
                 "frames": m.n_frames,
@@ -188,10 +185,6 @@ def run_generate(args: argparse.Namespace) -> int:
         save_video(m, out / "generated.mp4", size=240)
     print(f"wrote {out}/ (generated.npz, sequence.json{', generated.mp4' if not args.no_video else ''})")
     return 0
-
-
-class JobError(ValueError):
-    """A learn run that cannot go on as asked; the command line prints it as one line."""
 
 
 def _source_args(args: argparse.Namespace) -> dict:
@@ -447,6 +440,8 @@ def _stream(
         index=index,
     )
     report["skipped_frames"] = len(skipped)
+    settings = {"command": command_settings(args), "source": src, "learner": learner.config.to_dict()}
+    report = {**output_header("hhmm-gym/learn-report", 1, settings), **report}
     (out / "report.json").write_text(json.dumps(report, indent=2, default=float))
     print(
         f"\nwrote {out}/ (learner.npz, report.json, assignments.csv, PNGs"

@@ -1,6 +1,6 @@
 """``hhmm-gym sweep``: grid or random search over learner settings on labelled recordings, with Ray Tune.
 
-Each trial builds an :class:`~agents.learner.IncrementalHHMMLearner` with
+Each trial builds an :class:`~hhmm_gym.learner.IncrementalHHMMLearner` with
 some :class:`~hhmm_gym.primitives.LibraryConfig` and
 :class:`~hhmm_gym.segmentation.SegmenterConfig` fields changed, streams the
 labelled recordings through it and scores the frame labels it gave:
@@ -33,12 +33,12 @@ from pathlib import Path
 
 import numpy as np
 
+from hhmm_gym.learner import IncrementalHHMMLearner, LearnerConfig
 from hhmm_gym.metrics import strict_scores
 from hhmm_gym.motion import load_amc, pose_features
 from hhmm_gym.primitives import LibraryConfig
+from hhmm_gym.runs import command_settings, new_run_dir, output_header
 from hhmm_gym.segmentation import SegmenterConfig
-
-from .learner import IncrementalHHMMLearner, LearnerConfig
 
 log = logging.getLogger(__name__)
 RATE = 30.0
@@ -379,7 +379,7 @@ def write_results(rows: list[dict], keys: list[str], metric: str, out: Path, met
             w.writerow({c: r.get(c) for c in cols})
     vals = [r[metric] for r in rows]
     best = rows[int(np.argmin(vals) if "hamming" in metric else np.argmax(vals))]
-    doc = {**meta, "metric": metric, "settings": keys, "trials": rows, "best": best}
+    doc = {**meta, "metric": metric, "swept": keys, "trials": rows, "best": best}
     (out / "results.json").write_text(json.dumps(doc, indent=2))
     import matplotlib.pyplot as plt
 
@@ -404,7 +404,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "sweep",
         help="grid or random search over learner settings on labelled recordings (Ray Tune)",
         description=HELP,
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument(
         "--set",
@@ -444,8 +443,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from hhmm_gym.cli import _run_dir
-
     if not args.set:
         raise SweepError("nothing to sweep: give at least one --set SECTION.FIELD=VALUES")
     if args.random < 0:
@@ -461,7 +458,7 @@ def _run(args: argparse.Namespace) -> int:
         for point in grid_points(space):
             learner_config(point)  # refuse bad values before Ray starts
     recordings = load_recordings(args.data, args.max_seconds)
-    out = _run_dir(args.out, "sweep")
+    out = new_run_dir(args.out, "sweep")
     n = args.random or len(grid_points(space))
     print(f"sweeping {n} settings of {', '.join(keys)} on {len(recordings)} recordings ({args.protocol})")
     t0 = time.perf_counter()
@@ -470,8 +467,7 @@ def _run(args: argparse.Namespace) -> int:
         address=args.address, num_cpus=args.num_cpus, seed=args.seed,
     )  # fmt: skip
     meta = {
-        "format": "hhmm-gym-sweep",
-        "version": 1,
+        **output_header("hhmm-gym/sweep", 2, command_settings(args)),
         "data": str(args.data),
         "recordings": [r["name"] for r in recordings],
         "protocol": args.protocol,

@@ -9,7 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .learner import IncrementalHHMMLearner
+from hhmm_gym.learner import IncrementalHHMMLearner
+from hhmm_gym.runs import JobError, command_settings, new_run_dir, output_header
+
 from .tracker import (
     NumpyPolicy,
     TrackerConfig,
@@ -108,11 +110,11 @@ def amc_clips(files: list[str], seconds: float, rate: float = 30.0) -> list:
     from hhmm_gym.motion import load_amc
 
     if seconds <= 0:
-        raise SystemExit(f"hhmm-gym train-tracker: --clip must be > 0 seconds, got {seconds}")
+        raise JobError(f"--clip must be > 0 seconds, got {seconds}")
     out = []
     for f in files:
         if not Path(f).is_file():
-            raise SystemExit(f"hhmm-gym train-tracker: no AMC file {f}")
+            raise JobError(f"no AMC file {f}")
         m = load_amc(f, rate=rate, labels=False)
         n = max(2, int(round(seconds * rate)))
         starts = list(range(0, m.n_frames, n))
@@ -137,14 +139,12 @@ def add_parsers(sub) -> None:
         ),
     )
     p.add_argument("--learner", help="a learn run folder or learner.npz whose sequences to track")
-    p.add_argument(
-        "--root", choices=["fixed", "free"], default="fixed", help="pelvis pinned or free (default fixed)"
-    )
+    p.add_argument("--root", choices=["fixed", "free"], default="fixed", help="pelvis pinned or free")
     p.add_argument("--algo", choices=["ppo", "sac"], default="ppo")
     p.add_argument("--steps", type=int, default=TrackerConfig().total_steps, help="environment steps in all")
-    p.add_argument("--envs", type=int, default=2, help="parallel environments (default 2)")
-    p.add_argument("--references", type=int, default=8, help="training sequences (default 8)")
-    p.add_argument("--length", type=int, default=8, help="primitives per sequence (default 8)")
+    p.add_argument("--envs", type=int, default=2, help="parallel environments")
+    p.add_argument("--references", type=int, default=8, help="training sequences")
+    p.add_argument("--length", type=int, default=8, help="primitives per sequence")
     p.add_argument(
         "--amc",
         nargs="+",
@@ -152,7 +152,7 @@ def add_parsers(sub) -> None:
         metavar="FILE",
         help="also train on these CMU mocap files (e.g. ../shared/data/cmu/*.amc), cut into clips",
     )
-    p.add_argument("--clip", type=float, default=10.0, help="seconds per mocap clip (default 10)")
+    p.add_argument("--clip", type=float, default=10.0, help="seconds per mocap clip")
     p.add_argument(
         "--balance",
         nargs="+",
@@ -165,7 +165,7 @@ def add_parsers(sub) -> None:
         "--eval-every",
         type=int,
         default=TrackerConfig().eval_every,
-        help="steps between evaluations on 4 held-out sequences and checkpoints (default 20000)",
+        help="steps between evaluations on 4 held-out sequences and checkpoints",
     )
     p.add_argument(
         "--set",
@@ -174,7 +174,7 @@ def add_parsers(sub) -> None:
         metavar="NAME=VALUE",
         help="override a TrackerConfig hyperparameter, e.g. --set log_std_init=-2 (repeatable)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seeds the training sequences and SB3 (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="seeds the training sequences and SB3")
     p.add_argument(
         "--resume",
         action="store_true",
@@ -199,9 +199,9 @@ def add_parsers(sub) -> None:
         "--learner", help="the learner whose sequences to generate (default: the one in policy.json)"
     )
     e.add_argument("--root", choices=["fixed", "free"], help="default: the root the policy was trained with")
-    e.add_argument("--sequences", type=int, default=4, help="held-out sequences (default 4)")
-    e.add_argument("--length", type=int, default=8, help="primitives per sequence (default 8)")
-    e.add_argument("--seed", type=int, default=1000, help="seed of the held-out sequences (default 1000)")
+    e.add_argument("--sequences", type=int, default=4, help="held-out sequences")
+    e.add_argument("--length", type=int, default=8, help="primitives per sequence")
+    e.add_argument("--seed", type=int, default=1000, help="seed of the held-out sequences")
     e.add_argument("--video", action="store_true", help="write evaluation.mp4")
     e.add_argument("--out", help="run folder (default: the policy folder)")
     e.set_defaults(func=run_evaluate)
@@ -231,25 +231,21 @@ def _overrides(items: list[str]) -> dict:
         key, sep, value = item.partition("=")
         if not sep or key not in _SETTABLE:
             names = ", ".join(_SETTABLE)
-            raise SystemExit(f"hhmm-gym train-tracker: --set NAME=VALUE, NAME one of {names}; got {item!r}")
+            raise JobError(f"--set NAME=VALUE, NAME one of {names}; got {item!r}")
         try:
             out[key] = type(fields[key])(value)
         except ValueError:
-            raise SystemExit(
-                f"hhmm-gym train-tracker: --set {key} needs a {type(fields[key]).__name__}"
-            ) from None
+            raise JobError(f"--set {key} needs a {type(fields[key]).__name__}") from None
     return out
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from hhmm_gym.cli import _run_dir
-
     if args.resume:
         if not args.out or not (Path(args.out) / "config.json").exists():
-            raise SystemExit("hhmm-gym train-tracker: --resume needs --out, the run folder to go on with")
+            raise JobError("--resume needs --out, the run folder to go on with")
         if args.set:
-            raise SystemExit(
-                "hhmm-gym train-tracker: --set cannot change a run on --resume (SB3 restores the saved "
+            raise JobError(
+                "--set cannot change a run on --resume (SB3 restores the saved "
                 "hyperparameters, and a policy is tied to the env settings it was trained with)"
             )
         saved = json.loads((Path(args.out) / "config.json").read_text())
@@ -264,12 +260,11 @@ def run_train(args: argparse.Namespace) -> int:
         kept = {**{k: saved[k] for k in _SETTABLE if k in saved}, **env}
         args.set = [f"{k}={v}" for k, v in kept.items()]
     if args.balance and len(args.balance) not in (2, 4):
-        raise SystemExit(
-            f"hhmm-gym train-tracker: --balance takes 2 gains (KP KD) or 4 (KP KD KP_SIDE KD_SIDE), "
-            f"got {len(args.balance)}"
+        raise JobError(
+            f"--balance takes 2 gains (KP KD) or 4 (KP KD KP_SIDE KD_SIDE), got {len(args.balance)}"
         )
     overrides = _overrides(args.set)  # refused before anything is written
-    out = _run_dir(args.out, "tracker")
+    out = new_run_dir(args.out, "tracker")
     refs, held = training_sets(args.learner, args.references, args.length, args.seed)  # held: curve, best/
     refs += amc_clips(args.amc, args.clip)
     base = dict(
@@ -286,6 +281,7 @@ def run_train(args: argparse.Namespace) -> int:
     (out / "config.json").write_text(
         json.dumps(
             {
+                **output_header("hhmm-gym/tracker-config", 1, command_settings(args)),
                 **cfg.to_dict(),
                 "learner": args.learner,
                 "references": args.references,
@@ -313,7 +309,12 @@ def run_evaluate(args: argparse.Namespace) -> int:
     out = Path(args.out or args.policy)
     out.mkdir(parents=True, exist_ok=True)
     env = env_settings(policy.meta)
-    report = {"root": root, "sequences": args.sequences, **env}
+    report = {
+        **output_header("hhmm-gym/tracking-evaluation", 1, command_settings(args)),
+        "root": root,
+        "sequences": args.sequences,
+        **env,
+    }
     runs = [
         ("policy", policy, env),
         ("pd_only", ZeroPolicy(), {**env, "balance": None, "action_filter": 0.0}),

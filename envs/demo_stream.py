@@ -68,12 +68,21 @@ class DemoStreamEnv(gym.Env):
 
     ## Arguments
 
-    ``source`` ("synthetic", "amc", "motion"), ``script`` ("paper",
-    "markov"), ``seed``, ``n_primitives``, ``files``, ``motion``: see
-    :func:`envs.sources.load_source`. ``reset(options={"motion": m})``
-    swaps the motion. ``rate`` (frames per second, default 30),
-    ``horizon`` (default 1), ``render_mode`` ("rgb_array"), ``bad_frames``
-    ("error" or "skip": AMC frames with implausible values refused or dropped).
+    | Parameter | Type | Default | Description |
+    | --- | --- | --- | --- |
+    | ``source`` | str | ``"synthetic"`` | ``"synthetic"``, ``"amc"`` or ``"motion"`` (see ``load_source``) |
+    | ``script`` | str | ``"paper"`` | synthetic demonstrator: the paper's protocol or ``"markov"`` |
+    | ``seed`` | int | ``0`` | seed of the synthetic demonstrator |
+    | ``n_primitives`` | int | ``100`` | length of a Markov script |
+    | ``files`` | list of str | ``None`` | AMC files for ``source="amc"`` (labels: ``labels/NAME.txt``) |
+    | ``motion`` | Motion | ``None`` | the motion for ``source="motion"`` |
+    | ``rate`` | float | ``30.0`` | frames per second (other motions are resampled) |
+    | ``horizon`` | int | ``1`` | how many frames ahead the action predicts |
+    | ``render_mode`` | str | ``None`` | ``"rgb_array"`` to render |
+    | ``width``, ``height`` | int | ``320`` | rendered image size |
+    | ``bad_frames`` | str | ``"error"`` | implausible AMC frames refused, or dropped with ``"skip"`` |
+
+    ``reset(options={"motion": m})`` swaps the motion; ``options={"start": k}`` starts at frame k.
 
     ## Version history
 

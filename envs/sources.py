@@ -5,9 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-
-from hhmm_gym.motion import Motion, load_amc, markov_script, paper_protocol
+from hhmm_gym.motion import Motion, concatenate, load_amc, markov_script, paper_protocol
 
 SOURCES = ("synthetic", "amc", "motion")
 SCRIPTS = ("paper", "markov")
@@ -75,34 +73,6 @@ def load_source(
     if m.n_frames < 2:
         raise ValueError(f"the motion has {m.n_frames} frame(s); an environment needs at least 2")
     return m
-
-
-def concatenate(parts: list[Motion]) -> Motion:
-    """Motions one after another (labels merged by name, boundaries at every join)."""
-    names: list[str] = []
-    labels, bounds = [], []
-    offset = 0
-    for p in parts:
-        if p.labels is not None:
-            idx = [
-                names.index(n) if n in names else (names.append(n) or len(names) - 1) for n in p.label_names
-            ]
-            lab = np.where(p.labels >= 0, np.asarray(idx)[np.maximum(p.labels, 0)], -1)
-        else:
-            lab = np.full(p.n_frames, -1)
-        labels.append(lab)
-        b = p.boundaries if p.boundaries is not None else np.zeros(0, dtype=int)
-        bounds.append(np.r_[0, b] + offset if offset else np.r_[b])
-        offset += p.n_frames
-    qpos = np.concatenate([p.qpos for p in parts])
-    return Motion(
-        qpos,
-        parts[0].rate,
-        "+".join(p.source for p in parts),
-        np.concatenate(labels),
-        names,
-        np.unique(np.concatenate(bounds)).astype(int),
-    )
 
 
 def check_options(options) -> dict:

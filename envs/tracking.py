@@ -127,13 +127,23 @@ class TrackingEnv(gym.Env):
 
     ## Arguments
 
-    ``root``: "free" (balance is the policy's job) or "fixed" (the pelvis
-    follows the reference kinematically). The reference comes from
-    ``source``/``script``/``seed``/``files``/``motion`` as for DemoStream-v0,
-    or a list ``references`` (each reset draws one; ``options={"reference": i}`` picks one),
-    or ``reset(options={"motion": m})``. ``rate`` (30), ``lookahead`` (3),
-    ``action_scale`` (0.3), ``kp_scale`` (4.0), ``max_joint_error`` (0.6),
-    ``render_mode`` ("rgb_array").
+    | Parameter | Type | Default | Description |
+    | --- | --- | --- | --- |
+    | ``source``, ``script``, ``seed`` | | as DemoStream-v0 | where the reference comes from |
+    | ``n_primitives``, ``files``, ``motion`` | | as DemoStream-v0 | (the same) |
+    | ``references`` | list of Motion | ``None`` | one drawn at each reset (``options={"reference": i}``) |
+    | ``root`` | str | ``"free"`` | ``"free"``, or ``"fixed"``: the pelvis follows the reference |
+    | ``rate`` | float | ``30.0`` | control steps per second |
+    | ``lookahead`` | int | ``3`` | reference frames ahead in the observation |
+    | ``action_scale`` | float | ``0.3`` | rad of PD-target offset per unit of action |
+    | ``kp_scale`` | float | ``4.0`` | factor on the model's actuator gains |
+    | ``max_joint_error`` | float | ``0.6`` | mean joint error (rad) that ends an episode |
+    | ``balance`` | tuple of float | ``None`` | balance reflex gains, 2 or 4 (below) |
+    | ``action_filter`` | float | ``0.0`` | low-pass on the action offsets (below) |
+    | ``render_mode`` | str | ``None`` | ``"rgb_array"`` to render |
+    | ``width``, ``height`` | int | ``320`` | rendered image size |
+
+    ``reset(options={"motion": m})`` tracks another motion.
 
     ``balance``: None (default) or ``(k_p, k_d)``, an ankle-strategy balance
     reflex (the way people stand still: lean at the ankles against the

@@ -44,9 +44,14 @@ CLASSES = [
     "hhmm_gym.upper.model:UpperHMM",
     "hhmm_gym.upper.graph:TransitionGraph",
     "hhmm_gym.upper.sequences:PartialSequences",
-    "agents.learner:IncrementalHHMMLearner",
-    "agents.learner:LearnerConfig",
+    "hhmm_gym.learner:IncrementalHHMMLearner",
+    "hhmm_gym.learner:LearnerConfig",
 ]
+# Classes that moved: the name an older file gives -> where the class lives now.
+RENAMED = {
+    "agents.learner:IncrementalHHMMLearner": "hhmm_gym.learner:IncrementalHHMMLearner",
+    "agents.learner:LearnerConfig": "hhmm_gym.learner:LearnerConfig",
+}
 # Attributes that are caches, rebuilt on demand, never written.
 SKIP = {"_bank", "_child_cache", "_checked", "_match", "_exemplar_banks", "_stack_cache"}
 # The attributes each class may have in a file; anything else is refused on save and on load.
@@ -90,7 +95,7 @@ ATTRIBUTES = {
     },
     "hhmm_gym.upper.graph:TransitionGraph": {"counts_", "start_counts_"},
     "hhmm_gym.upper.sequences:PartialSequences": {"_ids", "_last_ids", "_rows", "finished"},
-    "agents.learner:IncrementalHHMMLearner": {
+    "hhmm_gym.learner:IncrementalHHMMLearner": {
         "_labels", "_labels_start", "_pending_prediction", "_recent", "_traj", "_velocity_prediction",
         "config", "finished", "history", "library", "n_frames", "prediction", "segmenter", "segments",
         "sequences", "tables", "upper",
@@ -199,7 +204,7 @@ class _Unpacker:
                 )
             return getattr(owner, x["__method__"])
         if "__object__" in x:
-            name = x["__object__"]
+            name = RENAMED.get(x["__object__"], x["__object__"])
             if name not in CLASSES:
                 raise FormatError(f"the file asks for class {name!r}, which hhmm-gym does not load")
             if not isinstance(x.get("attrs"), dict) or not isinstance(x.get("ref"), int):
@@ -402,7 +407,7 @@ def check_loaded(name: str, obj: Any) -> None:
                 _fail(name, f"has no {attr}")
         _int(name, obj, "n_frames")
         for attr, want in (
-            ("config", "agents.learner:LearnerConfig"),
+            ("config", "hhmm_gym.learner:LearnerConfig"),
             ("library", "hhmm_gym.primitives.library:PrimitiveLibrary"),
             ("segmenter", "hhmm_gym.segmentation.segmenter:OnlineSegmenter"),
             ("upper", "hhmm_gym.upper.model:UpperHMM"),

@@ -42,8 +42,101 @@ RUN_MARKERS = ("learner.npz", "report.json")
 ORPHANS = "learner.npz.*.tmp"  # what a write killed midway leaves (persistence.save_state)
 
 
+#: The packages whose versions every output records.
+PACKAGES = (
+    "hhmm-gym",
+    "numpy",
+    "scipy",
+    "numba",
+    "mujoco",
+    "dm-control",
+    "gymnasium",
+    "stable-baselines3",
+    "torch",
+)
+
+
+def package_versions() -> dict[str, str]:
+    """Installed versions of :data:`PACKAGES` (those not installed are left out)."""
+    from importlib import metadata
+
+    out = {}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def output_header(kind: str, version: int, settings: dict) -> dict:
+    """What every JSON file the command line writes starts with.
+
+    Parameters
+    ----------
+    kind : str
+        The file's format, ``"hhmm-gym/<name>"``.
+    version : int
+        Its format version (raised when a key changes meaning or goes away).
+    settings : dict
+        The settings that produced it (JSON-able).
+
+    Returns
+    -------
+    dict
+        ``format``, ``version``, ``written`` (local ISO time), ``settings`` and ``packages``.
+    """
+    return {
+        "format": kind,
+        "version": int(version),
+        "written": datetime.now().isoformat(timespec="seconds"),
+        "settings": settings,
+        "packages": package_versions(),
+    }
+
+
+def command_settings(args) -> dict:
+    """A command's parsed options (an ``argparse.Namespace``) as JSON-able settings."""
+    out = {}
+    for k, v in vars(args).items():
+        if callable(v):
+            continue
+        out[k] = v if isinstance(v, (str, int, float, bool, type(None), list, dict)) else str(v)
+    return out
+
+
 class RunFolderError(RuntimeError):
     """A run folder that cannot be used as asked (holds another run, or is in use)."""
+
+
+class JobError(ValueError):
+    """A command that cannot go on as asked (a missing input, a bad option); the CLI prints it as one line."""
+
+
+_created: list[Path] = []  # folders new_run_dir made, removed again if a failed command left them empty
+
+
+def new_run_dir(out: str | Path | None, name: str) -> Path:
+    """The run folder ``out`` (default ``runs/<name>-<time>``), created if needed.
+
+    A folder made here and left empty when the command fails is removed by
+    :func:`drop_empty_run_dirs`, which the command line calls at the end of every command.
+    """
+    path = Path(out) if out is not None else Path("runs") / f"{name}-{datetime.now():%Y%m%d-%H%M%S}"
+    if path.exists() and not path.is_dir():
+        raise RunFolderError(f"{path} is a file, not a run folder")
+    if not path.exists():
+        _created.append(path)
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def drop_empty_run_dirs() -> None:
+    """Remove the folders :func:`new_run_dir` made that are still empty."""
+    while _created:
+        path = _created.pop()
+        if path.is_dir() and not any(path.iterdir()):
+            path.rmdir()
 
 
 class RunFolder:

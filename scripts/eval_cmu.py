@@ -43,7 +43,6 @@ import ruptures as rpt
 from sklearn.cluster import KMeans
 from tqdm import tqdm
 
-from agents.learner import IncrementalHHMMLearner
 from agents.sweep import (
     SweepError,
     frame_labels,
@@ -52,6 +51,7 @@ from agents.sweep import (
     parse_setting,
     stream_recording,
 )
+from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.metrics import label_changes, strict_scores
 from hhmm_gym.motion.amc import default_data_dir
 

@@ -33,13 +33,12 @@ sys.path.insert(0, str(ROOT))
 
 from agents import watch  # noqa: E402
 from agents.generation_job import summary_lines, write_outputs  # noqa: E402
-from envs.sources import concatenate  # noqa: E402
 from hhmm_gym.evaluation import GenerationSettings, generation_report  # noqa: E402
-from hhmm_gym.motion import load_amc, markov_script, paper_protocol  # noqa: E402
+from hhmm_gym.motion import concatenate, load_amc, markov_script, paper_protocol  # noqa: E402
 from hhmm_gym.motion.amc import default_data_dir  # noqa: E402
 from hhmm_gym.motion.synthetic import default_markov_chain  # noqa: E402
 
-CASES = ("paper", "markov", "cmu")
+CASES = ("paper", "markov", "cmu", "cmu_all")
 TRIALS = ("13_29", "13_30", "14_14")
 ORDER = ("upper_hmm", "offline_hmm", "graph", "unigram", "uniform")
 MOTION = ("hmm_mean", "replay_medoid", "key_poses", "time_reversed")
@@ -59,6 +58,8 @@ def runs_for(case: str, seeds: int, markov: int, data: Path):
     elif case == "markov":
         for s in range(seeds):
             yield f"seed {s}", markov_script(markov, s), markov_script(markov, s + 1), default_markov_chain()
+    elif case == "cmu_all":  # the main job's learner: all three trials watched, in sample
+        yield "watch 13_29+13_30+14_14 (in sample)", concatenate([cmu(t, data) for t in TRIALS]), None, None
     else:
         for held in TRIALS:
             rest = [t for t in TRIALS if t != held]
@@ -68,6 +69,28 @@ def runs_for(case: str, seeds: int, markov: int, data: Path):
                 cmu(held, data),
                 None,
             )
+
+
+def squat_arm_circle(learner, folder: Path, video: bool) -> dict:
+    """Play squat, arm circles, squat... with the learner's first Squat and ArmCircle primitives."""
+    from hhmm_gym.generation import sequence_motion
+    from hhmm_gym.motion.render import save_strip, save_video
+
+    lib = learner.library
+    by = {}
+    for p in lib.primitives:
+        by.setdefault(lib.name(p).split(":")[-1], p)
+    if "Squat" not in by or "ArmCircle" not in by:
+        return {"skipped": "no Squat or no ArmCircle primitive"}
+    s, a = by["Squat"], by["ArmCircle"]
+    ids = [s, a, a, s, a, s]
+    m = sequence_motion(lib, ids, learner.config.rate)
+    starts = np.append(m.boundaries, m.n_frames)
+    frames = [int(x + f * (y - x)) for x, y in zip(starts[:-1], starts[1:], strict=True) for f in (0.3, 0.8)]
+    save_strip(m, folder / "squat_armcircle.png", frames=frames, size=180)
+    if video:
+        save_video(m, folder / "squat_armcircle.mp4", size=240)
+    return {"ids": ids, "names": [lib.name(i) for i in ids], "frames": m.n_frames}
 
 
 def table_rows(case: str, label: str, r: dict) -> dict:
@@ -85,6 +108,13 @@ def table_rows(case: str, label: str, r: dict) -> dict:
     }
     if "true_chain" in seq:
         row["observed_true_chain_tv"] = seq["true_chain"]["observed"]["weighted_row_tv"]
+    row["held_out"] = {g: e["held_out"]["bigram_tv"] for g, e in seq["generators"].items() if "held_out" in e}
+    if "held_out" in seq:
+        row["held_out"]["floor"] = seq["held_out"]["floor"]["bigram_tv"]
+    row["per_primitive"] = {
+        p["name"]: (p["real_executions"], p.get("range_ratio", {}).get("hmm_mean"))
+        for p in mot["per_primitive"].values()
+    }
     row["dtw"] = mot["summary"]["dtw"]
     row["range_ratio"] = mot["summary"]["range_ratio"]
     row["whole"] = {**mot["whole"]["generators"], "demonstrator": mot["whole"]["demonstrator"]}
@@ -128,12 +158,12 @@ def markdown(rows: list[dict], meta: dict) -> str:
         markov = "true_chain_tv" in rs[0]["order"]["upper_hmm"]
         out += [
             f"### {case} ({len(rs)} runs, {_spread([r['primitives'] for r in rs], '.1f')} primitives, "
-            f"{_spread([r['dtw']['primitives_scored'] for r in rs], '.1f')} with held-out executions "
+            f"{_spread([r['dtw']['primitives_scored'] for r in rs], '.1f')} with real executions "
             "to score)",
             "",
-            "| generator | unigram TV | bigram TV | log-lik / primitive | stops early |"
-            + (" true-chain TV |" if markov else ""),
-            "| --- | --- | --- | --- | --- |" + (" --- |" if markov else ""),
+            "| generator | unigram TV | bigram TV | bigram TV to held-out runs | log-lik / primitive "
+            "| stops early |" + (" true-chain TV |" if markov else ""),
+            "| --- | --- | --- | --- | --- | --- |" + (" --- |" if markov else ""),
         ]
         for g in ORDER:
             have = [r for r in rs if g in r["order"]]
@@ -142,6 +172,7 @@ def markdown(rows: list[dict], meta: dict) -> str:
             line = (
                 f"| {g} | {_spread([r['order'][g]['unigram_tv'] for r in have])} | "
                 f"{_spread([r['order'][g]['bigram_tv'] for r in have])} | "
+                f"{_spread([r['held_out'].get(g) for r in have])} | "
                 f"{_spread([r['order'][g]['loglik'] for r in have])} | "
                 f"{_spread([r['order'][g]['stopped_early'] for r in have])} |"
             )
@@ -151,7 +182,8 @@ def markdown(rows: list[dict], meta: dict) -> str:
         out.append(
             "| floor (runs drawn from the observed runs' chain) | "
             f"{_spread([r['floor']['unigram_tv'] for r in rs])} | "
-            f"{_spread([r['floor']['bigram_tv'] for r in rs])} | | |"
+            f"{_spread([r['floor']['bigram_tv'] for r in rs])} | "
+            f"{_spread([r['held_out'].get('floor') for r in rs])} | | |"
             + (f" observed: {_spread([r['observed_true_chain_tv'] for r in rs])} |" if markov else "")
         )
         out += [
@@ -194,6 +226,16 @@ def markdown(rows: list[dict], meta: dict) -> str:
                 f"{_spread([x['foot_sliding']['cm_per_s'] for x in w])} | "
                 f"{_spread([x['joins']['ratio'] for x in w])} |"
             )
+        if case == "cmu_all":
+            out += [
+                "",
+                "Per primitive (in sample): real executions and the range of motion the generated "
+                "path keeps:",
+                "",
+                "| primitive | executions | range kept |",
+                "| --- | --- | --- |",
+            ]
+            out += [f"| {nm} | {k} | {_f(v, '.2f')} |" for nm, (k, v) in rs[0]["per_primitive"].items()]
         out.append("")
     return "\n".join(out)
 
@@ -227,6 +269,8 @@ def main(argv: list[str] | None = None) -> int:
                 folder.mkdir(parents=True, exist_ok=True)
                 write_outputs(result, folder, video=args.video)
                 (folder / "generation.json").unlink()  # the report is in eval_generation.json
+                if case == "cmu_all":
+                    result.report["squat_arm_circle"] = squat_arm_circle(learner, folder, args.video)
             rows.append(table_rows(case, label, result.report))
             full.append({"case": case, "run": label, "report": result.report})
     meta = {

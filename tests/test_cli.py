@@ -1,31 +1,91 @@
-"""The command line runs end to end and writes what it says."""
+"""The command line: one shape for every subcommand, clear errors, and the example scripts run."""
 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from hhmm_gym.cli import main
+import hhmm_gym
+from agents.cli import build_parser, main
+
+ROOT = Path(__file__).resolve().parents[1]
+COMMANDS = ["learn", "generate", "evaluate-generation", "train-tracker", "evaluate", "sweep"]
 
 
-def test_demo_recognises_primitives(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["demo", "--no-video", "--out", str(tmp_path)]) == 0
-    report = json.loads((tmp_path / "report.json").read_text())
+def test_version(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"hhmm-gym {hhmm_gym.__version__}"
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_subcommand_has_logging_options_and_shows_defaults(command, capsys) -> None:
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    text = capsys.readouterr().out
+    assert "-v, --verbose" in text and "-q, --quiet" in text
+    if command != "sweep":
+        assert "(default: " in text  # filled in by the formatter, not by hand
+
+
+def test_logging_options_after_the_subcommand_are_kept() -> None:
+    p = build_parser()
+    assert p.parse_args(["learn", "-v"]).verbose is True
+    assert p.parse_args(["-v", "learn"]).verbose is True  # not reset by the subcommand's default
+    args = p.parse_args(["learn", "-q"])
+    assert args.quiet is True and args.verbose is False
+    with pytest.raises(SystemExit):
+        p.parse_args(["learn", "-v", "-q"])
+
+
+def test_a_missing_input_is_one_line_exit_2_and_no_run_folder(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "out"
+    for args in (
+        ["generate", str(tmp_path / "missing"), "--out", str(out)],
+        ["evaluate-generation", str(tmp_path / "missing"), "--out", str(out)],
+        ["learn", "--source", "amc", str(tmp_path / "missing.amc"), "--out", str(out)],
+        ["train-tracker", "--amc", str(tmp_path / "missing.amc"), "--out", str(out)],
+    ):
+        assert main(args) == 2, args
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"hhmm-gym {args[0]}: error: ") and "\n" not in err, err
+        assert "Traceback" not in err
+        assert not out.exists(), args
+
+
+def test_example_on_true_segments_recognises_the_primitives(tmp_path: Path) -> None:
+    out = tmp_path / "r.json"
+    cmd = [sys.executable, str(ROOT / "scripts" / "example_true_segments.py"), "--json", str(out)]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=300)
+    report = json.loads(out.read_text())
     assert report["primitives"] == ["AL", "AR", "BL", "BR", "SL", "SR"]
     assert report["test_segments"] == 72 - 6 * 4
     assert report["recognition_accuracy"] >= 0.95
-    assert "confusion" in capsys.readouterr().out
 
 
-def test_hmm_demo(tmp_path: Path) -> None:
-    assert main(["hmm-demo", "--primitives", "3", "--test", "5", "--out", str(tmp_path)]) == 0
-    report = json.loads((tmp_path / "report.json").read_text())
-    assert report["recognition_accuracy"] >= 0.9
-
-
-def test_help_says_what_is_written(capsys: pytest.CaptureFixture[str]) -> None:
-    with pytest.raises(SystemExit):
-        main(["demo", "--help"])
-    assert "report.json" in capsys.readouterr().out
+def test_every_json_output_says_its_format_settings_and_packages(tmp_path: Path) -> None:
+    run = tmp_path / "learn"
+    assert main(["learn", "--markov", "12", "--seed", "2", "--no-video", "-q", "--out", str(run)]) == 0
+    gen = tmp_path / "gen"
+    assert main(["generate", str(run), "--sequence", "0 1 0", "--no-video", "--out", str(gen)]) == 0
+    for path, kind in (
+        (run / "report.json", "hhmm-gym/learn-report"),
+        (gen / "sequence.json", "hhmm-gym/generated-sequence"),
+    ):
+        doc = json.loads(path.read_text())
+        assert doc["format"] == kind and doc["version"] == 1, path
+        assert doc["packages"]["hhmm-gym"] == hhmm_gym.__version__ and "mujoco" in doc["packages"]
+        assert doc["settings"], path
+    rep = json.loads((run / "report.json").read_text())
+    assert rep["settings"]["source"] == {
+        "source": "synthetic",
+        "script": "markov",
+        "n_primitives": 12,
+        "seed": 2,
+    }
+    assert rep["settings"]["learner"]["library"]["min_exemplars"] == 3
+    assert json.loads((gen / "sequence.json").read_text())["settings"]["sequence"] == "0 1 0"

@@ -249,3 +249,28 @@ def test_the_action_filter_low_passes_the_offsets(short_motion):
     assert (env.data.ctrl[k] - env._ref_q[t1, 7 + 20]) / env.action_scale == pytest.approx(0.5)
     with pytest.raises(ValueError, match="action_filter"):
         TrackingEnv(source="motion", motion=short_motion, action_filter=1.0)
+
+
+@pytest.mark.parametrize("cls_name", ["DemoStreamEnv", "TrackingEnv"])
+def test_env_docs_follow_gymnasium_and_list_every_argument(cls_name):
+    import inspect
+    import re
+
+    cls = getattr(envs, cls_name)
+    doc = inspect.getdoc(cls)
+    sections = re.findall(r"^## (.+)$", doc, re.M)
+    for want in (
+        "Action space",
+        "Observation space",
+        "Reward",
+        "Starting state",
+        "Episode end",
+        "Arguments",
+        "Version history",
+    ):
+        assert want in sections, f"{cls_name} docstring has no '## {want}'"
+    table = doc.split("## Arguments", 1)[1].split("\n## ", 1)[0]
+    assert "| Parameter | Type | Default | Description |" in table
+    for name in inspect.signature(cls.__init__).parameters:
+        if name != "self":
+            assert f"``{name}``" in table, f"{cls_name}: argument {name} is not in the Arguments table"

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hhmm_gym.cli import main
+from agents.cli import main
 from hhmm_gym.evaluation import GenerationSettings, generation_report
 from hhmm_gym.evaluation import motion as mm
 from hhmm_gym.evaluation import sequences as sq
@@ -227,3 +227,78 @@ def test_evaluate_generation_command(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert main(["evaluate-generation", str(tmp_path / "nothing"), "--out", str(bad)]) == 2
     assert "no learner.npz" in capsys.readouterr().err
     assert not bad.exists()
+
+
+def test_true_chain_within_runs_leaves_idle_out():
+    from hhmm_gym.evaluation.report import true_chain_rows
+    from hhmm_gym.motion.synthetic import default_markov_chain
+
+    P, names = default_markov_chain()
+    rows, w, kept = true_chain_rows(P, names)
+    assert "idle" not in kept and len(kept) == len(names) - 1
+    np.testing.assert_allclose(rows.sum(1), 1.0)
+    i_ar, i_al = kept.index("AR"), kept.index("AL")
+    assert rows[i_ar, i_al] == pytest.approx(1.0)  # a go is always followed by its return
+    # a return goes to idle 1 time in 10: its transitions within runs count 0.9 of a go's
+    pi = sq.stationary(P)
+    assert w[i_al] / w[i_ar] == pytest.approx(0.9 * pi[names.index("AL")] / pi[names.index("AR")])
+    with pytest.raises(ValueError, match="names"):
+        true_chain_rows(P[:3, :3], names)
+
+
+def test_distribution_checks_and_empty_bigrams():
+    a = np.array([0.5, 0.5])
+    assert sq.total_variation(np.zeros(2), np.zeros(2)) == 0.0
+    assert sq.total_variation(np.zeros(2), a) == 1.0  # walks of length 1 show no order at all
+    with pytest.raises(ValueError, match="not a distribution"):
+        sq.total_variation(np.array([0.5, 0.6]), a)
+    with pytest.raises(ValueError, match="not a distribution"):
+        sq.total_variation(np.array([1.5, -0.5]), a)
+    assert sq.ngram_distances([[0], [1]], [[0, 1]], 2)["bigram_tv"] == 1.0
+    with pytest.raises(ValueError, match="no observed run"):
+        sq.bootstrap_floor([], 2, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="chain"):
+        sq.log_likelihood_per_symbol(np.ones(2) / 2, np.eye(3), [[0, 1]])
+    with pytest.raises(ValueError, match="agree"):
+        sq.row_distance_to_chain(np.ones((2, 2)), np.eye(3), np.ones(3))
+    with pytest.raises(ValueError, match="63"):
+        mm.jerk(np.zeros((10, 5)), 30.0)
+    with pytest.raises(ValueError, match="2 frames"):
+        mm.resample(np.zeros((5, 2)), 1)
+
+
+def test_range_of_motion_and_key_poses():
+    t = np.linspace(0, 1, 50)[:, None]
+    x = np.hstack([2 * t, -t])
+    assert mm.range_of_motion(x) == pytest.approx(np.sqrt(5))
+    assert mm.range_of_motion(0.5 * x) == pytest.approx(0.5 * np.sqrt(5))
+    # a straight movement is its own key-pose interpolation; a there-and-back one is not
+    assert mm.normalised_distance(mm.key_pose_path([x, x], 50), x) == pytest.approx(0.0, abs=1e-12)
+    back = np.vstack([x, x[::-1]])
+    assert mm.normalised_distance(mm.key_pose_path([back], 100, keys=2), back) > 0.3
+
+
+def test_foot_contact_is_judged_against_the_local_floor():
+    still = np.tile(paper_protocol(0).qpos[0], (60, 1))
+    high = still.copy()
+    high[:, 2] += 0.10  # a second recording whose floor is 10 cm higher
+    high[:, 0] += 0.01 * np.arange(60)  # ... gliding 1 cm a frame
+    both = np.vstack([still, high])
+    r = mm.foot_sliding(both, 30.0, window=0.5)
+    # both recordings stand on their own floor (but for the 0.5 s after the join, which still
+    # sees the lower floor); judged against the whole motion's lowest point, the higher one would not
+    assert r["stance_fraction"] == pytest.approx(105 / 120)
+    # and the glide is seen: 44 of the 103 stance steps slide 1 cm (30 cm/s), the others none
+    assert r["cm_per_s"] == pytest.approx(30.0 * 44 / 103, rel=1e-6)
+
+
+def test_no_real_execution_to_score_is_reported_not_a_crash(paper_report):
+    from agents.generation_job import summary_lines
+
+    lr, m, _ = paper_report
+    still = paper_protocol(1).slice(0, 300)
+    still.qpos[:] = still.qpos[0]  # a held-out performance with no movement in it
+    res = generation_report(lr, m, still, settings=GenerationSettings(repeats=2, walks=10, sequences=1))
+    d = res.report["motion"]["summary"]["dtw"]
+    assert d["primitives_scored"] == 0 and d["hmm_mean"] is None
+    assert any("no primitive has two real executions" in line for line in summary_lines(res.report))

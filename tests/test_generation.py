@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from hhmm_gym.cli import main
+from agents.cli import main
 from hhmm_gym.generation import join, sequence_motion
 from hhmm_gym.motion import Motion, pose_features
 from tests.conftest import watched
@@ -79,7 +79,7 @@ def test_generated_motion_keeps_the_feet_from_sliding(learner):
         plant_feet(m.qpos[0])
 
 
-def test_generate_cli_is_seeded_and_writes_its_files(learner, tmp_path):
+def test_generate_cli_is_seeded_and_writes_its_files(learner, tmp_path, capsys):
     _, path = learner
     for name in ("a", "b"):
         assert (
@@ -98,9 +98,9 @@ def test_generate_cli_is_seeded_and_writes_its_files(learner, tmp_path):
             )
             == 0
         )
-    a = json.loads((tmp_path / "a" / "sequence.json").read_text())
-    b = json.loads((tmp_path / "b" / "sequence.json").read_text())
-    assert a == b and len(a["ids"]) >= 2
+    a, b = (json.loads((tmp_path / n / "sequence.json").read_text()) for n in ("a", "b"))
+    same = ("ids", "names", "frames", "starts", "seed")  # the header's time and --out differ
+    assert {k: a[k] for k in same} == {k: b[k] for k in same} and len(a["ids"]) >= 2
     ma, mb = Motion.load(tmp_path / "a" / "generated.npz"), Motion.load(tmp_path / "b" / "generated.npz")
     np.testing.assert_array_equal(ma.qpos, mb.qpos)
     main(
@@ -116,5 +116,6 @@ def test_generate_cli_is_seeded_and_writes_its_files(learner, tmp_path):
     )
     c = json.loads((tmp_path / "c" / "sequence.json").read_text())
     assert [n.split(":")[-1] for n in c["names"]] == ["AR", "AL", "BL", "BR"]
-    with pytest.raises(SystemExit, match="no primitive"):
-        main(["generate", str(path), "--sequence", "XX", "--out", str(tmp_path / "d")])
+    assert main(["generate", str(path), "--sequence", "XX", "--out", str(tmp_path / "d")]) == 2
+    assert "no primitive 'XX'" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()  # refused before the folder was made

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from agents import IncrementalHHMMLearner, LearnerConfig
-from hhmm_gym.cli import main
+from agents.cli import main
 from hhmm_gym.motion import markov_script, paper_protocol, pose_features
 from hhmm_gym.persistence import FormatError
 from hhmm_gym.primitives import LibraryConfig
@@ -192,3 +192,22 @@ def test_act_before_observe_and_resume_at_the_last_frame(tmp_path):
     same_model(
         IncrementalHHMMLearner.load(full / "learner.npz"), IncrementalHHMMLearner.load(part / "learner.npz")
     )
+
+
+def test_a_learner_saved_before_the_learner_moved_into_hhmm_gym_loads(tmp_path):
+    """Files written when the learner lived in ``agents.learner`` name its classes there."""
+    from tests.conftest import watched
+
+    lr = watched(0, n_frames=600)
+    path = lr.save(tmp_path / "learner.npz")
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    text = bytes(arrays["__meta__"]).decode()
+    assert "hhmm_gym.learner:IncrementalHHMMLearner" in text
+    old = text.replace("hhmm_gym.learner:", "agents.learner:")
+    arrays["__meta__"] = np.frombuffer(old.encode(), dtype=np.uint8)
+    np.savez(tmp_path / "old.npz", **arrays)
+    back = IncrementalHHMMLearner.load(tmp_path / "old.npz")
+    assert type(back) is IncrementalHHMMLearner and back.n_frames == lr.n_frames
+    assert back.library.n_primitives == lr.library.n_primitives
+    assert json.loads(old)["state"]["__object__"] == "agents.learner:IncrementalHHMMLearner"

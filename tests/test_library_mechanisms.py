@@ -181,7 +181,7 @@ def test_a_learner_saved_before_the_merge_rules_keeps_its_rules(tmp_path):
     """An older file has no recognition/merge/rerecognise fields: it goes on with the old rules."""
     import json
 
-    from agents.learner import IncrementalHHMMLearner
+    from hhmm_gym.learner import IncrementalHHMMLearner
 
     lr = IncrementalHHMMLearner()
     for x in np.random.default_rng(0).normal(0, 0.1, (40, K)):
@@ -249,7 +249,7 @@ def test_two_existing_primitives_of_one_movement_are_merged_and_ids_shift():
 
 def test_the_learner_follows_a_merge_of_two_primitives():
     """The upper HMM merges the two states and the segment records take the new ids."""
-    from agents.learner import IncrementalHHMMLearner
+    from hhmm_gym.learner import IncrementalHHMMLearner
 
     lr = IncrementalHHMMLearner()
     lr.library = PrimitiveLibrary(n_features=K, rate=30.0, min_exemplars=3, merge=False)
@@ -295,7 +295,7 @@ def test_primitives_that_grew_alike_are_merged_when_retrained(merge_existing):
 def test_a_stream_with_merges_of_existing_primitives_stays_consistent():
     """Markov script seed 1 with merge_existing: its second SL primitive is merged into the
     first while streaming; the upper HMM, the records, the tables and the events stay in step."""
-    from agents.learner import IncrementalHHMMLearner, LearnerConfig
+    from hhmm_gym.learner import IncrementalHHMMLearner, LearnerConfig
     from hhmm_gym.motion.synthetic import markov_script
 
     lr = IncrementalHHMMLearner(LearnerConfig(library=LibraryConfig(merge_existing=True)))

@@ -23,9 +23,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from agents import IncrementalHHMMLearner
+from agents.cli import main
 from envs.demo_stream import DemoStreamEnv
 from envs.tracking import TrackingEnv
-from hhmm_gym.cli import main
 from hhmm_gym.motion import AMCError, load_amc, load_labels, parse_amc_values, pose_features
 from hhmm_gym.motion.amc import AMC_BONES, default_data_dir
 from hhmm_gym.motion.synthetic import markov_script
@@ -491,7 +491,7 @@ def test_an_unhashable_label_is_refused_before_anything_is_stored(frames: np.nda
 # ------------------------------------------------------------- 10. signals
 def _learn(args: list[str], **kw) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "hhmm_gym.cli", "learn", *args],
+        [sys.executable, "-m", "agents.cli", "learn", *args],
         cwd=REPO,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from agents import sweep
-from hhmm_gym.cli import main
+from agents.cli import main
 from hhmm_gym.motion.amc import default_data_dir
 
 DATA = default_data_dir()
@@ -77,7 +77,12 @@ def test_tiny_grid_on_local_ray(tmp_path, capsys: pytest.CaptureFixture) -> None
         rows = list(csv.DictReader(f))
     assert [int(r["library.min_exemplars"]) for r in rows] == [3, 6]
     doc = json.loads((out / "results.json").read_text())
-    assert doc["format"] == "hhmm-gym-sweep" and doc["recordings"] == ["13_29", "13_30", "14_14"]
+    assert (
+        doc["format"] == "hhmm-gym/sweep"
+        and doc["version"] == 2
+        and "numpy" in doc["packages"]
+        and doc["recordings"] == ["13_29", "13_30", "14_14"]
+    )
     assert (out / "sweep.png").stat().st_size > 1000
     # what Ray's worker computed is what the evaluation gives in this process
     recs = sweep.load_recordings(DATA, max_seconds=20)

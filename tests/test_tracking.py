@@ -21,6 +21,7 @@ from agents.tracker import (
 )
 from hhmm_gym.generation import sequence_motion
 from hhmm_gym.motion import markov_script
+from hhmm_gym.runs import JobError
 from tests.conftest import watched
 
 POLICY = Path(__file__).resolve().parents[1] / "policies" / "tracking_fixed"
@@ -147,7 +148,7 @@ def test_mocap_clips_cover_the_file(tmp_path):
     assert sum(c.n_frames for c in clips) == whole.n_frames
     assert all(5.0 <= c.duration < 15.0 for c in clips)
     np.testing.assert_array_equal(clips[1].qpos[0], whole.qpos[300])
-    with pytest.raises(SystemExit, match="no AMC file"):
+    with pytest.raises(JobError, match="no AMC file"):
         amc_clips([str(tmp_path / "missing.amc")], 10.0)
 
 
@@ -186,7 +187,7 @@ def test_the_balance_reflex_is_quiet_on_the_reference(learner):
 
 
 def test_train_tracker_and_evaluate_from_the_command_line(learner, tmp_path):
-    from hhmm_gym.cli import main
+    from agents.cli import main
     from hhmm_gym.motion.amc import default_data_dir
 
     learner.save(tmp_path / "learn" / "learner.npz")
@@ -205,18 +206,18 @@ def test_train_tracker_and_evaluate_from_the_command_line(learner, tmp_path):
     # the reflex, the same one the policy was trained with, is applied to it and to reflex_only only
     assert report["reflex_only"]["normalised_episode_length"] > report["pd_only"]["normalised_episode_length"]
     # --resume goes on with the run's own settings, whatever the command line leaves out
-    with pytest.raises(SystemExit, match="cannot change a run"):
-        main(["train-tracker", "--resume", "--out", str(out), "--set", "gamma=0.9"])
+    assert main(["train-tracker", "--resume", "--out", str(out), "--set", "gamma=0.9"]) == 2
     assert main(["train-tracker", "--resume", "--out", str(out), "--steps", "2048"]) == 0
     again = json.loads((out / "config.json").read_text())
-    assert {k: again[k] for k in cfg if k != "total_steps"} == {k: cfg[k] for k in cfg if k != "total_steps"}
+    own = [k for k in cfg if k not in ("total_steps", "written", "settings")]  # the header says which command
+    assert {k: again[k] for k in own} == {k: cfg[k] for k in own}
     assert NumpyPolicy.load(out).meta["steps"] == 2048
 
 
 @pytest.mark.skipif(not (FREE_POLICY / "policy.npz").exists(), reason="no committed free-root policy")
 def test_the_committed_free_root_policy_does_better_than_its_reflex_alone(tmp_path):
+    from agents.cli import main
     from agents.tracker_job import primitive_ids, references, seen_in_training
-    from hhmm_gym.cli import main
 
     pol = NumpyPolicy.load(FREE_POLICY)
     settings = env_settings(pol.meta)

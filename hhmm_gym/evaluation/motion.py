@@ -28,7 +28,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
+from scipy.ndimage import gaussian_filter1d, minimum_filter1d
 
 from ..motion.humanoid import foot_tracks, hinge_ranges
 
@@ -45,6 +45,8 @@ def _check(x: np.ndarray, name: str) -> np.ndarray:
 def resample(x: np.ndarray, n: int) -> np.ndarray:
     """Linear resampling of a (T, F) array to (n, F) over the same span (T >= 2, n >= 2)."""
     x = _check(x, "x")
+    if int(n) < 2:
+        raise ValueError(f"resample to at least 2 frames, got {n}")
     t = np.linspace(0.0, len(x) - 1.0, int(n))
     i = np.minimum(np.floor(t).astype(int), len(x) - 2)
     w = (t - i)[:, None]
@@ -68,6 +70,8 @@ def dtw_distance(a: np.ndarray, b: np.ndarray, max_frames: int = 64) -> float:
     a, b = _check(a, "a"), _check(b, "b")
     if a.shape[1] != b.shape[1]:
         raise ValueError(f"executions with {a.shape[1]} and {b.shape[1]} features cannot be compared")
+    if max_frames < 2:
+        raise ValueError(f"max_frames must be >= 2, got {max_frames}")
     if len(a) > max_frames:
         a = resample(a, max_frames)
     if len(b) > max_frames:
@@ -93,8 +97,8 @@ def jerk(qpos: np.ndarray, rate: float, smooth: float = 0.0) -> float:
     raw jerk of a recording, is then mostly gone and the movement's own jerk remains.
     """
     q = _check(qpos, "qpos")
-    if len(q) < 4:
-        raise ValueError("jerk needs at least 4 frames")
+    if len(q) < 4 or q.shape[1] != 63:
+        raise ValueError(f"jerk needs (T >= 4, 63) poses of the CMU humanoid, got shape {q.shape}")
     h = q[:, 7:]
     if smooth > 0:
         h = gaussian_filter1d(h, smooth, axis=0, mode="nearest")
@@ -125,11 +129,15 @@ def limit_violations(hinges: np.ndarray, tol: float = 1e-6) -> dict[str, float]:
     }
 
 
-def foot_sliding(qpos: np.ndarray, rate: float, contact: float = 0.02) -> dict[str, float]:
+def foot_sliding(
+    qpos: np.ndarray, rate: float, contact: float = 0.02, window: float = 2.0
+) -> dict[str, float]:
     """Horizontal speed of feet on the floor.
 
     A foot is on the floor in a frame when its lowest sole point is within
-    ``contact`` (m) of the lowest foot point of the whole motion; its slide
+    ``contact`` (m) of the local floor: the lowest foot point within
+    ``window`` seconds either side (so recordings joined one after another,
+    each with its own floor height, are judged each on its own); its slide
     between two frames where it is on the floor in both is the horizontal
     distance its body moved.
 
@@ -140,8 +148,12 @@ def foot_sliding(qpos: np.ndarray, rate: float, contact: float = 0.02) -> dict[s
         ``stance_fraction`` (of foot-frames on the floor) and ``p95_cm_per_s``.
     """
     q = _check(qpos, "qpos")
+    if q.shape[1] != 63:
+        raise ValueError(f"qpos must be (T, 63) poses of the CMU humanoid, got shape {q.shape}")
     pos, low = foot_tracks(q)
-    down = low <= low.min() + contact
+    half = max(1, int(round(window * rate)))
+    floor = minimum_filter1d(low.min(axis=1), 2 * half + 1, mode="nearest")
+    down = low <= floor[:, None] + contact
     both = down[1:] & down[:-1]  # (T-1, 2)
     step = np.linalg.norm(np.diff(pos, axis=0), axis=2)  # (T-1, 2) metres
     s = step[both] * 100.0

@@ -77,7 +77,8 @@ def plot_overlays(
         row[0].set_ylabel("rad", fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("normalised time", fontsize=8)
-    axes[0, -1].plot([], [], color="0.6", label="real (held out)")
+    held = result.real_from == "held_out"
+    axes[0, -1].plot([], [], color="0.6", label="real (held out)" if held else "real (watched, in sample)")
     axes[0, -1].plot([], [], color="tab:blue", label="generated (HMM mean)")
     axes[0, -1].plot([], [], color="tab:orange", ls="--", label="replay medoid")
     axes[0, -1].plot([], [], color="tab:green", ls=":", label="key poses")

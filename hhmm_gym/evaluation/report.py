@@ -97,6 +97,7 @@ class GenerationResult:
     names: list[str] = field(default_factory=list)  # primitive names, id order
     trajectories: dict[int, dict] = field(default_factory=dict)  # pid -> generated / replay / key / real
     motions: list[Motion] = field(default_factory=list)  # the generated sequences
+    real_from: str = "held_out"  # where the real executions come from ("held_out" or in sample)
 
 
 def recognise_segments(library, segments, features: np.ndarray) -> list[int | None]:
@@ -168,34 +169,79 @@ def _order_models(learner, runs: list[list[int]], n: int) -> tuple[dict, dict]:
     return models, notes
 
 
-def _true_chain(true_chain, library, n: int) -> tuple[np.ndarray, np.ndarray, list[str], list[str]]:
-    P, names = true_chain
-    P = np.asarray(P, dtype=float)
+def true_chain_rows(transmat, names) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """A true chain as transitions *within runs*: idle left out, rows renormalised.
+
+    Returns
+    -------
+    rows : ndarray, shape (S, S)
+        ``P(b | a, not idle next)`` over the S non-idle states.
+    weights : ndarray, shape (S,)
+        How often a transition out of each state is seen within a run:
+        ``pi_a (1 - P[a, idle])``, normalised (pi the stationary distribution).
+    names : list of str
+    """
+    P = np.asarray(transmat, dtype=float)
+    if P.ndim != 2 or P.shape != (len(names), len(names)):
+        raise ValueError(f"the true chain's matrix {P.shape} does not match its {len(names)} names")
+    if (P < 0).any() or not np.allclose(P.sum(1), 1.0):
+        raise ValueError("the true chain's rows must be non-negative and sum to 1")
     keep = [i for i, nm in enumerate(names) if nm != "idle"]
     sub = P[np.ix_(keep, keep)]
-    rows = sub / np.maximum(sub.sum(1, keepdims=True), 1e-300)
-    w = sq.stationary(P)[keep]
+    stay = sub.sum(1)  # 1 - P[a, idle]
+    rows = sub / np.maximum(stay[:, None], 1e-300)
+    w = sq.stationary(P)[keep] * stay
+    return rows, w / w.sum(), [names[i] for i in keep]
+
+
+def _true_chain(true_chain, library, n: int) -> tuple[np.ndarray, np.ndarray, list[str], list[str]]:
+    rows, w, names = true_chain_rows(*true_chain)
     labels = [library.nodes[p].majority_label() or "" for p in range(n)]
-    return rows, w / w.sum(), [names[i] for i in keep], labels
+    if not set(labels) & set(names):
+        raise ValueError(
+            f"no primitive is labelled with a state of the true chain ({', '.join(names)}): "
+            "the learner must have watched the labelled script"
+        )
+    return rows, w, names, labels
 
 
-def sequence_section(learner, runs: list[list[int]], n: int, s: GenerationSettings, rng, true_chain=None):
-    """Order measures for every generator; returns (section dict, joint bigrams per generator)."""
-    models, notes = _order_models(learner, runs, n)
+def _runs_summary(runs: list[list[int]], n: int) -> dict:
     lens = np.array([len(r) for r in runs])
-    obs_uni, obs_bi = sq.ngram_distributions(runs, n)
+    return {
+        "runs": len(runs),
+        "primitives": int(lens.sum()),
+        "transitions": int((lens - 1).sum()),
+        "mean_run_length": float(lens.mean()),
+        "run_length_histogram": np.bincount(lens)[1:].astype(int).tolist(),
+        "bigram_counts": sq.ngram_counts(runs, n)[1].astype(int).tolist(),  # [a][b]: a followed by b
+    }
+
+
+def sequence_section(
+    learner,
+    runs: list[list[int]],
+    n: int,
+    s: GenerationSettings,
+    rng,
+    true_chain=None,
+    held_runs: list[list[int]] | None = None,
+):
+    """Order measures for every generator; returns (section dict, joint bigrams per generator).
+
+    With ``held_runs`` (a held-out performance's runs, recognised by the final
+    library) each generator is also scored against them: out of sample,
+    which in-sample fits cannot game.
+    """
+    models, notes = _order_models(learner, runs, n)
+    obs_bi = sq.ngram_distributions(runs, n)[1]
     section: dict = {
-        "observed": {
-            "runs": len(runs),
-            "primitives": int(lens.sum()),
-            "transitions": int((lens - 1).sum()),
-            "mean_run_length": float(lens.mean()),
-            "run_length_histogram": np.bincount(lens)[1:].astype(int).tolist(),
-        },
+        "observed": _runs_summary(runs, n),
         "floor": sq.bootstrap_floor(runs, n, rng),
         "generators": {},
         "notes": notes,
     }
+    if held_runs:
+        section["held_out"] = {**_runs_summary(held_runs, n), "floor": sq.bootstrap_floor(held_runs, n, rng)}
     bigrams = {"observed": obs_bi}
     chain = _true_chain(true_chain, learner.library, n) if true_chain is not None else None
     if chain is not None:
@@ -214,6 +260,10 @@ def sequence_section(learner, runs: list[list[int]], n: int, s: GenerationSettin
         if chain is not None:
             entry["true_chain"] = sq.row_distance_to_chain(
                 sq.transitions_by_label(walks, labels, names), rows, w
+            )
+        if held_runs:
+            entry["held_out"] = sq.ngram_distances(
+                sq.matched_walks(model, held_runs, rng, s.repeats), held_runs, n
             )
         section["generators"][name] = entry
         bigrams[name] = sq.ngram_distributions(walks, n)[1]
@@ -291,13 +341,16 @@ def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSett
     for mname in metrics:
         rows = [e[mname] for e in per.values() if mname in e]
         gens = ["hmm_mean", "replay_medoid", "key_poses", "time_reversed"]
-        summary[mname] = {g: float(np.mean([r[g] for r in rows])) if rows else None for g in gens}
-        # normalised only where another primitive is farther than a second execution of this one
+        # scored: a floor (two executions) and a ceiling farther than it; every mean is over these
         full = [
             r
             for r in rows
             if r["floor"] is not None and r["ceiling"] is not None and r["ceiling"] > r["floor"]
         ]
+        summary[mname] = {g: float(np.mean([r[g] for r in full])) if full else None for g in gens}
+        summary[mname]["all_primitives"] = {
+            g: float(np.mean([r[g] for r in rows])) if rows else None for g in gens
+        }
         summary[mname]["floor"] = float(np.mean([r["floor"] for r in full])) if full else None
         summary[mname]["ceiling"] = float(np.mean([r["ceiling"] for r in full])) if full else None
         # 0 at the floor (as close as two real executions), 1 at the ceiling (as far as another primitive)
@@ -325,7 +378,8 @@ def _whole_motion(qpos: np.ndarray, hinges: np.ndarray, feats: np.ndarray, joins
 def sequence_motions(library, upper, s: GenerationSettings, rng, rate: float):
     """Sampled primitive sequences played by each generator, and their whole-motion measures."""
     seqs = [upper.sample(s.sequence_length, random_state=rng) for _ in range(s.sequences)]
-    seqs = [q for q in seqs if len(q) >= 2] or [list(library.primitives)[: s.sequence_length]]
+    sampled = [q for q in seqs if len(q) >= 2]
+    seqs = sampled or [list(library.primitives)[: s.sequence_length]]  # no walk of 2: the ids in order
     out: dict[str, list[dict]] = {}
     motions = []
     paths = {p: primitive_paths(library, p) for p in {p for q in seqs for p in q}}
@@ -345,7 +399,11 @@ def sequence_motions(library, upper, s: GenerationSettings, rng, rate: float):
         for g, (q, f, feats) in played.items():
             js = starts[1:] if g in ("hmm_mean", "hard_cut") else _starts(ids, paths, g)[1:]
             out.setdefault(g, []).append(_whole_motion(q, f[:, :N_HINGES], feats, js, rate))
-    return {"sequences": [list(map(int, q)) for q in seqs], "generators": _average(out)}, motions
+    return {
+        "sequences": [list(map(int, q)) for q in seqs],
+        "sampled_from_upper_hmm": bool(sampled),
+        "generators": _average(out),
+    }, motions
 
 
 def _starts(ids, paths, g) -> np.ndarray:
@@ -418,10 +476,14 @@ def generation_report(
     runs = runs_of(recognise_segments(lib, learner.segments, F))
     if not runs:
         raise ValueError("no watched segment is recognised by the final library: no observed sequence")
-    seq, bigrams = sequence_section(learner, runs, n, s, rng, true_chain)
+    held_runs = None
     if held_out is not None:
         Fh = pose_features(held_out).values
-        real = _executions(lib, segment_motion(learner, Fh), Fh)
+        held_segments = segment_motion(learner, Fh)
+        held_runs = runs_of(recognise_segments(lib, held_segments, Fh))
+    seq, bigrams = sequence_section(learner, runs, n, s, rng, true_chain, held_runs)
+    if held_out is not None:
+        real = _executions(lib, held_segments, Fh)
     else:
         real = _executions(lib, learner.segments, F)
     mot, paths = motion_section(lib, real, s)
@@ -441,4 +503,6 @@ def generation_report(
         "sequences": seq,
         "motion": {**mot, "whole": whole},
     }
-    return GenerationResult(report, bigrams, [lib.name(p) for p in lib.primitives], paths, motions)
+    result = GenerationResult(report, bigrams, [lib.name(p) for p in lib.primitives], paths, motions)
+    result.real_from = mot["real_executions_from"]
+    return result

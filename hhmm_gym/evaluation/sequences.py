@@ -93,10 +93,25 @@ def ngram_distributions(runs: Sequence[Sequence[int]], n_states: int) -> tuple[n
 
 
 def total_variation(p: np.ndarray, q: np.ndarray) -> float:
-    """``1/2 sum |p - q|`` of two distributions of the same shape (0 equal, 1 disjoint)."""
+    """``1/2 sum |p - q|`` of two distributions of the same shape (0 equal, 1 disjoint).
+
+    An all-zero array stands for an empty distribution (no bigram in a set
+    of runs of length 1): it is 0 from another empty one and 1 from any other.
+
+    Raises
+    ------
+    ValueError
+        Different shapes, negative or non-finite entries, or a sum other than 1 (or 0).
+    """
     p, q = np.asarray(p, dtype=float), np.asarray(q, dtype=float)
     if p.shape != q.shape:
         raise ValueError(f"distributions of shapes {p.shape} and {q.shape} cannot be compared")
+    for name, d in (("p", p), ("q", q)):
+        s = d.sum()
+        if not np.isfinite(d).all() or (d < 0).any() or not (abs(s - 1) < 1e-6 or s == 0):
+            raise ValueError(f"{name} is not a distribution (non-negative, summing to 1): sum {s}")
+    if (p.sum() == 0) != (q.sum() == 0):
+        return 1.0
     return float(0.5 * np.abs(p - q).sum())
 
 
@@ -136,6 +151,8 @@ def bootstrap_floor(
     generator can be told from the demonstrator with this much data.
     """
     obs = check_runs(observed, n_states)
+    if not obs:
+        raise ValueError("no observed run: the floor needs at least one")
     _, bi = ngram_counts(obs, n_states)
     first = np.bincount([r[0] for r in obs], minlength=n_states).astype(float)
     rows = bi.sum(1, keepdims=True)
@@ -182,7 +199,13 @@ def log_likelihood_per_symbol(
     """
     pi = np.asarray(startprob, dtype=float)
     A = np.asarray(transmat, dtype=float)
+    if pi.ndim != 1 or A.shape != (len(pi), len(pi)):
+        raise ValueError(f"startprob {pi.shape} and transmat {A.shape} do not make a chain")
+    if not (np.isfinite(pi).all() and np.isfinite(A).all()):
+        raise ValueError("startprob and transmat must be finite")
     runs = check_runs(observed, len(pi))
+    if not runs:
+        raise ValueError("no observed run to score")
     lp, la = np.log(np.maximum(pi, LOG_FLOOR)), np.log(np.maximum(A, LOG_FLOOR))
     start = np.array([lp[r[0]] for r in runs])
     trans = np.concatenate([la[r[:-1], r[1:]] for r in runs]) if runs else np.zeros(0)
@@ -230,7 +253,7 @@ def transitions_by_label(
     """
     index = {n: i for i, n in enumerate(names)}
     out = np.zeros((len(names), len(names)))
-    for r in runs:
+    for r in check_runs(runs, len(labels)):
         lab = [index.get(labels[i], -1) for i in r]
         for a, b in zip(lab[:-1], lab[1:], strict=True):
             if a >= 0 and b >= 0:
@@ -260,6 +283,11 @@ def row_distance_to_chain(counts: np.ndarray, true_transmat: np.ndarray, weights
     C = np.asarray(counts, dtype=float)
     P = np.asarray(true_transmat, dtype=float)
     w = np.asarray(weights, dtype=float)
+    S = len(P)
+    if P.shape != (S, S) or C.shape != (S, S) or w.shape != (S,):
+        raise ValueError(f"counts {C.shape}, true_transmat {P.shape} and weights {w.shape} do not agree")
+    if (C < 0).any() or (w < 0).any() or w.sum() <= 0:
+        raise ValueError("counts and weights must be non-negative, with some weight")
     tv = np.ones(len(C))
     have = C.sum(1) > 0
     tv[have] = 0.5 * np.abs(C[have] / C[have].sum(1, keepdims=True) - P[have]).sum(1)

@@ -14,7 +14,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from .amc import EXERCISE_NAMES, AMCError, load_amc, load_cmu_trial, load_labels, parse_amc_values
 from .features import Features, feature_names, features_to_qpos, pose_features
-from .motion import Motion
+from .motion import Motion, concatenate
 from .synthetic import markov_script, paper_protocol
 
 __all__ = [
@@ -22,6 +22,7 @@ __all__ = [
     "EXERCISE_NAMES",
     "Features",
     "Motion",
+    "concatenate",
     "feature_names",
     "features_to_qpos",
     "load_amc",

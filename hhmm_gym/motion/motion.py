@@ -1,4 +1,4 @@
-"""The :class:`Motion` type: a joint-space trajectory on the CMU humanoid."""
+"""The :class:`Motion` type: a joint-space trajectory on the CMU humanoid; :func:`concatenate`."""
 
 from __future__ import annotations
 
@@ -184,3 +184,48 @@ class Motion:
         return cls(
             qpos, meta["rate"], meta.get("source", ""), labels, list(meta.get("label_names", [])), bounds
         )
+
+
+def concatenate(parts: list[Motion]) -> Motion:
+    """Motions one after another (labels merged by name, boundaries at every join).
+
+    Parameters
+    ----------
+    parts : list of Motion
+        At the same rate.
+
+    Returns
+    -------
+    Motion
+        ``sum(p.n_frames)`` frames; labels missing in a part are -1 there.
+    """
+    if not parts:
+        raise ValueError("nothing to concatenate: give at least one Motion")
+    if any(abs(p.rate - parts[0].rate) > 1e-9 for p in parts):
+        raise ValueError(
+            f"motions at different rates ({sorted({p.rate for p in parts})}); resample them first"
+        )
+    names: list[str] = []
+    labels, bounds = [], []
+    offset = 0
+    for p in parts:
+        if p.labels is not None:
+            idx = [
+                names.index(n) if n in names else (names.append(n) or len(names) - 1) for n in p.label_names
+            ]
+            lab = np.where(p.labels >= 0, np.asarray(idx)[np.maximum(p.labels, 0)], -1)
+        else:
+            lab = np.full(p.n_frames, -1)
+        labels.append(lab)
+        b = p.boundaries if p.boundaries is not None else np.zeros(0, dtype=int)
+        bounds.append(np.r_[0, b] + offset if offset else np.r_[b])
+        offset += p.n_frames
+    qpos = np.concatenate([p.qpos for p in parts])
+    return Motion(
+        qpos,
+        parts[0].rate,
+        "+".join(p.source for p in parts),
+        np.concatenate(labels),
+        names,
+        np.unique(np.concatenate(bounds)).astype(int),
+    )

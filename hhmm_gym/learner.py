@@ -9,13 +9,13 @@ from pathlib import Path
 
 import numpy as np
 
-from hhmm_gym import backend
-from hhmm_gym.errors import BadFrameError
-from hhmm_gym.hmm.validation import stacked
-from hhmm_gym.persistence import load_state, read_meta, save_state
-from hhmm_gym.primitives import LibraryConfig, PrimitiveLibrary
-from hhmm_gym.segmentation import OnlineSegmenter, SegmenterConfig
-from hhmm_gym.upper import PartialSequences, UpperHMM
+from . import backend
+from .errors import BadFrameError
+from .hmm.validation import stacked
+from .persistence import load_state, read_meta, save_state
+from .primitives import LibraryConfig, PrimitiveLibrary
+from .segmentation import OnlineSegmenter, SegmenterConfig
+from .upper import PartialSequences, UpperHMM
 
 log = logging.getLogger(__name__)
 FORMAT = "hhmm-gym-learner"
@@ -368,7 +368,7 @@ class IncrementalHHMMLearner:
                 cat, offsets = stacked(paths)
                 self._match = (pids, cat, offsets, dict(zip(pids, paths, strict=True)))
             pids, paths, offsets, _ = self._match
-            from hhmm_gym.hmm import kernels
+            from .hmm import kernels
 
             if paths.shape[1] != R.shape[1]:  # compiled code does not check bounds
                 raise ValueError(
@@ -447,7 +447,7 @@ def watch(motion, config: LearnerConfig | None = None) -> IncrementalHHMMLearner
     The motion's labels, where it has them, only name the primitives.
     The learner is flushed at the end of the motion.
     """
-    from hhmm_gym.motion import pose_features
+    from .motion import pose_features
 
     learner = IncrementalHHMMLearner(config)
     if abs(motion.rate - learner.config.rate) > 1e-9:

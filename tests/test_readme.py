@@ -27,8 +27,14 @@ def test_the_readme_is_short_and_its_links_resolve():
 
 def test_the_api_tour_runs(tmp_path):
     code = README.split("```python\n", 1)[1].split("```", 1)[0]
+    assert "../shared/data/cmu/" in code
+    # run where it writes (learner.npz) into a scratch folder, the data found as from the checkout
+    code = code.replace("../shared/data/cmu/", str(ROOT.parent / "shared" / "data" / "cmu") + "/")
     script = tmp_path / "tour.py"
     script.write_text(code)
-    r = subprocess.run([sys.executable, str(script)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     assert "P0" in r.stdout  # the primitives it learned
+    assert (tmp_path / "learner.npz").is_file() and not (ROOT / "learner.npz").exists()

@@ -20,8 +20,8 @@ import sys
 import hhmm_gym
 from hhmm_gym.runs import RunFolderError, drop_empty_run_dirs
 
+from .generate_job import add_generate_parser
 from .generation_job import add_parser as add_generation
-from .job import add_generate_parser
 from .job import add_parser as add_learn
 from .sweep import add_parser as add_sweep
 from .tracker_job import add_parsers as add_tracking

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import hashlib
 import json
 import logging
@@ -18,17 +17,12 @@ from tqdm import tqdm
 from envs import DemoStreamEnv
 from hhmm_gym import backend
 from hhmm_gym.errors import BadFrameError
-from hhmm_gym.figures import plt
-from hhmm_gym.hmm.gaussian import kmeans
 from hhmm_gym.learner import IncrementalHHMMLearner, LearnerConfig
-from hhmm_gym.metrics import hamming, many_to_one_accuracy, strict_scores
 from hhmm_gym.motion import pose_features
 from hhmm_gym.primitives import LibraryConfig
-from hhmm_gym.primitives.plot import plot_tree
-from hhmm_gym.runs import JobError, RunFolder, command_settings, new_run_dir, output_header
-from hhmm_gym.segmentation import Segment
-from hhmm_gym.segmentation.plot import plot_segmentation
-from hhmm_gym.upper import format_table, plot_table
+from hhmm_gym.runs import JobError, RunFolder, command_settings, output_header
+
+from .learn_report import learn_report, print_report, write_report_files
 
 log = logging.getLogger("hhmm_gym")
 CHECKPOINT = "learner.npz"
@@ -108,83 +102,6 @@ def add_parser(sub) -> None:
     p.add_argument("--no-video", action="store_true", help="skip the primitive MP4s")
     p.add_argument("--out", help="run folder (default runs/learn-<time>, or the --resume folder)")
     p.set_defaults(func=run)
-
-
-def add_generate_parser(sub) -> None:
-    """Add ``generate`` to the ``hhmm-gym`` subcommands."""
-    p = sub.add_parser(
-        "generate",
-        help="new motion from a saved learner: a primitive sequence from its upper HMM, joined smoothly",
-        description=(
-            "Loads a learner saved by 'hhmm-gym learn', samples a sequence of primitives from its upper "
-            "HMM (or takes --sequence), generates each primitive's trajectory from its HMM and joins "
-            "them without a jump in pose or velocity (a cubic Hermite correction at each join). "
-            "Writes generated.npz (a Motion with per-frame primitive labels), sequence.json and "
-            "generated.mp4 to the run folder. Seeded: the same --seed gives the same motion."
-        ),
-    )
-    p.add_argument("learner", help="a learner.npz (or the run folder holding one)")
-    p.add_argument("--primitives", type=int, default=10, help="primitives to sample")
-    p.add_argument(
-        "--sequence", help='primitive names or ids instead of sampling, e.g. "AR AL BL BR" or "0 1 2"'
-    )
-    p.add_argument("--start", help="the first primitive (name or id) of a sampled sequence")
-    p.add_argument("--seed", type=int, default=0, help="random seed")
-    p.add_argument("--blend", type=int, default=10, help="frames over which each join is smoothed")
-    p.add_argument("--no-video", action="store_true", help="skip the MP4")
-    p.add_argument("--out", help="run folder (default runs/generate-<time>)")
-    p.set_defaults(func=run_generate)
-
-
-def _primitive_id(learner: IncrementalHHMMLearner, token: str) -> int:
-    lib = learner.library
-    if token.isdigit() and int(token) in lib.nodes:
-        return int(token)
-    for p in lib.primitives:
-        if token in (lib.name(p), lib.name(p).split(":")[-1], f"P{p}"):
-            return p
-    known = ", ".join(lib.name(p) for p in lib.primitives)
-    raise JobError(f"no primitive {token!r}; known: {known}")
-
-
-def run_generate(args: argparse.Namespace) -> int:
-    from hhmm_gym.generation import sample_sequence, sequence_motion
-
-    path = Path(args.learner)
-    learner = IncrementalHHMMLearner.load(path)
-    if learner.library.n_primitives == 0:
-        raise JobError("the learner has no primitives yet")
-    out = new_run_dir(args.out, "generate")
-    if args.sequence:
-        ids = [_primitive_id(learner, t) for t in args.sequence.replace(",", " ").split()]
-    else:
-        if not learner.upper.trained_.any():
-            raise JobError("the upper HMM has no trained row yet; give --sequence")
-        start = _primitive_id(learner, args.start) if args.start else None
-        ids = sample_sequence(learner.upper, args.primitives, np.random.default_rng(args.seed), start=start)
-    m = sequence_motion(learner.library, ids, learner.config.rate, blend=args.blend)
-    m.save(out / "generated.npz")
-    names = [learner.library.name(i) for i in ids]
-    (out / "sequence.json").write_text(
-        json.dumps(
-            {
-                **output_header("hhmm-gym/generated-sequence", 1, command_settings(args)),
-                "ids": ids,
-                "names": names,
-                "frames": m.n_frames,
-                "starts": m.boundaries.tolist(),
-                "seed": args.seed,
-            },
-            indent=2,
-        )
-    )
-    print(f"{len(ids)} primitives, {m.n_frames} frames ({m.duration:.1f} s): {' '.join(names)}")
-    if not args.no_video:
-        from hhmm_gym.motion.render import save_video
-
-        save_video(m, out / "generated.mp4", size=240)
-    print(f"wrote {out}/ (generated.npz, sequence.json{', generated.mp4' if not args.no_video else ''})")
-    return 0
 
 
 def _source_args(args: argparse.Namespace) -> dict:
@@ -430,15 +347,11 @@ def _stream(
     if len(skipped) > n_before:
         print(f"skipped {len(skipped) - n_before} bad frames (--skip-bad-frames)")
     index = np.delete(np.arange(total), skipped)[: learner.n_frames]  # learner frame -> source frame
-    report = _report(
-        learner,
-        env,
-        out,
-        wall,
-        frame_count=learner.n_frames - (start - n_before),
-        video=not args.no_video,
-        index=index,
+    report = learn_report(
+        learner, env.motion, env.rate, wall, frame_count=learner.n_frames - (start - n_before), index=index
     )
+    print_report(report)
+    write_report_files(learner, env.motion, report, out, video=not args.no_video, index=index)
     report["skipped_frames"] = len(skipped)
     settings = {"command": command_settings(args), "source": src, "learner": learner.config.to_dict()}
     report = {**output_header("hhmm-gym/learn-report", 1, settings), **report}
@@ -448,159 +361,3 @@ def _stream(
         f"{', MP4s' if not args.no_video else ''})"
     )
     return 0
-
-
-def _final_labels(learner: IncrementalHHMMLearner, n: int) -> np.ndarray:
-    """Primitive per learner frame (-1 unknown or idle), every segment re-recognised by the final library."""
-    out = np.full(n, -1)
-    lib = learner.library
-    frames = list(learner.history)[-len(learner.segments) :] if learner.history else []
-    first = len(learner.segments) - len(frames)
-    for i, s in enumerate(learner.segments):
-        if s["idle"] or s.get("skipped") or not lib.n_primitives or i < first or s["end"] > n:
-            continue
-        x = frames[i - first]
-        if len(x) >= 2:
-            best = lib.recognise(x)[0]
-            if best is not None:
-                out[s["start"] : s["end"]] = best
-    return out
-
-
-def _kmeans(X: np.ndarray, k: int, restarts: int = 5) -> np.ndarray:
-    """k-means labels (k-means++ seeding, best of a few seeded restarts): the baseline anyone could run."""
-    best, labels = np.inf, None
-    for seed in range(restarts):
-        centres, lab = kmeans(X, k, np.random.default_rng(seed))
-        inertia = float(((X - centres[lab]) ** 2).sum())
-        if inertia < best:
-            best, labels = inertia, lab
-    return labels
-
-
-def _report(
-    learner: IncrementalHHMMLearner,
-    env: DemoStreamEnv,
-    out: Path,
-    wall: float,
-    frame_count: int,
-    video: bool,
-    index: np.ndarray | None = None,
-) -> dict:
-    lib, m, rate = learner.library, env.motion, env.rate
-    names = [lib.name(p) for p in lib.primitives]
-    short = [n.split(":")[-1] for n in names]
-    print(f"\n{len(names)} primitives: {', '.join(names) or 'none'}")
-    rep: dict = {
-        "source": m.source,
-        "frames": learner.n_frames,
-        "seconds_of_motion": learner.n_frames / rate,
-        "wall_seconds": wall,
-        "realtime_factor": (frame_count / rate) / wall if wall > 0 else None,
-        "n_primitives": len(names),
-        "primitives": names,
-        "segments": len(learner.segments),
-        "tables": [],
-    }
-    for k, t in enumerate(learner.tables, start=1):
-        n = len(t["trained"])
-        ids = t.get("ids", list(range(n)))  # after merges: which primitive each row is now
-        seq = " ".join(short[i] for i in t["sequence"])
-        print(f"\nupper HMM after incremental training sequence {k} (at {t['frame'] / rate:.1f} s: {seq})")
-        print(format_table(t["transmat"], [short[i] for i in ids], t["trained"]))
-        plot_table(
-            t["transmat"],
-            [short[i] for i in ids],
-            out / f"table_{k}.png",
-            t["trained"],
-            title=f"after sequence {k}",
-        )
-        rep["tables"].append(
-            {
-                "sequence": [short[i] for i in t["sequence"]],
-                "time_s": t["frame"] / rate,
-                "transmat": t["transmat"].tolist(),
-                "trained": t["trained"].tolist(),
-            }
-        )
-    if lib.n_primitives and sum(len(f) >= 2 for f in learner.history) >= 2:
-        off = learner.offline_upper()
-        print(f"\noffline Baum-Welch on all {len(learner.history)} segments (the paper's Table IV)")
-        print(format_table(off.transmat_, short, off.trained_))
-        plot_table(off.transmat_, short, out / "table_offline.png", off.trained_, title="offline Baum-Welch")
-        rep["offline"] = {"transmat": off.transmat_.tolist(), "trained": off.trained_.tolist()}
-    # per-frame assignments
-    n = learner.n_frames
-    seg_id = np.full(n, -1)
-    prim = np.full(n, -1)
-    for i, s in enumerate(learner.segments):
-        seg_id[s["start"] : s["end"]] = i
-        if s["primitive"] is not None:
-            prim[s["start"] : s["end"]] = s["primitive"]
-    if index is None:
-        index = np.arange(n)  # learner frame t is source frame index[t] (they differ after skipped frames)
-    labels = m.labels[index] if m.labels is not None else None
-    with open(out / "assignments.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["frame", "source_frame", "time_s", "segment", "primitive", "label"])
-        for t in range(n):  # frame: as the learner counted; source_frame, time_s: in the recording
-            lab = m.label_names[labels[t]] if labels is not None and labels[t] >= 0 else ""
-            w.writerow([t, index[t], f"{index[t] / rate:.4f}", seg_id[t], prim[t], lab])
-    p = learner.prediction
-    if p["n"]:
-        n_p = p["n"]
-        rep["prediction"] = {
-            "frames": n_p,
-            "mse": p["sse"] / n_p,
-            "copy_mse": p["copy_sse"] / n_p,
-            "velocity_mse": p["velocity_sse"] / n_p,
-            "reward": -p["sse"] / n_p,
-            "copy_reward": -p["copy_sse"] / n_p,
-        }
-        print(
-            f"\nnext-pose prediction, mean DemoStream-v0 reward over {n_p} frames: learner "
-            f"{-p['sse'] / n_p:.3e}; copy the current frame {-p['copy_sse'] / n_p:.3e}; "
-            f"the last observed step alone {-p['velocity_sse'] / n_p:.3e}"
-        )
-    if labels is not None and (labels >= 0).any():
-        feats = pose_features(m)
-        F = feats.values[index]
-        k = max(len(names), 1)
-        km = _kmeans(F, k)
-        keep = labels >= 0
-        rep["many_to_one_accuracy"] = many_to_one_accuracy(prim[keep], labels[keep])
-        rep["hamming"] = hamming(prim[keep], labels[keep])
-        final = _final_labels(learner, n)
-        rep["online"] = strict_scores(prim, labels)
-        rep["final"] = strict_scores(final, labels)
-        rep["kmeans"] = {"k": k, **strict_scores(km, labels)}
-        on, fi, kms = rep["online"], rep["final"], rep["kmeans"]
-        print(
-            "frames, many-to-one accuracy strict (unknown and idle frames wrong) / lenient (unknown a "
-            f"class of its own), Hamming strict: online {on['strict_many_to_one_accuracy']:.3f} / "
-            f"{on['many_to_one_accuracy']:.3f}, {on['strict_hamming']:.3f}; final library "
-            f"{fi['strict_many_to_one_accuracy']:.3f} / {fi['many_to_one_accuracy']:.3f}, "
-            f"{fi['strict_hamming']:.3f}; k-means (k={k}) {kms['strict_many_to_one_accuracy']:.3f}, "
-            f"{kms['strict_hamming']:.3f}"
-        )
-        segs = [Segment(s["start"], s["end"], None, s["idle"]) for s in learner.segments]
-        plot_segmentation(
-            F,
-            feats.names,
-            rate,
-            segs,
-            out / "segmentation.png",
-            labels,
-            m.label_names,
-            title=f"{m.source}: online segments, true labels as bands",
-        )
-    if rep["realtime_factor"]:
-        print(f"{frame_count} frames in {wall:.1f} s: {rep['realtime_factor']:.0f}x real time")
-    plot_tree(lib, out / "tree.png", title=f"{len(names)} primitives")
-    if video and lib.n_primitives:
-        from hhmm_gym.motion.render import save_video
-
-        for pid, name in zip(lib.primitives, names, strict=True):
-            save_video(lib.generate(pid), out / f"primitive_{name.replace(':', '_')}.mp4", size=240)
-    plt.close("all")
-    return rep

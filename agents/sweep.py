@@ -1,5 +1,8 @@
 """``hhmm-gym sweep``: grid or random search over learner settings on labelled recordings, with Ray Tune.
 
+Above the usual 400 lines: the settings grammar, the trial, the Ray Tune driver and the command's
+outputs are one job, used only by ``hhmm-gym sweep`` and scripts/eval_cmu.py.
+
 Each trial builds an :class:`~hhmm_gym.learner.IncrementalHHMMLearner` with
 some :class:`~hhmm_gym.primitives.LibraryConfig` and
 :class:`~hhmm_gym.segmentation.SegmenterConfig` fields changed, streams the

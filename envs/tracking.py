@@ -1,4 +1,8 @@
-"""``hhmm_gym/Tracking-v0``: a simulated CMU humanoid with PD actuators follows a reference motion."""
+"""``hhmm_gym/Tracking-v0``: a simulated CMU humanoid with PD actuators follows a reference motion.
+
+One module, one environment (as Gymnasium's MuJoCo environments are), above the usual 400 lines
+because of its documentation and the balance reflex.
+"""
 
 from __future__ import annotations
 
@@ -318,6 +322,11 @@ class TrackingEnv(gym.Env):
         self.reference_index = i
 
     # ----------------------------------------------------------------------- api
+    @property
+    def last_frame(self) -> int:
+        """The last reference frame an episode can reach (``lookahead`` frames must remain ahead of it)."""
+        return self._last
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = check_options(options)

@@ -1,4 +1,8 @@
-"""The incremental HHMM learner: segmenter -> primitives -> partial sequences -> upper HMM, per frame."""
+"""The incremental HHMM learner: segmenter -> primitives -> partial sequences -> upper HMM, per frame.
+
+One module, one class (above the usual 400 lines): the per-frame pipeline and its prediction share
+the learner's state.
+"""
 
 from __future__ import annotations
 

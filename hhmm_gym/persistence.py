@@ -1,5 +1,9 @@
 """Saving and loading learned state without pickle: one ``.npz`` holding arrays and a JSON tree.
 
+Above the usual 400 lines on purpose: the file format, what may be written and read (the allow-
+lists), and the checks of every loaded object stay in one place, so that nothing can be loaded that
+is not listed here.
+
 Objects are written as their attributes, recursively: numbers, strings,
 lists, tuples, dicts (any keys), deques, Counters, numpy arrays (stored as
 npz members), and instances of a fixed allow-list of hhmm-gym classes
@@ -52,6 +56,8 @@ RENAMED = {
     "agents.learner:IncrementalHHMMLearner": "hhmm_gym.learner:IncrementalHHMMLearner",
     "agents.learner:LearnerConfig": "hhmm_gym.learner:LearnerConfig",
 }
+# Fields a class no longer has: an older file's value is dropped on load (it was never used).
+DROPPED = {"hhmm_gym.primitives.config:LibraryConfig": {"seed"}}
 # Attributes that are caches, rebuilt on demand, never written.
 SKIP = {"_bank", "_child_cache", "_checked", "_match", "_exemplar_banks", "_stack_cache"}
 # The attributes each class may have in a file; anything else is refused on save and on load.
@@ -209,6 +215,7 @@ class _Unpacker:
                 raise FormatError(f"the file asks for class {name!r}, which hhmm-gym does not load")
             if not isinstance(x.get("attrs"), dict) or not isinstance(x.get("ref"), int):
                 raise FormatError(f"a {name} entry without its attributes")
+            x = {**x, "attrs": {k: v for k, v in x["attrs"].items() if k not in DROPPED.get(name, ())}}
             unknown = set(x["attrs"]) - _allowed(name)
             if unknown:
                 raise FormatError(f"the file gives {name} unknown attribute(s) {sorted(unknown)[:5]}")

@@ -194,20 +194,50 @@ def test_act_before_observe_and_resume_at_the_last_frame(tmp_path):
     )
 
 
-def test_a_learner_saved_before_the_learner_moved_into_hhmm_gym_loads(tmp_path):
-    """Files written when the learner lived in ``agents.learner`` name its classes there."""
+def _as_older_file(tmp_path, edit):
+    """A learner file (600 frames of the paper protocol) with its JSON tree changed by ``edit``."""
     from tests.conftest import watched
 
     lr = watched(0, n_frames=600)
-    path = lr.save(tmp_path / "learner.npz")
-    with np.load(path) as z:
+    with np.load(lr.save(tmp_path / "learner.npz")) as z:
         arrays = {k: z[k] for k in z.files}
-    text = bytes(arrays["__meta__"]).decode()
-    assert "hhmm_gym.learner:IncrementalHHMMLearner" in text
-    old = text.replace("hhmm_gym.learner:", "agents.learner:")
-    arrays["__meta__"] = np.frombuffer(old.encode(), dtype=np.uint8)
+    meta = edit(json.loads(bytes(arrays["__meta__"]).decode()))
+    arrays["__meta__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     np.savez(tmp_path / "old.npz", **arrays)
-    back = IncrementalHHMMLearner.load(tmp_path / "old.npz")
+    return lr, tmp_path / "old.npz"
+
+
+def test_a_learner_saved_before_the_learner_moved_into_hhmm_gym_loads(tmp_path):
+    """Files written when the learner lived in ``agents.learner`` name its classes there."""
+
+    def moved(meta):
+        text = json.dumps(meta)
+        assert "hhmm_gym.learner:IncrementalHHMMLearner" in text
+        return json.loads(text.replace("hhmm_gym.learner:", "agents.learner:"))
+
+    lr, old = _as_older_file(tmp_path, moved)
+    back = IncrementalHHMMLearner.load(old)
     assert type(back) is IncrementalHHMMLearner and back.n_frames == lr.n_frames
     assert back.library.n_primitives == lr.library.n_primitives
-    assert json.loads(old)["state"]["__object__"] == "agents.learner:IncrementalHHMMLearner"
+
+
+def test_a_learner_saved_with_the_unused_library_seed_loads(tmp_path):
+    """LibraryConfig.seed was never read and is gone; files that have it still load."""
+    found = []
+
+    def add_seed(x):
+        if isinstance(x, dict):
+            if x.get("__object__") == "hhmm_gym.primitives.config:LibraryConfig":
+                x["attrs"]["seed"] = 0
+                found.append(x)
+            for v in x.values():
+                add_seed(v)
+        elif isinstance(x, list):
+            for v in x:
+                add_seed(v)
+        return x
+
+    lr, old = _as_older_file(tmp_path, add_seed)
+    assert found  # the file really holds a LibraryConfig with a seed
+    back = IncrementalHHMMLearner.load(old)
+    assert not hasattr(back.library.config, "seed") and back.n_frames == lr.n_frames

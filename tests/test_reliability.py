@@ -277,7 +277,7 @@ def test_fuzz_mutated_arrays_are_refused_or_load_into_a_sound_model(
             a = a.copy()
             a.flat[data.draw(st.integers(0, a.size - 1))] = np.nan
         elif how == "negate":
-            a = -a
+            a = ~a if a.dtype == bool else -a  # a boolean array (trained_) is flipped
         elif how == "huge":
             a = a * 1e6
         elif how == "flatten":

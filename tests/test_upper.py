@@ -190,3 +190,10 @@ def test_scaled_estep_agrees_with_the_log_space_recursion(rng):
     np.testing.assert_allclose(xa, xb, atol=1e-10)
     np.testing.assert_allclose(ga, gb, atol=1e-12)
     assert la == pytest.approx(lb, abs=1e-9)
+
+
+def test_fit_offline_fits_the_model_itself(rng):
+    up = UpperHMM(3)
+    L = rng.normal(size=(12, 3))
+    assert up.fit_offline(L) is up and up.trained_.any() and up.n_sequences_ == 1
+    np.testing.assert_allclose(up.transmat_.sum(1), 1.0)

@@ -1,5 +1,9 @@
 """A Gaussian-output hidden Markov model, scikit-learn style.
 
+One module, one estimator, above the usual 400 lines: fitting, scoring, sampling, generation and
+parameter checks of GaussianHMM belong together (as in hmmlearn's hmm.py); the recursions and
+compiled kernels live apart.
+
 Settings are constructor arguments; what the model learned are attributes
 with a trailing underscore (``startprob_``, ``transmat_``, ``means_``,
 ``covars_``), as in hmmlearn, whose maths this model reproduces (the test

@@ -1,5 +1,8 @@
 """Compiled (numba) loops of the HMM core.
 
+Above the usual 400 lines on purpose: every compiled kernel in one module, so numba compiles and
+caches them together; their numpy references are in recursions.py.
+
 Each function here has a numpy twin that stays the reference: the
 recursions in :mod:`hhmm_gym.hmm.recursions`, the emission densities in
 :mod:`hhmm_gym.hmm.emissions` and the E-step in

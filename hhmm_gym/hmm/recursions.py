@@ -1,5 +1,8 @@
 """Forward, backward and Viterbi recursions in log space.
 
+Above the usual 400 lines: the numpy reference of each compiled kernel, one function per kernel,
+side by side.
+
 The recursions take precomputed log observation probabilities, so they serve
 the Gaussian primitive models and the upper HMM (whose observations are the
 likelihoods of whole segments under each primitive) alike.

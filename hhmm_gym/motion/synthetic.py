@@ -1,5 +1,8 @@
 """A procedural demonstrator on the CMU humanoid, with exact ground truth.
 
+Above the usual 400 lines: the key poses, the balancing poser and the scripts share the poser's
+state and constants.
+
 Real users start here before they have mocap. Each primitive moves the body
 from one key pose to another with minimum-jerk timing
 (``s(u) = 10u^3 - 15u^4 + 6u^5``); primitives come in go/return pairs

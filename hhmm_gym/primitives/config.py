@@ -117,8 +117,6 @@ class LibraryConfig:
     rerecognise : bool
         Once a primitive forms (or grows by a merge), the root's unknown
         segments it now recognises become its exemplars.
-    seed : int
-        Seeds the sampling used in generation; learning is deterministic.
     """
 
     segment_states: int = 5
@@ -146,7 +144,6 @@ class LibraryConfig:
     merge_accept: float = 0.5
     rerecognise: bool = True
     merge_existing: bool = False
-    seed: int = 0
 
     def __post_init__(self) -> None:
         for name in (

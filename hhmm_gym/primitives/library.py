@@ -1,5 +1,9 @@
 """The primitive library: a tree of motion-primitive HMMs grown from segments.
 
+One module, one class, above the usual 400 lines: placement, clustering, merging and re-recognition
+all read and change the same tree and its caches; the settings (config.py), the tree's nodes
+(tree.py) and the pictures (plot.py) live apart.
+
 Every motion segment is (1) scored under every known primitive, and
 recognised by the best one that accepts it; (2) encoded as its own small
 left-right HMM and placed in the tree by a search from the root on the

@@ -320,13 +320,13 @@ class UpperHMM:
         Returns
         -------
         UpperHMM
-            A new model with every row visited by the data trained.
+            ``self``, refitted from scratch (uniform start, then Baum-Welch), with every row
+            visited by the data trained; what an incremental update had learned is replaced.
         """
         seqs = [seg_loglik] if isinstance(seg_loglik, np.ndarray) else list(seg_loglik)
         obs = [check_loglik(s, self.n_states, min_len=2) for s in seqs]
         obs = [o - o.max(axis=1, keepdims=True) for o in obs]
         N = self.n_states
-        out = UpperHMM(0, self.new_state_prob, self.min_visits, self.min_prob, self.prune, self.n_iter)
         A = np.full((N, N), 1.0 / N)
         pi = np.full(N, 1.0 / N)
         prev = -np.inf
@@ -347,11 +347,11 @@ class UpperHMM:
             if ll - prev < tol:
                 break
             prev = ll
-        out.transmat_, out.startprob_ = A, pi
-        out.trained_ = visits > self.min_visits
-        out.row_counts_ = np.where(out.trained_, len(obs), 0)
-        out.n_sequences_ = len(obs)
-        return out
+        self.transmat_, self.startprob_ = A, pi
+        self.trained_ = visits > self.min_visits
+        self.row_counts_ = np.where(self.trained_, len(obs), 0)
+        self.n_sequences_ = len(obs)
+        return self
 
     # -------------------------------------------------------------------- use
     def sample(

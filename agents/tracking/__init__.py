@@ -1,0 +1,33 @@
+"""A Stable-Baselines3 tracking policy for ``Tracking-v0``, one module per job (after SB3's ``common/``).
+
+* :mod:`.config`: :class:`TrackerConfig`, :func:`env_settings`, :func:`make_env`;
+* :mod:`.policy`: :class:`NumpyPolicy` (pickle-free export), :class:`ZeroPolicy`, :func:`export`,
+  :func:`export_checkpoint`;
+* :mod:`.training`: :func:`train`, :func:`plot_curve` (callbacks in :mod:`.callbacks`);
+* :mod:`.evaluation`: :func:`evaluate`;
+* :mod:`.metrics`: :func:`recognised_sequence`, :func:`sequence_accuracy`, :func:`edit_distance`.
+"""
+
+from .config import TrackerConfig, env_settings, make_env
+from .evaluation import evaluate
+from .metrics import edit_distance, recognised_sequence, sequence_accuracy
+from .policy import POLICY_FORMAT, POLICY_VERSION, NumpyPolicy, ZeroPolicy, export, export_checkpoint
+from .training import plot_curve, train
+
+__all__ = [
+    "POLICY_FORMAT",
+    "POLICY_VERSION",
+    "NumpyPolicy",
+    "TrackerConfig",
+    "ZeroPolicy",
+    "edit_distance",
+    "env_settings",
+    "evaluate",
+    "export",
+    "export_checkpoint",
+    "make_env",
+    "plot_curve",
+    "recognised_sequence",
+    "sequence_accuracy",
+    "train",
+]

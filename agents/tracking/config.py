@@ -1,0 +1,101 @@
+"""Tracking settings: :class:`TrackerConfig` (the trainer's hyperparameters), the env settings a
+policy was trained with, and the factory of ``Tracking-v0`` environments for SB3's vectorised envs."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from hhmm_gym.motion import Motion
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Hyperparameters of ``hhmm-gym train-tracker`` (defaults that learn on a 2-core CPU).
+
+    PPO with 2 x 256 tanh layers for actor and critic, 2 environments x 1024
+    steps per rollout, batch 256, 5 epochs, learning rate 3e-4, gamma 0.95
+    (tracking rewards are dense and short-horizon), GAE 0.95, clip 0.2,
+    initial log std -1 (actions start small around the PD targets), and
+    normalised observations (not rewards: they already lie in [0, 1]).
+    ``balance``: the env's balance reflex gains ``(k_p, k_d)`` at the ankles,
+    optionally with ``(k_p_side, k_d_side)`` at the hips (None: off); with it
+    the policy learns a residual on top of the reflex. For such a residual
+    (free root) use gamma 0.99, log_std_init -2 and learning_rate 1e-4: with
+    the defaults the exploration noise knocks the humanoid over and PPO makes
+    the reflex worse (measured in ``results/README.md``).
+    ``kp_scale``, ``action_filter``: the env's PD gain scale and action
+    low-pass (a policy is only valid with the env settings it was trained
+    with; :func:`env_settings` reads them back).
+    """
+
+    root: str = "fixed"
+    algo: str = "ppo"
+    total_steps: int = 200_000
+    n_envs: int = 2
+    n_steps: int = 1024
+    batch_size: int = 256
+    n_epochs: int = 5
+    learning_rate: float = 3e-4
+    gamma: float = 0.95
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    log_std_init: float = -1.0
+    net: list[int] = field(default_factory=lambda: [256, 256])
+    eval_every: int = 20_000
+    eval_episodes: int = 4
+    checkpoint_every: int = 20_000
+    seed: int = 0
+    balance: list[float] | None = None
+    kp_scale: float = 4.0
+    action_filter: float = 0.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def env(self) -> dict:
+        """The Tracking-v0 settings of this run (``balance``, ``kp_scale``, ``action_filter``)."""
+        return env_settings({"config": self.to_dict()})
+
+
+def env_settings(meta: dict) -> dict:
+    """The Tracking-v0 settings a policy was trained with, from its ``policy.json`` (or a run's config).
+
+    Policies from before these were recorded ran with ``kp_scale`` 1 and no reflex.
+    """
+    cfg = meta.get("config", {})
+    return {
+        "balance": cfg.get("balance"),
+        "kp_scale": float(cfg.get("kp_scale", 1.0)),
+        "action_filter": float(cfg.get("action_filter", 0.0)),
+    }
+
+
+def make_env(
+    references: list[Motion],
+    root: str,
+    seed: int,
+    balance: list[float] | None = None,
+    kp_scale: float = 4.0,
+    action_filter: float = 0.0,
+):
+    """A picklable factory of ``Tracking-v0`` over ``references`` (for SubprocVecEnv)."""
+
+    def _make():
+        import gymnasium as gym
+        from gymnasium.wrappers import RecordEpisodeStatistics
+
+        import envs  # noqa: F401
+
+        env = gym.make(
+            "hhmm_gym/Tracking-v0",
+            references=references,
+            root=root,
+            balance=balance,
+            kp_scale=kp_scale,
+            action_filter=action_filter,
+        )
+        env = RecordEpisodeStatistics(env)
+        env.reset(seed=seed)
+        return env
+
+    return _make

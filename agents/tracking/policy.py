@@ -1,0 +1,178 @@
+"""Policies as files: the pickle-free :class:`NumpyPolicy` (the actor and its observation
+normaliser, exported from SB3), the PD-only :class:`ZeroPolicy` baseline, and exporting SB3 models
+and checkpoints.
+
+A policy is ``policy.npz`` (weights, float32) + ``policy.json`` (format, version, layout, the
+training settings); it loads without torch, pickle or SB3. SB3's own checkpoints (zip and
+VecNormalize pickle) are only for resuming your own training run: never load them from someone else.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .config import TrackerConfig
+
+POLICY_FORMAT = "hhmm-gym-tracking-policy"
+POLICY_VERSION = 1
+
+
+class NumpyPolicy:
+    """The deterministic actor of an exported policy, in numpy.
+
+    Attributes
+    ----------
+    layers : list of (W, b)
+        Hidden layers (tanh for PPO, relu for SAC), then the output layer.
+    obs_mean, obs_var : ndarray, shape (n_obs,)
+    clip_obs, epsilon : float
+    squash : bool
+        Apply tanh to the output (SAC).
+    """
+
+    def __init__(
+        self, layers, obs_mean, obs_var, clip_obs, epsilon, activation="tanh", squash=False, meta=None
+    ):
+        self.layers, self.obs_mean, self.obs_var = layers, obs_mean, obs_var
+        self.clip_obs, self.epsilon, self.activation, self.squash = clip_obs, epsilon, activation, squash
+        self.meta = meta or {}
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Actions, shape (..., 56), in [-1, 1]."""
+        x = np.clip(
+            (np.asarray(obs, np.float64) - self.obs_mean) / np.sqrt(self.obs_var + self.epsilon),
+            -self.clip_obs,
+            self.clip_obs,
+        )
+        for W, b in self.layers[:-1]:
+            x = x @ W.T + b
+            x = np.tanh(x) if self.activation == "tanh" else np.maximum(x, 0.0)
+        W, b = self.layers[-1]
+        a = x @ W.T + b
+        return np.clip(np.tanh(a) if self.squash else a, -1.0, 1.0).astype(np.float32)
+
+    def save(self, folder: str | Path) -> Path:
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        arrays = {"obs_mean": self.obs_mean, "obs_var": self.obs_var}
+        for i, (W, b) in enumerate(self.layers):  # float32, as the network was trained
+            arrays[f"W{i}"], arrays[f"b{i}"] = W.astype(np.float32), b.astype(np.float32)
+        np.savez(folder / "policy.npz", **arrays)
+        meta = {
+            "format": POLICY_FORMAT,
+            "version": POLICY_VERSION,
+            "n_layers": len(self.layers),
+            "clip_obs": self.clip_obs,
+            "epsilon": self.epsilon,
+            "activation": self.activation,
+            "squash": self.squash,
+            **self.meta,
+        }
+        (folder / "policy.json").write_text(json.dumps(meta, indent=2))
+        return folder
+
+    @classmethod
+    def load(cls, folder: str | Path) -> NumpyPolicy:
+        folder = Path(folder)
+        try:
+            meta = json.loads((folder / "policy.json").read_text())
+            with np.load(folder / "policy.npz", allow_pickle=False) as z:
+                layers = [(z[f"W{i}"], z[f"b{i}"]) for i in range(meta["n_layers"])]
+                mean, var = z["obs_mean"], z["obs_var"]
+        except FileNotFoundError:
+            raise FileNotFoundError(
+                f"{folder}: no policy.json/policy.npz (train one with hhmm-gym train-tracker)"
+            ) from None
+        except Exception as exc:
+            raise ValueError(f"{folder} does not hold a readable tracking policy: {exc}") from None
+        if meta.get("format") != POLICY_FORMAT or meta.get("version") != POLICY_VERSION:
+            raise ValueError(
+                f"{folder}: policy format {meta.get('format')} v{meta.get('version')} is not "
+                f"{POLICY_FORMAT} v{POLICY_VERSION}"
+            )
+        return cls(
+            layers, mean, var, meta["clip_obs"], meta["epsilon"], meta["activation"], meta["squash"], meta
+        )
+
+
+def export(model, vecnorm, meta: dict) -> NumpyPolicy:
+    """The actor of an SB3 PPO or SAC model and its observation normaliser, as a :class:`NumpyPolicy`."""
+    sd = {k: v.detach().cpu().numpy().astype(np.float64) for k, v in model.policy.state_dict().items()}
+    if "action_net.weight" in sd:  # PPO
+        prefix, act, squash = "mlp_extractor.policy_net.", "tanh", False
+        idx = sorted({int(k.split(".")[2]) for k in sd if k.startswith(prefix)})
+        layers = [(sd[f"{prefix}{i}.weight"], sd[f"{prefix}{i}.bias"]) for i in idx]
+        layers.append((sd["action_net.weight"], sd["action_net.bias"]))
+    else:  # SAC
+        prefix, act, squash = "actor.latent_pi.", "relu", True
+        idx = sorted({int(k.split(".")[2]) for k in sd if k.startswith(prefix)})
+        layers = [(sd[f"{prefix}{i}.weight"], sd[f"{prefix}{i}.bias"]) for i in idx]
+        layers.append((sd["actor.mu.weight"], sd["actor.mu.bias"]))
+    rms = vecnorm.obs_rms
+    return NumpyPolicy(
+        layers,
+        rms.mean.astype(np.float64),
+        rms.var.astype(np.float64),
+        float(vecnorm.clip_obs),
+        float(vecnorm.epsilon),
+        act,
+        squash,
+        meta,
+    )
+
+
+def _meta(cfg: TrackerConfig, steps: int) -> dict:
+    """What a policy's ``policy.json`` records besides its weights."""
+    import mujoco
+    import stable_baselines3
+
+    return {
+        "root": cfg.root,
+        "algo": cfg.algo,
+        "steps": steps,
+        "config": cfg.to_dict(),
+        "mujoco": mujoco.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+    }
+
+
+def export_checkpoint(run: str | Path, steps: int) -> NumpyPolicy:
+    """Export the SB3 checkpoint of ``steps`` in a train-tracker run folder as a :class:`NumpyPolicy`.
+
+    Reads SB3's zip and VecNormalize pickle: only for your own runs.
+    """
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    run = Path(run)
+    saved = json.loads((run / "config.json").read_text())
+    cfg = TrackerConfig(**{k: v for k, v in saved.items() if k in TrackerConfig.__dataclass_fields__})
+    zip_path = run / "checkpoints" / f"model_{steps}_steps.zip"
+    stats = run / "checkpoints" / f"model_vecnormalize_{steps}_steps.pkl"
+    if not zip_path.exists() or not stats.exists():
+        have = sorted(int(p.stem.split("_")[1]) for p in (run / "checkpoints").glob("model_*_steps.zip"))
+        raise FileNotFoundError(f"no complete checkpoint of {steps} steps in {run}; there are {have}")
+    model = (PPO if cfg.algo == "ppo" else SAC).load(str(zip_path), device="cpu")
+    dummy = DummyVecEnv([lambda: _spaces_only(model.observation_space, model.action_space)])
+    return export(model, VecNormalize.load(str(stats), dummy), _meta(cfg, steps))
+
+
+def _spaces_only(observation_space, action_space):
+    """A Gymnasium env that only has spaces, for loading a VecNormalize without building Tracking-v0."""
+    import gymnasium as gym
+
+    class SpacesOnly(gym.Env):
+        def __init__(self):
+            self.observation_space, self.action_space = observation_space, action_space
+
+    return SpacesOnly()
+
+
+class ZeroPolicy:
+    """The PD targets alone (no offsets): the baseline every tracking policy must beat."""
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return np.zeros(56, np.float32)

@@ -1,0 +1,132 @@
+"""Training a tracking policy with Stable-Baselines3, as its users do.
+
+``make_vec_env``-style factories over ``SubprocVecEnv``, ``VecNormalize`` for
+observations, SB3's ``CheckpointCallback`` (and ``--resume`` from its
+checkpoints), the held-out evaluation curve and a progress bar
+(:mod:`agents.tracking.callbacks`), and the pickle-free export at the end.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from hhmm_gym.motion import Motion
+
+from .config import TrackerConfig, make_env
+from .policy import NumpyPolicy, _meta, export
+
+log = logging.getLogger(__name__)
+
+
+def train(
+    cfg: TrackerConfig,
+    references: list[Motion],
+    eval_references: list[Motion],
+    out: Path,
+    resume: bool = False,
+    progress: bool = True,
+) -> NumpyPolicy:
+    """Train a tracking policy; checkpoints, evaluations, curve CSV/PNG and the export go to ``out``."""
+    import torch
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+
+    from .callbacks import CurveCallback, ProgressBarCallback
+
+    # One torch thread: the networks are small, and torch's spinning worker threads otherwise take
+    # the cores MuJoCo needs (measured on 2 cores: two single-env runs side by side made 80 env
+    # steps/s each with torch's default threads, 450 each with one).
+    torch.set_num_threads(1)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt = out / "checkpoints"
+    fns = [make_env(references, cfg.root, cfg.seed + i, **cfg.env()) for i in range(cfg.n_envs)]
+    venv = SubprocVecEnv(fns, start_method="forkserver") if cfg.n_envs > 1 else DummyVecEnv(fns)
+    # the newest checkpoint whose normaliser was written too (a run killed between the two writes
+    # falls back to the pair before)
+    found = sorted(ckpt.glob("model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1])) if resume else []
+    last = [p for p in found if (ckpt / f"model_vecnormalize_{p.stem.split('_')[1]}_steps.pkl").exists()]
+    if resume and not last:
+        log.warning("no checkpoint to resume in %s: training from scratch", ckpt)
+    if last:
+        steps = last[-1].stem.split("_")[1]
+        stats = ckpt / f"model_vecnormalize_{steps}_steps.pkl"
+        venv = VecNormalize.load(str(stats), venv)
+        algo = PPO if cfg.algo == "ppo" else SAC
+        model = algo.load(str(last[-1]), env=venv, device="cpu")
+        buffer = ckpt / f"model_replay_buffer_{steps}_steps.pkl"
+        if cfg.algo == "sac" and buffer.exists():
+            model.load_replay_buffer(str(buffer))
+        log.info("resuming from %s", last[-1])
+    else:
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=False, gamma=cfg.gamma)
+        kw = dict(
+            policy_kwargs=dict(
+                net_arch=dict(pi=cfg.net, vf=cfg.net) if cfg.algo == "ppo" else cfg.net,
+                log_std_init=cfg.log_std_init,
+            ),
+            learning_rate=cfg.learning_rate,
+            gamma=cfg.gamma,
+            seed=cfg.seed,
+            device="cpu",
+            verbose=0,
+        )
+        if cfg.algo == "ppo":
+            model = PPO(
+                "MlpPolicy",
+                venv,
+                n_steps=cfg.n_steps,
+                batch_size=cfg.batch_size,
+                n_epochs=cfg.n_epochs,
+                gae_lambda=cfg.gae_lambda,
+                clip_range=cfg.clip_range,
+                **kw,
+            )
+        elif cfg.algo == "sac":
+            kw["policy_kwargs"].pop("log_std_init")
+            model = SAC("MlpPolicy", venv, batch_size=cfg.batch_size, **kw)
+        else:
+            raise ValueError(f"algo must be 'ppo' or 'sac', got {cfg.algo!r}")
+    curve_path = out / "curve.csv"
+    every = max(cfg.checkpoint_every // cfg.n_envs, 1)
+    cbs = [
+        CheckpointCallback(
+            every, str(ckpt), "model", save_vecnormalize=True, save_replay_buffer=cfg.algo == "sac"
+        ),
+        CurveCallback(cfg, eval_references, out, resume),
+    ]
+    if progress:
+        cbs.append(ProgressBarCallback(cfg.total_steps))
+    model.learn(
+        cfg.total_steps - model.num_timesteps, callback=CallbackList(cbs), reset_num_timesteps=not last
+    )
+    model.save(str(ckpt / f"model_{model.num_timesteps}_steps"))
+    venv.save(str(ckpt / f"model_vecnormalize_{model.num_timesteps}_steps.pkl"))
+    pol = export(model, venv, _meta(cfg, int(model.num_timesteps)))
+    pol.save(out)
+    venv.close()
+    plot_curve(curve_path, out / "curve.png")
+    return pol
+
+
+def plot_curve(csv_path: Path, png: Path) -> Path | None:
+    if not csv_path.exists():
+        return None
+    from hhmm_gym.figures import plt, save_figure
+
+    rows = np.array([[float(v) for v in r] for r in list(csv.reader(open(csv_path)))[1:]])
+    if len(rows) == 0:
+        return None
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
+    ax[0].plot(rows[:, 0], rows[:, 1], "o-")
+    ax[0].set_xlabel("env steps")
+    ax[0].set_ylabel("mean joint error (rad)")
+    ax[1].plot(rows[:, 0], rows[:, 2], "o-", label="normalised episode length")
+    ax[1].plot(rows[:, 0], rows[:, 3], "s-", label="normalised return")
+    ax[1].set_xlabel("env steps")
+    ax[1].legend()
+    return save_figure(fig, png)

@@ -1,0 +1,164 @@
+"""The motion half of the generation report: per-primitive distances and whole generated sequences."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..generation import join, sequence_motion
+from ..motion import Motion, features_to_qpos, pose_features
+from ..motion.humanoid import N_HINGES, plant_feet
+from . import motion as mm
+from .order_report import recognise_segments
+from .settings import ANGLES, JERK_SMOOTH, GenerationSettings
+
+
+def _executions(library, segments, features: np.ndarray) -> dict[int, list[np.ndarray]]:
+    ids = recognise_segments(library, segments, features)
+    out: dict[int, list[np.ndarray]] = {}
+    for s, i in zip(segments, ids, strict=True):
+        if i is not None:
+            a, b = (s["start"], s["end"]) if isinstance(s, dict) else (s.start, s.end)
+            out.setdefault(i, []).append(features[a:b])
+    return out
+
+
+def _mean_distance(f, x: np.ndarray, others: list[np.ndarray]) -> float:
+    return float(np.mean([f(x, o) for o in others]))
+
+
+def _floor(f, execs: list[np.ndarray]) -> float | None:
+    if len(execs) < 2:
+        return None
+    return float(np.mean([f(a, b) for k, a in enumerate(execs) for b in execs[k + 1 :]]))
+
+
+def primitive_paths(library, pid: int) -> dict[str, np.ndarray]:
+    """Pose-feature paths (T, K) of one primitive by each motion generator."""
+    gen = library.trajectory(pid)
+    K = gen.shape[1]
+    ex = [e.frames[:, :K] for e in library.nodes[pid].exemplars]
+    return {
+        "hmm_mean": gen,
+        "replay_medoid": ex[mm.medoid(ex)],
+        "key_poses": mm.key_pose_path(ex, len(gen)),
+        "time_reversed": gen[::-1].copy(),
+    }
+
+
+def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSettings):
+    """Per-primitive distances of every motion generator to real executions, floor and ceiling."""
+    metrics = {
+        "normalised_rms": lambda a, b: mm.normalised_distance(a[:, ANGLES], b[:, ANGLES], s.frames),
+        "dtw": lambda a, b: mm.dtw_distance(a[:, ANGLES], b[:, ANGLES], s.frames),
+    }
+    per, paths_out = {}, {}
+    for pid in library.primitives:
+        paths = primitive_paths(library, pid)
+        paths_out[pid] = {**paths, "real": real.get(pid, [])}
+        execs = real.get(pid, [])
+        others = [e for q, es in real.items() if q != pid for e in es]
+        entry: dict = {"name": library.name(pid), "real_executions": len(execs)}
+        if not execs:
+            per[pid] = entry
+            continue
+        for mname, f in metrics.items():
+            m = {g: _mean_distance(f, p, execs) for g, p in paths.items()}
+            m["floor"] = _floor(f, execs)
+            m["ceiling"] = _mean_distance(f, paths["hmm_mean"], others) if others else None
+            entry[mname] = m
+        # how much of the real movement's range each generator keeps (1: as much; << 1: averaged away)
+        real_range = np.mean([mm.range_of_motion(e[:, ANGLES]) for e in execs])
+        entry["range_ratio"] = {
+            g: mm.range_of_motion(p[:, ANGLES]) / max(real_range, 1e-12)
+            for g, p in paths.items()
+            if g != "time_reversed"
+        }
+        per[pid] = entry
+    summary = {}
+    ranged = [e["range_ratio"] for e in per.values() if "range_ratio" in e]
+    summary["range_ratio"] = {
+        g: float(np.mean([r[g] for r in ranged])) if ranged else None
+        for g in ("hmm_mean", "replay_medoid", "key_poses")
+    }
+    for mname in metrics:
+        rows = [e[mname] for e in per.values() if mname in e]
+        gens = ["hmm_mean", "replay_medoid", "key_poses", "time_reversed"]
+        # scored: a floor (two executions) and a ceiling farther than it; every mean is over these
+        full = [
+            r
+            for r in rows
+            if r["floor"] is not None and r["ceiling"] is not None and r["ceiling"] > r["floor"]
+        ]
+        summary[mname] = {g: float(np.mean([r[g] for r in full])) if full else None for g in gens}
+        summary[mname]["all_primitives"] = {
+            g: float(np.mean([r[g] for r in rows])) if rows else None for g in gens
+        }
+        summary[mname]["floor"] = float(np.mean([r["floor"] for r in full])) if full else None
+        summary[mname]["ceiling"] = float(np.mean([r["ceiling"] for r in full])) if full else None
+        # 0 at the floor (as close as two real executions), 1 at the ceiling (as far as another primitive)
+        summary[mname]["normalised"] = {
+            g: float(np.mean([(r[g] - r["floor"]) / (r["ceiling"] - r["floor"]) for r in full]))
+            if full
+            else None
+            for g in gens
+        }
+        summary[mname]["primitives_scored"] = len(full)
+        summary[mname]["primitives_with_executions"] = len(rows)
+    return {"per_primitive": {str(k): v for k, v in per.items()}, "summary": summary}, paths_out
+
+
+def _whole_motion(qpos: np.ndarray, hinges: np.ndarray, feats: np.ndarray, joins, rate: float) -> dict:
+    return {
+        "jerk_rad_s3": mm.jerk(qpos, rate),
+        "jerk_smoothed_rad_s3": mm.jerk(qpos, rate, smooth=JERK_SMOOTH),
+        "joint_limits": mm.limit_violations(hinges),
+        "foot_sliding": mm.foot_sliding(qpos, rate),
+        "joins": mm.join_continuity(feats[:, ANGLES], joins, rate),
+    }
+
+
+def sequence_motions(library, upper, s: GenerationSettings, rng, rate: float):
+    """Sampled primitive sequences played by each generator, and their whole-motion measures."""
+    seqs = [upper.sample(s.sequence_length, random_state=rng) for _ in range(s.sequences)]
+    sampled = [q for q in seqs if len(q) >= 2]
+    seqs = sampled or [list(library.primitives)[: s.sequence_length]]  # no walk of 2: the ids in order
+    out: dict[str, list[dict]] = {}
+    motions = []
+    paths = {p: primitive_paths(library, p) for p in {p for q in seqs for p in q}}
+    for ids in seqs:
+        trajs = [paths[p]["hmm_mean"] for p in ids]
+        starts = np.cumsum([0] + [len(t) for t in trajs[:-1]])
+        m = sequence_motion(library, ids, rate, blend=s.blend)
+        motions.append(m)
+        played = {"hmm_mean": (m.qpos, join(trajs, s.blend), pose_features(m).values)}
+        for g, f in (
+            ("hard_cut", np.concatenate(trajs)),
+            ("replay_medoid", join([paths[p]["replay_medoid"] for p in ids], s.blend)),
+            ("key_poses", join([paths[p]["key_poses"] for p in ids], s.blend)),
+        ):
+            q = plant_feet(features_to_qpos(f))
+            played[g] = (q, f, pose_features(Motion(q, rate)).values)
+        for g, (q, f, feats) in played.items():
+            js = starts[1:] if g in ("hmm_mean", "hard_cut") else _starts(ids, paths, g)[1:]
+            out.setdefault(g, []).append(_whole_motion(q, f[:, :N_HINGES], feats, js, rate))
+    return {
+        "sequences": [list(map(int, q)) for q in seqs],
+        "sampled_from_upper_hmm": bool(sampled),
+        "generators": _average(out),
+    }, motions
+
+
+def _starts(ids, paths, g) -> np.ndarray:
+    return np.cumsum([0] + [len(paths[p][g]) for p in ids[:-1]])
+
+
+def _average(per: dict[str, list[dict]]) -> dict:
+    """Mean of each number over the sequences (nested dicts of floats)."""
+
+    def avg(items):
+        if isinstance(items[0], dict):
+            return {k: avg([it[k] for it in items]) for k in items[0]}
+        v = np.array(items, dtype=float)
+        return float(np.nanmean(v)) if np.isfinite(v).any() else None
+
+    return {g: avg(items) for g, items in per.items()}

@@ -1,0 +1,50 @@
+"""How much the generation report generates, and which pose features it compares."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..motion import feature_names
+
+#: Frames (Gaussian std) the angles are smoothed over for the second jerk figure.
+JERK_SMOOTH = 2.0
+#: Pose-feature columns that are angles (rad): all but the root height (m).
+ANGLES = np.array([i for i, n in enumerate(feature_names()) if n != "root_height"])
+
+
+@dataclass
+class GenerationSettings:
+    """How much to generate.
+
+    Attributes
+    ----------
+    repeats : int
+        Generated runs per observed run (each as long as the observed one).
+    walks, walk_length : int
+        Walks asked for ``walk_length`` primitives, for the length distribution.
+    sequences, sequence_length : int
+        Generated motions (sampled primitive sequences) for the whole-motion measures.
+    blend : int
+        Frames over which each join is smoothed.
+    frames : int
+        Frames executions are resampled to before a distance.
+    seed : int
+    """
+
+    repeats: int = 20
+    walks: int = 500
+    walk_length: int = 20
+    sequences: int = 3
+    sequence_length: int = 10
+    blend: int = 10
+    frames: int = 64
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for k in ("repeats", "walks", "walk_length", "sequences", "sequence_length"):
+            if int(getattr(self, k)) < 1:
+                raise ValueError(f"GenerationSettings.{k} must be >= 1, got {getattr(self, k)}")
+        if self.blend < 2 or self.frames < 4:
+            raise ValueError("GenerationSettings.blend must be >= 2 and frames >= 4")

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from hhmm_gym.motion import paper_protocol, pose_features
-from hhmm_gym.primitives import PrimitiveLibrary
+from hhmm_gym.primitives import LibraryConfig, PrimitiveLibrary
 from hhmm_gym.segmentation import OnlineSegmenter
 from hhmm_gym.upper import PartialSequences, UpperHMM, format_table, plot_table
 
@@ -53,7 +53,7 @@ def main() -> None:
     m = paper_protocol(args.seed)
     F = pose_features(m).values
     seg = OnlineSegmenter(rate=m.rate)
-    lib = PrimitiveLibrary(rate=m.rate, min_exemplars=args.min_exemplars)
+    lib = PrimitiveLibrary(rate=m.rate, config=LibraryConfig(min_exemplars=args.min_exemplars))
     upper = UpperHMM()
     seqs = PartialSequences()
     segments, tables, update_ms = [], [], []

@@ -14,7 +14,7 @@ def test_nan_names_sequence_frame_and_feature(rng: np.random.Generator) -> None:
     bad = good.copy()
     bad[7, 2] = np.nan
     with pytest.raises(
-        ValueError, match=r"sequences\[1\] contains NaN or inf \(first at frame 7, feature 2\)"
+        ValueError, match=r"sequences\[1\] contains NaN or inf \(first at frame 7, feature 2; "
     ):
         GaussianHMM(3).fit([good, bad])
 

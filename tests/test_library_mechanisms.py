@@ -29,7 +29,7 @@ def seg(joint: int, rng: np.random.Generator, offset: float = 0.0, amp: float = 
 
 def two_primitives(rng, **cfg) -> PrimitiveLibrary:
     """A (P1) and B (P0), three repetitions each, interleaved."""
-    lib = PrimitiveLibrary(n_features=K, rate=30.0, min_exemplars=3, **cfg)
+    lib = PrimitiveLibrary(n_features=K, rate=30.0, config=LibraryConfig(min_exemplars=3, **cfg))
     for _ in range(3):
         lib.observe(seg(0, rng), label="A")
         lib.observe(seg(2, rng), label="B")
@@ -90,7 +90,9 @@ def test_root_segments_are_re_recognised_when_a_primitive_forms(rerecognise):
     """An early repetition of A with a posture offset waits at the root, outside the cluster
     that forms A; the new primitive recognises it and takes it in."""
     rng = np.random.default_rng(0)
-    lib = PrimitiveLibrary(n_features=K, rate=30.0, min_exemplars=3, rerecognise=rerecognise)
+    lib = PrimitiveLibrary(
+        n_features=K, rate=30.0, config=LibraryConfig(min_exemplars=3, rerecognise=rerecognise)
+    )
     lib.observe(seg(0, rng, offset=0.09), label="A early")
     for _ in range(3):
         lib.observe(seg(2, rng), label="B")
@@ -114,7 +116,7 @@ def test_a_mixed_primitive_is_split():
     """A loose first primitive takes A and a variant A' (feature 3 raised too); once A' has
     shown itself apart from A, it splits off as a child and the parent keeps A."""
     rng = np.random.default_rng(0)
-    lib = PrimitiveLibrary(n_features=K, rate=30.0, min_exemplars=3)
+    lib = PrimitiveLibrary(n_features=K, rate=30.0, config=LibraryConfig(min_exemplars=3))
 
     def variant() -> np.ndarray:
         x = seg(0, rng)
@@ -146,7 +148,7 @@ def test_a_broad_primitive_does_not_take_what_a_narrow_one_accepts(recognition):
     from hhmm_gym.primitives.tree import Node
 
     rng = np.random.default_rng(0)
-    lib = PrimitiveLibrary(n_features=K, rate=30.0, recognition=recognition)
+    lib = PrimitiveLibrary(n_features=K, rate=30.0, config=LibraryConfig(recognition=recognition))
     groups = [
         [seg(0, rng) for _ in range(4)],
         [
@@ -221,7 +223,7 @@ def test_two_existing_primitives_of_one_movement_are_merged_and_ids_shift():
     """merge(): the younger primitive's segments go to the older one, ids above it shift down,
     the tree stays whole and recognition uses the new ids."""
     rng = np.random.default_rng(0)
-    lib = PrimitiveLibrary(n_features=K, rate=30.0, min_exemplars=3, merge=False)
+    lib = PrimitiveLibrary(n_features=K, rate=30.0, config=LibraryConfig(min_exemplars=3, merge=False))
     for _ in range(3):
         lib.observe(seg(0, rng), label="A")
         lib.observe(seg(2, rng), label="B")
@@ -252,7 +254,7 @@ def test_the_learner_follows_a_merge_of_two_primitives():
     from hhmm_gym.learner import IncrementalHHMMLearner
 
     lr = IncrementalHHMMLearner()
-    lr.library = PrimitiveLibrary(n_features=K, rate=30.0, min_exemplars=3, merge=False)
+    lr.library = PrimitiveLibrary(n_features=K, rate=30.0, config=LibraryConfig(min_exemplars=3, merge=False))
     rng = np.random.default_rng(0)
     for _ in range(3):
         for j in (0, 2):

@@ -121,7 +121,7 @@ def test_node_memory_is_bounded(learned):
 def test_real_motion_gives_finite_models():
     m = load_cmu_trial("14_14", data_dir=DATA)
     segs, _ = segment_offline(pose_features(m).values, 30.0)
-    lib = PrimitiveLibrary(rate=30.0, min_exemplars=4)
+    lib = PrimitiveLibrary(rate=30.0, config=LibraryConfig(min_exemplars=4))
     for s in segs:
         r = lib.observe(s, label=majority(m, s))
         assert np.isfinite(r.loglik).all()
@@ -151,7 +151,7 @@ def test_on_real_motion_the_library_beats_kmeans_and_held_out_acceptance_recogni
     true = np.concatenate([m.labels[s.start : s.end] for m, s in segs])
     results = {}
     for folds in (5, 0):
-        lib = PrimitiveLibrary(rate=30.0, held_out_folds=folds)
+        lib = PrimitiveLibrary(rate=30.0, config=LibraryConfig(held_out_folds=folds))
         for m, s in segs:
             lib.observe(s, label=None if s.idle else majority(m, s))
         ids = [None if s.idle else lib.recognise(s.frames)[0] for _, s in segs]  # by the final library
@@ -179,7 +179,7 @@ def test_observation_adds_the_direction_of_movement(learned):
     assert np.all(d[:, 0] > 0.5 * scale) and np.allclose(d[:, 1:], 0)  # the way it moves
     np.testing.assert_allclose(lib.observation(ramp[::-1])[:, 59:], -d[::-1], atol=1e-12)  # its return
     assert np.all(lib.observation(np.ones((30, 59)))[:, 59:] == 0)  # still: no direction
-    assert PrimitiveLibrary(direction_scale=0).observation(ramp).shape == (30, 59)
+    assert PrimitiveLibrary(config=LibraryConfig(direction_scale=0)).observation(ramp).shape == (30, 59)
     assert lib.trajectory(lib.primitives[0]).shape[1] == 59  # generation gives poses only
 
 
@@ -206,7 +206,7 @@ def test_a_movement_and_its_return_form_separate_pure_primitives():
     # Why the direction: between the twist and its return, pose-only models
     # are hardly farther apart than two repetitions of one of them.
     def separation(scale: float) -> float:
-        enc = PrimitiveLibrary(rate=30.0, direction_scale=scale)
+        enc = PrimitiveLibrary(rate=30.0, config=LibraryConfig(direction_scale=scale))
         ex = [enc._encode(enc.observation(s.frames), i, lab) for i, (lab, s) in enumerate(labelled)]
         ex = [e for e in ex if e.label in ("TL", "TR")][:16]
         node = Node(-1, None, exemplars=ex)
@@ -219,7 +219,7 @@ def test_a_movement_and_its_return_form_separate_pure_primitives():
 
 
 def test_a_primitive_splits_only_into_two_movements():
-    lib = PrimitiveLibrary(rate=30.0, min_exemplars=6, tightness=0.5)
+    lib = PrimitiveLibrary(rate=30.0, config=LibraryConfig(min_exemplars=6, tightness=0.5))
     rng = np.random.default_rng(0)
 
     def dist(points):  # squared differences, as KL distances between Gaussians

@@ -23,7 +23,7 @@ def protocol():
 
 
 def stream(frames, **kw):
-    seg = OnlineSegmenter(rate=30.0, **kw)
+    seg = OnlineSegmenter(rate=30.0, config=SegmenterConfig(**kw))
     out = []
     for x in frames:
         out += seg.push(x)
@@ -120,16 +120,16 @@ def test_config_rules_and_overrides():
         SegmenterConfig(window=0)
     with pytest.raises(ValueError, match="horizon"):
         SegmenterConfig(horizon=0.5, window=0.6)
-    seg = OnlineSegmenter(rate=120.0, window=0.5)
+    seg = OnlineSegmenter(rate=120.0, config=SegmenterConfig(window=0.5))
     assert seg.fs.window == 60
     m = paper_protocol(1)
     F = pose_features(m).values
-    _, a = segment_offline(F, 30.0, direction_speed=None)
-    _, b = segment_offline(F * 2.0, 30.0, idle_speed=0.1, direction_speed=None)
+    _, a = segment_offline(F, 30.0, config=SegmenterConfig(direction_speed=None))
+    _, b = segment_offline(F * 2.0, 30.0, config=SegmenterConfig(idle_speed=0.1, direction_speed=None))
     # sigma and C follow the data's scale: doubling the motion doubles sigma, C is unitless
     assert b["sigma"] == pytest.approx(2 * a["sigma"], rel=1e-6)
     assert b["switch_cost"] == pytest.approx(a["switch_cost"], rel=1e-6)
-    _, c = segment_offline(F, 30.0, sigma=1.0, switch_cost=2.5)
+    _, c = segment_offline(F, 30.0, config=SegmenterConfig(sigma=1.0, switch_cost=2.5))
     assert (c["sigma"], c["switch_cost"]) == (1.0, 2.5)
 
 
@@ -149,7 +149,7 @@ def test_a_long_still_spell_is_cut_while_streaming_and_memory_stays_bounded():
     m = paper_protocol(0).slice(0, 300)
     F = pose_features(m).values
     still = np.repeat(F[-1:], 30 * 150, axis=0) + np.random.default_rng(0).normal(0, 1e-3, (4500, 59))
-    seg = OnlineSegmenter(rate=30.0, max_segment=20.0)
+    seg = OnlineSegmenter(rate=30.0, config=SegmenterConfig(max_segment=20.0))
     out, held = [], []
     for x in np.concatenate([F, still]):
         out += seg.push(x)
@@ -157,5 +157,5 @@ def test_a_long_still_spell_is_cut_while_streaming_and_memory_stays_bounded():
     idle = [s for s in out if s.idle]
     assert len(idle) >= 5 and all(s.n_frames <= 600 for s in idle)  # cut every 20 s, while it lasts
     assert max(held[-3000:]) < 2 * 600 + 400
-    offline, _ = segment_offline(np.concatenate([F, still]), 30.0, max_segment=20.0)
+    offline, _ = segment_offline(np.concatenate([F, still]), 30.0, config=SegmenterConfig(max_segment=20.0))
     assert spans(out + seg.flush()) == spans(offline)

@@ -31,14 +31,14 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d, minimum_filter1d
 
 from ..motion.humanoid import foot_tracks, hinge_ranges
+from ..validation import as_float_array, check_finite
 
 
 def _check(x: np.ndarray, name: str) -> np.ndarray:
-    a = np.asarray(x, dtype=float)
-    if a.ndim != 2 or len(a) < 2:
+    a = as_float_array(x, name, ndim=2, expect="(T, F) with T >= 2")
+    if len(a) < 2:
         raise ValueError(f"{name} must be (T, F) with T >= 2, got shape {a.shape}")
-    if not np.isfinite(a).all():
-        raise ValueError(f"{name} has NaN/inf values")
+    check_finite(a, name)
     return a
 
 

@@ -6,6 +6,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..validation import as_float_array, check_finite
+
 
 def as_sequences(
     sequences: Sequence[np.ndarray] | np.ndarray, n_features: int | None, name: str = "sequences"
@@ -48,23 +50,12 @@ def as_sequences(
         raise ValueError(f"{name} is empty: give at least one (T, K) sequence")
     out = []
     for i, s in enumerate(items):
-        try:
-            a = np.ascontiguousarray(s, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{name}[{i}] is not a numeric array: {exc}") from None
-        if a.ndim != 2:
-            raise ValueError(f"{name}[{i}] must be 2-D (frames, features), got shape {a.shape}")
+        what = f"{name}[{i}]"
+        a = as_float_array(s, what, ndim=2, expect="2-D (frames, features)", width=n_features, copy=False)
         if a.shape[0] == 0:
-            raise ValueError(f"{name}[{i}] has no frames")
-        K = a.shape[1] if n_features is None else n_features
-        if a.shape[1] != K:
-            raise ValueError(f"{name}[{i}] has {a.shape[1]} features, expected {K}")
-        if not np.all(np.isfinite(a)):
-            bad = np.argwhere(~np.isfinite(a))[0]
-            raise ValueError(
-                f"{name}[{i}] contains NaN or inf (first at frame {bad[0]}, feature {bad[1]}); "
-                "drop or interpolate those frames first"
-            )
+            raise ValueError(f"{what} has no frames")
+        K = a.shape[1]
+        check_finite(a, what, advice="drop or interpolate those frames first")
         if n_features is None:
             n_features = K
         out.append(a)

@@ -36,6 +36,7 @@ from ..hmm import GaussianHMM, ModelBank
 from ..hmm.validation import stacked
 from ..motion import Motion, features_to_qpos
 from ..motion.humanoid import plant_feet
+from ..validation import as_float_array, check_finite
 from .config import LibraryConfig
 from .tree import Exemplar, Node
 
@@ -110,8 +111,7 @@ class PrimitiveLibrary:
     rate : float
         Frames per second of the segments (for generation).
     config : LibraryConfig, optional
-    **overrides
-        Any :class:`LibraryConfig` field.
+        Every setting (default ``LibraryConfig()``), e.g. ``LibraryConfig(min_exemplars=4)``.
 
     Attributes
     ----------
@@ -125,10 +125,8 @@ class PrimitiveLibrary:
         n_features: int | None = None,
         rate: float = 30.0,
         config: LibraryConfig | None = None,
-        **overrides,
     ) -> None:
-        base = config or LibraryConfig()
-        self.config = LibraryConfig(**{**base.to_dict(), **overrides}) if overrides else base
+        self.config = config or LibraryConfig()
         self.n_features = n_features
         self.rate = float(rate)
         self.nodes: dict[int, Node] = {ROOT: Node(ROOT, None)}
@@ -185,19 +183,11 @@ class PrimitiveLibrary:
     def _frames(self, segment) -> tuple[np.ndarray, bool]:
         frames = getattr(segment, "frames", segment)
         idle = bool(getattr(segment, "idle", False))
-        try:
-            x = np.asarray(frames, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"segment frames are not numeric: {exc}") from None
-        if x.ndim != 2:
-            raise ValueError(f"segment frames must be (T, K), got shape {x.shape}")
-        if self.n_features is not None and x.shape[1] != self.n_features:
-            raise ValueError(
-                f"segment has {x.shape[1]} features per frame, the library {self.n_features}; "
-                "use the same feature extractor for every segment"
-            )
-        if not np.isfinite(x).all():
-            raise ValueError("segment has NaN/inf frames: repair or drop them before observing")
+        x = as_float_array(
+            frames, "segment", ndim=2, expect="(T, K) frames", width=self.n_features,
+            unit="features per frame", hint="use the same feature extractor for every segment", copy=False,
+        )  # fmt: skip
+        check_finite(x, "segment", advice="repair or drop those frames before observing")
         return x, idle
 
     def observation(self, frames) -> np.ndarray:

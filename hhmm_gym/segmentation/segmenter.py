@@ -33,6 +33,7 @@ from collections import deque
 import numpy as np
 
 from ..errors import BadFrameError
+from ..validation import as_float_array, check_finite
 from .config import FrameSettings, SegmenterConfig
 from .signal import compress, delay_embed, segmenter_signal, snap_to_minimum, speed, speed_between
 from .stages import Assembler, IdleRuns, Segment, calibrate
@@ -74,8 +75,7 @@ class OnlineSegmenter:
     rate : float
         Frames per second.
     config : SegmenterConfig, optional
-    **overrides
-        Any :class:`SegmenterConfig` field, e.g. ``window=0.4``.
+        Every setting (default ``SegmenterConfig()``), e.g. ``SegmenterConfig(window=0.4)``.
 
     Attributes
     ----------
@@ -100,10 +100,8 @@ class OnlineSegmenter:
         n_features: int | None = None,
         rate: float = 30.0,
         config: SegmenterConfig | None = None,
-        **overrides,
     ) -> None:
-        base = config or SegmenterConfig()
-        self.config = SegmenterConfig(**{**base.to_dict(), **overrides}) if overrides else base
+        self.config = config or SegmenterConfig()
         self.rate = float(rate)
         self.fs: FrameSettings = self.config.frames(self.rate)
         self.n_features = n_features
@@ -217,27 +215,19 @@ class OnlineSegmenter:
     def _check(self, frame: np.ndarray) -> np.ndarray:
         if self._finished:
             raise RuntimeError("this segmenter was flushed; make a new OnlineSegmenter for a new stream")
-        try:
-            x = np.array(frame, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise BadFrameError(f"frame {self.n_frames} is not numeric: {exc}") from None
-        if x.ndim != 1:
-            raise BadFrameError(
-                f"frame {self.n_frames} must be 1-D (one feature vector), got shape {x.shape}"
-            )
-        if self.n_features is not None and len(x) != self.n_features:
-            raise BadFrameError(
-                f"frame {self.n_frames} has {len(x)} features, expected {self.n_features} "
-                "(the length of the first frame); push frames from the same feature extractor"
-            )
+        what = f"frame {self.n_frames}"
+        x = as_float_array(
+            frame, what, ndim=1, expect="1-D (one feature vector)", width=self.n_features,
+            hint="the length of the first frame: push frames from the same feature extractor",
+            error=BadFrameError,
+        )  # fmt: skip
         if len(x) == 0:
-            raise BadFrameError(f"frame {self.n_frames} is empty")
-        bad = np.flatnonzero(~np.isfinite(x))
-        if len(bad):
-            raise BadFrameError(
-                f"frame {self.n_frames} has NaN/inf in features {bad[:10].tolist()}: drop or repair the "
-                "frame (e.g. hold the last good value) and push the next one; nothing was stored"
-            )
+            raise BadFrameError(f"{what} is empty")
+        check_finite(
+            x, what, axes=("feature",), error=BadFrameError,
+            advice="drop or repair the frame (e.g. hold the last good value) and push the next one; "
+            "nothing was stored",
+        )  # fmt: skip
         limit = self.config.max_abs_value
         big = np.flatnonzero(np.abs(x) > limit)
         if len(big):
@@ -335,7 +325,7 @@ class OnlineSegmenter:
 
 
 def segment_offline(
-    frames: np.ndarray, rate: float = 30.0, config: SegmenterConfig | None = None, **overrides
+    frames: np.ndarray, rate: float = 30.0, config: SegmenterConfig | None = None
 ) -> tuple[list[Segment], dict]:
     """The same segmentation on a whole array, for plots, tests and baselines.
 
@@ -356,14 +346,11 @@ def segment_offline(
         ``sigma``, ``switch_cost``, ``raw_boundaries`` (before the snap),
         ``boundaries`` (segment starts after the first), ``speed`` (joint speed, (T,)).
     """
-    base = config or SegmenterConfig()
-    cfg = SegmenterConfig(**{**base.to_dict(), **overrides}) if overrides else base
-    x = np.asarray(frames, dtype=np.float64)
-    if x.ndim != 2 or len(x) == 0:
+    cfg = config or SegmenterConfig()
+    x = as_float_array(frames, "frames", ndim=2, expect="a non-empty (T, D) array", copy=False)
+    if len(x) == 0:
         raise ValueError(f"frames must be a non-empty (T, D) array, got shape {x.shape}")
-    bad = np.argwhere(~np.isfinite(x))
-    if len(bad):
-        raise ValueError(f"frames contain NaN/inf (first at frame {bad[0, 0]}, feature {bad[0, 1]})")
+    check_finite(x, "frames")
     fs = cfg.frames(rate)
     T = len(x)
     z = segmenter_signal(x, fs, rate, cfg.position_weight, cfg.direction_speed)

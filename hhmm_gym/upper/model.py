@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..hmm.recursions import _lse, forward
+from ..validation import as_float_array
 
 
 @dataclass
@@ -110,17 +111,10 @@ def check_loglik(seg_loglik: np.ndarray, n_states: int, min_len: int = 1) -> np.
         Wrong shape or width, too few segments, NaN or +inf, or a segment
         with zero likelihood under every state.
     """
-    try:
-        L = np.array(seg_loglik, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"segment log-likelihoods are not numeric: {exc}") from None
-    if L.ndim != 2:
-        raise ValueError(f"segment log-likelihoods must be (T_s, N_h), got shape {L.shape}")
-    if L.shape[1] != n_states:
-        raise ValueError(
-            f"segment log-likelihoods have {L.shape[1]} columns but the model has {n_states} states; "
-            "call add_state() when the library forms a primitive"
-        )
+    L = as_float_array(
+        seg_loglik, "segment log-likelihoods", ndim=2, expect="(T_s, N_h)", width=n_states,
+        unit="columns (states)", hint="call add_state() when the library forms a primitive",
+    )  # fmt: skip
     if L.shape[0] < min_len:
         raise ValueError(f"need at least {min_len} segments, got {L.shape[0]}")
     if np.isnan(L).any() or np.isposinf(L).any():

@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 
 from hhmm_gym.figures import plt
-from hhmm_gym.hmm.gaussian import kmeans
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.metrics import hamming, many_to_one_accuracy, strict_scores
 from hhmm_gym.motion import Motion, pose_features
@@ -36,15 +35,14 @@ def _final_labels(learner: IncrementalHHMMLearner, n: int) -> np.ndarray:
     return out
 
 
-def _kmeans(X: np.ndarray, k: int, restarts: int = 5) -> np.ndarray:
-    """k-means labels (k-means++ seeding, best of a few seeded restarts): the baseline anyone could run."""
-    best, labels = np.inf, None
-    for seed in range(restarts):
-        centres, lab = kmeans(X, k, np.random.default_rng(seed))
-        inertia = float(((X - centres[lab]) ** 2).sum())
-        if inertia < best:
-            best, labels = inertia, lab
-    return labels
+def _kmeans(X: np.ndarray, k: int) -> np.ndarray:
+    """scikit-learn's k-means labels (10 seeded restarts), the baseline anyone could run.
+
+    The same baseline as ``scripts/eval_cmu.py``.
+    """
+    from sklearn.cluster import KMeans
+
+    return KMeans(n_clusters=k, n_init=10, random_state=0).fit_predict(X)
 
 
 def learn_report(

@@ -113,11 +113,15 @@ def test_uses_sample_predict_and_likelihood():
     np.testing.assert_allclose(u.predict_next([1, 0]), u.transmat_[0])
     p = u.predict_next(confident([1, 0], 3))
     assert np.argmax(p) == 1 and p.sum() == pytest.approx(1.0)
-    lp = u.log_likelihood([0, 1, 0])
-    assert lp == pytest.approx(
+    lp = u.score([0, 1, 0])
+    assert isinstance(lp, float) and lp == pytest.approx(
         np.log(u.startprob_[0]) + np.log(u.transmat_[0, 1]) + np.log(u.transmat_[1, 0])
     )
-    assert u.log_likelihood(confident([0, 1, 0], 3)) > u.log_likelihood(confident([0, 2, 2], 3))
+    assert u.score(confident([0, 1, 0], 3)) > u.score(confident([0, 2, 2], 3))
+    # as GaussianHMM: log_likelihood gives one value per sequence, score their sum
+    per = u.log_likelihood([[0, 1, 0], [1, 0]])
+    assert per.shape == (2,) and u.score([[0, 1, 0], [1, 0]]) == pytest.approx(per.sum())
+    assert u.log_likelihood(confident([0, 1, 0], 3)).shape == (1,)
     seq = u.sample(20, random_state=4)
     assert seq == u.sample(20, random_state=4)
     assert set(seq) <= {0, 1} and all(a != b for a, b in zip(seq, seq[1:], strict=False))

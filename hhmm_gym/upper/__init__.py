@@ -1,7 +1,7 @@
 """The upper HMM: incrementally learned sequencing of primitives (the paper's contribution).
 
 * :class:`UpperHMM`: ``add_state``, ``update`` (eq. 5-12), ``fit_offline``, ``sample``,
-  ``predict_next``, ``log_likelihood``.
+  ``predict_next``, ``log_likelihood`` (per sequence) and ``score`` (their sum).
 * :class:`TransitionGraph`: the deterministic baseline with the same interface.
 * :class:`PartialSequences`: builds the paper's partial observation sequences from recognitions.
 * :func:`format_table`, :func:`plot_table`: the transition table in the paper's layout.

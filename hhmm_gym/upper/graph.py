@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import check_loglik
+from .model import as_upper_sequences, check_loglik
 
 
 class TransitionGraph:
@@ -93,9 +93,17 @@ class TransitionGraph:
             return self.startprob_
         return self.transmat_[int(H[-1])].copy()
 
-    def log_likelihood(self, sequence) -> float:
-        S = np.asarray(sequence)
-        if S.ndim == 2:
-            S = np.argmax(check_loglik(S, self.n_states), axis=1)
-        with np.errstate(divide="ignore"):
-            return float(np.log(self.startprob_[S[0]]) + np.log(self.transmat_[S[:-1], S[1:]]).sum())
+    def log_likelihood(self, sequences) -> np.ndarray:
+        """Log-likelihood of each sequence, shape (n_sequences,) (see :meth:`UpperHMM.log_likelihood`)."""
+        out = []
+        for seq in as_upper_sequences(sequences):
+            S = np.asarray(seq)
+            if S.ndim == 2:
+                S = np.argmax(check_loglik(S, self.n_states), axis=1)
+            with np.errstate(divide="ignore"):
+                out.append(float(np.log(self.startprob_[S[0]]) + np.log(self.transmat_[S[:-1], S[1:]]).sum()))
+        return np.array(out)
+
+    def score(self, sequences) -> float:
+        """Total log-likelihood of the sequences (a float)."""
+        return float(self.log_likelihood(sequences).sum())

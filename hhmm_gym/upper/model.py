@@ -386,12 +386,25 @@ class UpperHMM:
         post = np.exp(la[-1] - _lse(la[-1], 0))
         return post @ self.transmat_
 
-    def log_likelihood(self, sequence) -> float:
-        """Log-likelihood of a primitive sequence (list of int) or of segment observations (T, N_h).
+    def log_likelihood(self, sequences) -> np.ndarray:
+        """Log-likelihood of each sequence, shape (n_sequences,), as :meth:`GaussianHMM.log_likelihood`.
 
-        For observations this is ``log P(O^s_1 .. O^s_T | upper HMM and primitives)``,
-        the quantity to monitor activity with (low: behaviour unlike what was learned).
+        Parameters
+        ----------
+        sequences : list of sequences, or one
+            Each a primitive sequence (list of int) or segment observations
+            (ndarray (T, N_h) of segment log-likelihoods). For observations
+            the value is ``log P(O^s_1 .. O^s_T | upper HMM and primitives)``,
+            the quantity to monitor activity with (low: behaviour unlike what
+            was learned). One sequence given alone counts as a list of one.
         """
+        return np.array([self._log_likelihood_one(s) for s in as_upper_sequences(sequences)])
+
+    def score(self, sequences) -> float:
+        """Total log-likelihood of the sequences (a float), as :meth:`GaussianHMM.score`."""
+        return float(self.log_likelihood(sequences).sum())
+
+    def _log_likelihood_one(self, sequence) -> float:
         S = np.asarray(sequence)
         if S.ndim == 1:
             if len(S) == 0:
@@ -402,3 +415,15 @@ class UpperHMM:
         shift = L.max(axis=1, keepdims=True)
         _, ll = forward(L - shift, self.startprob_, self.transmat_)
         return float(ll + shift.sum())
+
+
+def as_upper_sequences(sequences) -> list:
+    """One sequence (ids, or a (T, N_h) array) or a list of them, as a list of sequences."""
+    if isinstance(sequences, np.ndarray):
+        return [sequences] if sequences.ndim in (1, 2) else list(sequences)
+    items = list(sequences)
+    if not items:
+        raise ValueError("no sequence given")
+    if all(isinstance(x, (int, np.integer)) for x in items):
+        return [items]  # one sequence of primitive ids
+    return items

@@ -40,7 +40,7 @@ def add_generate_parser(sub) -> None:
 
 def _primitive_id(learner: IncrementalHHMMLearner, token: str) -> int:
     lib = learner.library
-    if token.isdigit() and int(token) in lib.nodes:
+    if token.isdigit() and int(token) in lib.nodes_:
         return int(token)
     for p in lib.primitives:
         if token in (lib.name(p), lib.name(p).split(":")[-1], f"P{p}"):

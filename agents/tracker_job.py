@@ -80,17 +80,27 @@ def training_sets(learner_dir: str | None, n: int, length: int, seed: int) -> tu
 
 
 def seen_in_training(learner_dir: str | None, policies: list, length: int) -> list | None:
-    """The primitive sequences each policy was trained and validated on (by its seed).
+    """The primitive sequences the policies were trained and validated on.
 
-    8 training sequences of each policy's seed and of seed 0 (the default), and the 4
-    validation ones of seed + 1 as drawn before validation avoided the training sequences
-    (the committed policies were validated so). None without a learner (synthetic Markov
-    scripts are drawn per seed and do not repeat).
+    A policy records them in its ``policy.json`` (``training_sequences``,
+    ``validation_sequences``). For one trained before they were recorded, they
+    are drawn again as its run drew them: 8 training sequences of its seed and of
+    seed 0 (the default), and the 4 validation ones of seed + 1 as drawn before
+    validation avoided the training sequences. None without a learner
+    (synthetic Markov scripts are drawn per seed and do not repeat).
     """
     if learner_dir is None:
         return None
     seen: list = []
-    for seed in sorted({int(p.meta["config"].get("seed", 0)) for p in policies} | {0}):
+    old = []
+    for p in policies:
+        if "training_sequences" in p.meta:
+            seen += [list(s) for s in p.meta["training_sequences"] + p.meta.get("validation_sequences", [])]
+        else:
+            old.append(p)
+    if not old:
+        return seen
+    for seed in sorted({int(p.meta["config"].get("seed", 0)) for p in old} | {0}):
         train, _ = references(learner_dir, 8, length, seed)
         held, _ = references(learner_dir, 4, length, seed + 1)
         seen += [primitive_ids(m) for m in train + held]
@@ -266,6 +276,14 @@ def run_train(args: argparse.Namespace) -> int:
     overrides = _overrides(args.set)  # refused before anything is written
     out = new_run_dir(args.out, "tracker")
     refs, held = training_sets(args.learner, args.references, args.length, args.seed)  # held: curve, best/
+    recorded = (
+        {
+            "training_sequences": [primitive_ids(m) for m in refs],
+            "validation_sequences": [primitive_ids(m) for m in held],
+        }
+        if args.learner
+        else {}
+    )  # the generated sequences (the mocap clips are recorded by file in config.json)
     refs += amc_clips(args.amc, args.clip)
     base = dict(
         root=args.root,
@@ -295,6 +313,7 @@ def run_train(args: argparse.Namespace) -> int:
     train(cfg, refs, held, out, resume=args.resume, progress=True)
     meta = json.loads((out / "policy.json").read_text())
     meta["learner"] = str(Path(args.learner).resolve()) if args.learner else None
+    meta.update(recorded)
     (out / "policy.json").write_text(json.dumps(meta, indent=2))
     print(f"wrote {out}/ (policy.npz, policy.json, curve.csv, curve.png, checkpoints/)")
     return 0

@@ -286,7 +286,7 @@ class IncrementalHHMMLearner:
         match = getattr(self, "_match", None)
         if match is not None:  # gathered since the library last changed
             return match[3][pid]
-        node = self.library.nodes[pid]
+        node = self.library.nodes_[pid]
         key = (node.version, len(node.exemplars), sum(len(e.frames) for e in node.exemplars))
         if pid not in self._traj or self._traj[pid][0] != key:
             self._traj[pid] = (key, self.library.trajectory(pid))

@@ -56,6 +56,8 @@ RENAMED = {
     "agents.learner:IncrementalHHMMLearner": "hhmm_gym.learner:IncrementalHHMMLearner",
     "agents.learner:LearnerConfig": "hhmm_gym.learner:LearnerConfig",
 }
+# Attributes renamed since files were first written: old name -> new name, per class.
+ATTR_RENAMED = {"hhmm_gym.primitives.library:PrimitiveLibrary": {"nodes": "nodes_"}}
 # Fields a class no longer has: an older file's value is dropped on load (it was never used).
 DROPPED = {"hhmm_gym.primitives.config:LibraryConfig": {"seed"}}
 # Attributes that are caches, rebuilt on demand, never written.
@@ -89,7 +91,7 @@ ATTRIBUTES = {
         "_cost", "_first", "_parent", "_root", "_tau", "forced", "horizon", "max_pending", "settle_delays",
         "settled", "switch_cost", "t",
     },
-    "hhmm_gym.primitives.library:PrimitiveLibrary": {"config", "n_features", "n_observed", "nodes", "rate"},
+    "hhmm_gym.primitives.library:PrimitiveLibrary": {"config", "n_features", "n_observed", "nodes_", "rate"},
     "hhmm_gym.hmm.gaussian:GaussianHMM": {
         "converged_", "covariance_type", "covars_", "history_", "init_params", "max_jump", "means_",
         "min_covar", "n_iter", "n_iter_", "n_states", "params", "random_state", "startprob_", "tol",
@@ -215,7 +217,13 @@ class _Unpacker:
                 raise FormatError(f"the file asks for class {name!r}, which hhmm-gym does not load")
             if not isinstance(x.get("attrs"), dict) or not isinstance(x.get("ref"), int):
                 raise FormatError(f"a {name} entry without its attributes")
-            x = {**x, "attrs": {k: v for k, v in x["attrs"].items() if k not in DROPPED.get(name, ())}}
+            renamed = ATTR_RENAMED.get(name, {})
+            x = {
+                **x,
+                "attrs": {
+                    renamed.get(k, k): v for k, v in x["attrs"].items() if k not in DROPPED.get(name, ())
+                },
+            }
             unknown = set(x["attrs"]) - _allowed(name)
             if unknown:
                 raise FormatError(f"the file gives {name} unknown attribute(s) {sorted(unknown)[:5]}")
@@ -424,7 +432,7 @@ def check_loaded(name: str, obj: Any) -> None:
         if obj.segmenter.n_frames != obj.n_frames:
             _fail(name, f"n_frames {obj.n_frames} disagrees with its segmenter's {obj.segmenter.n_frames}")
     elif name.endswith(":PrimitiveLibrary"):
-        nodes = getattr(obj, "nodes", None)
+        nodes = getattr(obj, "nodes_", None)
         if not isinstance(nodes, dict) or -1 not in nodes:
             _fail(name, "nodes must be a dict holding the root (-1)")
         _int(name, obj, "n_observed")

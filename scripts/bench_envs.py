@@ -1,4 +1,4 @@
-"""Benchmark the environments against the bare MuJoCo loops they wrap (issue #7).
+"""Benchmark the environments against the bare MuJoCo loops they wrap.
 
 * DemoStream-v0: steps per second of ``env.step`` (a copy-the-frame action)
   beside a bare loop that sets the same qpos and calls ``mj_forward``

@@ -1,6 +1,6 @@
 """Benchmark the HMM core against hmmlearn in the same process.
 
-Cases (issue #2):
+Cases:
   (a) batch scoring: 100 sequences x 200 frames, 62 features, 10 states, diag
   (b) recognition-style scoring: one 60-frame sequence against each of 30 models, repeated
   (c) one Baum-Welch iteration on the data of (a)

@@ -1,4 +1,4 @@
-"""Benchmark the online segmenter: real-time factor, and ruptures on the same data (issue #4).
+"""Benchmark the online segmenter: real-time factor, and ruptures on the same data.
 
 One core (BLAS threads pinned to 1), learner rate 30 Hz, 59 pose features.
 Prints, per CMU trial, seconds of motion processed per second of wall time

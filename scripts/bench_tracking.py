@@ -1,4 +1,4 @@
-"""Evaluate trained tracking policies on held-out generated sequences (issue #9).
+"""Evaluate trained tracking policies on held-out generated sequences.
 
 Held-out references: ``--sequences`` sequences of ``--length`` primitives
 sampled from the learner's upper HMM with a seed not used in training

@@ -1,4 +1,4 @@
-"""Benchmark one incremental update of the upper HMM (issue #6).
+"""Benchmark one incremental update of the upper HMM.
 
 Partial sequences of 20 segments that visit 4 primitives, as a demonstrator
 alternating two movement pairs gives, with segment log-likelihoods like the

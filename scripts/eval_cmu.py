@@ -1,4 +1,4 @@
-"""Evaluate the whole learner on labelled real motion (issue #16).
+"""Evaluate the whole learner on labelled real motion.
 
 For a folder of labelled AMC recordings (``--data DIR``, labels in
 ``DIR/labels/NAME.txt``, as in ``../shared/data/cmu``), two protocols:
@@ -90,14 +90,14 @@ def primitives(lr: IncrementalHHMMLearner) -> list[dict]:
     return [
         {
             "id": p,
-            "exercise": lib.nodes[p].majority_label(),
+            "exercise": lib.nodes_[p].majority_label(),
             "purity": (
-                lib.nodes[p].labels.most_common(1)[0][1] / sum(lib.nodes[p].labels.values())
-                if lib.nodes[p].labels
+                lib.nodes_[p].labels.most_common(1)[0][1] / sum(lib.nodes_[p].labels.values())
+                if lib.nodes_[p].labels
                 else None
             ),
-            "segments": int(sum(lib.nodes[p].labels.values())),
-            "parent": lib.nodes[p].parent,
+            "segments": int(sum(lib.nodes_[p].labels.values())),
+            "parent": lib.nodes_[p].parent,
         }
         for p in lib.primitives
     ]

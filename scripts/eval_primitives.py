@@ -1,4 +1,4 @@
-"""Evaluate segmenter + primitive library (issue #5).
+"""Evaluate segmenter + primitive library.
 
 * Synthetic paper protocol (several seeds) and a long Markov-chain script
   over the 12 synthetic primitive types: which primitives formed, after how
@@ -77,9 +77,9 @@ def run(motions: list, lib: PrimitiveLibrary) -> list[dict]:
 def primitive_report(lib: PrimitiveLibrary, records: list[dict], types: list[str]) -> dict:
     """Formation, purity, recognition and spurious primitives against true labels."""
     members: dict[int, Counter] = {p: Counter() for p in lib.primitives}
-    formed_at = {p: lib.nodes[p].formed_at for p in lib.primitives}
+    formed_at = {p: lib.nodes_[p].formed_at for p in lib.primitives}
     for p in lib.primitives:  # the founding segments
-        for e in lib.nodes[p].exemplars:
+        for e in lib.nodes_[p].exemplars:
             if e.index <= formed_at[p] and e.label is not None:
                 members[p][e.label] += 1
     for i, r in enumerate(records):

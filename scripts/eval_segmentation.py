@@ -1,4 +1,4 @@
-"""Evaluate the online segmenter against ruptures' KernelCPD (issue #4).
+"""Evaluate the online segmenter against ruptures' KernelCPD.
 
 For the synthetic paper protocol (several seeds): boundary precision, recall
 and F1 within +/- --tolerance seconds of the true primitive boundaries. For

@@ -1,4 +1,4 @@
-"""Test the paper's claims about the upper HMM against a known Markov chain (issue #6).
+"""Test the paper's claims about the upper HMM against a known Markov chain.
 
 A long Markov-chain script (the synthetic demonstrator's default chain over
 its 12 primitives) runs through the whole pipeline: segmenter, primitive
@@ -106,9 +106,9 @@ def main() -> None:
     lib = PrimitiveLibrary(rate=m.rate)
     recs = stream(m, lib, learn=True)
     # which primitive stands for which true type (first formed wins; the rest are spurious)
-    label = {p: lib.nodes[p].majority_label() for p in lib.primitives}
+    label = {p: lib.nodes_[p].majority_label() for p in lib.primitives}
     rep: dict[str, int] = {}
-    for p in sorted(lib.primitives, key=lambda q: lib.nodes[q].formed_at):
+    for p in sorted(lib.primitives, key=lambda q: lib.nodes_[q].formed_at):
         if label[p] and label[p] != IDLE and label[p] not in rep:
             rep[label[p]] = p
     types = sorted(rep, key=names.index)

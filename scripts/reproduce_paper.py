@@ -59,7 +59,7 @@ def main() -> None:
     segments, tables, update_ms = [], [], []
 
     def name(p: int) -> str:
-        return lib.nodes[p].majority_label() or f"P{p}"
+        return lib.nodes_[p].majority_label() or f"P{p}"
 
     def handle(s) -> None:
         segments.append(s)

@@ -40,25 +40,25 @@ def two_primitives(rng, **cfg) -> PrimitiveLibrary:
 def found_again(lib: PrimitiveLibrary, rng, offset: float) -> list:
     """Four more repetitions of A that reach the root (as when the primitive, formed from few
     segments, does not yet cover them), with a posture offset."""
-    lib._descend = lambda ex, per_frame: lib.nodes[-1]
+    lib._descend = lambda ex, per_frame: lib.nodes_[-1]
     return [lib.observe(seg(0, rng, offset=offset), label="A") for _ in range(4)]
 
 
 @pytest.mark.parametrize("merge", [True, False])
 def test_a_movement_found_twice_is_merged(merge):
     lib = two_primitives(np.random.default_rng(0), merge=merge)
-    a = next(p for p in lib.primitives if lib.nodes[p].majority_label() == "A")
-    n_a = len(lib.nodes[a].exemplars)
+    a = next(p for p in lib.primitives if lib.nodes_[p].majority_label() == "A")
+    n_a = len(lib.nodes_[a].exemplars)
     recs = found_again(lib, np.random.default_rng(1), offset=0.02)
     if merge:
         assert lib.n_primitives == 2
         assert [r.merged for r in recs if r.merged is not None] == [a]
         assert all(r.formed is None for r in recs)
-        assert len(lib.nodes[a].exemplars) > n_a  # it took the cluster in and was retrained
-        assert lib.nodes[a].labels == {"A": len(lib.nodes[a].exemplars)}
+        assert len(lib.nodes_[a].exemplars) > n_a  # it took the cluster in and was retrained
+        assert lib.nodes_[a].labels == {"A": len(lib.nodes_[a].exemplars)}
     else:  # the same movement twice
         assert lib.n_primitives == 3
-        assert sorted(lib.nodes[p].majority_label() for p in lib.primitives) == ["A", "A", "B"]
+        assert sorted(lib.nodes_[p].majority_label() for p in lib.primitives) == ["A", "A", "B"]
 
 
 def test_a_different_posture_is_not_merged():
@@ -100,13 +100,13 @@ def test_root_segments_are_re_recognised_when_a_primitive_forms(rerecognise):
     formed = [r for r in recs if r.formed is not None]
     assert len(formed) == 1
     a = formed[0].formed
-    root = [e.label for e in lib.nodes[-1].exemplars]
+    root = [e.label for e in lib.nodes_[-1].exemplars]
     if rerecognise:
         assert formed[0].adopted == [0]  # observation 0, the early repetition
         assert root == []
-        assert lib.nodes[a].labels["A early"] == 1
+        assert lib.nodes_[a].labels["A early"] == 1
         # and it is recognised as A now
-        assert lib.recognise(lib.nodes[a].exemplars[0].frames[:, :K])[0] == a
+        assert lib.recognise(lib.nodes_[a].exemplars[0].frames[:, :K])[0] == a
     else:
         assert root == ["A early"]
         assert formed[0].adopted == []
@@ -126,14 +126,14 @@ def test_a_mixed_primitive_is_split():
     for _ in range(3):
         lib.observe(seg(0, rng), label="A")
         lib.observe(seg(2, rng), label="B")
-    a = next(p for p in lib.primitives if lib.nodes[p].majority_label() == "A")
+    a = next(p for p in lib.primitives if lib.nodes_[p].majority_label() == "A")
     for _ in range(8):
         lib.observe(variant(), label="A'")
         lib.observe(seg(0, rng), label="A")
-    kinds = {lib.nodes[p].majority_label(): p for p in lib.primitives}
+    kinds = {lib.nodes_[p].majority_label(): p for p in lib.primitives}
     assert set(kinds) == {"A", "A'", "B"}
     for p in lib.primitives:
-        lab = lib.nodes[p].labels
+        lab = lib.nodes_[p].labels
         assert lab.most_common(1)[0][1] / sum(lab.values()) >= 0.9
     assert kinds["A"] == a
 
@@ -158,8 +158,8 @@ def test_a_broad_primitive_does_not_take_what_a_narrow_one_accepts(recognition):
     ]
     for pid, segs in enumerate(groups):
         node = Node(pid, -1, formed_at=0)
-        lib.nodes[pid] = node
-        lib.nodes[-1].children.append(pid)
+        lib.nodes_[pid] = node
+        lib.nodes_[-1].children.append(pid)
         lib._adopt(node, [lib._encode(lib._augment(x), i, None) for i, x in enumerate(segs)])
     got = []
     for _ in range(10):
@@ -230,19 +230,19 @@ def test_two_existing_primitives_of_one_movement_are_merged_and_ids_shift():
     found_again(lib, np.random.default_rng(1), offset=0.02)  # a second A primitive (merge off)
     for _ in range(3):
         lib.observe(seg(5, rng), label="C")  # and one more movement after it
-    names = {p: lib.nodes[p].majority_label() for p in lib.primitives}
+    names = {p: lib.nodes_[p].majority_label() for p in lib.primitives}
     a1, a2 = sorted(p for p, n in names.items() if n == "A")
     c = next(p for p, n in names.items() if n == "C")
     assert c > a2
-    n_a = len(lib.nodes[a1].exemplars) + len(lib.nodes[a2].exemplars)
+    n_a = len(lib.nodes_[a1].exemplars) + len(lib.nodes_[a2].exemplars)
     remap = lib.merge(a1, a2)
     assert remap[a2] == a1 and remap[c] == c - 1
     assert lib.primitives == list(range(len(names) - 1))
-    assert lib.nodes[a1].labels["A"] == sum(1 for _ in range(n_a))
-    assert lib.nodes[c - 1].majority_label() == "C"
+    assert lib.nodes_[a1].labels["A"] == sum(1 for _ in range(n_a))
+    assert lib.nodes_[c - 1].majority_label() == "C"
     for p in lib.primitives:  # the tree is whole
-        node = lib.nodes[p]
-        assert node.id == p and p in lib.nodes[node.parent].children
+        node = lib.nodes_[p]
+        assert node.id == p and p in lib.nodes_[node.parent].children
     assert lib.recognise(seg(5, rng))[0] == c - 1
     assert lib.recognise(seg(0, rng))[0] == a1
     with pytest.raises(ValueError, match="cannot merge"):
@@ -289,7 +289,7 @@ def test_primitives_that_grew_alike_are_merged_when_retrained(merge_existing):
     merged = [r.renumbered for r in recs if r.renumbered is not None]
     if merge_existing:
         assert len(merged) == 1 and lib.n_primitives == 2
-        assert sorted(lib.nodes[p].majority_label() for p in lib.primitives) == ["A", "B"]
+        assert sorted(lib.nodes_[p].majority_label() for p in lib.primitives) == ["A", "B"]
     else:
         assert merged == [] and lib.n_primitives == 3
 
@@ -318,5 +318,5 @@ def test_a_stream_with_merges_of_existing_primitives_stays_consistent():
     for e in events[last:]:  # events carry the ids of their time: after the last merge, today's
         assert e.primitive is None or e.primitive < M
     # the records agree with the library: most SL segments are recognised as the one SL primitive
-    sl = [p for p in lr.library.primitives if lr.library.nodes[p].majority_label() == "SL"]
+    sl = [p for p in lr.library.primitives if lr.library.nodes_[p].majority_label() == "SL"]
     assert len(sl) == 1

@@ -32,18 +32,18 @@ def learned():
 
 def test_the_six_primitives_form_once_and_are_recognised(learned):
     m, lib, recs = learned
-    names = sorted(lib.nodes[p].majority_label() for p in lib.primitives)
+    names = sorted(lib.nodes_[p].majority_label() for p in lib.primitives)
     assert names == sorted(["AR", "AL", "BL", "BR", "SL", "SR"])
     for p in lib.primitives:
-        node = lib.nodes[p]
+        node = lib.nodes_[p]
         assert node.labels.most_common(1)[0][1] == sum(node.labels.values())  # pure
         assert 5 <= node.formed_at <= 60
     formed = {r.formed for _, r, _ in recs if r.formed is not None}
     assert formed == set(lib.primitives)
-    by_label = {lib.nodes[p].majority_label(): p for p in lib.primitives}
+    by_label = {lib.nodes_[p].majority_label(): p for p in lib.primitives}
     hits = n = 0
     for i, (lab, r, s) in enumerate(recs):
-        if lab in by_label and i > lib.nodes[by_label[lab]].formed_at and s.n_frames >= 25:
+        if lab in by_label and i > lib.nodes_[by_label[lab]].formed_at and s.n_frames >= 25:
             n += 1
             hits += r.primitive == by_label[lab]
     assert n > 25 and hits / n >= 0.9
@@ -69,11 +69,11 @@ def test_loglik_vector_is_each_models_likelihood(learned):
 
 def test_generated_primitive_moves_like_its_exemplars(learned):
     m, lib, recs = learned
-    ar = next(p for p in lib.primitives if lib.nodes[p].majority_label() == "AR")
+    ar = next(p for p in lib.primitives if lib.nodes_[p].majority_label() == "AR")
     g = lib.generate(ar, duration=2.0)
     assert g.n_frames == 60 and np.isfinite(g.qpos).all()
     f = pose_features(g).values
-    ex = lib.nodes[ar].exemplars
+    ex = lib.nodes_[ar].exemplars
     j = hinge_index("rhumerusrx")
     assert abs(f[0, j] - np.mean([e.frames[0, j] for e in ex])) < 0.15
     assert abs(f[-1, j] - np.mean([e.frames[-1, j] for e in ex])) < 0.15
@@ -105,7 +105,7 @@ def test_bad_segments_are_skipped_or_refused():
         lib.observe(bad)
     with pytest.raises(ValueError, match="2-D|\\(T, K\\)"):
         lib.observe(rng.normal(size=40))
-    assert lib.n_primitives == 0 and len(lib.nodes[-1].exemplars) == 0
+    assert lib.n_primitives == 0 and len(lib.nodes_[-1].exemplars) == 0
 
 
 def test_node_memory_is_bounded(learned):
@@ -129,7 +129,7 @@ def test_real_motion_gives_finite_models():
     for p in lib.primitives:
         mod = lib.model(p)
         assert all(np.isfinite(a).all() for a in (mod.means_, mod.covars_, mod.transmat_))
-        assert np.isfinite(lib.nodes[p].accept)
+        assert np.isfinite(lib.nodes_[p].accept)
 
 
 def test_primitive_states_follow_the_length_of_its_exemplars():
@@ -196,10 +196,10 @@ def test_a_movement_and_its_return_form_separate_pure_primitives():
     lib = PrimitiveLibrary(rate=30.0)
     for lab, s in labelled:
         lib.observe(s, label=lab)
-    names = sorted(lib.nodes[p].majority_label() for p in lib.primitives)
+    names = sorted(lib.nodes_[p].majority_label() for p in lib.primitives)
     assert names == ["BL", "BR", "TL", "TR"]
     for p in lib.primitives:
-        node = lib.nodes[p]
+        node = lib.nodes_[p]
         assert node.labels.most_common(1)[0][1] >= 0.95 * sum(node.labels.values())
         assert len(node.exemplars) >= lib.config.min_exemplars  # every primitive keeps its own
 

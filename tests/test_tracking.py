@@ -199,7 +199,21 @@ def test_train_tracker_and_evaluate_from_the_command_line(learner, tmp_path):
     assert main(args) == 0
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["balance"] == [45.0, 8.0, 30.0, 3.0] and cfg["amc"] == [str(amc)] and cfg["kp_scale"] == 4.0
-    assert NumpyPolicy.load(out).meta["config"]["balance"] == [45.0, 8.0, 30.0, 3.0]
+    meta = NumpyPolicy.load(out).meta
+    assert meta["config"]["balance"] == [45.0, 8.0, 30.0, 3.0]
+    # the generated sequences it trained and validated on are recorded, and evaluation avoids them
+    from agents.tracker_job import references, seen_in_training
+
+    train, held = meta["training_sequences"], meta["validation_sequences"]
+    assert (
+        len(train) == 8
+        and len(held) == 4
+        and all(len(s) == 8 and all(isinstance(i, int) for i in s) for s in train)
+    )
+    assert train == [
+        [int(m.labels[b]) for b in m.boundaries] for m in references(str(tmp_path / "learn"), 8, 8, 0)[0]
+    ]
+    assert seen_in_training(str(tmp_path / "learn"), [NumpyPolicy.load(out)], 8) == train + held
     assert main(["evaluate", str(out), "--sequences", "1", "--length", "3"]) == 0
     report = json.loads((out / "evaluation.json").read_text())
     assert set(report) >= {"policy", "pd_only", "reflex_only"} and report["balance"] == [45.0, 8.0, 30.0, 3.0]

@@ -18,7 +18,7 @@ def evaluate(
     kp_scale: float = 4.0,
     action_filter: float = 0.0,
 ) -> dict:
-    """Run a policy from the first frame of each reference; the figures of issue #9.
+    """Run a policy from the first frame of each reference; its tracking figures.
 
     ``balance``, ``kp_scale``, ``action_filter``: the env settings the policy
     was trained with (:func:`~agents.tracking.config.env_settings` reads them from a policy's metadata).

@@ -36,7 +36,7 @@ def primitive_paths(library, pid: int) -> dict[str, np.ndarray]:
     """Pose-feature paths (T, K) of one primitive by each motion generator."""
     gen = library.trajectory(pid)
     K = gen.shape[1]
-    ex = [e.frames[:, :K] for e in library.nodes[pid].exemplars]
+    ex = [e.frames[:, :K] for e in library.nodes_[pid].exemplars]
     return {
         "hmm_mean": gen,
         "replay_medoid": ex[mm.medoid(ex)],

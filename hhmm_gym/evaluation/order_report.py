@@ -106,7 +106,7 @@ def true_chain_rows(transmat, names) -> tuple[np.ndarray, np.ndarray, list[str]]
 
 def _true_chain(true_chain, library, n: int) -> tuple[np.ndarray, np.ndarray, list[str], list[str]]:
     rows, w, names = true_chain_rows(*true_chain)
-    labels = [library.nodes[p].majority_label() or "" for p in range(n)]
+    labels = [library.nodes_[p].majority_label() or "" for p in range(n)]
     if not set(labels) & set(names):
         raise ValueError(
             f"no primitive is labelled with a state of the true chain ({', '.join(names)}): "

@@ -115,7 +115,7 @@ class PrimitiveLibrary:
 
     Attributes
     ----------
-    nodes : dict of int to Node
+    nodes_ : dict of int to Node
         The root (-1) and the primitives (0, 1, ...).
     n_observed : int
     """
@@ -129,26 +129,26 @@ class PrimitiveLibrary:
         self.config = config or LibraryConfig()
         self.n_features = n_features
         self.rate = float(rate)
-        self.nodes: dict[int, Node] = {ROOT: Node(ROOT, None)}
+        self.nodes_: dict[int, Node] = {ROOT: Node(ROOT, None)}
         self.n_observed = 0
         self._bank: ModelBank | None = None
 
     # ------------------------------------------------------------------ queries
     @property
     def primitives(self) -> list[int]:
-        return [i for i in self.nodes if i >= 0]
+        return [i for i in self.nodes_ if i >= 0]
 
     @property
     def n_primitives(self) -> int:
-        return len(self.nodes) - 1
+        return len(self.nodes_) - 1
 
     @property
     def leaves(self) -> list[int]:
-        return [i for i in self.primitives if not self.nodes[i].children]
+        return [i for i in self.primitives if not self.nodes_[i].children]
 
     def name(self, pid: int) -> str:
         """``"P3"``, or ``"P3:AR"`` with the majority true label where labels were given."""
-        lab = self.nodes[pid].majority_label()
+        lab = self.nodes_[pid].majority_label()
         return f"P{pid}:{lab}" if lab else f"P{pid}"
 
     def walk(self) -> Iterator[tuple[int, Node]]:
@@ -156,7 +156,7 @@ class PrimitiveLibrary:
         stack = [(0, ROOT)]
         while stack:
             depth, nid = stack.pop()
-            node = self.nodes[nid]
+            node = self.nodes_[nid]
             yield depth, node
             stack.extend((depth + 1, c) for c in reversed(node.children))
 
@@ -175,9 +175,9 @@ class PrimitiveLibrary:
         return "\n".join(lines)
 
     def model(self, pid: int) -> GaussianHMM:
-        if pid not in self.nodes or pid < 0:
+        if pid not in self.nodes_ or pid < 0:
             raise KeyError(f"no primitive {pid}; known: {self.primitives}")
-        return self.nodes[pid].model
+        return self.nodes_[pid].model
 
     # --------------------------------------------------------------- recognition
     def _frames(self, segment) -> tuple[np.ndarray, bool]:
@@ -232,7 +232,7 @@ class PrimitiveLibrary:
         if self.n_primitives == 0:
             return np.zeros(0)
         if self._bank is None:
-            self._bank = ModelBank([self.nodes[i].model for i in self.primitives])
+            self._bank = ModelBank([self.nodes_[i].model for i in self.primitives])
         return self._bank.log_likelihood(z)
 
     def recognise(self, frames: np.ndarray) -> tuple[int | None, np.ndarray, np.ndarray]:
@@ -255,7 +255,7 @@ class PrimitiveLibrary:
     def _recognise(self, z: np.ndarray, ex: Exemplar | None) -> tuple[int | None, np.ndarray, np.ndarray]:
         ll = self._score(z)
         per = ll / len(z)
-        acc = np.array([per[i] >= self.nodes[i].accept for i in self.primitives], dtype=bool)
+        acc = np.array([per[i] >= self.nodes_[i].accept for i in self.primitives], dtype=bool)
         return self._pick(per, acc, z, ex), ll, acc
 
     def _pick(self, per: np.ndarray, acc: np.ndarray, z: np.ndarray, ex: Exemplar | None) -> int | None:
@@ -272,7 +272,7 @@ class PrimitiveLibrary:
             return int(ok[np.argmax(per[ok])])
         if ex is None:
             ex = self._encode(z, -1, None)
-        d = [self._distance(ex, self.nodes[self.primitives[k]], float(per[k])) for k in ok]
+        d = [self._distance(ex, self.nodes_[self.primitives[k]], float(per[k])) for k in ok]
         return int(ok[int(np.argmin(d))])
 
     # ------------------------------------------------------------------ learning
@@ -375,13 +375,13 @@ class PrimitiveLibrary:
         split off from its parent: the parent, retrained on what it kept,
         no longer covers it.
         """
-        node = self.nodes[ROOT]
+        node = self.nodes_[ROOT]
         pos = {pid: k for k, pid in enumerate(self.primitives)}
         dist: dict[int, float] = {}
 
         def near(u: int) -> float:
             if u not in dist:
-                dist[u] = self._distance(ex, self.nodes[u], per_frame[pos[u]])
+                dist[u] = self._distance(ex, self.nodes_[u], per_frame[pos[u]])
             return dist[u]
 
         while node.children:
@@ -390,13 +390,13 @@ class PrimitiveLibrary:
                 stack = [c]
                 while stack:
                     u = stack.pop()
-                    stack.extend(self.nodes[u].children)
+                    stack.extend(self.nodes_[u].children)
                     d = near(u)
-                    if d <= self.nodes[u].radius and (best is None or d < best[0]):
+                    if d <= self.nodes_[u].radius and (best is None or d < best[0]):
                         best = (d, c)
             if best is None or (not node.is_root and near(node.id) <= best[0]):
                 break  # no child's subtree has it, or this primitive is nearer
-            node = self.nodes[best[1]]
+            node = self.nodes_[best[1]]
         return node
 
     @staticmethod
@@ -482,7 +482,7 @@ class PrimitiveLibrary:
         comparable with the distances between exemplars a cluster is judged by.
         Cached on the exemplar until the child changes.
         """
-        c = self.nodes[cid]
+        c = self.nodes_[cid]
         key = (cid, c.version, tuple(e.index for e in c.exemplars))
         cache = ex.__dict__.setdefault("_child_cache", {})
         if key not in cache:
@@ -496,7 +496,7 @@ class PrimitiveLibrary:
         """The models of child ``cid``'s exemplars as one bank (one call scores a segment under all)."""
         banks = self.__dict__.setdefault("_exemplar_banks", {})
         if banks.get(cid, (None,))[0] != key:
-            banks[cid] = (key, ModelBank([e.model for e in self.nodes[cid].exemplars]))
+            banks[cid] = (key, ModelBank([e.model for e in self.nodes_[cid].exemplars]))
         return banks[cid][1]
 
     def _splits(self, D: np.ndarray, inside: np.ndarray) -> bool:
@@ -576,7 +576,7 @@ class PrimitiveLibrary:
             if e.label is not None:
                 child.labels[e.label] += 1
         node.remove(~inside)
-        self.nodes[pid] = child
+        self.nodes_[pid] = child
         node.children.append(pid)
         self._train(child)
         if not node.is_root:
@@ -593,7 +593,7 @@ class PrimitiveLibrary:
 
     def _accepted(self, pid: int, exemplars: list[Exemplar]) -> np.ndarray:
         """Which of ``exemplars`` primitive ``pid`` accepts, shape (len(exemplars),) bool."""
-        node = self.nodes[pid]
+        node = self.nodes_[pid]
         return self._under(node.model, exemplars) >= node.accept
 
     def _member_spread(self, node: Node) -> np.ndarray:
@@ -631,18 +631,18 @@ class PrimitiveLibrary:
         int or None
             The primitive it was merged into.
         """
-        new = self.nodes[pid]
+        new = self.nodes_[pid]
         best = self._same_movement(pid, [q for q in self.primitives if q != pid])
         if best is None:
             return None
         q = best[1]
-        parent = self.nodes[new.parent]
+        parent = self.nodes_[new.parent]
         parent.children.remove(pid)
         for c in new.children:  # (a child formed this very step has none, but keep the tree whole)
-            self.nodes[c].parent = q
-            self.nodes[q].children.append(c)
-        del self.nodes[pid]
-        self._adopt(self.nodes[q], new.exemplars)
+            self.nodes_[c].parent = q
+            self.nodes_[q].children.append(c)
+        del self.nodes_[pid]
+        self._adopt(self.nodes_[q], new.exemplars)
         self._bank = None
         log.info(
             "the new cluster is primitive %s's movement (distance %.2f x their spread): merged into it",
@@ -659,12 +659,12 @@ class PrimitiveLibrary:
         (ratio, id) or None
             The nearest such primitive and its distance over the spread.
         """
-        new = self.nodes[pid]
+        new = self.nodes_[pid]
         inner_new = float(np.mean(self._member_spread(new)))
         share = self.config.merge_accept
         best: tuple[float, int] | None = None
         for q in others:
-            old = self.nodes[q]
+            old = self.nodes_[q]
             if len(old.exemplars) < 2:
                 continue
             # acceptance first: a few likelihoods, where the distance needs every pair of segments
@@ -679,10 +679,10 @@ class PrimitiveLibrary:
         return best
 
     def _ancestors(self, pid: int) -> set[int]:
-        out, u = set(), self.nodes[pid].parent
+        out, u = set(), self.nodes_[pid].parent
         while u is not None and u != ROOT:
             out.add(u)
-            u = self.nodes[u].parent
+            u = self.nodes_[u].parent
         return out
 
     def _merge_existing(self, pid: int) -> tuple[int, int] | None:
@@ -699,7 +699,7 @@ class PrimitiveLibrary:
         -------
         (keep, drop) or None
         """
-        near = {self.nodes[pid].parent, *self.nodes[pid].children}  # a parent and child may merge
+        near = {self.nodes_[pid].parent, *self.nodes_[pid].children}  # a parent and child may merge
         up = self._ancestors(pid)
         others = [
             q
@@ -725,32 +725,32 @@ class PrimitiveLibrary:
         ndarray of int, shape (M,)
             The new id of every old id (``drop`` -> ``keep``'s new id).
         """
-        if keep == drop or keep not in self.nodes or drop not in self.nodes or min(keep, drop) < 0:
+        if keep == drop or keep not in self.nodes_ or drop not in self.nodes_ or min(keep, drop) < 0:
             raise ValueError(f"cannot merge primitive {drop} into {keep}; known: {self.primitives}")
-        direct = self.nodes[drop].parent == keep or self.nodes[keep].parent == drop
+        direct = self.nodes_[drop].parent == keep or self.nodes_[keep].parent == drop
         if not direct and (drop in self._ancestors(keep) or keep in self._ancestors(drop)):
             raise ValueError(f"primitives {keep} and {drop} are ancestor and descendant: not merged")
-        if self.nodes[keep].parent == drop:  # the child stays, in its parent's place
-            k = self.nodes[keep]
-            up = self.nodes[self.nodes[drop].parent]
-            self.nodes[drop].children.remove(keep)
+        if self.nodes_[keep].parent == drop:  # the child stays, in its parent's place
+            k = self.nodes_[keep]
+            up = self.nodes_[self.nodes_[drop].parent]
+            self.nodes_[drop].children.remove(keep)
             up.children[up.children.index(drop)] = keep
             up.children.append(drop)  # removed again below
             k.parent = up.id
-        k, d = self.nodes[keep], self.nodes[drop]
-        M = max(self.nodes) + 1  # ids 0 .. M-1 before
+        k, d = self.nodes_[keep], self.nodes_[drop]
+        M = max(self.nodes_) + 1  # ids 0 .. M-1 before
         labels = k.labels + d.labels
-        self.nodes[d.parent].children.remove(drop)
+        self.nodes_[d.parent].children.remove(drop)
         for c in d.children:
-            self.nodes[c].parent = keep
+            self.nodes_[c].parent = keep
             k.children.append(c)
-        del self.nodes[drop]
+        del self.nodes_[drop]
         self._adopt(k, d.exemplars)
         k.labels = labels
         remap = np.array([i if i < drop else i - 1 for i in range(M)])
         remap[drop] = remap[keep]
         nodes: dict[int, Node] = {}
-        for nid, node in self.nodes.items():
+        for nid, node in self.nodes_.items():
             new_id = ROOT if nid == ROOT else int(remap[nid])
             node.id = new_id
             if node.parent is not None and node.parent != ROOT:
@@ -759,7 +759,7 @@ class PrimitiveLibrary:
             nodes[new_id] = node
             for e in node.exemplars:  # distances cached by child id
                 e.__dict__.pop("_child_cache", None)
-        self.nodes = dict(sorted(nodes.items()))
+        self.nodes_ = dict(sorted(nodes.items()))
         self.__dict__.pop("_exemplar_banks", None)
         self._bank = None
         return remap
@@ -796,26 +796,26 @@ class PrimitiveLibrary:
         list of int
             The observation indices of the segments taken in.
         """
-        root = self.nodes[ROOT]
-        if not root.exemplars or pid not in self.nodes:
+        root = self.nodes_[ROOT]
+        if not root.exemplars or pid not in self.nodes_:
             return []
         X, offsets = self._stacked(root.exemplars)
         per = self._bank_scores(X, offsets)  # (n, M) per frame
         pos = self.primitives.index(pid)
-        accept = np.array([self.nodes[q].accept for q in self.primitives])
+        accept = np.array([self.nodes_[q].accept for q in self.primitives])
         ok = per >= accept[None, :]
         take = ok[:, pos].copy()
         for i in np.flatnonzero(take):  # recognised as pid if it arrived now
             ex = root.exemplars[i]
             take[i] = self._pick(per[i], ok[i], ex.frames, ex) == pos
-        room = self.config.max_exemplars - len(self.nodes[pid].exemplars)
+        room = self.config.max_exemplars - len(self.nodes_[pid].exemplars)
         idx = np.flatnonzero(take)
         if room < len(idx):  # no more than it keeps: the newest (the oldest would go first)
             take[idx[: len(idx) - max(room, 0)]] = False
         if not take.any():
             return []
         moved = root.remove(~take)
-        self._adopt(self.nodes[pid], moved)
+        self._adopt(self.nodes_[pid], moved)
         log.info("primitive %s took in %d of the root's unknown segments", self.name(pid), len(moved))
         return [e.index for e in moved]
 
@@ -824,7 +824,7 @@ class PrimitiveLibrary:
         lens = np.diff(offsets)
         out = np.empty((len(lens), self.n_primitives))
         for k, q in enumerate(self.primitives):
-            out[:, k] = self.nodes[q].model.log_likelihood_stacked(X, offsets) / lens
+            out[:, k] = self.nodes_[q].model.log_likelihood_stacked(X, offsets) / lens
         return out
 
     # ---------------------------------------------------------------- generation
@@ -844,7 +844,7 @@ class PrimitiveLibrary:
         """
         model = self.model(pid)
         if n_frames is None:
-            n_frames = max(2, int(round(np.mean([len(e.frames) for e in self.nodes[pid].exemplars]))))
+            n_frames = max(2, int(round(np.mean([len(e.frames) for e in self.nodes_[pid].exemplars]))))
         traj = model.generate_mean_trajectory(n_frames)
         return traj[:, : self.n_features] if self.n_features else traj
 

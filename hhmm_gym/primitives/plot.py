@@ -23,7 +23,7 @@ def plot_tree(lib: PrimitiveLibrary, path: str | Path, title: str = "") -> Path:
     counter = [0]
 
     def place(nid: int, depth: int) -> float:
-        kids = lib.nodes[nid].children
+        kids = lib.nodes_[nid].children
         if not kids:
             x = float(counter[0])
             counter[0] += 1
@@ -37,7 +37,7 @@ def plot_tree(lib: PrimitiveLibrary, path: str | Path, title: str = "") -> Path:
     width = max(4.0, 1.3 * counter[0] + 1)
     fig, ax = plt.subplots(figsize=(width, 1.6 + 1.3 * (1 - min(y for _, y in pos.values()))))
     for nid, (x, y) in pos.items():
-        node = lib.nodes[nid]
+        node = lib.nodes_[nid]
         for c in node.children:
             cx, cy = pos[c]
             ax.plot([x, cx], [y, cy], color="0.5", lw=1, zorder=1)

@@ -213,7 +213,7 @@ def add_parsers(sub) -> None:
     e.add_argument("--length", type=int, default=8, help="primitives per sequence")
     e.add_argument("--seed", type=int, default=1000, help="seed of the held-out sequences")
     e.add_argument("--video", action="store_true", help="write evaluation.mp4")
-    e.add_argument("--out", help="run folder (default: the policy folder)")
+    e.add_argument("--out", help="run folder (default runs/eval-<time>; the policy folder is never written)")
     e.set_defaults(func=run_evaluate)
 
 
@@ -325,8 +325,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     learner_dir = args.learner or policy.meta.get("learner")
     avoid = seen_in_training(learner_dir, [policy], args.length)  # held out: not trained on
     refs, lr = references(learner_dir, args.sequences, args.length, args.seed, avoid=avoid)
-    out = Path(args.out or args.policy)
-    out.mkdir(parents=True, exist_ok=True)
+    out = new_run_dir(args.out, "eval")
     env = env_settings(policy.meta)
     report = {
         **output_header("hhmm-gym/tracking-evaluation", 1, command_settings(args)),

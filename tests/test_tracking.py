@@ -214,8 +214,10 @@ def test_train_tracker_and_evaluate_from_the_command_line(learner, tmp_path):
         [int(m.labels[b]) for b in m.boundaries] for m in references(str(tmp_path / "learn"), 8, 8, 0)[0]
     ]
     assert seen_in_training(str(tmp_path / "learn"), [NumpyPolicy.load(out)], 8) == train + held
-    assert main(["evaluate", str(out), "--sequences", "1", "--length", "3"]) == 0
-    report = json.loads((out / "evaluation.json").read_text())
+    ev = tmp_path / "eval"
+    assert main(["evaluate", str(out), "--sequences", "1", "--length", "3", "--out", str(ev)]) == 0
+    report = json.loads((ev / "evaluation.json").read_text())
+    assert not (out / "evaluation.json").exists()  # the policy's folder is not written
     assert set(report) >= {"policy", "pd_only", "reflex_only"} and report["balance"] == [45.0, 8.0, 30.0, 3.0]
     # the reflex, the same one the policy was trained with, is applied to it and to reflex_only only
     assert report["reflex_only"]["normalised_episode_length"] > report["pd_only"]["normalised_episode_length"]
@@ -249,3 +251,40 @@ def test_the_committed_free_root_policy_does_better_than_its_reflex_alone(tmp_pa
     # the residual helps: it stays up longer than its reflex alone and tracks better
     assert res["normalised_episode_length"] > reflex["normalised_episode_length"]
     assert res["normalised_return"] > reflex["normalised_return"]
+
+
+def test_numpy_policy_works_with_sb3_evaluate_policy():
+    import gymnasium as gym
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+
+    import envs  # noqa: F401
+
+    policy = NumpyPolicy.load(POLICY)
+    ref = markov_script(3, seed=0)
+    env = Monitor(
+        gym.make("hhmm_gym/Tracking-v0", references=[ref], root="fixed", **env_settings(policy.meta))
+    )
+    mean, std = evaluate_policy(policy, env, n_eval_episodes=2, deterministic=True)
+    assert np.isfinite(mean) and mean > 0 and std >= 0
+    obs, _ = env.reset(seed=0)
+    action, state = policy.predict(obs[None], deterministic=True)
+    assert action.shape == (1, 56) and state is None
+    np.testing.assert_array_equal(action[0], policy(obs))
+    with pytest.raises(ValueError, match="deterministic"):
+        policy.predict(obs, deterministic=False)
+
+
+def test_evaluate_leaves_the_policy_folder_untouched(tmp_path, monkeypatch):
+    import shutil
+
+    from agents.cli import main
+
+    folder = tmp_path / "policies" / "tracking_fixed"
+    shutil.copytree(POLICY, folder)
+    before = {p.name: p.stat().st_mtime_ns for p in folder.iterdir()}
+    monkeypatch.chdir(tmp_path)
+    assert main(["evaluate", str(folder), "--sequences", "1", "--length", "3"]) == 0
+    assert {p.name: p.stat().st_mtime_ns for p in folder.iterdir()} == before
+    (run,) = (tmp_path / "runs").iterdir()
+    assert run.name.startswith("eval-") and (run / "evaluation.json").is_file()

@@ -54,6 +54,24 @@ class NumpyPolicy:
         a = x @ W.T + b
         return np.clip(np.tanh(a) if self.squash else a, -1.0, 1.0).astype(np.float32)
 
+    def predict(
+        self,
+        observation: np.ndarray,
+        state=None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
+        """SB3's ``predict`` signature, so ``evaluate_policy`` and other SB3 tools take this policy.
+
+        The exported actor is deterministic (the mean action); ``deterministic=False`` is refused
+        rather than silently ignored. Returns ``(actions, None)``: no recurrent state.
+        """
+        if not deterministic:
+            raise ValueError(
+                "an exported NumpyPolicy is deterministic; call predict(..., deterministic=True)"
+            )
+        return self(observation), None
+
     def save(self, folder: str | Path) -> Path:
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+from datetime import datetime
 from pathlib import Path
 
 from envs.sources import load_source
@@ -203,6 +204,7 @@ def run(args: argparse.Namespace) -> int:
     learner, watched, held, chain = load_inputs(args.run, args.held_out, args.held_out_seed)
     result = generation_report(learner, watched, held, chain, settings)  # before any folder is made
     result.report["run"] = str(Path(args.run).resolve())
+    result.report["written"] = datetime.now().isoformat(timespec="seconds")
     result.report["command"] = command_settings(args)
     result.report["packages"] = package_versions()
     with RunFolder(args.out, "evaluate-generation") as folder:

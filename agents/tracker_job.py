@@ -150,7 +150,7 @@ def add_parsers(sub) -> None:
     )
     p.add_argument("--learner", help="a learn run folder or learner.npz whose sequences to track")
     p.add_argument("--root", choices=["fixed", "free"], default="fixed", help="pelvis pinned or free")
-    p.add_argument("--algo", choices=["ppo", "sac"], default="ppo")
+    p.add_argument("--algo", choices=["ppo", "sac"], default="ppo", help="the SB3 algorithm")
     p.add_argument("--steps", type=int, default=TrackerConfig().total_steps, help="environment steps in all")
     p.add_argument("--envs", type=int, default=2, help="parallel environments")
     p.add_argument("--references", type=int, default=8, help="training sequences")
@@ -315,6 +315,11 @@ def run_train(args: argparse.Namespace) -> int:
     meta["learner"] = str(Path(args.learner).resolve()) if args.learner else None
     meta.update(recorded)
     (out / "policy.json").write_text(json.dumps(meta, indent=2))
+    best = out / "best" / "policy.json"
+    if best.is_file():  # the best checkpoint was trained on the same sequences
+        best_meta = json.loads(best.read_text())
+        best_meta.update({"learner": meta["learner"], **recorded})
+        best.write_text(json.dumps(best_meta, indent=2))
     print(f"wrote {out}/ (policy.npz, policy.json, curve.csv, curve.png, checkpoints/)")
     return 0
 

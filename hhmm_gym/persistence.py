@@ -434,7 +434,7 @@ def check_loaded(name: str, obj: Any) -> None:
     elif name.endswith(":PrimitiveLibrary"):
         nodes = getattr(obj, "nodes_", None)
         if not isinstance(nodes, dict) or -1 not in nodes:
-            _fail(name, "nodes must be a dict holding the root (-1)")
+            _fail(name, "nodes_ must be a dict holding the root (-1)")
         _int(name, obj, "n_observed")
     elif name.endswith(":OnlineSegmenter"):
         _int(name, obj, "n_frames")

@@ -214,6 +214,7 @@ def test_train_tracker_and_evaluate_from_the_command_line(learner, tmp_path):
         [int(m.labels[b]) for b in m.boundaries] for m in references(str(tmp_path / "learn"), 8, 8, 0)[0]
     ]
     assert seen_in_training(str(tmp_path / "learn"), [NumpyPolicy.load(out)], 8) == train + held
+    assert NumpyPolicy.load(out / "best").meta["training_sequences"] == train  # the best checkpoint too
     ev = tmp_path / "eval"
     assert main(["evaluate", str(out), "--sequences", "1", "--length", "3", "--out", str(ev)]) == 0
     report = json.loads((ev / "evaluation.json").read_text())

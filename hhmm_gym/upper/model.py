@@ -112,7 +112,7 @@ def check_loglik(seg_loglik: np.ndarray, n_states: int, min_len: int = 1) -> np.
         with zero likelihood under every state.
     """
     L = as_float_array(
-        seg_loglik, "segment log-likelihoods", ndim=2, expect="(T_s, N_h)", width=n_states,
+        seg_loglik, "the segment log-likelihood matrix", ndim=2, expect="(T_s, N_h)", width=n_states,
         unit="columns (states)", hint="call add_state() when the library forms a primitive",
     )  # fmt: skip
     if L.shape[0] < min_len:

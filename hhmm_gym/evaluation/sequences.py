@@ -27,6 +27,8 @@ from typing import Protocol
 
 import numpy as np
 
+from ..upper import UpperHMM
+
 #: Probabilities are floored here before taking logs, so a model that gives a seen transition
 #: probability zero scores a finite (very low) log-likelihood; the count of such transitions is reported.
 LOG_FLOOR = 1e-6
@@ -156,30 +158,16 @@ def bootstrap_floor(
     _, bi = ngram_counts(obs, n_states)
     first = np.bincount([r[0] for r in obs], minlength=n_states).astype(float)
     rows = bi.sum(1, keepdims=True)
-    chain = _FittedChain(first / first.sum(), np.where(rows > 0, bi / np.maximum(rows, 1), 1.0 / n_states))
+    chain = UpperHMM(n_states)  # the fitted chain, every row trained: its walks never stop early
+    chain.startprob_ = first / first.sum()
+    chain.transmat_ = np.where(rows > 0, bi / np.maximum(rows, 1), 1.0 / n_states)
+    chain.trained_ = np.ones(n_states, dtype=bool)
     out = {"unigram_tv": [], "bigram_tv": []}
     for _ in range(draws):
         d = ngram_distances(matched_walks(chain, obs, rng, repeats=1), obs, n_states)
         for k in out:
             out[k].append(d[k])
     return {k: float(np.mean(v)) for k, v in out.items()}
-
-
-class _FittedChain:
-    """A first-order chain that samples like an upper HMM (every row trained)."""
-
-    def __init__(self, startprob: np.ndarray, transmat: np.ndarray) -> None:
-        self.startprob_, self.transmat_ = startprob, transmat
-
-    def sample(self, n: int, random_state=None, start: int | None = None) -> list[int]:
-        rng = np.random.default_rng(random_state)
-        k = len(self.startprob_)
-        s = int(rng.choice(k, p=self.startprob_)) if start is None else int(start)
-        out = [s]
-        while len(out) < n:
-            s = int(rng.choice(k, p=self.transmat_[s]))
-            out.append(s)
-        return out
 
 
 def log_likelihood_per_symbol(

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import as_upper_sequences, check_loglik
+from .model import as_upper_sequences, chain_log_likelihood, check_loglik
 
 
 class TransitionGraph:
@@ -100,8 +100,7 @@ class TransitionGraph:
             S = np.asarray(seq)
             if S.ndim == 2:
                 S = np.argmax(check_loglik(S, self.n_states), axis=1)
-            with np.errstate(divide="ignore"):
-                out.append(float(np.log(self.startprob_[S[0]]) + np.log(self.transmat_[S[:-1], S[1:]]).sum()))
+            out.append(chain_log_likelihood(self.startprob_, self.transmat_, S))
         return np.array(out)
 
     def score(self, sequences) -> float:

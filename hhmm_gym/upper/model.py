@@ -407,14 +407,20 @@ class UpperHMM:
     def _log_likelihood_one(self, sequence) -> float:
         S = np.asarray(sequence)
         if S.ndim == 1:
-            if len(S) == 0:
-                raise ValueError("empty sequence")
-            with np.errstate(divide="ignore"):
-                return float(np.log(self.startprob_[S[0]]) + np.log(self.transmat_[S[:-1], S[1:]]).sum())
+            return chain_log_likelihood(self.startprob_, self.transmat_, S)
         L = check_loglik(S, self.n_states)
         shift = L.max(axis=1, keepdims=True)
         _, ll = forward(L - shift, self.startprob_, self.transmat_)
         return float(ll + shift.sum())
+
+
+def chain_log_likelihood(startprob: np.ndarray, transmat: np.ndarray, ids) -> float:
+    """``log P(ids)`` under a first-order chain (``-inf`` where it takes a zero-probability step)."""
+    S = np.asarray(ids)
+    if len(S) == 0:
+        raise ValueError("empty sequence")
+    with np.errstate(divide="ignore"):
+        return float(np.log(startprob[S[0]]) + np.log(transmat[S[:-1], S[1:]]).sum())
 
 
 def as_upper_sequences(sequences) -> list:

@@ -90,6 +90,18 @@ class SegmenterConfig:
         Neither piece of a turning-point cut may be shorter than this (at
         30 Hz 9 frames, one fewer than the primitive library encodes: such
         a piece is skipped there as too short).
+    cycle_corr : float or None
+        A moving segment that repeats a movement is cut into its cycles, at
+        one phase (:func:`~hhmm_gym.segmentation.cycles.cycle_cuts`): when its
+        normalised autocorrelation r has a peak at a lag P between
+        ``min_period`` and ``max_period`` that rises from the trough before
+        it by at least twice this, ``(r(P) - min r(lag < P)) / 2 >=
+        cycle_corr`` (1 for a pure sinusoid), and the segment holds at least
+        two periods. The window densities see a periodic bout as
+        one regime, so this is what makes one segment one repetition. None:
+        no such cuts.
+    min_period, max_period : float
+        Shortest and longest period of a cycle cut, in seconds.
     max_abs_value : float
         A frame with a feature beyond +-this is refused (pose features are
         angles in radians and heights in metres: 100 is 16 turns; a larger
@@ -116,6 +128,9 @@ class SegmenterConfig:
     speed_span: float = 1 / 3
     turn_ratio: float | None = 0.3
     min_stroke: float = 0.3
+    cycle_corr: float | None = 0.5
+    min_period: float = 0.4
+    max_period: float = 2.5
     max_abs_value: float = 100.0
 
     def __post_init__(self) -> None:
@@ -147,6 +162,12 @@ class SegmenterConfig:
                 raise ValueError(f"SegmenterConfig.{name} must be > 0, got {getattr(self, name)}")
         if self.turn_ratio is not None and not 0 < self.turn_ratio < 1:
             raise ValueError(f"SegmenterConfig.turn_ratio must be in (0, 1) or None, got {self.turn_ratio}")
+        if self.cycle_corr is not None and not 0 < self.cycle_corr < 1:
+            raise ValueError(f"SegmenterConfig.cycle_corr must be in (0, 1) or None, got {self.cycle_corr}")
+        if not 0 < self.min_period < self.max_period:
+            raise ValueError(
+                f"SegmenterConfig: need 0 < min_period < max_period, got {self.min_period}, {self.max_period}"
+            )
         if self.position_weight < 0 or self.min_segment < 0 or self.speed_span < 0:
             raise ValueError("SegmenterConfig: position_weight, min_segment and speed_span must be >= 0")
         if self.horizon <= self.window:
@@ -173,6 +194,9 @@ class SegmenterConfig:
             smooth_half=max(1, int(round(self.speed_span * rate / 2))),
             turn_ratio=self.turn_ratio,
             min_stroke=n(self.min_stroke, 2),
+            min_period=0 if self.cycle_corr is None else n(self.min_period, 2),
+            max_period=n(self.max_period, 3),
+            cycle_corr=1.0 if self.cycle_corr is None else float(self.cycle_corr),
         )
 
     def to_dict(self) -> dict:
@@ -195,6 +219,9 @@ class FrameSettings:
     smooth_half: int
     turn_ratio: float | None = None
     min_stroke: int = 2
+    min_period: int = 0
+    max_period: int = 0
+    cycle_corr: float = 1.0
 
     @property
     def first_embedded(self) -> int:

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import FrameSettings, SegmenterConfig
+from .cycles import cycle_cuts
 from .signal import speed
 from .windows import window_distance_band
 
@@ -28,7 +29,9 @@ class Segment:
     cut : str
         Why it ended: ``"boundary"``, ``"idle"`` (an idle span begins),
         ``"moving"`` (an idle span ends), ``"turn"`` (the body stops and
-        turns back: :func:`turning_points`), ``"max_segment"`` or ``"end"``.
+        turns back: :func:`turning_points`), ``"cycle"`` (one repetition of a
+        periodic movement ends: :func:`~hhmm_gym.segmentation.cycles.cycle_cuts`),
+        ``"max_segment"`` or ``"end"``.
     """
 
     start: int
@@ -170,6 +173,25 @@ def turning_points(frames: np.ndarray, fs: FrameSettings) -> list[int]:
     return sorted(cuts)
 
 
+def interior_cuts(frames: np.ndarray, fs: FrameSettings) -> list[tuple[int, str]]:
+    """Cuts inside a moving segment: its cycles (:func:`cycle_cuts`), then turning points in each.
+
+    Returns
+    -------
+    list of (int, str)
+        Sorted positions from the segment's start, each with why it is cut
+        (``"cycle"`` or ``"turn"``).
+    """
+    out: list[tuple[int, str]] = []
+    a = 0
+    for b in [*cycle_cuts(frames, fs), len(frames)]:
+        out += [(a + t, "turn") for t in turning_points(frames[a:b], fs)]
+        if b < len(frames):
+            out.append((b, "cycle"))
+        a = b
+    return out
+
+
 _ORDER = {"idle_end": 0, "boundary": 1, "idle_start": 2}
 
 
@@ -197,8 +219,8 @@ class Assembler:
         frames = self.get_frames(self.cursor, end)
         a = self.cursor
         if not self.idle_open:
-            for t in turning_points(frames, self.fs):
-                out.append(Segment(a, self.cursor + t, frames[a - self.cursor : t], False, "turn"))
+            for t, why in interior_cuts(frames, self.fs):
+                out.append(Segment(a, self.cursor + t, frames[a - self.cursor : t], False, why))
                 a = self.cursor + t
         out.append(Segment(a, end, frames[a - self.cursor :], self.idle_open, cut))
         self.cursor = end

@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hhmm_gym.evaluation.recognition import online_and_final_labels
 from hhmm_gym.learner import IncrementalHHMMLearner, LearnerConfig
 from hhmm_gym.metrics import strict_scores
 from hhmm_gym.motion import load_amc, pose_features
@@ -177,22 +178,11 @@ def load_recordings(data: Path, max_seconds: float | None = None) -> list[dict]:
 def frame_labels(
     learner: IncrementalHHMMLearner, start: int, n: int, F: np.ndarray
 ) -> tuple[np.ndarray, ...]:
-    """Per-frame primitive ids (-1 unknown or idle) for frames ``start .. start + n``: online and final."""
-    online = np.full(n, -1)
-    final = np.full(n, -1)
-    lib = learner.library
-    for s in learner.segments:
-        a, b = s["start"] - start, s["end"] - start
-        if b <= 0 or a >= n:
-            continue
-        a, b = max(a, 0), min(b, n)
-        if s["primitive"] is not None:
-            online[a:b] = s["primitive"]
-        if not s["idle"] and not s.get("skipped") and lib.n_primitives and b - a >= 2:
-            best, _, _ = lib.recognise(F[a:b])
-            if best is not None:
-                final[a:b] = best
-    return online, final
+    """Per-frame primitive ids (-1 unknown or idle) for frames ``start .. start + n``: online and final.
+
+    :func:`hhmm_gym.evaluation.recognition.online_and_final_labels` on ``F[:n]``.
+    """
+    return online_and_final_labels(learner, F[:n], start)
 
 
 def _scores(prim: np.ndarray, labels: np.ndarray, prefix: str) -> dict[str, float]:

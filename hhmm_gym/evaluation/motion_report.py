@@ -8,7 +8,7 @@ from ..generation import join, sequence_motion
 from ..motion import Motion, features_to_qpos, pose_features
 from ..motion.humanoid import N_HINGES, plant_feet
 from . import motion as mm
-from .order_report import recognise_segments
+from .recognition import recognise_segments
 from .settings import ANGLES, JERK_SMOOTH, GenerationSettings
 
 

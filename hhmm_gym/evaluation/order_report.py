@@ -10,26 +10,6 @@ from . import sequences as sq
 from .settings import GenerationSettings
 
 
-def recognise_segments(library, segments, features: np.ndarray) -> list[int | None]:
-    """The final library's primitive for each segment (None: idle, skipped, too short or unknown).
-
-    Parameters
-    ----------
-    segments : list of dict or Segment
-        With ``start``, ``end`` (frames of ``features``) and ``idle``.
-    features : ndarray, shape (T, K)
-    """
-    out: list[int | None] = []
-    for s in segments:
-        get = s.get if isinstance(s, dict) else lambda k, d=None, s=s: getattr(s, k, d)
-        a, b = int(get("start")), int(get("end"))
-        if get("idle") or get("skipped") or b - a < 2 or library.n_primitives == 0:
-            out.append(None)
-            continue
-        out.append(library.recognise(features[a:b])[0])
-    return out
-
-
 def runs_of(ids: list[int | None]) -> list[list[int]]:
     """Runs of consecutive recognised ids (None ends a run)."""
     runs, cur = [], []

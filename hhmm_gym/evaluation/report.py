@@ -39,12 +39,12 @@ import numpy as np
 from ..motion import Motion, pose_features
 from .motion_report import _executions, _whole_motion, motion_section, primitive_paths, sequence_motions
 from .order_report import (
-    recognise_segments,
     runs_of,
     segment_motion,
     sequence_section,
     true_chain_rows,
 )
+from .recognition import recognise_segments
 from .settings import ANGLES, JERK_SMOOTH, GenerationSettings
 
 __all__ = [

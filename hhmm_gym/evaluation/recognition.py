@@ -1,0 +1,104 @@
+"""Watched segments re-recognised by a library, and segment labels painted onto frames.
+
+The one place that turns a learner's segments into per-frame primitive
+labels: the main job's report, the sweep, ``scripts/eval_cmu.py`` and the
+generation report all use it, so "final labels" mean the same everywhere.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def _field(s, key: str, default=None):
+    return s.get(key, default) if isinstance(s, dict) else getattr(s, key, default)
+
+
+def recognise_segments(
+    library,
+    segments: Sequence,
+    features: np.ndarray | None = None,
+    start: int = 0,
+    frames: Sequence[np.ndarray | None] | None = None,
+) -> list[int | None]:
+    """The library's primitive for each segment (None: idle, skipped, too short, unknown or not given).
+
+    Parameters
+    ----------
+    library : PrimitiveLibrary
+    segments : list of dict or Segment
+        With ``start``, ``end`` (stream frames) and ``idle``; a dict may mark ``skipped``.
+    features : ndarray, shape (T, K), optional
+        The frames from stream frame ``start`` on; a segment is clipped to them.
+    start : int
+        Stream frame of ``features[0]``.
+    frames : list of ndarray or None, optional
+        Instead of ``features``: each segment's own frames, shape (end - start, K)
+        (None where they were not kept).
+
+    Returns
+    -------
+    list of int or None, one per segment
+    """
+    if (features is None) == (frames is None):
+        raise ValueError("give either features or frames")
+    out: list[int | None] = []
+    for i, s in enumerate(segments):
+        if _field(s, "idle") or _field(s, "skipped") or library.n_primitives == 0:
+            out.append(None)
+            continue
+        if frames is not None:
+            x = frames[i]
+        else:
+            a, b = max(int(_field(s, "start")) - start, 0), min(int(_field(s, "end")) - start, len(features))
+            x = features[a:b] if b > a else None
+        out.append(None if x is None or len(x) < 2 else library.recognise(x)[0])
+    return out
+
+
+def paint_frames(segments: Sequence, ids: Sequence[int | None], n: int, start: int = 0) -> np.ndarray:
+    """Per-frame ids for stream frames ``start .. start + n``: each segment's id over its frames.
+
+    Parameters
+    ----------
+    segments : list of dict or Segment
+    ids : list of int or None
+        One per segment; None is painted -1 (unknown or idle).
+    n, start : int
+
+    Returns
+    -------
+    ndarray of int, shape (n,)
+    """
+    out = np.full(n, -1, dtype=np.int64)
+    for s, i in zip(segments, ids, strict=True):
+        a, b = max(int(_field(s, "start")) - start, 0), min(int(_field(s, "end")) - start, n)
+        if i is not None and b > a:
+            out[a:b] = i
+    return out
+
+
+def online_and_final_labels(learner, features: np.ndarray, start: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame primitive ids (-1 unknown or idle) for the frames ``features`` the learner watched.
+
+    Parameters
+    ----------
+    learner : IncrementalHHMMLearner
+    features : ndarray, shape (n, K)
+        What it watched from stream frame ``start`` on.
+    start : int
+
+    Returns
+    -------
+    online : ndarray of int, shape (n,)
+        Each segment's primitive as recognised when it arrived.
+    final : ndarray of int, shape (n,)
+        Every segment re-recognised by the final library.
+    """
+    segs = learner.segments
+    n = len(features)
+    online = paint_frames(segs, [s["primitive"] for s in segs], n, start)
+    final = paint_frames(segs, recognise_segments(learner.library, segs, features, start), n, start)
+    return online, final

@@ -33,13 +33,32 @@ RATE = 30.0
 
 
 def run_online(frames: np.ndarray) -> tuple[list, OnlineSegmenter, float]:
+    """Segments, the segmenter, seconds; each segment's ``latency``: frames from its end to its emission."""
     seg = OnlineSegmenter(rate=RATE)
     out = []
     t0 = time.perf_counter()
-    for x in frames:
-        out += seg.push(x)
-    out += seg.flush()
+    for t, x in enumerate(frames):
+        new = seg.push(x)
+        for s in new:
+            s.latency = t + 1 - s.end
+        out += new
+    rest = seg.flush()
+    for s in rest:
+        s.latency = len(frames) - s.end
+    out += rest
     return out, seg, time.perf_counter() - t0
+
+
+def latency(segs: list) -> dict[str, float]:
+    """Seconds from a segment's last frame to the frame that emitted it (the end of stream excluded)."""
+    lat = np.array([s.latency for s in segs if s.cut != "end"], dtype=float) / RATE
+    if len(lat) == 0:
+        return {"median_s": 0.0, "p90_s": 0.0, "max_s": 0.0}
+    return {
+        "median_s": float(np.median(lat)),
+        "p90_s": float(np.percentile(lat, 90)),
+        "max_s": float(lat.max()),
+    }
 
 
 def ruptures_boundaries(signal: np.ndarray, n_bkps: int) -> list[int]:
@@ -107,6 +126,7 @@ def main() -> None:
                 f"{sc['boundary_f1']:6.3f} {sc['n_estimated']:6d} {sc['n_true']:5d} {secs:7.2f}"
             )
         entry["ours (online)"]["n_segments"] = len(segs)
+        entry["ours (online)"]["latency"] = latency(segs)
         entry["ours (online)"]["settle_delay_frames"] = {
             "median": float(np.median(seg.settle_delays)),
             "max": int(max(seg.settle_delays)),
@@ -168,6 +188,9 @@ def main() -> None:
                 "segments_per_bout": per_bout,
                 "seconds": secs,
             }
+            if name == "ours (online)":
+                entry[name]["latency"] = latency(segs)
+                entry[name]["cycle_cuts"] = sum(s.cut == "cycle" for s in segs)
             hits.setdefault(name, []).append((rec * len(changes), len(changes)))
             print(
                 f"{path.stem:>8} {name:<22} {len(changes):7d} {rec:7.3f} {len(b) + 1:8d} "
@@ -185,6 +208,12 @@ def main() -> None:
                 m.label_names,
                 title=f"CMU {path.stem}: online segmentation, exercise labels as bands",
             )
+    if files:
+        print("\nours (online): seconds from a segment's end to its emission (median / p90 / max)")
+        for tag, entry in [*result["synthetic"].items(), *result["recordings"].items()]:
+            lat = entry.get("ours (online)", {}).get("latency")
+            if lat:
+                print(f"{tag:>8} {lat['median_s']:5.2f} / {lat['p90_s']:5.2f} / {lat['max_s']:5.2f}")
     if hits:
         pooled = {n: sum(h for h, _ in v) / sum(c for _, c in v) for n, v in hits.items()}
         result["recordings"]["pooled"] = {n: {"exercise_change_recall": r} for n, r in pooled.items()}

@@ -1,7 +1,7 @@
 """The ``hhmm-gym`` command line.
 
 Subcommands: ``learn`` (the main job), ``generate``, ``evaluate-generation``,
-``train-tracker``, ``evaluate`` and ``sweep``; each says what it does and
+``monitor``, ``train-tracker``, ``evaluate`` and ``sweep``; each says what it does and
 what it writes in its ``--help``. This module sits above everything else
 (``agents`` -> ``envs`` -> ``hhmm_gym``) and only wires the subcommands
 together: each lives with the code it runs.
@@ -23,6 +23,7 @@ from hhmm_gym.runs import RunFolderError, drop_empty_run_dirs
 from .generate_job import add_generate_parser
 from .generation_job import add_parser as add_generation
 from .job import add_parser as add_learn
+from .monitor_job import add_parser as add_monitor
 from .sweep import add_parser as add_sweep
 from .tracker_job import add_parsers as add_tracking
 
@@ -81,6 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_learn(sub)
     add_generate_parser(sub)
     add_generation(sub)
+    add_monitor(sub)
     add_tracking(sub)
     add_sweep(sub)
     return parser

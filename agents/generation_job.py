@@ -73,6 +73,21 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
+def load_run_learner(run_dir: str | Path) -> tuple[IncrementalHHMMLearner, dict]:
+    """The learner a ``hhmm-gym learn`` run saved, and what it watched (its ``source_args``, or {}).
+
+    Raises
+    ------
+    JobError
+        No learner.npz there.
+    """
+    path = Path(run_dir)
+    file = path / "learner.npz" if path.is_dir() else path
+    if not file.is_file():
+        raise JobError(f"{run_dir}: no learner.npz there; give a folder written by 'hhmm-gym learn'")
+    return IncrementalHHMMLearner.load(file), IncrementalHHMMLearner.read_extra(file)
+
+
 def load_inputs(run_dir: str | Path, held_out: list[str] | None = None, held_out_seed: int | None = None):
     """The learner of a run, the motion it watched, a held-out motion (or None) and the true chain (or None).
 
@@ -81,24 +96,19 @@ def load_inputs(run_dir: str | Path, held_out: list[str] | None = None, held_out
     JobError
         No learner there, or the source cannot be read again.
     """
-    path = Path(run_dir)
-    file = path / "learner.npz" if path.is_dir() else path
-    if not file.is_file():
-        raise JobError(f"{run_dir}: no learner.npz there; give a folder written by 'hhmm-gym learn'")
-    learner = IncrementalHHMMLearner.load(file)
-    src = dict(IncrementalHHMMLearner.read_extra(file).get("source_args") or {})
+    learner, extra = load_run_learner(run_dir)
+    src = dict(extra.get("source_args") or {})
     if not src:
-        raise JobError(f"{file} does not say what it watched (no source_args); re-run 'hhmm-gym learn'")
+        raise JobError(f"{run_dir} does not say what it watched (no source_args); re-run 'hhmm-gym learn'")
     if src.get("source") == "amc":
         missing = [f for f in src["files"] if not Path(f).is_file()]
         if missing:
             raise JobError(f"the watched AMC file {missing[0]} is gone; the evaluation needs it")
     rate = learner.config.rate
     watched = load_source(**src, rate=rate)
-    extra = IncrementalHHMMLearner.read_extra(file)
     if extra.get("skipped_frames"):
         raise JobError(
-            f"{file} skipped bad source frames while learning; its segments no longer line up with the "
+            f"{run_dir} skipped bad source frames while learning; its segments no longer line up with the "
             "source, so its generation cannot be compared with it"
         )
     if learner.n_frames < watched.n_frames:  # a run stopped early (--stop-at, interrupted)

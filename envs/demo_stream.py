@@ -64,7 +64,11 @@ class DemoStreamEnv(gym.Env):
     ``frame``, ``time`` (s), and where the source has them ``label`` (the
     true primitive or exercise of the current frame, a name) and
     ``boundary`` (a true primitive boundary falls on it); after a step also
-    ``copy_reward``: the reward of predicting the current frame.
+    ``copy_reward``: the reward of predicting the current frame. With a
+    ``monitor`` (:class:`hhmm_gym.monitor.ActivityMonitor`), every step feeds
+    it the new observation, and ``info["monitor"]`` lists the reports of the
+    segments that step let out (usually none; at the episode's end, the rest):
+    dicts with ``start``, ``end``, ``primitive``, ``score``, ``flags``, ``z``.
 
     ## Arguments
 
@@ -81,12 +85,13 @@ class DemoStreamEnv(gym.Env):
     | ``render_mode`` | str | ``None`` | ``"rgb_array"`` to render |
     | ``width``, ``height`` | int | ``320`` | rendered image size |
     | ``bad_frames`` | str | ``"error"`` | implausible AMC frames refused, or dropped with ``"skip"`` |
+    | ``monitor`` | ActivityMonitor | ``None`` | scores the stream against a trained learner (``info``) |
 
     ``reset(options={"motion": m})`` swaps the motion; ``options={"start": k}`` starts at frame k.
 
     ## Version history
 
-    * v0: first version.
+    * v0: first version; the ``monitor`` argument added later (it changes nothing without one).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
@@ -105,6 +110,7 @@ class DemoStreamEnv(gym.Env):
         width: int = 320,
         height: int = 320,
         bad_frames: str = "error",
+        monitor=None,
     ) -> None:
         if int(horizon) < 1:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
@@ -127,6 +133,11 @@ class DemoStreamEnv(gym.Env):
             load_source(source, script, seed, n_primitives, files, motion, self.rate, bad_frames=bad_frames)
         )
         self._t = 0
+        if monitor is not None and not (hasattr(monitor, "push") and hasattr(monitor, "reset")):
+            raise TypeError(
+                f"monitor must be an hhmm_gym.monitor.ActivityMonitor, got {type(monitor).__name__}"
+            )
+        self.monitor = monitor
 
     def _set_motion(self, m: Motion) -> None:
         if m.n_frames <= self.horizon:
@@ -173,7 +184,11 @@ class DemoStreamEnv(gym.Env):
         self._t = start
         self._done = False
         self._pose()
-        return self._obs(), self._info()
+        info = self._info()
+        if self.monitor is not None:
+            self.monitor.reset()
+            info["monitor"] = [r.to_dict() for r in self.monitor.push(self._obs())]
+        return self._obs(), info
 
     def step(self, action):
         if getattr(self, "_done", True):
@@ -201,7 +216,13 @@ class DemoStreamEnv(gym.Env):
         self._done = truncated
         info = self._info()
         info["copy_reward"] = copy
-        return self._obs(), reward, False, truncated, info
+        obs = self._obs()
+        if self.monitor is not None:
+            reports = self.monitor.push(obs)
+            if truncated:
+                reports += self.monitor.flush()
+            info["monitor"] = [r.to_dict() for r in reports]
+        return obs, reward, False, truncated, info
 
     def render(self):
         if self.render_mode != "rgb_array":

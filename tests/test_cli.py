@@ -13,7 +13,7 @@ import hhmm_gym
 from agents.cli import build_parser, main
 
 ROOT = Path(__file__).resolve().parents[1]
-COMMANDS = ["learn", "generate", "evaluate-generation", "train-tracker", "evaluate", "sweep"]
+COMMANDS = ["learn", "generate", "evaluate-generation", "monitor", "train-tracker", "evaluate", "sweep"]
 
 
 def test_version(capsys: pytest.CaptureFixture[str]) -> None:
@@ -47,6 +47,7 @@ def test_a_missing_input_is_one_line_exit_2_and_no_run_folder(tmp_path: Path, ca
     for args in (
         ["generate", str(tmp_path / "missing"), "--out", str(out)],
         ["evaluate-generation", str(tmp_path / "missing"), "--out", str(out)],
+        ["monitor", str(tmp_path / "missing"), "--out", str(out)],
         ["learn", "--source", "amc", str(tmp_path / "missing.amc"), "--out", str(out)],
         ["train-tracker", "--amc", str(tmp_path / "missing.amc"), "--out", str(out)],
     ):
@@ -72,9 +73,13 @@ def test_every_json_output_says_its_format_settings_and_packages(tmp_path: Path)
     assert main(["learn", "--markov", "12", "--seed", "2", "--no-video", "-q", "--out", str(run)]) == 0
     gen = tmp_path / "gen"
     assert main(["generate", str(run), "--sequence", "0 1 0", "--no-video", "--out", str(gen)]) == 0
+    mon = tmp_path / "mon"
+    assert main(["monitor", str(run), "--out", str(mon)]) == 0
+    assert (mon / "monitor.png").stat().st_size > 0
     for path, kind in (
         (run / "report.json", "hhmm-gym/learn-report"),
         (gen / "sequence.json", "hhmm-gym/generated-sequence"),
+        (mon / "monitor.json", "hhmm-gym/monitor"),
     ):
         doc = json.loads(path.read_text())
         assert doc["format"] == kind and doc["version"] == 1, path
@@ -89,3 +94,6 @@ def test_every_json_output_says_its_format_settings_and_packages(tmp_path: Path)
     }
     assert rep["settings"]["learner"]["library"]["min_exemplars"] == 3
     assert json.loads((gen / "sequence.json").read_text())["settings"]["sequence"] == "0 1 0"
+    doc = json.loads((mon / "monitor.json").read_text())
+    assert doc["source"]["seed"] == 3  # a new performance: the watched seed + 1
+    assert len(doc["segments"]) > 0 and all("score" in r and "flags" in r for r in doc["segments"])

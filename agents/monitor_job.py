@@ -1,0 +1,172 @@
+"""``hhmm-gym monitor RUN_DIR``: watch a new performance and flag what the learner finds unusual."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+from envs.sources import load_source
+from hhmm_gym.learner import IncrementalHHMMLearner
+from hhmm_gym.monitor import FORMAT, FORMAT_VERSION, ActivityMonitor, MonitorConfig, MonitorReport
+from hhmm_gym.motion import pose_features
+from hhmm_gym.runs import JobError, RunFolder, command_settings, output_header
+
+from .generation_job import load_run_learner
+
+log = logging.getLogger(__name__)
+
+DESCRIPTION = """\
+Streams a performance through the learner saved by 'hhmm-gym learn' (which learns nothing more) and
+scores every segment against what it learned: the primitive's likelihood against its held-out
+scores, the segment's duration, range of motion and roughness against the primitive's exemplars,
+and the transition from the previous primitive under the upper HMM, each in standard deviations
+of what the learner watched. A segment no primitive accepts is an "unknown movement"; a signal past
+--threshold flags "unusual execution" (slower, faster, smaller, larger, shaky, unlikely) or
+"unusual order".
+
+By default the performance is the watched source performed again with the next seed (for the
+synthetic demonstrator), or the watched AMC files; give --source and its options for another.
+
+Writes monitor.json (every segment's z values, score and flags, and the calibration) and
+monitor.png (the score over time, the threshold and the flags) to the run folder.
+"""
+
+
+def add_parser(sub) -> None:
+    """Add ``monitor`` to the ``hhmm-gym`` subcommands."""
+    p = sub.add_parser(
+        "monitor",
+        help="flag unknown movements, unusual executions and unusual orders in a new performance",
+        description=DESCRIPTION,
+    )
+    p.add_argument("run", help="a learn run folder (or its learner.npz)")
+    p.add_argument("--source", choices=["synthetic", "amc"], help="what to monitor (default: as watched)")
+    p.add_argument("--script", choices=["paper", "markov"], help="synthetic script (default: as watched)")
+    p.add_argument("--seed", type=int, help="synthetic seed (default: the watched seed + 1)")
+    p.add_argument("--n-primitives", type=int, help="length of a Markov script (default: as watched)")
+    p.add_argument("--files", nargs="+", metavar="AMC", help="AMC files for --source amc")
+    p.add_argument("--threshold", type=float, default=MonitorConfig().threshold, help="flag threshold, z")
+    p.add_argument("--out", help="run folder (default runs/monitor-<time>)")
+    p.set_defaults(func=run)
+
+
+def source_args(run_dir: str | Path, args: argparse.Namespace) -> tuple[IncrementalHHMMLearner, dict]:
+    """The run's learner and the source to monitor (the watched one, changed by the options)."""
+    learner, extra = load_run_learner(run_dir)
+    src = dict(extra.get("source_args") or {})
+    if args.source is not None and args.source != src.get("source"):
+        src = {"source": args.source}
+    elif src.get("source") == "synthetic" and args.seed is None:
+        src["seed"] = int(src.get("seed", 0)) + 1  # a new performance, not the one it learned from
+    for key in ("script", "seed", "n_primitives", "files"):
+        if getattr(args, key) is not None:
+            src[key] = getattr(args, key)
+    if src.get("source") == "amc":
+        files = src.get("files") or []
+        if not files:
+            raise JobError("--source amc needs --files")
+        missing = [f for f in files if not Path(f).is_file()]
+        if missing:
+            raise JobError(f"no such AMC file: {missing[0]}")
+    if not src:
+        raise JobError(f"{run_dir} does not say what it watched; give --source")
+    return learner, src
+
+
+def plot_scores(
+    reports: list[MonitorReport],
+    rate: float,
+    threshold: float,
+    path: Path,
+    spans: list[tuple[str, int, int]] = (),
+) -> Path:
+    """The score of every segment over time, the threshold, and each flag as a marker.
+
+    ``spans``: (name, start, end) frames shaded and named, e.g. injected anomalies.
+    """
+    from hhmm_gym.figures import plt
+
+    fig, ax = plt.subplots(figsize=(12, 3.5))
+    for name, a, b in spans:
+        ax.axvspan(a / rate, b / rate, color="tab:blue", alpha=0.12, lw=0)
+        ax.text(
+            (a + b) / 2 / rate,
+            0.98,
+            name,
+            transform=ax.get_xaxis_transform(),
+            ha="center",
+            va="top",
+            fontsize=7,
+        )
+    moving = [r for r in reports if not r.idle]
+    for r in moving:
+        ax.plot([r.start / rate, r.end / rate], [r.score, r.score], color="0.3", lw=2)
+    colours = {
+        "unknown movement": "tab:red",
+        "unusual order": "tab:purple",
+        "unusual execution": "tab:orange",
+    }
+    seen = set()
+    for r in moving:
+        for f in r.flags:
+            kind = f.split(":")[0]
+            lab = kind if kind not in seen else None
+            seen.add(kind)
+            ax.scatter(
+                [(r.start + r.end) / 2 / rate], [r.score], color=colours[kind], s=30, zorder=3, label=lab
+            )
+    ax.axhline(threshold, color="tab:red", ls="--", lw=1, label=f"threshold {threshold:g}")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("score (largest z)")
+    ax.set_yscale("symlog", linthresh=threshold)
+    ax.set_ylim(bottom=0)
+    ax.set_title("activity monitor: each segment's score, and its flags")
+    ax.legend(loc="lower right", fontsize=8, ncols=4)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def run(args: argparse.Namespace) -> int:
+    learner, src = source_args(args.run, args)
+    cfg = MonitorConfig(threshold=args.threshold)
+    mon = ActivityMonitor(learner, cfg)
+    motion = load_source(**src, rate=learner.config.rate)
+    F = pose_features(motion).values
+    reports = mon.watch(F)
+    summary = mon.summary()
+    doc = {
+        **output_header(FORMAT, FORMAT_VERSION, command_settings(args)),
+        "run": str(Path(args.run).resolve()),
+        "source": dict(src),
+        "calibration": {
+            "order": None if mon.order is None else {"mean": mon.order[0], "sd": mon.order[1]},
+            "primitives": {learner.library.name(p): vars(s) for p, s in mon.stats.items()},
+        },
+        "summary": summary,
+        "segments": [r.to_dict() for r in reports],
+    }
+    with RunFolder(args.out, "monitor") as folder:
+        (folder.path / "monitor.json").write_text(json.dumps(doc, indent=1, default=float))
+        plot_scores(reports, learner.config.rate, cfg.threshold, folder.path / "monitor.png")
+    lib = learner.library
+    print(
+        f"{summary['segments']} segments, {summary['flagged']} flagged; score median "
+        f"{summary['score_median']:.2f}, max {summary['score_max']:.2f} (threshold {cfg.threshold:g})"
+    )
+    for r in reports:
+        if r.flags:
+            who = (
+                lib.name(r.primitive)
+                if r.primitive is not None
+                else f"unknown (nearest {lib.name(r.nearest)})"
+            )
+            print(
+                f"  {r.start / motion.rate:7.1f}-{r.end / motion.rate:6.1f} s  {who:20s} {r.score:6.1f}  "
+                + "; ".join(r.flags)
+            )
+    print(f"wrote {folder.path}/ (monitor.json, monitor.png)")
+    return 0

@@ -1,0 +1,120 @@
+"""Activity monitoring: each injected anomaly is flagged, a normal performance is not."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import envs  # noqa: F401  (registers the ids)
+from hhmm_gym.errors import BadFrameError
+from hhmm_gym.learner import IncrementalHHMMLearner
+from hhmm_gym.monitor import ActivityMonitor, MonitorConfig
+from hhmm_gym.motion import paper_protocol, pose_features
+from hhmm_gym.motion.anomalies import KINDS, anomalous_stream, cycle_chain, normal_features
+
+FLAG = {
+    "unseen": "unknown movement",
+    "order": "unusual order",
+    "slow": "unusual execution: slower",
+    "small": "unusual execution: smaller",
+    "tremor": "unusual execution: shaky",
+}
+
+
+@pytest.fixture(scope="module")
+def trained() -> IncrementalHHMMLearner:
+    rng = np.random.default_rng(0)
+    lr = IncrementalHHMMLearner()
+    for f in normal_features(120, rng):
+        lr.observe(f)
+    lr.flush()
+    return lr
+
+
+def test_the_anomalous_stream_is_what_it_says():
+    P, names = cycle_chain()
+    assert np.allclose(P.sum(axis=1), 1.0)
+    F, anomalies, _ = anomalous_stream(120, np.random.default_rng(5), per_kind=2)
+    kinds = [a.kind for a in anomalies]
+    for k in KINDS:
+        assert kinds.count(k) >= 2  # a jump in the order may break the next transition too
+    assert all(0 <= a.start < a.end <= len(F) for a in anomalies)
+    assert np.isfinite(F).all()
+    slow = next(a for a in anomalies if a.kind == "slow")
+    assert slow.end - slow.start > 2 * 1.6 * 30  # a go and its return, at half speed
+    with pytest.raises(ValueError, match="kinds"):
+        anomalous_stream(120, np.random.default_rng(5), kinds=("sneeze",))
+
+
+def test_each_injected_anomaly_is_flagged_by_its_own_flag(trained):
+    F, anomalies, _ = anomalous_stream(120, np.random.default_rng(1), per_kind=1)
+    reps = ActivityMonitor(trained).watch(F)
+    for a in anomalies:
+        over = [r for r in reps if not r.idle and min(r.end, a.end) > max(r.start, a.start)]
+        flags = {f for r in over for f in r.flags}
+        assert FLAG[a.kind] in flags, (a, flags)
+        assert max(r.score for r in over) > 4.0
+
+
+def test_a_normal_performance_is_not_flagged(trained):
+    F = normal_features(60, np.random.default_rng(2))
+    mon = ActivityMonitor(trained)
+    reps = [r for r in mon.watch(F) if not r.idle]
+    assert len(reps) >= 50
+    assert all(r.primitive is not None for r in reps)  # every movement known
+    assert sum(bool(r.flags) for r in reps) <= 0.03 * len(reps)
+    assert np.median([r.score for r in reps]) < 2.0
+    assert mon.summary()["segments"] == len(reps)
+    # a threshold is a threshold: higher, fewer flags
+    strict = [r for r in ActivityMonitor(trained, MonitorConfig(threshold=8.0)).watch(F) if r.flags]
+    assert len(strict) <= sum(bool(r.flags) for r in reps)
+
+
+def test_bad_input_is_refused_and_changes_nothing(trained):
+    with pytest.raises(ValueError, match="no primitives"):
+        ActivityMonitor(IncrementalHHMMLearner())
+    with pytest.raises(ValueError, match="threshold"):
+        MonitorConfig(threshold=float("nan"))
+    mon = ActivityMonitor(trained)
+    F = normal_features(6, np.random.default_rng(3))
+    for f in F[:50]:
+        mon.push(f)
+    bad = F[50].copy()
+    bad[3] = np.nan
+    with pytest.raises(BadFrameError):
+        mon.push(bad)
+    assert mon.n_frames == 50
+    with pytest.raises(ValueError):
+        mon.push(F[50][:10])
+    rest = [r for f in F[50:] for r in mon.push(f)] + mon.flush()
+    clean = ActivityMonitor(trained).watch(F)
+    assert [(r.start, r.end, r.primitive) for r in mon.reports] == [
+        (r.start, r.end, r.primitive) for r in clean
+    ]
+    assert rest or mon.reports
+
+
+def test_demo_stream_reports_the_monitor_in_info():
+    lr = IncrementalHHMMLearner()
+    m = paper_protocol(0)
+    for f in pose_features(m).values:
+        lr.observe(f)
+    lr.flush()
+    mon = ActivityMonitor(lr)
+    env = gym.make("hhmm_gym/DemoStream-v0", source="synthetic", seed=1, monitor=mon)
+    obs, info = env.reset()
+    got = list(info["monitor"])
+    done = False
+    while not done:
+        obs, _, term, trunc, info = env.step(np.clip(obs, -10, 10))
+        got += info["monitor"]
+        done = term or trunc
+    assert len(got) == len(mon.reports) > 50
+    assert {"start", "end", "primitive", "score", "flags", "z"} <= set(got[0])
+    assert sum(bool(r["flags"]) for r in got if not r["idle"]) <= 0.1 * len(got)
+    env.reset()
+    assert mon.reports == [] and mon.n_frames == 1  # a new episode, a new stream
+    env.close()
+    with pytest.raises(TypeError, match="ActivityMonitor"):
+        gym.make("hhmm_gym/DemoStream-v0", monitor="yes")

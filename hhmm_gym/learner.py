@@ -92,7 +92,10 @@ class Event:
     primitives were one movement and are now ``primitive``; ids above the
     other one shift down: events returned before it keep the ids of their
     time, :attr:`IncrementalHHMMLearner.segments` follows) or ``"update"``
-    (the upper HMM trained on a partial sequence of ``sequence`` primitive ids).
+    (the upper HMM trained on a partial sequence of ``sequence`` primitive ids),
+    or, once :meth:`IncrementalHHMMLearner.start_monitoring` was called,
+    ``"monitor"`` (``report``: a :class:`~hhmm_gym.monitor.MonitorReport`, how
+    normal the segment was against what was learned before it).
     """
 
     kind: str
@@ -100,6 +103,7 @@ class Event:
     segment: int | None = None
     primitive: int | None = None
     sequence: list[int] | None = None
+    report: object | None = None
 
 
 class IncrementalHHMMLearner:
@@ -131,6 +135,8 @@ class IncrementalHHMMLearner:
     >>> learner.save("learner.npz")             # doctest: +SKIP
     """
 
+    monitor = None  # an ActivityMonitor once start_monitoring() is called; never saved
+
     def __init__(self, config: LearnerConfig | None = None) -> None:
         self.config = config or LearnerConfig()
         c = self.config
@@ -151,6 +157,27 @@ class IncrementalHHMMLearner:
         self._match: tuple | None = None  # act()'s paths, concatenated
         self.prediction = {"n": 0, "sse": 0.0, "copy_sse": 0.0, "velocity_sse": 0.0}
         self._velocity_prediction: np.ndarray | None = None
+
+    def start_monitoring(self, config=None):
+        """From now on, also judge each segment against what was learned before it.
+
+        Every segment then gives an ``Event("monitor", ..., report=...)``
+        (:class:`~hhmm_gym.monitor.MonitorReport`: z values, score, flags) before
+        the learner learns from it. Not saved with the learner.
+
+        Parameters
+        ----------
+        config : MonitorConfig, optional
+
+        Returns
+        -------
+        ActivityMonitor
+            Also ``self.monitor``.
+        """
+        from .monitor import ActivityMonitor
+
+        self.monitor = ActivityMonitor(self, config, live=True)
+        return self.monitor
 
     # ------------------------------------------------------------------ stream
     def observe(self, frame: np.ndarray, label: str | None = None) -> list[Event]:
@@ -214,6 +241,8 @@ class IncrementalHHMMLearner:
         drop = s.end - self._labels_start
         del self._labels[:drop]
         self._labels_start = s.end
+        mon = self.monitor
+        report = mon.assess(s, s.end) if mon is not None else None  # before it learns from the segment
         rec = self.library.observe(s, label=None if s.idle else true)
         self.segments.append(
             {
@@ -229,6 +258,8 @@ class IncrementalHHMMLearner:
         self.history.append(s.frames)  # the deque drops the oldest beyond max_history
         self._match = None  # the library may have changed: act() gathers the paths again
         events = [Event("segment", s.end, segment=idx)]
+        if report is not None:
+            events.append(Event("monitor", s.end, segment=idx, report=report))
         if rec.primitive is not None:
             events.append(Event("recognised", s.end, segment=idx, primitive=rec.primitive))
         if rec.formed is not None:

@@ -184,6 +184,11 @@ class ActivityMonitor:
     learner : IncrementalHHMMLearner
         Trained; the monitor reads it and never changes it.
     config : MonitorConfig, optional
+    live : bool
+        The learner goes on learning while it is monitored
+        (:meth:`~hhmm_gym.learner.IncrementalHHMMLearner.start_monitoring`):
+        a primitive is calibrated again when it changes, the order every 50
+        segments, and a learner with no primitive yet calls every movement unknown.
 
     Attributes
     ----------
@@ -203,19 +208,20 @@ class ActivityMonitor:
     ...         print(r.start, r.end, r.score, r.flags)
     """
 
-    def __init__(self, learner, config: MonitorConfig | None = None) -> None:
+    def __init__(self, learner, config: MonitorConfig | None = None, live: bool = False) -> None:
         self.learner = learner
         self.config = config or MonitorConfig()
         self.library = learner.library
         self.upper = learner.upper
         self.rate = float(learner.config.rate)
-        if self.library.n_primitives == 0:
+        self.live = bool(live)
+        if self.library.n_primitives == 0 and not self.live:
             raise ValueError(
                 "the learner has no primitives: watch a demonstration with it first "
                 "(hhmm-gym learn), then monitor with what it learned"
             )
-        self.stats = {p: self._calibrate(p) for p in self.library.primitives}
-        self.order = self._calibrate_order()
+        self._stats: dict[int, tuple[tuple, PrimitiveStats]] = {}
+        self._order: tuple[tuple, tuple[float, float] | None] | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -225,6 +231,29 @@ class ActivityMonitor:
         self._prev: int | None = None
         self._run: list[float] = []
         self.n_frames = 0
+
+    @property
+    def stats(self) -> dict[int, PrimitiveStats]:
+        """What is usual for each primitive now (calibrated on its exemplars, again when it changes)."""
+        return {p: self._stats_of(p) for p in self.library.primitives}
+
+    @property
+    def order(self) -> tuple[float, float] | None:
+        """Mean and spread of the surprise of the watched transitions (None: too few trained)."""
+        key = (self.library.n_primitives, int(self.upper.trained_.sum()), len(self.learner.segments) // 50)
+        if not self.live and self._order is not None:
+            return self._order[1]
+        if self._order is None or self._order[0] != key:
+            self._order = (key, self._calibrate_order())
+        return self._order[1]
+
+    def _stats_of(self, pid: int) -> PrimitiveStats:
+        node = self.library.nodes_[pid]
+        key = (id(node), node.version, len(node.exemplars))
+        hit = self._stats.get(pid)
+        if hit is None or hit[0] != key:
+            hit = self._stats[pid] = (key, self._calibrate(pid))
+        return hit[1]
 
     # ------------------------------------------------------------------ calibration
     def _pose(self, z: np.ndarray) -> np.ndarray:
@@ -297,9 +326,23 @@ class ActivityMonitor:
         return out + self.flush()
 
     # ------------------------------------------------------------------ scoring
-    def _assess(self, seg) -> MonitorReport:
-        rep = MonitorReport(seg.start, seg.end, self.n_frames, None, None, idle=seg.idle)
+    def assess(self, segment, frame: int | None = None) -> MonitorReport:
+        """Score one segment (a :class:`~hhmm_gym.segmentation.Segment`) against the learner as it is now.
+
+        The learner calls this for each segment before it learns from it,
+        once :meth:`~hhmm_gym.learner.IncrementalHHMMLearner.start_monitoring` was called.
+        """
+        return self._assess(segment, frame)
+
+    def _assess(self, seg, frame: int | None = None) -> MonitorReport:
+        at = self.n_frames if frame is None else int(frame)
+        rep = MonitorReport(seg.start, seg.end, at, None, None, idle=seg.idle)
         lib = self.library
+        if lib.n_primitives == 0 and not seg.idle:
+            rep.flags.append("unknown movement")
+            self._end_run(rep)
+            self.reports.append(rep)
+            return rep
         if seg.idle or len(seg.frames) < max(lib.config.min_frames, 2):
             rep.idle = True
             self._end_run(rep)
@@ -310,7 +353,7 @@ class ActivityMonitor:
         per = ll / len(z)
         near = best if best is not None else lib.primitives[int(np.argmax(per))]
         rep.primitive, rep.nearest = best, near
-        st = self.stats[near]
+        st = self._stats_of(near)
         pose = self._pose(z)
         m, s = st.loglik
         rep.z["loglik"] = (m - float(per[lib.primitives.index(near)])) / s

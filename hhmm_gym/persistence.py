@@ -61,7 +61,8 @@ ATTR_RENAMED = {"hhmm_gym.primitives.library:PrimitiveLibrary": {"nodes": "nodes
 # Fields a class no longer has: an older file's value is dropped on load (it was never used).
 DROPPED = {"hhmm_gym.primitives.config:LibraryConfig": {"seed"}}
 # Attributes that are caches, rebuilt on demand, never written.
-SKIP = {"_bank", "_child_cache", "_checked", "_match", "_exemplar_banks", "_stack_cache"}
+# caches, and the learner's monitor (derived from the learner, started again after loading)
+SKIP = {"_bank", "_child_cache", "_checked", "_match", "_exemplar_banks", "_stack_cache", "monitor"}
 # The attributes each class may have in a file; anything else is refused on save and on load.
 # Fields added after files were first written, and the value that keeps an older file's behaviour
 # (the class default would switch a saved learner to the new rules as it goes on learning).

@@ -118,3 +118,38 @@ def test_demo_stream_reports_the_monitor_in_info():
     env.close()
     with pytest.raises(TypeError, match="ActivityMonitor"):
         gym.make("hhmm_gym/DemoStream-v0", monitor="yes")
+
+
+def test_a_learner_that_monitors_judges_each_segment_before_learning_it(tmp_path):
+    rng = np.random.default_rng(4)
+    lr = IncrementalHHMMLearner()
+    lr.start_monitoring()
+    F = normal_features(80, rng)
+    events = [e for f in F for e in lr.observe(f)] + lr.flush()
+    reports = [e.report for e in events if e.kind == "monitor"]
+    segs = [e for e in events if e.kind == "segment"]
+    assert len(reports) == len(segs) == len(lr.segments)
+    moving = [r for r in reports if not r.idle]
+    first = moving[0]
+    assert first.flags == ["unknown movement"] and first.primitive is None  # nothing learned yet
+    late = moving[len(moving) // 2 :]
+    assert sum(r.primitive is not None for r in late) >= 0.8 * len(late)  # once primitives formed
+    assert sum(bool(r.flags) for r in late) <= 0.2 * len(late)
+    for r, s in zip(reports, lr.segments, strict=True):
+        assert (r.start, r.end) == (s["start"], s["end"])
+    # the monitor is not saved with the learner; a loaded learner learns on without it
+    path = lr.save(tmp_path / "learner.npz")
+    back = IncrementalHHMMLearner.load(path)
+    assert back.monitor is None
+    unknown = anomalous_stream(60, np.random.default_rng(6), per_kind=1, kinds=("unseen",))
+    lr2 = IncrementalHHMMLearner()
+    for f in F:
+        lr2.observe(f)
+    mon = lr2.start_monitoring()
+    t0 = lr2.n_frames  # the learner's frames go on counting
+    ev = [e for f in unknown[0] for e in lr2.observe(f)]
+    a = unknown[1][0]
+    over = [e.report for e in ev if e.kind == "monitor"]
+    over = [r for r in over if min(r.end, t0 + a.end) > max(r.start, t0 + a.start)]
+    assert any("unknown movement" in r.flags for r in over)
+    assert mon.reports and all(r in mon.reports for r in over)

@@ -6,10 +6,12 @@ the upper HMM, recognition, generation) is built from this package.
 
 from .bank import ModelBank
 from .gaussian import GaussianHMM
+from .mixture import GMMHMM
 from .recursions import backward, expected_transitions, forward, posteriors, viterbi
 
 __all__ = [
     "GaussianHMM",
+    "GMMHMM",
     "ModelBank",
     "forward",
     "backward",

@@ -1,0 +1,255 @@
+"""HMMs whose states emit a mixture of Gaussians (the paper's eq. 1-2).
+
+Kulić et al. write the output distribution of a state as a mixture,
+``b_j(O) = sum_m c_jm N(O; mu_jm, Sigma_jm)``. :class:`GMMHMM` is that model,
+in log space throughout, on the same recursions as
+:class:`~hhmm_gym.hmm.GaussianHMM`; it is checked against hmmlearn's
+``GMMHMM`` (log-likelihoods, and one Baum-Welch step) in ``tests/test_hmm_mixture.py``.
+
+Baum-Welch here is the textbook maximum-likelihood step: the new
+covariances are centred on the new means. hmmlearn centres them on the old
+means, so its covariances after a step exceed these by the squared change of
+the means (diagonal) or its outer product (full); the test checks exactly that.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+
+import numpy as np
+
+from ..validation import as_float_array, check_finite
+from .emissions import LOG_2PI, floor_diag, floor_full
+from .recursions import backward, expected_transitions, forward
+
+log = logging.getLogger(__name__)
+
+
+def _lse(a: np.ndarray, axis: int) -> np.ndarray:
+    m = np.max(a, axis=axis, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    with np.errstate(divide="ignore"):
+        return np.squeeze(m, axis=axis) + np.log(np.sum(np.exp(a - m), axis=axis))
+
+
+class GMMHMM:
+    """An HMM with a mixture of ``n_mix`` Gaussians per state.
+
+    Parameters
+    ----------
+    n_states : int
+    n_mix : int
+        Gaussians per state (1 is a Gaussian HMM).
+    covariance_type : {"diag", "full"}
+    min_covar : float
+        Variance floor (diag) or smallest eigenvalue (full) after each M-step.
+    n_iter : int
+        Most Baum-Welch iterations of :meth:`fit`.
+    tol : float
+        :meth:`fit` stops when the log-likelihood gains less than this.
+    left_right : bool
+        Start in state 0 and move only to the same or the next state (the
+        primitives' topology); else every transition is allowed.
+    seed : int
+        Seed of the ``numpy.random.Generator`` that initialises the means.
+
+    Attributes
+    ----------
+    startprob_ : ndarray, shape (N,)
+    transmat_ : ndarray, shape (N, N)
+    weights_ : ndarray, shape (N, M)
+    means_ : ndarray, shape (N, M, K)
+    covars_ : ndarray, shape (N, M, K) (diag) or (N, M, K, K) (full)
+    """
+
+    def __init__(
+        self,
+        n_states: int,
+        n_mix: int = 2,
+        covariance_type: str = "diag",
+        min_covar: float = 1e-3,
+        n_iter: int = 10,
+        tol: float = 1e-4,
+        left_right: bool = False,
+        seed: int = 0,
+    ) -> None:
+        if int(n_states) != n_states or n_states < 1 or int(n_mix) != n_mix or n_mix < 1:
+            raise ValueError(f"n_states and n_mix must be integers >= 1, got {n_states}, {n_mix}")
+        if covariance_type not in ("diag", "full"):
+            raise ValueError(f"covariance_type must be 'diag' or 'full', got {covariance_type!r}")
+        if not (np.isfinite(min_covar) and min_covar > 0):
+            raise ValueError(f"min_covar must be a finite number > 0, got {min_covar!r}")
+        self.n_states, self.n_mix = int(n_states), int(n_mix)
+        self.covariance_type = covariance_type
+        self.min_covar, self.n_iter, self.tol = float(min_covar), int(n_iter), float(tol)
+        self.left_right, self.seed = bool(left_right), int(seed)
+        self.startprob_: np.ndarray | None = None
+        self.transmat_: np.ndarray | None = None
+        self.weights_: np.ndarray | None = None
+        self.means_: np.ndarray | None = None
+        self.covars_: np.ndarray | None = None
+        self.n_iter_ = 0
+
+    # ------------------------------------------------------------------ densities
+    def component_log_density(self, X: np.ndarray) -> np.ndarray:
+        """``log c_jm + log N(x_t; mu_jm, Sigma_jm)``, shape (T, N, M)."""
+        self._check_fitted()
+        X = self._frames(X)
+        N, M, K = self.means_.shape
+        diff = X[:, None, None, :] - self.means_[None]  # (T, N, M, K)
+        if self.covariance_type == "diag":
+            quad = np.sum(diff**2 / self.covars_[None], axis=-1)
+            log_det = np.sum(np.log(self.covars_), axis=-1)
+        else:
+            L = np.linalg.cholesky(self.covars_)  # (N, M, K, K)
+            z = np.linalg.solve(L[None], diff[..., None])[..., 0]
+            quad = np.sum(z**2, axis=-1)
+            log_det = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), axis=-1)
+        with np.errstate(divide="ignore"):
+            lw = np.log(self.weights_)
+        return lw[None] - 0.5 * (K * LOG_2PI + log_det[None] + quad)
+
+    def log_emission(self, X: np.ndarray) -> np.ndarray:
+        """``log b_j(x_t)``, shape (T, N): the mixture's log-density per state."""
+        return _lse(self.component_log_density(X), axis=2)
+
+    def log_likelihood(self, sequences: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:
+        """Log-likelihood of each sequence, shape (n_sequences,)."""
+        return np.array(
+            [forward(self.log_emission(x), self.startprob_, self.transmat_)[1] for x in self._seqs(sequences)]
+        )
+
+    def score(self, X: np.ndarray) -> float:
+        """Log-likelihood of one sequence ``X``, shape (T, K)."""
+        return float(self.log_likelihood([X])[0])
+
+    # ------------------------------------------------------------------ learning
+    def fit(self, sequences: Sequence[np.ndarray] | np.ndarray) -> GMMHMM:
+        """Baum-Welch from the current parameters (initialised from the data if there are none).
+
+        Returns
+        -------
+        GMMHMM
+            ``self``.
+        """
+        seqs = self._seqs(sequences)
+        if self.means_ is None:
+            self._init(seqs)
+        prev = -np.inf
+        for it in range(self.n_iter):
+            ll = self.em_step(seqs)
+            self.n_iter_ = it + 1
+            if ll - prev < self.tol:
+                break
+            prev = ll
+        return self
+
+    def em_step(self, sequences: Sequence[np.ndarray] | np.ndarray) -> float:
+        """One Baum-Welch iteration; returns the log-likelihood before it."""
+        self._check_fitted()
+        seqs = self._seqs(sequences)
+        N, M, K = self.means_.shape
+        xi = np.zeros((N, N))
+        g0 = np.zeros(N)
+        w = np.zeros((N, M))
+        s1 = np.zeros((N, M, K))
+        s2 = np.zeros((N, M, K)) if self.covariance_type == "diag" else np.zeros((N, M, K, K))
+        total = 0.0
+        for x in seqs:
+            comp = self.component_log_density(x)  # (T, N, M)
+            lo = _lse(comp, axis=2)
+            x_sum, gamma0, ll = expected_transitions(lo, self.startprob_, self.transmat_)
+            la, _ = forward(lo, self.startprob_, self.transmat_)
+            lb = backward(lo, self.transmat_)
+            gamma = np.exp(la + lb - ll)  # (T, N)
+            r = gamma[:, :, None] * np.exp(comp - lo[:, :, None])  # (T, N, M)
+            xi += x_sum
+            g0 += gamma0
+            w += r.sum(axis=0)
+            s1 += np.einsum("tnm,tk->nmk", r, x)
+            if self.covariance_type == "diag":
+                s2 += np.einsum("tnm,tk->nmk", r, x * x)
+            else:
+                s2 += np.einsum("tnm,tk,tl->nmkl", r, x, x)
+            total += ll
+        self.startprob_ = g0 / g0.sum()
+        rows = xi.sum(axis=1, keepdims=True)
+        self.transmat_ = np.where(rows > 0, xi / np.where(rows > 0, rows, 1.0), self.transmat_)
+        denom = np.maximum(w, 1e-300)
+        self.weights_ = np.where(
+            w.sum(axis=1, keepdims=True) > 0,
+            w / np.maximum(w.sum(axis=1, keepdims=True), 1e-300),
+            self.weights_,
+        )
+        means = s1 / denom[..., None]
+        if self.covariance_type == "diag":
+            cov = s2 / denom[..., None] - means**2
+            cov = floor_diag(cov, self.min_covar)
+        else:
+            cov = s2 / denom[..., None, None] - means[..., :, None] * means[..., None, :]
+            cov = floor_full(cov.reshape(N * M, K, K), self.min_covar).reshape(N, M, K, K)
+        used = w > 1e-10  # a component nothing was assigned to keeps its parameters
+        self.means_ = np.where(used[..., None], means, self.means_)
+        pad = (slice(None), slice(None)) + (None,) * (cov.ndim - 2)
+        self.covars_ = np.where(used[pad], cov, self.covars_)
+        return total
+
+    def _init(self, seqs: list[np.ndarray]) -> None:
+        from sklearn.cluster import KMeans
+
+        rng = np.random.default_rng(self.seed)
+        X = np.concatenate(seqs)
+        N, M = self.n_states, self.n_mix
+        K = X.shape[1]
+        if self.left_right:
+            # frames to states by their place in the sequence, then k-means within each state
+            parts = [[] for _ in range(N)]
+            for x in seqs:
+                for j, chunk in enumerate(np.array_split(x, N)):
+                    parts[j].append(chunk)
+            groups = [np.concatenate(p) if p else X for p in parts]
+            self.startprob_ = np.eye(N)[0]
+            A = np.zeros((N, N))
+            for j in range(N):
+                A[j, j] = 0.5 if j + 1 < N else 1.0
+                if j + 1 < N:
+                    A[j, j + 1] = 0.5
+            self.transmat_ = A
+        else:
+            lab = KMeans(N, n_init=3, random_state=int(rng.integers(2**31))).fit_predict(X)
+            groups = [X[lab == j] if np.any(lab == j) else X for j in range(N)]
+            self.startprob_ = np.full(N, 1.0 / N)
+            self.transmat_ = np.full((N, N), 1.0 / N)
+        self.weights_ = np.full((N, M), 1.0 / M)
+        self.means_ = np.empty((N, M, K))
+        var = np.var(X, axis=0) + self.min_covar
+        self.covars_ = np.empty((N, M, K)) if self.covariance_type == "diag" else np.empty((N, M, K, K))
+        for j, g in enumerate(groups):
+            if len(g) >= M:
+                km = KMeans(M, n_init=3, random_state=int(rng.integers(2**31))).fit(g)
+                self.means_[j] = km.cluster_centers_
+            else:
+                self.means_[j] = g[rng.integers(len(g), size=M)]
+            v = np.var(g, axis=0) + self.min_covar if len(g) > 1 else var
+            self.covars_[j] = v if self.covariance_type == "diag" else np.diag(v)
+
+    # ------------------------------------------------------------------ checks
+    def _check_fitted(self) -> None:
+        if self.means_ is None:
+            raise RuntimeError("the model has no parameters yet: fit it or set them first")
+
+    def _frames(self, X) -> np.ndarray:
+        x = as_float_array(X, "frames", ndim=2, expect="a (T, K) array")
+        if self.means_ is not None and x.shape[1] != self.means_.shape[2]:
+            raise ValueError(f"frames have {x.shape[1]} features, the model {self.means_.shape[2]}")
+        check_finite(x, "frames")
+        return x
+
+    def _seqs(self, sequences) -> list[np.ndarray]:
+        if isinstance(sequences, np.ndarray) and sequences.ndim == 2:
+            sequences = [sequences]
+        seqs = [self._frames(x) for x in sequences]
+        if not seqs or any(len(x) == 0 for x in seqs):
+            raise ValueError("give at least one non-empty (T, K) sequence")
+        return seqs

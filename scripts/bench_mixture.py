@@ -1,10 +1,11 @@
-"""Mixture-of-Gaussians primitives against single Gaussians: discrimination, and cost beside hmmlearn.
+"""Mixture and factorial primitives against single Gaussians: discrimination, and cost beside hmmlearn.
 
 1. **Discrimination.** Segments cut at the true boundaries are classified by
    the class model that gives them the highest likelihood, one left-right
    HMM per class trained on the first 60% of each class's segments (4 states;
    single Gaussians, ``GaussianHMM``, against 2 Gaussians per state,
-   ``GMMHMM``, both diagonal with the library's variance floor 0.06^2):
+   ``GMMHMM``, and a factorial HMM of 2 chains of 2 states, ``FactorialHMM``
+   (4 joint states, ergodic), all diagonal with the library's variance floor 0.06^2):
    - the synthetic Markov script (12 primitives; the twist pair TL/TR and the
      knee pair are the similar ones), segments after the first 60%;
    - CMU, the exercises cut by the segmenter and labelled by their majority
@@ -29,7 +30,7 @@ from pathlib import Path
 import numpy as np
 from hmmlearn.hmm import GMMHMM as HmmlearnGMMHMM
 
-from hhmm_gym.hmm import GaussianHMM
+from hhmm_gym.hmm import FactorialHMM, GaussianHMM
 from hhmm_gym.hmm.mixture import GMMHMM
 from hhmm_gym.motion import load_amc, markov_script, pose_features
 from hhmm_gym.motion.amc import default_data_dir
@@ -41,6 +42,8 @@ FLOOR = 0.06**2
 def make(kind: str):
     if kind == "gaussian":
         return GaussianHMM(4, min_covar=FLOOR, n_iter=15, random_state=0)
+    if kind == "factorial":
+        return FactorialHMM(2, 2, min_covar=FLOOR, n_iter=15, seed=0)
     return GMMHMM(4, 2, min_covar=FLOOR, n_iter=15, left_right=True, seed=0)
 
 
@@ -143,7 +146,7 @@ def main() -> None:
         ("cmu_cross_subject", cmu_data()),
     )
     for data_name, (train, test) in cases:
-        result[data_name] = {k: classify(train, test, k) for k in ("gaussian", "mixture")}
+        result[data_name] = {k: classify(train, test, k) for k in ("gaussian", "mixture", "factorial")}
         for k, r in result[data_name].items():
             print(
                 f"{data_name:18s} {k:9s} accuracy {r['accuracy']:.3f} on {r['segments']} segments; "

@@ -5,11 +5,13 @@ the upper HMM, recognition, generation) is built from this package.
 """
 
 from .bank import ModelBank
+from .factorial import FactorialHMM
 from .gaussian import GaussianHMM
 from .mixture import GMMHMM
 from .recursions import backward, expected_transitions, forward, posteriors, viterbi
 
 __all__ = [
+    "FactorialHMM",
     "GaussianHMM",
     "GMMHMM",
     "ModelBank",

@@ -19,9 +19,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..validation import as_float_array, check_finite
 from .emissions import LOG_2PI, floor_diag, floor_full
 from .recursions import backward, expected_transitions, forward
+from .validation import as_sequences
 
 log = logging.getLogger(__name__)
 
@@ -240,16 +240,7 @@ class GMMHMM:
             raise RuntimeError("the model has no parameters yet: fit it or set them first")
 
     def _frames(self, X) -> np.ndarray:
-        x = as_float_array(X, "frames", ndim=2, expect="a (T, K) array")
-        if self.means_ is not None and x.shape[1] != self.means_.shape[2]:
-            raise ValueError(f"frames have {x.shape[1]} features, the model {self.means_.shape[2]}")
-        check_finite(x, "frames")
-        return x
+        return self._seqs([X], "frames")[0]
 
-    def _seqs(self, sequences) -> list[np.ndarray]:
-        if isinstance(sequences, np.ndarray) and sequences.ndim == 2:
-            sequences = [sequences]
-        seqs = [self._frames(x) for x in sequences]
-        if not seqs or any(len(x) == 0 for x in seqs):
-            raise ValueError("give at least one non-empty (T, K) sequence")
-        return seqs
+    def _seqs(self, sequences, name: str = "sequences") -> list[np.ndarray]:
+        return as_sequences(sequences, None if self.means_ is None else self.means_.shape[2], name)

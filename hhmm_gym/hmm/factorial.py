@@ -1,0 +1,196 @@
+"""Factorial HMMs (Ghahramani and Jordan, 1997), with exact inference for small chains.
+
+Several Markov chains run side by side; the frame is Gaussian around the sum
+of what each chain's state contributes:
+
+    y_t ~ N( sum_c W_c[:, s_t^c], diag(sigma^2) ),   s^c_t a Markov chain (pi_c, A_c).
+
+Kulić et al. name factorial HMMs as the primitive model that tells similar
+motions apart better than a single chain (a dynamic chain and a posture
+chain, say). Inference here is exact: the chains' joint state has K^C values
+and runs on the same log-space recursions as the other models, which is
+right for the few small chains a primitive needs (2-3 chains of 2-6 states);
+Ghahramani and Jordan's structured variational inference is for more.
+``tests/test_hmm_factorial.py`` checks the log-likelihood against brute-force
+enumeration of every joint state path, and one chain against hmmlearn's
+``GaussianHMM``.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+
+import numpy as np
+
+from .emissions import diag_log_density
+from .recursions import expected_transitions, posteriors
+from .validation import as_sequences
+
+
+class FactorialHMM:
+    """A factorial HMM: ``n_chains`` chains of ``n_states`` states, Gaussian output around their sum.
+
+    Parameters
+    ----------
+    n_chains : int
+        C.
+    n_states : int
+        K, states per chain.
+    min_covar : float
+        Variance floor of the output.
+    n_iter, tol : int, float
+        Baum-Welch iterations of :meth:`fit`, and the gain at which it stops.
+    seed : int
+        Seed of the ``numpy.random.Generator`` that initialises the contributions.
+
+    Attributes
+    ----------
+    startprob_ : ndarray, shape (C, K)
+    transmat_ : ndarray, shape (C, K, K)
+    weights_ : ndarray, shape (C, D, K)
+        ``W_c``: what each state of each chain adds to the frame's mean.
+    covars_ : ndarray, shape (D,)
+    """
+
+    def __init__(
+        self,
+        n_chains: int = 2,
+        n_states: int = 2,
+        min_covar: float = 1e-3,
+        n_iter: int = 20,
+        tol: float = 1e-4,
+        seed: int = 0,
+    ) -> None:
+        for name, v in (("n_chains", n_chains), ("n_states", n_states)):
+            if int(v) != v or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        if n_states**n_chains > 4096:
+            raise ValueError(
+                f"{n_states}^{n_chains} joint states is too many for exact inference; "
+                "use fewer chains or states"
+            )
+        if not (np.isfinite(min_covar) and min_covar > 0):
+            raise ValueError(f"min_covar must be a finite number > 0, got {min_covar!r}")
+        self.n_chains, self.n_states = int(n_chains), int(n_states)
+        self.min_covar, self.n_iter, self.tol, self.seed = (
+            float(min_covar),
+            int(n_iter),
+            float(tol),
+            int(seed),
+        )
+        self.startprob_: np.ndarray | None = None
+        self.transmat_: np.ndarray | None = None
+        self.weights_: np.ndarray | None = None
+        self.covars_: np.ndarray | None = None
+        # joint state index -> each chain's state, shape (K^C, C)
+        self._joint = np.array(list(itertools.product(range(self.n_states), repeat=self.n_chains)))
+
+    # ------------------------------------------------------------------ joint model
+    def joint_params(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The equivalent HMM over joint states: start (S,), transitions (S, S), output means (S, D)."""
+        self._check_fitted()
+        J = self._joint
+        pi = np.prod([self.startprob_[c, J[:, c]] for c in range(self.n_chains)], axis=0)
+        A = np.ones((len(J), len(J)))
+        for c in range(self.n_chains):
+            A *= self.transmat_[c][J[:, c][:, None], J[:, c][None, :]]
+        means = sum(self.weights_[c][:, J[:, c]].T for c in range(self.n_chains))
+        return pi, A, means
+
+    def log_emission(self, X: np.ndarray) -> np.ndarray:
+        """Log-density of each frame under each joint state, shape (T, K^C)."""
+        _, _, means = self.joint_params()
+        x = self._frames(X)
+        return diag_log_density(x, means, np.broadcast_to(self.covars_, means.shape))
+
+    def log_likelihood(self, sequences: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:
+        """Log-likelihood of each sequence, shape (n_sequences,)."""
+        pi, A, _ = self.joint_params()
+        return np.array([posteriors(self.log_emission(x), pi, A)[1] for x in self._seqs(sequences)])
+
+    def score(self, X: np.ndarray) -> float:
+        """Log-likelihood of one sequence ``X``, shape (T, D)."""
+        return float(self.log_likelihood([X])[0])
+
+    # ------------------------------------------------------------------ learning
+    def fit(self, sequences: Sequence[np.ndarray] | np.ndarray) -> FactorialHMM:
+        """Exact EM from the current parameters (initialised from the data if there are none); ``self``."""
+        seqs = self._seqs(sequences)
+        if self.weights_ is None:
+            self._init(seqs)
+        prev = -np.inf
+        for _ in range(self.n_iter):
+            ll = self.em_step(seqs)
+            if ll - prev < self.tol:
+                break
+            prev = ll
+        return self
+
+    def em_step(self, sequences: Sequence[np.ndarray] | np.ndarray) -> float:
+        """One exact EM iteration (Ghahramani and Jordan's M-step); returns the log-likelihood before it."""
+        seqs = self._seqs(sequences)
+        C, K = self.n_chains, self.n_states
+        D = seqs[0].shape[1]
+        J = self._joint
+        S = len(J)
+        # one-hot of each joint state over the C*K chain states, shape (S, C*K)
+        onehot = np.zeros((S, C * K))
+        for c in range(C):
+            onehot[np.arange(S), c * K + J[:, c]] = 1.0
+        pi, A, _ = self.joint_params()
+        ys = np.zeros((D, C * K))
+        ss = np.zeros((C * K, C * K))
+        yy = np.zeros(D)
+        g0 = np.zeros((C, K))
+        xi_c = np.zeros((C, K, K))
+        n, total = 0, 0.0
+        for x in seqs:
+            lo = self.log_emission(x)
+            gamma, ll = posteriors(lo, pi, A)  # (T, S)
+            xi, gamma0, _ = expected_transitions(lo, pi, A)  # (S, S), (S,)
+            es = gamma @ onehot  # E[S_t], (T, C*K)
+            ys += x.T @ es
+            ss += onehot.T @ (gamma.sum(axis=0)[:, None] * onehot)  # sum_t E[S_t S_t^T]
+            yy += np.sum(x * x, axis=0)
+            for c in range(C):
+                g0[c] += np.bincount(J[:, c], weights=gamma0, minlength=K)
+                E = np.eye(K)[J[:, c]]  # (S, K): which state chain c is in
+                xi_c[c] += E.T @ xi @ E
+            n += len(x)
+            total += ll
+        W = ys @ np.linalg.pinv(ss)  # (D, C*K)
+        self.weights_ = np.stack([W[:, c * K : (c + 1) * K] for c in range(C)])
+        self.covars_ = np.maximum((yy - np.sum(W * ys, axis=1)) / n, self.min_covar)
+        self.startprob_ = g0 / g0.sum(axis=1, keepdims=True)
+        rows = xi_c.sum(axis=2, keepdims=True)
+        self.transmat_ = np.where(rows > 0, xi_c / np.where(rows > 0, rows, 1.0), self.transmat_)
+        return total
+
+    def _init(self, seqs: list[np.ndarray]) -> None:
+        rng = np.random.default_rng(self.seed)
+        X = np.concatenate(seqs)
+        C, K = self.n_chains, self.n_states
+        D = X.shape[1]
+        sd = X.std(axis=0) + np.sqrt(self.min_covar)
+        self.weights_ = (
+            X.mean(axis=0)[None, :, None] / C + rng.normal(0, 1, (C, D, K)) * sd[None, :, None] / C
+        )
+        self.covars_ = np.maximum(X.var(axis=0), self.min_covar)
+        self.startprob_ = np.full((C, K), 1.0 / K)
+        self.transmat_ = np.full((C, K, K), 0.2 / max(K - 1, 1)) + np.eye(K)[None] * (
+            0.8 - 0.2 / max(K - 1, 1)
+        )
+        if K == 1:
+            self.transmat_ = np.ones((C, 1, 1))
+
+    # ------------------------------------------------------------------ checks
+    def _check_fitted(self) -> None:
+        if self.weights_ is None:
+            raise RuntimeError("the model has no parameters yet: fit it or set them first")
+
+    def _frames(self, X) -> np.ndarray:
+        return self._seqs([X], "frames")[0]
+
+    def _seqs(self, sequences, name: str = "sequences") -> list[np.ndarray]:
+        return as_sequences(sequences, None if self.weights_ is None else self.weights_.shape[1], name)

@@ -355,6 +355,9 @@ class UpperHMM:
 
         A walk that reaches a state whose row is not trained stops there
         (an NT row holds no learned behaviour), so the result can be shorter.
+        It returns the primitive ids alone, a list, not the ``(frames, states)``
+        tuple of :meth:`GaussianHMM.sample`: the upper HMM's states are the
+        primitives, so the states are the sample.
         """
         rng = np.random.default_rng(random_state)
         if self.n_states == 0 or n < 1:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hhmm_gym.evaluation.recognition import paint_frames, recognise_segments
+from hhmm_gym.evaluation.recognition import paint_frames, recognise_watched
 from hhmm_gym.figures import plt
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.metrics import hamming, many_to_one_accuracy, strict_scores
@@ -20,15 +20,8 @@ from hhmm_gym.upper import format_table, plot_table
 
 
 def _final_labels(learner: IncrementalHHMMLearner, n: int) -> np.ndarray:
-    """Primitive per learner frame (-1 unknown or idle), every segment re-recognised by the final library.
-
-    From the frames the learner kept of its segments (``history``, the newest ones), so frames it
-    was not given (``--skip-bad-frames``) do not shift anything.
-    """
-    segs = learner.segments
-    kept = list(learner.history)[-len(segs) :] if learner.history and segs else []
-    frames = [None] * (len(segs) - len(kept)) + kept
-    return paint_frames(segs, recognise_segments(learner.library, segs, frames=frames), n)
+    """Primitive per learner frame (-1 unknown or idle), every segment re-recognised by the final library."""
+    return paint_frames(learner.segments, recognise_watched(learner), n)
 
 
 def _kmeans(X: np.ndarray, k: int) -> np.ndarray:

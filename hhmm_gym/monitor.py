@@ -39,7 +39,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .evaluation.recognition import recognise_segments
+from .evaluation.recognition import recognise_watched
 from .segmentation import OnlineSegmenter
 from .validation import as_float_array
 
@@ -281,11 +281,7 @@ class ActivityMonitor:
         )
 
     def _calibrate_order(self) -> tuple[float, float] | None:
-        lr = self.learner
-        segs = lr.segments
-        kept = list(lr.history)[-len(segs) :] if lr.history and segs else []
-        frames = [None] * (len(segs) - len(kept)) + kept
-        ids = recognise_segments(self.library, segs, frames=frames)
+        ids = recognise_watched(self.learner)
         s = []
         for a, b in zip(ids[:-1], ids[1:], strict=True):
             if a is not None and b is not None and self._trained(a):
@@ -349,7 +345,7 @@ class ActivityMonitor:
             self.reports.append(rep)
             return rep
         z = lib.observation(seg.frames)
-        best, ll, _ = lib.recognise(seg.frames)
+        best, ll, _ = lib._recognise(z, None)  # what recognise(frames) does, on the observation made once
         per = ll / len(z)
         near = best if best is not None else lib.primitives[int(np.argmax(per))]
         rep.primitive, rep.nearest = best, near

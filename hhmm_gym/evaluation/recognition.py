@@ -58,6 +58,18 @@ def recognise_segments(
     return out
 
 
+def recognise_watched(learner) -> list[int | None]:
+    """Each of the learner's segments re-recognised by its library, from the frames it kept.
+
+    ``history`` keeps the newest segments' frames; older ones are None. From
+    the learner's own frames, so frames it was never given (skipped bad
+    frames) shift nothing.
+    """
+    segs = learner.segments
+    kept = list(learner.history)[-len(segs) :] if learner.history and segs else []
+    return recognise_segments(learner.library, segs, frames=[None] * (len(segs) - len(kept)) + kept)
+
+
 def paint_frames(segments: Sequence, ids: Sequence[int | None], n: int, start: int = 0) -> np.ndarray:
     """Per-frame ids for stream frames ``start .. start + n``: each segment's id over its frames.
 

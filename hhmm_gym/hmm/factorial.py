@@ -24,7 +24,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .emissions import diag_log_density
-from .recursions import expected_transitions, posteriors
+from .recursions import estep, forward
 from .validation import as_sequences
 
 
@@ -107,7 +107,7 @@ class FactorialHMM:
     def log_likelihood(self, sequences: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:
         """Log-likelihood of each sequence, shape (n_sequences,)."""
         pi, A, _ = self.joint_params()
-        return np.array([posteriors(self.log_emission(x), pi, A)[1] for x in self._seqs(sequences)])
+        return np.array([forward(self.log_emission(x), pi, A)[1] for x in self._seqs(sequences)])
 
     def score(self, X: np.ndarray) -> float:
         """Log-likelihood of one sequence ``X``, shape (T, D)."""
@@ -147,8 +147,8 @@ class FactorialHMM:
         n, total = 0, 0.0
         for x in seqs:
             lo = self.log_emission(x)
-            gamma, ll = posteriors(lo, pi, A)  # (T, S)
-            xi, gamma0, _ = expected_transitions(lo, pi, A)  # (S, S), (S,)
+            gamma, xi, ll = estep(lo, pi, A)  # (T, S), (S, S)
+            gamma0 = gamma[0]
             es = gamma @ onehot  # E[S_t], (T, C*K)
             ys += x.T @ es
             ss += onehot.T @ (gamma.sum(axis=0)[:, None] * onehot)  # sum_t E[S_t S_t^T]

@@ -14,23 +14,13 @@ the means (diagonal) or its outer product (full); the test checks exactly that.
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Sequence
 
 import numpy as np
 
 from .emissions import LOG_2PI, floor_diag, floor_full
-from .recursions import backward, expected_transitions, forward
+from .recursions import _lse, estep, forward
 from .validation import as_sequences
-
-log = logging.getLogger(__name__)
-
-
-def _lse(a: np.ndarray, axis: int) -> np.ndarray:
-    m = np.max(a, axis=axis, keepdims=True)
-    m = np.where(np.isfinite(m), m, 0.0)
-    with np.errstate(divide="ignore"):
-        return np.squeeze(m, axis=axis) + np.log(np.sum(np.exp(a - m), axis=axis))
 
 
 class GMMHMM:
@@ -159,10 +149,8 @@ class GMMHMM:
         for x in seqs:
             comp = self.component_log_density(x)  # (T, N, M)
             lo = _lse(comp, axis=2)
-            x_sum, gamma0, ll = expected_transitions(lo, self.startprob_, self.transmat_)
-            la, _ = forward(lo, self.startprob_, self.transmat_)
-            lb = backward(lo, self.transmat_)
-            gamma = np.exp(la + lb - ll)  # (T, N)
+            gamma, x_sum, ll = estep(lo, self.startprob_, self.transmat_)  # (T, N), (N, N)
+            gamma0 = gamma[0]
             r = gamma[:, :, None] * np.exp(comp - lo[:, :, None])  # (T, N, M)
             xi += x_sum
             g0 += gamma0

@@ -27,6 +27,7 @@ __all__ = [
     "posteriors",
     "viterbi",
     "expected_transitions",
+    "estep",
     "forward_batch",
     "backward_batch",
 ]
@@ -350,6 +351,29 @@ def expected_transitions(
         ``P(q_1 = i | O)`` (eq. 8).
     log_likelihood : float
     """
+    gamma, xi, ll = estep(log_obs, startprob, transmat)
+    return xi, gamma[0], ll
+
+
+def estep(
+    log_obs: np.ndarray, startprob: np.ndarray, transmat: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """State posteriors and expected transition counts from one forward-backward pass.
+
+    Parameters
+    ----------
+    log_obs : ndarray, shape (T, N)
+    startprob : ndarray, shape (N,)
+    transmat : ndarray, shape (N, N)
+
+    Returns
+    -------
+    gamma : ndarray, shape (T, N)
+        ``P(q_t = i | O)``.
+    xi_sum : ndarray, shape (N, N)
+        ``sum_t P(q_t = i, q_{t+1} = j | O)``.
+    log_likelihood : float
+    """
     log_obs = _check_log_obs(log_obs)
     lpi, lA = _as_log_params(startprob, transmat, log_obs.shape[1])
     la, ll = forward_batch(log_obs[None], np.array([len(log_obs)]), lpi, lA)
@@ -358,9 +382,9 @@ def expected_transitions(
     if not np.isfinite(ll0):
         raise ValueError("the observations have zero probability under the model")
     la, lb = la[0], lb[0]
-    gamma0 = np.exp(la[0] + lb[0] - ll0)
+    gamma = np.exp(la + lb - ll0)
     if len(log_obs) < 2:
-        return np.zeros_like(lA), gamma0, ll0
+        return gamma, np.zeros_like(lA), ll0
     if backend.compiled():
         xi = _kernels().xi_sum(
             la[None],
@@ -370,9 +394,9 @@ def expected_transitions(
             np.array([ll0]),
             np.array([len(log_obs)]),
         )
-        return xi, gamma0, ll0
+        return gamma, xi, ll0
     log_xi = la[:-1, :, None] + lA[None] + (log_obs[1:] + lb[1:])[:, None, :] - ll0
-    return np.exp(log_xi).sum(axis=0), gamma0, ll0
+    return gamma, np.exp(log_xi).sum(axis=0), ll0
 
 
 def viterbi(log_obs: np.ndarray, startprob: np.ndarray, transmat: np.ndarray) -> tuple[float, np.ndarray]:

@@ -57,13 +57,18 @@ def cycle_chain(repeat: float = 0.4, idle: float = 0.1) -> tuple[np.ndarray, lis
     return P, names
 
 
-def normal_features(n_primitives: int, rng: np.random.Generator, rate: float = 30.0) -> np.ndarray:
-    """Pose features, shape (T, 59), of a normal stream of ``n_primitives`` from :func:`cycle_chain`."""
+def _cycle_sequence(n_primitives: int, rng: np.random.Generator) -> list[str]:
+    """A rest, then ``n_primitives`` drawn from :func:`cycle_chain`, the last exercise finished."""
     P, names = cycle_chain()
     seq = [IDLE, *markov_sequence(P, names, n_primitives, rng, start=IDLE)]
     if seq[-1] != IDLE and PRIMITIVES[seq[-1]].end != "neutral":
         seq.append(next(b for g, b in KNOWN if g == seq[-1]))
-    return pose_features(generate(seq, rng, rate=rate)).values
+    return seq
+
+
+def normal_features(n_primitives: int, rng: np.random.Generator, rate: float = 30.0) -> np.ndarray:
+    """Pose features, shape (T, 59), of a normal stream of ``n_primitives`` from :func:`cycle_chain`."""
+    return pose_features(generate(_cycle_sequence(n_primitives, rng), rng, rate=rate)).values
 
 
 @dataclass
@@ -114,9 +119,7 @@ def anomalous_stream(
     if bad:
         raise ValueError(f"unknown anomaly kinds {bad}; known: {', '.join(KINDS)}")
     P, names = cycle_chain()
-    seq = [IDLE, *markov_sequence(P, names, n_primitives, rng, start=IDLE)]
-    if seq[-1] != IDLE and PRIMITIVES[seq[-1]].end != "neutral":
-        seq.append(next(b for g, b in KNOWN if g == seq[-1]))
+    seq = _cycle_sequence(n_primitives, rng)
     # exercises (go index) chosen for the anomalies, apart from one another and from the start
     gos = [i for i in _pairs(seq) if i > 6]
     want = per_kind * len(kinds)

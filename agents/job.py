@@ -19,6 +19,7 @@ from hhmm_gym import backend
 from hhmm_gym.errors import BadFrameError
 from hhmm_gym.learner import IncrementalHHMMLearner, LearnerConfig
 from hhmm_gym.motion import pose_features
+from hhmm_gym.motion.ik import MarkerIK
 from hhmm_gym.primitives import LibraryConfig
 from hhmm_gym.runs import JobError, RunFolder, command_settings, output_header
 
@@ -51,12 +52,35 @@ def add_parser(sub) -> None:
     )
     p.add_argument(
         "--source",
-        choices=["synthetic", "amc"],
+        choices=["synthetic", "amc", "c3d"],
         default="synthetic",
-        help="synthetic demonstrator (default) or CMU AMC files",
+        help="synthetic demonstrator (default), CMU AMC files, or a C3D marker file (implies --markers)",
     )
     p.add_argument(
-        "files", nargs="*", help="AMC files for --source amc (labels from labels/NAME.txt beside them)"
+        "files",
+        nargs="*",
+        help="AMC files for --source amc (labels from labels/NAME.txt beside them), "
+        "one C3D file for --source c3d",
+    )
+    p.add_argument(
+        "--markers",
+        action="store_true",
+        help="watch markers instead of joint angles: the demonstrator's motion becomes the 41 markers of "
+        "the virtual full-body set, and online inverse kinematics turns each frame back into joint angles "
+        "before the learner sees it (the front end of the paper's Fig. 1)",
+    )
+    p.add_argument(
+        "--marker-noise", type=float, default=0.0, metavar="MM", help="sensor noise per coordinate (mm)"
+    )
+    p.add_argument(
+        "--marker-dropout",
+        type=float,
+        default=0.0,
+        metavar="FRACTION",
+        help="fraction of marker-frames missing, in spans of about 0.25 s",
+    )
+    p.add_argument(
+        "--marker-swaps", type=int, default=0, metavar="N", help="label swaps between nearby markers"
     )
     p.add_argument(
         "--markov",
@@ -105,6 +129,26 @@ def add_parser(sub) -> None:
 
 
 def _source_args(args: argparse.Namespace) -> dict:
+    src = _motion_source_args(args)
+    if args.markers or args.source == "c3d":
+        src["observation"] = "markers"
+        if args.source != "c3d":
+            src.update(
+                marker_noise=float(args.marker_noise),
+                marker_dropout=float(args.marker_dropout),
+                marker_swaps=int(args.marker_swaps),
+                marker_seed=int(args.seed),
+            )
+    return src
+
+
+def _motion_source_args(args: argparse.Namespace) -> dict:
+    if args.source == "c3d":
+        if len(args.files) != 1:
+            raise JobError("--source c3d reads one C3D file")
+        if not Path(args.files[0]).is_file():
+            raise JobError(f"no such C3D file: {args.files[0]}")
+        return {"source": "c3d", "files": [str(Path(args.files[0]).resolve())]}
     if args.source == "amc":
         if not args.files:
             raise JobError("--source amc needs one or more AMC files")
@@ -133,6 +177,19 @@ def _check_options(args: argparse.Namespace) -> None:
         raise JobError(f"--markov must be >= 1 (primitives in the script), got {args.markov}")
     if args.seed < 0:
         raise JobError(f"--seed must be >= 0, got {args.seed}")
+    if not (math.isfinite(args.marker_noise) and args.marker_noise >= 0):
+        raise JobError(f"--marker-noise must be a number of mm >= 0, got {args.marker_noise}")
+    if not 0 <= args.marker_dropout < 1:
+        raise JobError(f"--marker-dropout must be in [0, 1), got {args.marker_dropout}")
+    if args.marker_swaps < 0:
+        raise JobError(f"--marker-swaps must be >= 0, got {args.marker_swaps}")
+    faults = args.marker_noise or args.marker_dropout or args.marker_swaps
+    if faults and not args.markers and args.source != "c3d":
+        raise JobError("--marker-noise, --marker-dropout and --marker-swaps need --markers")
+    if faults and args.source == "c3d":
+        raise JobError(
+            "a C3D file has its own noise and gaps: --marker-* faults apply to computed markers only"
+        )
     if args.min_exemplars < 2:
         raise JobError(
             f"--min-exemplars must be >= 2 (segments in common form a primitive), got {args.min_exemplars}"
@@ -257,6 +314,8 @@ def _stream(
 
     if learner.finished:
         print("the checkpoint is of a finished stream; reporting it")
+    # markers in: online IK turns each frame into pose features (a resumed run starts it cold)
+    front = MarkerIK() if env.observation == "markers" else None
     total = env.motion.n_frames
     compile_s = backend.warm_up()
     if compile_s > 0.5:
@@ -290,14 +349,16 @@ def _stream(
             F = pose_features(env.motion).values
             for t in range(start, stop):
                 frame = t
-                observe(F[t], env.motion.label_name(t))
+                f = F[t] if front is None else front.features(env._markers[t])
+                observe(f, env.motion.label_name(t))
             frame = stop
         elif not learner.finished and start < stop and interrupt.signum is None:
             obs, info = env.reset(seed=args.seed, options={"start": start})
             bar = tqdm(total=stop, initial=start, unit="frame", desc="learning", dynamic_ncols=True)
             lo, hi = env.action_space.low, env.action_space.high
             while True:
-                events = observe(obs, info.get("label"))
+                feat = front.features(obs) if front is not None else obs
+                events = observe(feat, info.get("label"))
                 for ev in events or []:
                     if ev.kind == "formed":
                         tqdm.write(
@@ -322,7 +383,7 @@ def _stream(
                 if frame >= total:
                     break
                 # before any save: the checkpoint holds this prediction (none for a skipped frame)
-                action = learner.act(obs) if events is not None else np.nan_to_num(np.asarray(obs, float))
+                action = learner.act(feat) if events is not None else np.nan_to_num(np.asarray(feat, float))
                 if interrupt.signum is not None:
                     break
                 if every and frame % every == 0:

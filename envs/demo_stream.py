@@ -10,7 +10,10 @@ import numpy as np
 from gymnasium import spaces
 
 from hhmm_gym.motion import Motion, feature_names, pose_features
+from hhmm_gym.motion.c3d import load_c3d
 from hhmm_gym.motion.humanoid import model as humanoid_model
+from hhmm_gym.motion.ik import MarkerIK
+from hhmm_gym.motion.markers import Markers, marker_names, markers_from_motion
 
 from .sources import check_options, load_source
 
@@ -38,6 +41,16 @@ class DemoStreamEnv(gym.Env):
     | 58 | ``root_pitch`` | rad |
 
     Float64 because the learner models these numbers; labels never enter it.
+
+    With ``observation="markers"`` instead: ``Dict(positions=Box(-inf, inf,
+    (123,), float64), visible=MultiBinary(41))``: x, y, z of each marker of
+    the virtual set in turn (``hhmm_gym.motion.markers.marker_names()``),
+    metres, world frame; a marker not seen this frame has ``visible`` 0 and
+    position 0. (Flat, as SB3's ``MultiInputPolicy`` expects.) The
+    markers are computed from the motion, with the faults the ``marker_*``
+    arguments ask for, or read from a C3D file (``source="c3d"``). A
+    learner turns them into pose features with
+    ``hhmm_gym.motion.ik.MarkerIK.features``.
 
     ## Action space
 
@@ -74,11 +87,11 @@ class DemoStreamEnv(gym.Env):
 
     | Parameter | Type | Default | Description |
     | --- | --- | --- | --- |
-    | ``source`` | str | ``"synthetic"`` | ``"synthetic"``, ``"amc"`` or ``"motion"`` (see ``load_source``) |
+    | ``source`` | str | ``"synthetic"`` | ``synthetic``, ``amc``, ``motion``, ``c3d``, ``markers`` |
     | ``script`` | str | ``"paper"`` | synthetic demonstrator: the paper's protocol or ``"markov"`` |
     | ``seed`` | int | ``0`` | seed of the synthetic demonstrator |
     | ``n_primitives`` | int | ``100`` | length of a Markov script |
-    | ``files`` | list of str | ``None`` | AMC files for ``source="amc"`` (labels: ``labels/NAME.txt``) |
+    | ``files`` | list of str | ``None`` | AMC files (labels: ``labels/NAME.txt``), or one C3D file |
     | ``motion`` | Motion | ``None`` | the motion for ``source="motion"`` |
     | ``rate`` | float | ``30.0`` | frames per second (other motions are resampled) |
     | ``horizon`` | int | ``1`` | how many frames ahead the action predicts |
@@ -86,12 +99,24 @@ class DemoStreamEnv(gym.Env):
     | ``width``, ``height`` | int | ``320`` | rendered image size |
     | ``bad_frames`` | str | ``"error"`` | implausible AMC frames refused, or dropped with ``"skip"`` |
     | ``monitor`` | ActivityMonitor | ``None`` | scores the stream against a trained learner (``info``) |
+    | ``observation`` | str | ``"features"`` | ``"features"`` or ``"markers"`` |
+    | ``markers`` | Markers | ``None`` | the marker stream for ``source="markers"`` |
+    | ``marker_noise`` | float | ``0.0`` | sensor noise on the computed markers, mm per coordinate |
+    | ``marker_dropout`` | float | ``0.0`` | fraction of marker-frames missing, in spans |
+    | ``marker_swaps`` | int | ``0`` | label swaps between nearby markers |
+    | ``marker_seed`` | int | ``0`` | seed of the marker faults |
+
+    With ``source="c3d"`` or ``"markers"`` the true motion is unknown: the
+    env solves the whole stream once with the online IK, and that solution
+    is the motion the reward and ``render`` use.
 
     ``reset(options={"motion": m})`` swaps the motion; ``options={"start": k}`` starts at frame k.
 
     ## Version history
 
-    * v0: first version; the ``monitor`` argument added later (it changes nothing without one).
+    * v0: first version; the ``monitor`` argument added later (it changes nothing without one), and
+      later still ``observation="markers"``, the ``"c3d"`` and ``"markers"`` sources and the
+      ``marker_*`` arguments (the default observation is unchanged).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
@@ -111,6 +136,12 @@ class DemoStreamEnv(gym.Env):
         height: int = 320,
         bad_frames: str = "error",
         monitor=None,
+        observation: str = "features",
+        markers: Markers | None = None,
+        marker_noise: float = 0.0,
+        marker_dropout: float = 0.0,
+        marker_swaps: int = 0,
+        marker_seed: int = 0,
     ) -> None:
         if int(horizon) < 1:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
@@ -123,21 +154,70 @@ class DemoStreamEnv(gym.Env):
         self.render_mode = render_mode
         self._size = (width, height)
         self._renderer = None
+        if observation not in ("features", "markers"):
+            raise ValueError(f"observation must be 'features' or 'markers', got {observation!r}")
+        self.observation = observation
+        self._faults = {
+            "noise_mm": float(marker_noise),
+            "dropout": float(marker_dropout),
+            "swaps": int(marker_swaps),
+            "seed": int(marker_seed),
+        }
         self.feature_names = feature_names()
         n = len(self.feature_names)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (n,), np.float64)
+        if observation == "markers":
+            k = len(marker_names())
+            self.observation_space = spaces.Dict(
+                {
+                    "positions": spaces.Box(-np.inf, np.inf, (3 * k,), np.float64),
+                    "visible": spaces.MultiBinary(k),
+                }
+            )
+        else:
+            self.observation_space = spaces.Box(-np.inf, np.inf, (n,), np.float64)
         self.action_space = spaces.Box(-10.0, 10.0, (n,), np.float64)
         self.model = humanoid_model()
         self.data = mujoco.MjData(self.model)
-        self._set_motion(
-            load_source(source, script, seed, n_primitives, files, motion, self.rate, bad_frames=bad_frames)
-        )
+        if source in ("c3d", "markers"):
+            stream = self._read_markers(source, files, markers).resample(self.rate)
+            solved, _ = MarkerIK(stream.names).solve_stream(stream)
+            self._set_motion(solved)
+            self._set_markers(stream)
+        else:
+            self._set_motion(
+                load_source(
+                    source, script, seed, n_primitives, files, motion, self.rate, bad_frames=bad_frames
+                )
+            )
+            self._set_markers(None)
         self._t = 0
         if monitor is not None and not (hasattr(monitor, "push") and hasattr(monitor, "reset")):
             raise TypeError(
                 f"monitor must be an hhmm_gym.monitor.ActivityMonitor, got {type(monitor).__name__}"
             )
         self.monitor = monitor
+
+    @staticmethod
+    def _read_markers(source: str, files, markers) -> Markers:
+        if source == "c3d":
+            if not files or len(files) != 1:
+                raise ValueError("source='c3d' needs files=[one C3D file]")
+            return load_c3d(files[0])
+        if not isinstance(markers, Markers):
+            raise ValueError(f"source='markers' needs markers=<Markers>, got {type(markers).__name__}")
+        return markers
+
+    def _set_markers(self, stream: Markers | None) -> None:
+        """The marker stream of the motion: the one given, or one computed with the faults asked for."""
+        if self.observation != "markers":
+            self._markers = None
+            return
+        if stream is None:
+            stream = markers_from_motion(self.motion, **self._faults)
+        if stream.names != marker_names():
+            raise ValueError("the marker stream must have the marker set's names in its order")
+        self._markers = stream.positions
+        self._visible = stream.visible
 
     def _set_motion(self, m: Motion) -> None:
         if m.n_frames <= self.horizon:
@@ -154,7 +234,13 @@ class DemoStreamEnv(gym.Env):
         """Steps in a full episode from frame 0."""
         return self.motion.n_frames - self.horizon
 
-    def _obs(self) -> np.ndarray:
+    def _obs(self):
+        if self.observation == "markers":
+            t = self._t
+            return {
+                "positions": np.nan_to_num(self._markers[t], nan=0.0).ravel(),
+                "visible": self._visible[t].astype(np.int8),
+            }
         return self._features[self._t].copy()
 
     def _info(self) -> dict[str, Any]:
@@ -181,13 +267,14 @@ class DemoStreamEnv(gym.Env):
             raise ValueError(f"start must be in [0, {n_steps}), got {start}")
         if new is not None:  # only once everything is checked: a refused reset changes nothing
             self._set_motion(new)
+            self._set_markers(None)
         self._t = start
         self._done = False
         self._pose()
         info = self._info()
         if self.monitor is not None:
             self.monitor.reset()
-            info["monitor"] = [r.to_dict() for r in self.monitor.push(self._obs())]
+            info["monitor"] = [r.to_dict() for r in self.monitor.push(self._features[self._t])]
         return self._obs(), info
 
     def step(self, action):
@@ -218,7 +305,7 @@ class DemoStreamEnv(gym.Env):
         info["copy_reward"] = copy
         obs = self._obs()
         if self.monitor is not None:
-            reports = self.monitor.push(obs)
+            reports = self.monitor.push(self._features[self._t])
             if truncated:
                 reports += self.monitor.flush()
             info["monitor"] = [r.to_dict() for r in reports]

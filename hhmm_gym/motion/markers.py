@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 
 from .humanoid import ROOT_OFFSET_QUAT
-from .motion import Motion
+from .motion import Motion, check_labels, rescale_boundaries
 
 log = logging.getLogger(__name__)
 
@@ -237,12 +237,7 @@ class Markers:
         if not self.rate > 0:
             raise ValueError(f"rate must be > 0 frames per second, got {self.rate}")
         self.rate = float(self.rate)
-        if self.labels is not None:
-            self.labels = np.asarray(self.labels, dtype=int)
-            if self.labels.shape != (len(p),):
-                raise ValueError(f"labels have shape {self.labels.shape}, expected ({len(p)},)")
-        if self.boundaries is not None:
-            self.boundaries = np.asarray(self.boundaries, dtype=int)
+        self.labels, self.boundaries = check_labels(self.labels, self.boundaries, len(p))
 
     @property
     def n_frames(self) -> int:
@@ -266,10 +261,7 @@ class Markers:
             return self
         n = max(1, int(round(self.n_frames * rate / self.rate)))
         idx = np.clip(np.round(np.arange(n) * self.rate / rate).astype(int), 0, self.n_frames - 1)
-        bounds = None
-        if self.boundaries is not None:
-            bounds = np.unique(np.round(self.boundaries * rate / self.rate).astype(int))
-            bounds = bounds[(bounds >= 0) & (bounds < n)]
+        bounds = rescale_boundaries(self.boundaries, self.rate, rate, n)
         return Markers(
             self.positions[idx],
             list(self.names),

@@ -13,6 +13,29 @@ from .humanoid import NQ
 FORMAT_VERSION = 1
 
 
+def check_labels(
+    labels: np.ndarray | None, boundaries: np.ndarray | None, n_frames: int
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Per-frame labels and boundary frames as int arrays; labels must have one per frame."""
+    if labels is not None:
+        labels = np.asarray(labels, dtype=int)
+        if labels.shape != (n_frames,):
+            raise ValueError(f"labels have shape {labels.shape}, expected ({n_frames},)")
+    if boundaries is not None:
+        boundaries = np.asarray(boundaries, dtype=int)
+    return labels, boundaries
+
+
+def rescale_boundaries(
+    boundaries: np.ndarray | None, old: float, new: float, n_new: int
+) -> np.ndarray | None:
+    """Boundary frames at rate ``old`` moved to rate ``new`` (nearest frame, within ``n_new`` frames)."""
+    if boundaries is None:
+        return None
+    b = np.unique(np.round(boundaries * new / old).astype(int))
+    return b[(b >= 0) & (b < n_new)]
+
+
 @dataclass
 class Motion:
     """A joint-space trajectory of the CMU humanoid.
@@ -51,12 +74,7 @@ class Motion:
         if not self.rate > 0:
             raise ValueError(f"rate must be > 0 frames per second, got {self.rate}")
         self.rate = float(self.rate)
-        if self.labels is not None:
-            self.labels = np.asarray(self.labels, dtype=int)
-            if self.labels.shape != (len(self.qpos),):
-                raise ValueError(f"labels have shape {self.labels.shape}, expected ({len(self.qpos)},)")
-        if self.boundaries is not None:
-            self.boundaries = np.asarray(self.boundaries, dtype=int)
+        self.labels, self.boundaries = check_labels(self.labels, self.boundaries, len(self.qpos))
 
     @property
     def n_frames(self) -> int:
@@ -107,10 +125,7 @@ class Motion:
         new[:, 3:7] /= np.linalg.norm(new[:, 3:7], axis=1, keepdims=True)
         idx = np.clip(np.round(t_new * self.rate).astype(int), 0, self.n_frames - 1)
         labels = None if self.labels is None else self.labels[idx]
-        bounds = None
-        if self.boundaries is not None:
-            bounds = np.unique(np.round(self.boundaries * rate / self.rate).astype(int))
-            bounds = bounds[(bounds >= 0) & (bounds < n_new)]
+        bounds = rescale_boundaries(self.boundaries, self.rate, rate, n_new)
         return Motion(new, rate, self.source, labels, list(self.label_names), bounds)
 
     def slice(self, start: int, stop: int) -> Motion:

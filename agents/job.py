@@ -123,9 +123,33 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--stop-at", type=float, metavar="SECONDS", help="stop after this much motion (for testing)"
     )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=VALUE",
+        help="a learner setting, e.g. --set library.model=fhmm or --set segmenter.window=0.5 "
+        "(LibraryConfig and SegmenterConfig fields; repeatable; ignored with --resume)",
+    )
     p.add_argument("--no-video", action="store_true", help="skip the primitive MP4s")
     p.add_argument("--out", help="run folder (default runs/learn-<time>, or the --resume folder)")
     p.set_defaults(func=run)
+
+
+def learner_settings(args: argparse.Namespace) -> LearnerConfig:
+    """The learner's settings: ``--min-exemplars``, then every ``--set SECTION.FIELD=VALUE``."""
+    from .sweep import SweepError, learner_config, parse_setting
+
+    settings: dict = {"library.min_exemplars": args.min_exemplars}
+    try:
+        for spec in args.set:
+            key, values = parse_setting(spec, random=False)
+            if len(values) != 1:
+                raise SweepError(f"--set {key} takes one value here, got {len(values)} (sweep takes several)")
+            settings[key] = values[0]
+        return learner_config(settings)
+    except SweepError as exc:
+        raise JobError(f"--set: {exc}") from None
 
 
 def _source_args(args: argparse.Namespace) -> dict:
@@ -273,9 +297,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         src = _source_args(args)
         fingerprint = source_fingerprint(src)
-        learner = IncrementalHHMMLearner(
-            LearnerConfig(library=LibraryConfig(min_exemplars=args.min_exemplars))
-        )
+        learner = IncrementalHHMMLearner(learner_settings(args))
         every_s = 30.0 if args.checkpoint_every is None else args.checkpoint_every
         skip, start, same = args.skip_bad_frames, 0, False
     env = DemoStreamEnv(**src)  # the source is read before the folder is touched (--overwrite included)

@@ -23,14 +23,18 @@ scores every segment against what it learned: the primitive's likelihood against
 scores, the segment's duration, range of motion and roughness against the primitive's exemplars,
 and the transition from the previous primitive under the upper HMM, each in standard deviations
 of what the learner watched. A segment no primitive accepts is an "unknown movement"; a signal past
---threshold flags "unusual execution" (slower, faster, smaller, larger, shaky, unlikely) or
-"unusual order".
+its threshold flags "unusual execution" (slower, faster, smaller, larger, shaky, unlikely) or
+"unusual order". Every threshold is --threshold standard deviations, or, with --calibrate, set per
+signal from a normal performance the learner did not watch, for a --false-alarm share of normal
+segments flagged: the synthetic script with the watched seed + 2 (the monitored one is + 1), or
+--calibrate-files for AMC.
 
 By default the performance is the watched source performed again with the next seed (for the
 synthetic demonstrator), or the watched AMC files; give --source and its options for another.
 
-Writes monitor.json (every segment's z values, score and flags, and the calibration) and
-monitor.png (the score over time, the threshold and the flags) to the run folder.
+Writes monitor.json (every segment's z values, score, level and flags, the calibration and the
+thresholds) and monitor.png (each segment's level, its largest z over that signal's threshold, over
+time, and the flags) to the run folder.
 """
 
 
@@ -48,6 +52,13 @@ def add_parser(sub) -> None:
     p.add_argument("--n-primitives", type=int, help="length of a Markov script (default: as watched)")
     p.add_argument("--files", nargs="+", metavar="AMC", help="AMC files for --source amc")
     p.add_argument("--threshold", type=float, default=MonitorConfig().threshold, help="flag threshold, z")
+    p.add_argument(
+        "--calibrate", action="store_true", help="set each signal's threshold from a normal performance"
+    )
+    p.add_argument("--false-alarm", type=float, default=0.01, help="target for --calibrate (default 0.01)")
+    p.add_argument(
+        "--calibrate-files", nargs="+", metavar="AMC", help="normal AMC performance to calibrate on"
+    )
     p.add_argument("--out", help="run folder (default runs/monitor-<time>)")
     p.set_defaults(func=run)
 
@@ -75,14 +86,32 @@ def source_args(run_dir: str | Path, args: argparse.Namespace) -> tuple[Incremen
     return learner, src
 
 
+def calibration_source(learner: IncrementalHHMMLearner, src: dict, args: argparse.Namespace) -> dict:
+    """The normal performance ``--calibrate`` uses: not the watched one, not the monitored one."""
+    if args.calibrate_files:
+        missing = [f for f in args.calibrate_files if not Path(f).is_file()]
+        if missing:
+            raise JobError(f"no such AMC file: {missing[0]}")
+        return {"source": "amc", "files": list(args.calibrate_files)}
+    if src.get("source") != "synthetic":
+        raise JobError(
+            "--calibrate on AMC needs --calibrate-files: a normal performance the learner did not watch"
+        )
+    _, extra = load_run_learner(args.run)
+    watched = int((extra.get("source_args") or {}).get("seed", 0))
+    seed = max(watched, int(src.get("seed", watched))) + 1
+    return {**src, "seed": seed}
+
+
 def plot_scores(
     reports: list[MonitorReport],
     rate: float,
-    threshold: float,
     path: Path,
     spans: list[tuple[str, int, int]] = (),
 ) -> Path:
-    """The score of every segment over time, the threshold, and each flag as a marker.
+    """Every segment's level over time (its largest z over that signal's threshold), and each flag.
+
+    A segment above the dashed line at 1 passed a threshold.
 
     ``spans``: (name, start, end) frames shaded and named, e.g. injected anomalies.
     """
@@ -102,7 +131,7 @@ def plot_scores(
         )
     moving = [r for r in reports if not r.idle]
     for r in moving:
-        ax.plot([r.start / rate, r.end / rate], [r.score, r.score], color="0.3", lw=2)
+        ax.plot([r.start / rate, r.end / rate], [r.level, r.level], color="0.3", lw=2)
     colours = {
         "unknown movement": "tab:red",
         "unusual order": "tab:purple",
@@ -115,14 +144,16 @@ def plot_scores(
             lab = kind if kind not in seen else None
             seen.add(kind)
             ax.scatter(
-                [(r.start + r.end) / 2 / rate], [r.score], color=colours[kind], s=30, zorder=3, label=lab
+                [(r.start + r.end) / 2 / rate], [r.level], color=colours[kind], s=30, zorder=3, label=lab
             )
-    ax.axhline(threshold, color="tab:red", ls="--", lw=1, label=f"threshold {threshold:g}")
+    ax.axhline(1.0, color="tab:red", ls="--", lw=1, label="threshold")
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("score (largest z)")
-    ax.set_yscale("symlog", linthresh=threshold)
+    ax.set_ylabel("level (largest z / its threshold)")
+    ax.set_yscale("symlog", linthresh=1.0)
     ax.set_ylim(bottom=0)
-    ax.set_title("activity monitor: each segment's score, and its flags")
+    ax.set_title(
+        "activity monitor: each segment's level (its largest z over that signal's threshold) and flags"
+    )
     ax.legend(loc="lower right", fontsize=8, ncols=4)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -136,6 +167,16 @@ def run(args: argparse.Namespace) -> int:
     mon = ActivityMonitor(learner, cfg)
     motion = load_source(**src, rate=learner.config.rate)
     F = pose_features(motion).values
+    calibration = None
+    if args.calibrate:
+        cal = calibration_source(learner, src, args)
+        try:
+            calibration = mon.calibrate(
+                pose_features(load_source(**cal, rate=learner.config.rate)).values, args.false_alarm
+            )
+        except ValueError as exc:
+            raise JobError(f"--calibrate: {exc}") from None
+        calibration["source"] = cal
     reports = mon.watch(F)
     summary = mon.summary()
     doc = {
@@ -146,16 +187,20 @@ def run(args: argparse.Namespace) -> int:
             "order": None if mon.order is None else {"mean": mon.order[0], "sd": mon.order[1]},
             "primitives": {learner.library.name(p): vars(s) for p, s in mon.stats.items()},
         },
+        "thresholds": dict(mon.thresholds),
+        "threshold_calibration": calibration,
         "summary": summary,
         "segments": [r.to_dict() for r in reports],
     }
     with RunFolder(args.out, "monitor") as folder:
         (folder.path / "monitor.json").write_text(json.dumps(doc, indent=1, default=float))
-        plot_scores(reports, learner.config.rate, cfg.threshold, folder.path / "monitor.png")
+        plot_scores(reports, learner.config.rate, folder.path / "monitor.png")
     lib = learner.library
     print(
         f"{summary['segments']} segments, {summary['flagged']} flagged; score median "
-        f"{summary['score_median']:.2f}, max {summary['score_max']:.2f} (threshold {cfg.threshold:g})"
+        f"{summary['score_median']:.2f}, max {summary['score_max']:.2f}; thresholds "
+        + ", ".join(f"{k} {v:.1f}" for k, v in mon.thresholds.items())
+        + (f" (calibrated on {calibration['segments']} normal segments)" if calibration else "")
     )
     for r in reports:
         if r.flags:

@@ -24,12 +24,18 @@ standard deviations) serves them all:
   against the surprise of the transitions the learner watched (within runs
   not broken by idle or unknown segments, rows the upper HMM trained only).
 
-Flags, when a signal passes ``MonitorConfig.threshold`` standard deviations:
-``"unknown movement"`` (no primitive accepts the segment), ``"unusual
-order"`` and ``"unusual execution"`` (with what: ``slower``, ``faster``,
-``smaller``, ``larger``, ``shaky``, ``unlikely``). The segment's ``score`` is
-the largest of its z values: one number to threshold or rank, which
-``scripts/eval_monitor.py`` scores by ROC AUC against injected anomalies.
+Flags, when a signal passes its threshold: ``"unknown movement"`` (no
+primitive accepts the segment), ``"unusual order"`` and ``"unusual
+execution"`` (with what: ``slower``, ``faster``, ``smaller``, ``larger``,
+``shaky``, ``unlikely``). Every signal's threshold starts at
+``MonitorConfig.threshold`` standard deviations; :meth:`ActivityMonitor.calibrate`
+sets each one from a normal stream the learner did not watch, so that the
+share of normal segments flagged is about a chosen false-alarm rate (the
+signals are not equally heavy-tailed: the order surprise has a few large
+values wherever the upper HMM's rows are uneven). The segment's ``score``
+is the largest of its z values: one number to rank, which
+``scripts/eval_monitor.py`` scores by ROC AUC against injected anomalies;
+its ``level`` is the largest z over that signal's threshold (flagged above 1).
 """
 
 from __future__ import annotations
@@ -47,6 +53,14 @@ log = logging.getLogger(__name__)
 
 FORMAT = "hhmm-gym/monitor"
 FORMAT_VERSION = 1
+SIGNALS = ("loglik", "duration", "speed", "amplitude", "shake", "order")
+# Signals that flag both ways (slower and faster, smaller and larger): their threshold bounds |z|.
+TWO_SIDED = ("duration", "speed", "amplitude")
+
+
+def excess(z: dict[str, float]) -> dict[str, float]:
+    """How far each signal is towards a flag: ``|z|`` for two-sided signals, ``z`` for the others."""
+    return {k: abs(v) if k in TWO_SIDED else v for k, v in z.items()}
 
 
 @dataclass(frozen=True)
@@ -149,6 +163,8 @@ class MonitorReport:
         ``loglik``, ``duration``, ``speed``, ``amplitude``, ``shake``, ``order`` (those that apply).
     score : float
         The largest z (0 for an idle segment).
+    level : float
+        The largest z over its signal's threshold (:attr:`ActivityMonitor.thresholds`): above 1, flagged.
     flags : list of str
         ``"unknown movement"``, ``"unusual order"``, ``"unusual execution: slower"``, ...
     sequence_surprise : float or None
@@ -163,6 +179,7 @@ class MonitorReport:
     idle: bool = False
     z: dict[str, float] = field(default_factory=dict)
     score: float = 0.0
+    level: float = 0.0
     flags: list[str] = field(default_factory=list)
     sequence_surprise: float | None = None
 
@@ -199,6 +216,9 @@ class ActivityMonitor:
         transitions; None when the upper HMM trained no row the learner saw used.
     reports : list of MonitorReport
         Every segment so far.
+    thresholds : dict of str to float
+        Each signal's flag threshold, in its z units (``MonitorConfig.threshold``
+        until :meth:`calibrate` sets them).
 
     Examples
     --------
@@ -222,6 +242,7 @@ class ActivityMonitor:
             )
         self._stats: dict[int, tuple[tuple, PrimitiveStats]] = {}
         self._order: tuple[tuple, tuple[float, float] | None] | None = None
+        self.thresholds = {k: float(self.config.threshold) for k in SIGNALS}
         self.reset()
 
     def reset(self) -> None:
@@ -256,6 +277,71 @@ class ActivityMonitor:
         return hit[1]
 
     # ------------------------------------------------------------------ calibration
+    def calibrate(self, features: np.ndarray, false_alarm: float = 0.01, floor: float = 2.0) -> dict:
+        """Set each signal's threshold from a normal stream the learner did not watch.
+
+        The monitor watches ``features`` (a normal performance: no anomalies)
+        and sets every signal's threshold to the larger of its empirical
+        ``1 - false_alarm / 6`` quantile over those segments and the Gaussian
+        tail at that level (mean + z_q x the spread's 95% upper confidence
+        bound: a short stream's largest value is a poor quantile), at least ``floor``. Six signals, each
+        ``false_alarm / 6``: about ``false_alarm`` of normal segments flagged
+        in all. "Unknown movement" is the library's own acceptance rule and
+        is not changed. The stream's reports are discarded (:meth:`reset`).
+
+        Parameters
+        ----------
+        features : ndarray, shape (T, K)
+            Pose features of normal behaviour, not the stream the learner watched.
+        false_alarm : float
+            Target share of normal segments flagged, in (0, 0.5).
+        floor : float
+            Smallest threshold, in standard deviations.
+
+        Returns
+        -------
+        dict
+            ``thresholds`` (per signal), ``segments`` (normal segments used), ``values`` (how
+            many per signal) and ``false_alarm``.
+
+        Raises
+        ------
+        ValueError
+            A bad ``false_alarm``, or a stream with fewer than 10 known, moving segments.
+        """
+        from scipy.stats import chi2, norm
+
+        if not (0 < false_alarm < 0.5):
+            raise ValueError(f"false_alarm must be in (0, 0.5), got {false_alarm!r}")
+        self.reset()
+        reps = [r for r in self.watch(features) if not r.idle and r.primitive is not None]
+        self.reset()
+        if len(reps) < 10:
+            raise ValueError(
+                f"the calibration stream gave {len(reps)} known, moving segments; calibrating needs at "
+                "least 10: give a longer normal performance"
+            )
+        q = 1.0 - false_alarm / len(SIGNALS)
+        out = {}
+        for k in SIGNALS:
+            v = np.array([excess(r.z)[k] for r in reps if k in r.z])
+            if len(v) < 5:  # too few (the order needs trained rows): keep the default
+                out[k] = self.thresholds[k]
+                continue
+            # the spread's 95% upper confidence bound: a quantile this far out, from tens of
+            # segments, is an extrapolation, and an underestimate costs false alarms
+            sd = float(np.std(v, ddof=1)) * np.sqrt((len(v) - 1) / chi2.ppf(0.05, len(v) - 1))
+            tail = float(np.mean(v) + norm.ppf(q) * sd)
+            out[k] = max(float(np.quantile(v, q)), tail, float(floor))
+        self.thresholds = out
+        log.info("monitor calibrated on %d segments: %s", len(reps), {k: round(v, 2) for k, v in out.items()})
+        return {
+            "thresholds": dict(out),
+            "segments": len(reps),
+            "values": {k: sum(k in r.z for r in reps) for k in SIGNALS},
+            "false_alarm": float(false_alarm),
+        }
+
     def _pose(self, z: np.ndarray) -> np.ndarray:
         return z[:, : self.library.n_features]
 
@@ -370,7 +456,8 @@ class ActivityMonitor:
             sur = self._surprise(self._prev, best)
             rep.z["order"] = (sur - self.order[0]) / self.order[1]
             self._run.append(sur)
-        th = self.config.threshold
+        th = self.thresholds
+        rep.level = float(max(v / th[k] for k, v in excess(rep.z).items()))
         rep.score = float(
             max(
                 rep.z["loglik"],
@@ -385,20 +472,20 @@ class ActivityMonitor:
             rep.flags.append("unknown movement")
         else:
             what = []
-            if rep.z["duration"] > th or rep.z["speed"] < -th:
+            if rep.z["duration"] > th["duration"] or rep.z["speed"] < -th["speed"]:
                 what.append("slower")
-            if rep.z["duration"] < -th or rep.z["speed"] > th:
+            if rep.z["duration"] < -th["duration"] or rep.z["speed"] > th["speed"]:
                 what.append("faster")
-            if rep.z["amplitude"] < -th:
+            if rep.z["amplitude"] < -th["amplitude"]:
                 what.append("smaller")
-            if rep.z["amplitude"] > th:
+            if rep.z["amplitude"] > th["amplitude"]:
                 what.append("larger")
-            if rep.z["shake"] > th:
+            if rep.z["shake"] > th["shake"]:
                 what.append("shaky")
-            if rep.z["loglik"] > th and not what:
+            if rep.z["loglik"] > th["loglik"] and not what:
                 what.append("unlikely")
             rep.flags += [f"unusual execution: {w}" for w in what]
-            if rep.z.get("order", 0.0) > th:
+            if rep.z.get("order", 0.0) > th["order"]:
                 rep.flags.append("unusual order")
         if best is None:
             self._end_run(rep)

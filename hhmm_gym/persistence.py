@@ -45,6 +45,8 @@ CLASSES = [
     "hhmm_gym.primitives.tree:Node",
     "hhmm_gym.primitives.tree:Exemplar",
     "hhmm_gym.hmm.gaussian:GaussianHMM",
+    "hhmm_gym.hmm.mixture:GMMHMM",
+    "hhmm_gym.hmm.factorial:FactorialHMM",
     "hhmm_gym.upper.model:UpperHMM",
     "hhmm_gym.upper.graph:TransitionGraph",
     "hhmm_gym.upper.sequences:PartialSequences",
@@ -97,6 +99,14 @@ ATTRIBUTES = {
         "converged_", "covariance_type", "covars_", "history_", "init_params", "max_jump", "means_",
         "min_covar", "n_iter", "n_iter_", "n_states", "params", "random_state", "startprob_", "tol",
         "topology", "transmat_",
+    },
+    "hhmm_gym.hmm.mixture:GMMHMM": {
+        "covariance_type", "covars_", "left_right", "means_", "min_covar", "n_iter", "n_iter_", "n_mix",
+        "n_states", "seed", "startprob_", "tol", "transmat_", "weights_",
+    },
+    "hhmm_gym.hmm.factorial:FactorialHMM": {
+        "covars_", "left_right", "min_covar", "n_chains", "n_iter", "n_states", "seed", "startprob_", "tol",
+        "transmat_", "weights_",
     },
     "hhmm_gym.upper.model:UpperHMM": {
         "min_prob", "min_visits", "n_iter", "n_sequences_", "new_state_prob", "prune", "row_counts_",
@@ -407,6 +417,26 @@ def check_loaded(name: str, obj: Any) -> None:
             pos = (cov > 0).all() if obj.covariance_type == "diag" else (np.linalg.eigvalsh(cov) > 0).all()
             if not pos:
                 _fail(name, "covars_ must be positive (definite)")
+    elif name.endswith(":GMMHMM"):
+        N, M = _int(name, obj, "n_states", 1), _int(name, obj, "n_mix", 1)
+        if getattr(obj, "means_", None) is not None:
+            means = _array(name, obj, "means_", (N, M, np.shape(obj.means_)[-1]))
+            K = means.shape[2]
+            _stochastic(name, obj, "startprob_", (N,))
+            _stochastic(name, obj, "transmat_", (N, N))
+            _stochastic(name, obj, "weights_", (N, M))
+            full = obj.covariance_type == "full"
+            cov = _array(name, obj, "covars_", (N, M, K, K) if full else (N, M, K))
+            if not ((np.linalg.eigvalsh(cov) > 0).all() if full else (cov > 0).all()):
+                _fail(name, "covars_ must be positive (definite)")
+    elif name.endswith(":FactorialHMM"):
+        C, K = _int(name, obj, "n_chains", 1), _int(name, obj, "n_states", 1)
+        if getattr(obj, "weights_", None) is not None:
+            D = _array(name, obj, "weights_", (C, np.shape(obj.weights_)[1], K)).shape[1]
+            _stochastic(name, obj, "startprob_", (C, K))
+            _stochastic(name, obj, "transmat_", (C, K, K))
+            if not (_array(name, obj, "covars_", (D,)) > 0).all():
+                _fail(name, "covars_ must be positive")
     elif name.endswith(":UpperHMM"):
         n = np.shape(getattr(obj, "transmat_", None))
         N = n[0] if len(n) == 2 else -1

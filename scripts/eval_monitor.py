@@ -14,7 +14,10 @@ Per kind: ROC AUC of the segment score (positives of the kind against all
 negatives), the share of anomalies flagged (any flag, and the flag that
 names the kind), and the detection delay (seconds from the anomaly's first
 frame to the frame that let out its first flagged segment). Also the false
-alarm rate: the share of negative segments flagged.
+alarm rate: the share of negative segments flagged. Twice: with every
+signal's threshold at ``--threshold`` standard deviations, and with
+thresholds calibrated per signal (:meth:`ActivityMonitor.calibrate`) on
+another normal performance of ``--test`` primitives, for ``--false-alarm``.
 
 Usage:
     python scripts/eval_monitor.py [--seeds 3] [--json results/eval_monitor.json] [--markdown PATH]
@@ -47,7 +50,13 @@ RIGHT_FLAG = {
 
 
 def one_seed(
-    seed: int, n_train: int, n_test: int, per_kind: int, config: MonitorConfig, plot: Path | None = None
+    seed: int,
+    n_train: int,
+    n_test: int,
+    per_kind: int,
+    config: MonitorConfig,
+    plot: Path | None = None,
+    false_alarm: float = 0.01,
 ) -> dict:
     rng = np.random.default_rng(seed)
     learner = IncrementalHHMMLearner()
@@ -59,37 +68,60 @@ def one_seed(
     t0 = time.perf_counter()
     reps = [r for r in mon.watch(F) if not r.idle]
     seconds = time.perf_counter() - t0
+    label = segment_kinds(reps, anomalies + ignored)
+    out: dict = {
+        "seed": seed,
+        "primitives": learner.library.n_primitives,
+        "segments": len(reps),
+        "negatives": int(sum(k is None for k in label)),
+        "monitor_seconds": seconds,
+        "stream_seconds": len(F) / RATE,
+        **scores(reps, label, anomalies),
+    }
+    # per-signal thresholds from another normal performance (its own generator: the streams above stay)
+    normal = normal_features(n_test, np.random.default_rng([seed, 1]), RATE)
+    cal = mon.calibrate(normal, false_alarm=false_alarm)
+    reps_cal = [r for r in mon.watch(F) if not r.idle]
+    out["calibrated"] = {
+        "thresholds": cal["thresholds"],
+        "calibration_segments": cal["segments"],
+        **scores(reps_cal, segment_kinds(reps_cal, anomalies + ignored), anomalies),
+    }
     if plot is not None:
         from agents.monitor_job import plot_scores
 
         spans = [(a.kind, a.start, a.end) for a in anomalies]
-        plot_scores(mon.reports, RATE, config.threshold, plot, spans)
+        plot_scores(mon.reports, RATE, plot, spans)
+    return out
+
+
+def segment_kinds(reps: list, anomalies: list) -> list[str | None]:
+    """What each segment covers: the anomaly kind of at least half its frames, "touch", or None (normal)."""
     label = []
     for r in reps:
         cover: dict[str, int] = {}
-        for a in anomalies + ignored:
+        for a in anomalies:
             cover[a.kind] = cover.get(a.kind, 0) + max(0, min(r.end, a.end) - max(r.start, a.start))
         kind = max(cover, key=cover.get) if cover and max(cover.values()) > 0 else None
         if kind is not None and cover[kind] < 0.5 * (r.end - r.start):
             kind = "touch"
         label.append(kind)
-    scores = np.array([r.score for r in reps])
+    return label
+
+
+def scores(reps: list, label: list, anomalies: list) -> dict:
+    """False-alarm rate, and per kind ROC AUC, share flagged (any flag, its own flag) and delay."""
+    score = np.array([r.score for r in reps])
     neg = np.array([k is None for k in label])
     out: dict = {
-        "seed": seed,
-        "primitives": learner.library.n_primitives,
-        "segments": len(reps),
-        "negatives": int(neg.sum()),
         "false_alarm_rate": float(np.mean([bool(r.flags) for r, n in zip(reps, neg, strict=True) if n])),
-        "monitor_seconds": seconds,
-        "stream_seconds": len(F) / RATE,
         "kinds": {},
     }
     for kind in KINDS:
         pos = np.array([k == kind for k in label])
         auc = (
             float(
-                roc_auc_score(np.r_[np.ones(pos.sum()), np.zeros(neg.sum())], np.r_[scores[pos], scores[neg]])
+                roc_auc_score(np.r_[np.ones(pos.sum()), np.zeros(neg.sum())], np.r_[score[pos], score[neg]])
             )
             if pos.any()
             else None
@@ -118,34 +150,57 @@ def summarise(runs: list[dict]) -> dict:
         v = [x for x in vals if x is not None]
         return {"mean": float(np.mean(v)), "min": float(np.min(v)), "max": float(np.max(v))} if v else None
 
+    def part(rs: list[dict]) -> dict:
+        return {
+            "false_alarm_rate": agg([r["false_alarm_rate"] for r in rs]),
+            "kinds": {
+                k: {
+                    m: agg([r["kinds"][k][m] for r in rs]) for m in ("roc_auc", "flagged", "named", "delay_s")
+                }
+                for k in KINDS
+            },
+        }
+
+    cal = [r["calibrated"] for r in runs]
     return {
-        "false_alarm_rate": agg([r["false_alarm_rate"] for r in runs]),
-        "kinds": {
-            k: {m: agg([r["kinds"][k][m] for r in runs]) for m in ("roc_auc", "flagged", "named", "delay_s")}
-            for k in KINDS
+        **part(runs),
+        "calibrated": {
+            **part(cal),
+            "thresholds": {k: agg([c["thresholds"][k] for c in cal]) for k in cal[0]["thresholds"]},
         },
         "realtime_factor": agg([r["stream_seconds"] / r["monitor_seconds"] for r in runs]),
     }
 
 
-def markdown(summary: dict, runs: list[dict], cmd: str) -> str:
+def markdown(summary: dict, runs: list[dict], cmd: str, threshold: float, false_alarm: float) -> str:
     def f(d, p=2):
         return "-" if d is None else f"{d['mean']:.{p}f} ({d['min']:.{p}f}-{d['max']:.{p}f})"
 
-    lines = [
-        f"`{cmd}`: {len(runs)} seeds. Mean (min-max) over seeds.",
-        "",
-        "| kind | ROC AUC | flagged | flagged with its own flag | delay (s) |",
-        "| --- | --- | --- | --- | --- |",
-    ]
-    for k, v in summary["kinds"].items():
-        lines.append(
-            f"| {k} | {f(v['roc_auc'])} | {f(v['flagged'])} | {f(v['named'])} | {f(v['delay_s'], 1)} |"
-        )
+    lines = [f"`{cmd}`: {len(runs)} seeds. Mean (min-max) over seeds.", ""]
+    for title, part in (
+        (f"Every signal at {threshold:g} standard deviations", summary),
+        (
+            f"Thresholds calibrated per signal on another normal performance (target {false_alarm:g} "
+            "false alarms)",
+            summary["calibrated"],
+        ),
+    ):
+        lines += [
+            f"**{title}.**",
+            "",
+            "| kind | ROC AUC | flagged | flagged with its own flag | delay (s) |",
+            "| --- | --- | --- | --- | --- |",
+        ]
+        for k, v in part["kinds"].items():
+            lines.append(
+                f"| {k} | {f(v['roc_auc'])} | {f(v['flagged'])} | {f(v['named'])} | {f(v['delay_s'], 1)} |"
+            )
+        lines += ["", f"False alarms (normal segments flagged): {f(part['false_alarm_rate'], 3)}.", ""]
+    th = summary["calibrated"]["thresholds"]
     lines += [
+        "Calibrated thresholds (z): " + ", ".join(f"{k} {f(v, 1)}" for k, v in th.items()) + ".",
         "",
-        f"False alarms (normal segments flagged): {f(summary['false_alarm_rate'], 3)}; "
-        f"monitoring at {f(summary['realtime_factor'], 0)}x real time.",
+        f"Monitoring at {f(summary['realtime_factor'], 0)}x real time.",
         "",
     ]
     return "\n".join(lines)
@@ -158,6 +213,9 @@ def main() -> None:
     ap.add_argument("--test", type=int, default=160, help="primitives of the monitored stream (default 160)")
     ap.add_argument("--per-kind", type=int, default=3, help="anomalies of each kind per stream (default 3)")
     ap.add_argument("--threshold", type=float, default=MonitorConfig().threshold, help="flag threshold, z")
+    ap.add_argument(
+        "--false-alarm", type=float, default=0.01, help="calibration target: share of normal segments flagged"
+    )
     ap.add_argument("--json", type=Path, help="write the figures here")
     ap.add_argument("--markdown", type=Path, help="write a Markdown table here")
     ap.add_argument("--plot", type=Path, help="write the first seed's scores over time (PNG) here")
@@ -165,12 +223,16 @@ def main() -> None:
     cfg = MonitorConfig(threshold=args.threshold)
     runs = []
     for s in tqdm(range(args.seeds), desc="seeds"):
-        runs.append(one_seed(s, args.train, args.test, args.per_kind, cfg, args.plot if s == 0 else None))
+        runs.append(
+            one_seed(
+                s, args.train, args.test, args.per_kind, cfg, args.plot if s == 0 else None, args.false_alarm
+            )
+        )
     summary = summarise(runs)
     cmd = "python scripts/eval_monitor.py" + (f" --seeds {args.seeds}" if args.seeds != 3 else "")
     if args.threshold != MonitorConfig().threshold:
         cmd += f" --threshold {args.threshold:g}"
-    md = markdown(summary, runs, cmd)
+    md = markdown(summary, runs, cmd, args.threshold, args.false_alarm)
     print(md)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

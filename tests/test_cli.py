@@ -11,6 +11,7 @@ import pytest
 
 import hhmm_gym
 from agents.cli import build_parser, main
+from hhmm_gym.learner import IncrementalHHMMLearner
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMANDS = ["learn", "generate", "evaluate-generation", "monitor", "train-tracker", "evaluate", "sweep"]
@@ -76,6 +77,9 @@ def test_every_json_output_says_its_format_settings_and_packages(tmp_path: Path)
     mon = tmp_path / "mon"
     assert main(["monitor", str(run), "--out", str(mon)]) == 0
     assert (mon / "monitor.png").stat().st_size > 0
+    # too short a performance to calibrate the thresholds on: one line, exit 2, no run folder
+    assert main(["monitor", str(run), "--calibrate", "--out", str(tmp_path / "cal")]) == 2
+    assert not (tmp_path / "cal").exists()
     for path, kind in (
         (run / "report.json", "hhmm-gym/learn-report"),
         (gen / "sequence.json", "hhmm-gym/generated-sequence"),
@@ -97,3 +101,19 @@ def test_every_json_output_says_its_format_settings_and_packages(tmp_path: Path)
     doc = json.loads((mon / "monitor.json").read_text())
     assert doc["source"]["seed"] == 3  # a new performance: the watched seed + 1
     assert len(doc["segments"]) > 0 and all("score" in r and "flags" in r for r in doc["segments"])
+
+
+def test_learn_takes_any_learner_setting(tmp_path: Path, capsys) -> None:
+    run = tmp_path / "learn"
+    args = ["learn", "--markov", "12", "--no-video", "-q", "--out", str(run)]
+    assert main([*args, "--set", "library.model=gmm-hmm", "--set", "library.n_mix=3"]) == 0
+    lib = json.loads((run / "report.json").read_text())["settings"]["learner"]["library"]
+    assert lib["model"] == "gmm-hmm" and lib["n_mix"] == 3
+    from hhmm_gym.hmm import GMMHMM
+
+    learner = IncrementalHHMMLearner.load(run / "learner.npz")
+    assert all(isinstance(learner.library.model(p), GMMHMM) for p in learner.library.primitives)
+    for bad in ("library.model=hmmm", "library.nope=1", "library.n_mix=2,3"):
+        out = tmp_path / bad.replace("=", "_")
+        assert main([*args[:-1], str(out), "--set", bad]) == 2
+        assert "--set" in capsys.readouterr().err and not out.exists()

@@ -9,7 +9,7 @@ import pytest
 import envs  # noqa: F401  (registers the ids)
 from hhmm_gym.errors import BadFrameError
 from hhmm_gym.learner import IncrementalHHMMLearner
-from hhmm_gym.monitor import ActivityMonitor, MonitorConfig
+from hhmm_gym.monitor import SIGNALS, ActivityMonitor, MonitorConfig
 from hhmm_gym.motion import paper_protocol, pose_features
 from hhmm_gym.motion.anomalies import KINDS, anomalous_stream, cycle_chain, normal_features
 
@@ -69,6 +69,35 @@ def test_a_normal_performance_is_not_flagged(trained):
     # a threshold is a threshold: higher, fewer flags
     strict = [r for r in ActivityMonitor(trained, MonitorConfig(threshold=8.0)).watch(F) if r.flags]
     assert len(strict) <= sum(bool(r.flags) for r in reps)
+
+
+def test_calibration_sets_each_signal_threshold_from_a_normal_performance(trained):
+    mon = ActivityMonitor(trained)
+    before = dict(mon.thresholds)
+    with pytest.raises(ValueError, match="at least 10"):
+        mon.calibrate(normal_features(3, np.random.default_rng(4)))
+    with pytest.raises(ValueError, match="false_alarm"):
+        mon.calibrate(normal_features(60, np.random.default_rng(4)), false_alarm=0.7)
+    assert mon.thresholds == before  # a refused calibration changes nothing
+    cal = mon.calibrate(normal_features(60, np.random.default_rng(4)), false_alarm=0.01)
+    th = mon.thresholds
+    assert set(th) == set(SIGNALS) and cal["thresholds"] == th and cal["segments"] >= 40
+    assert all(v >= 2.0 for v in th.values())
+    assert len({round(v, 3) for v in th.values()}) > 1  # one per signal, not one number for all
+    assert mon.reports == []  # the calibration stream is not reported
+    reps = []
+    for seed in (2, 7):  # other normal performances: about the target share flagged (all at 2 z: 0.2)
+        reps += [r for r in mon.watch(normal_features(60, np.random.default_rng(seed))) if not r.idle]
+        mon.reset()
+    assert sum(bool(r.flags) for r in reps) <= 0.03 * len(reps)
+    for r in reps:
+        assert (r.level > 1.0) == bool(r.flags)  # every flag is a signal past its own threshold
+    mon.reset()
+    F, anomalies, _ = anomalous_stream(120, np.random.default_rng(1), per_kind=1)
+    reps = mon.watch(F)
+    for a in anomalies:  # and the anomalies are still flagged, each by its own flag
+        over = [r for r in reps if not r.idle and min(r.end, a.end) > max(r.start, a.start)]
+        assert FLAG[a.kind] in {f for r in over for f in r.flags}, a
 
 
 def test_bad_input_is_refused_and_changes_nothing(trained):

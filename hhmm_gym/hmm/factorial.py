@@ -25,6 +25,7 @@ import numpy as np
 
 from .emissions import diag_log_density
 from .recursions import estep, forward
+from .trajectory import expected_durations, mean_path, state_order
 from .validation import as_sequences
 
 
@@ -43,6 +44,10 @@ class FactorialHMM:
         Baum-Welch iterations of :meth:`fit`, and the gain at which it stops.
     seed : int
         Seed of the ``numpy.random.Generator`` that initialises the contributions.
+    left_right : bool
+        Every chain starts in state 0 and moves only to the same or the next
+        state (the primitives' topology: each chain a phase of the movement,
+        advancing at its own pace); else every transition is allowed.
 
     Attributes
     ----------
@@ -61,6 +66,7 @@ class FactorialHMM:
         n_iter: int = 20,
         tol: float = 1e-4,
         seed: int = 0,
+        left_right: bool = False,
     ) -> None:
         for name, v in (("n_chains", n_chains), ("n_states", n_states)):
             if int(v) != v or v < 1:
@@ -79,12 +85,20 @@ class FactorialHMM:
             float(tol),
             int(seed),
         )
+        self.left_right = bool(left_right)
         self.startprob_: np.ndarray | None = None
         self.transmat_: np.ndarray | None = None
         self.weights_: np.ndarray | None = None
         self.covars_: np.ndarray | None = None
-        # joint state index -> each chain's state, shape (K^C, C)
-        self._joint = np.array(list(itertools.product(range(self.n_states), repeat=self.n_chains)))
+
+    @property
+    def _joint(self) -> np.ndarray:
+        """Each joint state's state of every chain, shape (K^C, C) (joint index = mixed radix)."""
+        return np.array(list(itertools.product(range(self.n_states), repeat=self.n_chains)))
+
+    @property
+    def n_features_(self) -> int | None:
+        return None if self.weights_ is None else int(self.weights_.shape[1])
 
     # ------------------------------------------------------------------ joint model
     def joint_params(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -109,9 +123,42 @@ class FactorialHMM:
         pi, A, _ = self.joint_params()
         return np.array([forward(self.log_emission(x), pi, A)[1] for x in self._seqs(sequences)])
 
+    def log_likelihood_stacked(self, X: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """Log-likelihood of sequences stored one after another, shape (S,).
+
+        ``X`` has shape (sum T_s, D); sequence s is ``X[offsets[s]:offsets[s + 1]]``
+        (the interface :class:`~hhmm_gym.hmm.GaussianHMM` offers the primitive library).
+        """
+        pi, A, means = self.joint_params()
+        var = np.broadcast_to(self.covars_, means.shape)
+        out = np.empty(len(offsets) - 1)
+        for s, (a, b) in enumerate(zip(offsets[:-1], offsets[1:], strict=True)):
+            out[s] = forward(diag_log_density(X[a:b], means, var), pi, A)[1]
+        return out
+
     def score(self, X: np.ndarray) -> float:
         """Log-likelihood of one sequence ``X``, shape (T, D)."""
         return float(self.log_likelihood([X])[0])
+
+    def generate_mean_trajectory(self, n_frames: int | None = None) -> np.ndarray:
+        """The sum of each chain's path through its contributions, shape (n_frames, D).
+
+        Each chain visits its states in order for their expected durations
+        (:func:`~hhmm_gym.hmm.trajectory.mean_path`); ``n_frames`` defaults to
+        the mean over chains of their expected lengths.
+        """
+        self._check_fitted()
+        paths = []
+        orders = [
+            state_order(self.startprob_[c], self.transmat_[c], self.left_right) for c in range(self.n_chains)
+        ]
+        durs = [expected_durations(self.transmat_[c])[o] for c, o in enumerate(orders)]
+        if n_frames is None:
+            fin = [np.where(d >= 1e5, np.mean(d[d < 1e5]) if (d < 1e5).any() else 1.0, d) for d in durs]
+            n_frames = max(self.n_states, int(round(np.mean([f.sum() for f in fin]))))
+        for c, (o, d) in enumerate(zip(orders, durs, strict=True)):
+            paths.append(mean_path(self.weights_[c].T[o], d, n_frames))
+        return np.sum(paths, axis=0)
 
     # ------------------------------------------------------------------ learning
     def fit(self, sequences: Sequence[np.ndarray] | np.ndarray) -> FactorialHMM:
@@ -173,10 +220,29 @@ class FactorialHMM:
         C, K = self.n_chains, self.n_states
         D = X.shape[1]
         sd = X.std(axis=0) + np.sqrt(self.min_covar)
+        self.covars_ = np.maximum(X.var(axis=0), self.min_covar)
+        if self.left_right:
+            # chain 0 from the frames' place in each sequence (as a left-right HMM starts); the
+            # others add small zero-mean contributions that EM grows where they explain something
+            chunks = [[] for _ in range(K)]
+            for x in seqs:
+                for j, part in enumerate(np.array_split(x, K)):
+                    if len(part):
+                        chunks[j].append(part)
+            first = np.stack(
+                [np.concatenate(c).mean(axis=0) if c else X.mean(axis=0) for c in chunks], axis=1
+            )
+            rest = rng.normal(0, 0.3, (C - 1, D, K)) * sd[None, :, None]
+            self.weights_ = np.concatenate([first[None], rest - rest.mean(axis=2, keepdims=True)])
+            self.startprob_ = np.tile(np.eye(K)[0], (C, 1))
+            stay = 1.0 - 1.0 / max(float(np.mean([len(x) for x in seqs])) / K, 1.5)
+            A = np.eye(K) * stay + np.eye(K, k=1) * (1.0 - stay)
+            A[-1, -1] = 1.0
+            self.transmat_ = np.tile(A, (C, 1, 1))
+            return
         self.weights_ = (
             X.mean(axis=0)[None, :, None] / C + rng.normal(0, 1, (C, D, K)) * sd[None, :, None] / C
         )
-        self.covars_ = np.maximum(X.var(axis=0), self.min_covar)
         self.startprob_ = np.full((C, K), 1.0 / K)
         self.transmat_ = np.full((C, K, K), 0.2 / max(K - 1, 1)) + np.eye(K)[None] * (
             0.8 - 0.2 / max(K - 1, 1)

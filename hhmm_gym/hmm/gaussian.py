@@ -27,11 +27,11 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
 
 from .. import backend
 from .emissions import diag_log_density, floor_diag, floor_full, full_log_density
 from .recursions import _kernels, backward_batch, forward_batch, viterbi
+from .trajectory import expected_durations, mean_path, state_order
 from .validation import as_sequences, stacked
 
 logger = logging.getLogger(__name__)
@@ -672,8 +672,7 @@ class GaussianHMM:
     def expected_durations(self) -> np.ndarray:
         """Expected frames spent in each state per visit, ``1 / (1 - a_ii)``, shape (N,)."""
         self._check_fitted()
-        stay = np.clip(np.diag(self.transmat_), 0.0, 1.0 - 1e-6)
-        return 1.0 / (1.0 - stay)
+        return expected_durations(self.transmat_)
 
     def generate_mean_trajectory(self, n_frames: int | None = None) -> np.ndarray:
         """A smooth, deterministic trajectory through the state means.
@@ -684,7 +683,7 @@ class GaussianHMM:
         state of a left-right model, which never leaves, gets the mean share);
         the piecewise-constant means are linearly interpolated between state
         centres and smoothed with a Gaussian of width a quarter of the
-        shortest state share.
+        shortest state share (:func:`~hhmm_gym.hmm.trajectory.mean_path`).
 
         Parameters
         ----------
@@ -696,33 +695,8 @@ class GaussianHMM:
         ndarray, shape (n_frames, K)
         """
         self._check_fitted()
-        N = self.n_states
-        if self.topology == "left-right":
-            order = list(range(N))
-        else:
-            order = [int(np.argmax(self.startprob_))]
-            while len(order) < N:
-                row = self.transmat_[order[-1]].copy()
-                row[order] = -1.0
-                order.append(int(np.argmax(row)))
-        dur = self.expected_durations()[order]
-        absorbing = dur >= 1e5
-        if absorbing.any():
-            dur[absorbing] = np.mean(dur[~absorbing]) if (~absorbing).any() else 1.0
-        if n_frames is None:
-            n_frames = max(N, int(round(dur.sum())))
-        n_frames = int(n_frames)
-        if n_frames < 1:
-            raise ValueError(f"n_frames must be >= 1, got {n_frames}")
-        edges = np.concatenate([[0.0], np.cumsum(dur)]) / dur.sum() * n_frames
-        centres = 0.5 * (edges[:-1] + edges[1:])
-        t = np.arange(n_frames) + 0.5
-        means = self.means_[order]
-        traj = np.stack([np.interp(t, centres, means[:, k]) for k in range(means.shape[1])], axis=1)
-        sigma = 0.25 * float(np.min(np.diff(edges)))
-        if sigma > 0.3:
-            traj = gaussian_filter1d(traj, sigma, axis=0, mode="nearest")
-        return traj
+        order = state_order(self.startprob_, self.transmat_, self.topology == "left-right")
+        return mean_path(self.means_[order], self.expected_durations()[order], n_frames)
 
     # --------------------------------------------------------------- distance
     def default_sample_length(self) -> int:

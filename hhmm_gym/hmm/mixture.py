@@ -20,6 +20,7 @@ import numpy as np
 
 from .emissions import LOG_2PI, floor_diag, floor_full
 from .recursions import _lse, estep, forward
+from .trajectory import expected_durations, mean_path, state_order
 from .validation import as_sequences
 
 
@@ -87,11 +88,15 @@ class GMMHMM:
         self._check_fitted()
         X = self._frames(X)
         N, M, K = self.means_.shape
-        diff = X[:, None, None, :] - self.means_[None]  # (T, N, M, K)
         if self.covariance_type == "diag":
-            quad = np.sum(diff**2 / self.covars_[None], axis=-1)
+            # expanded square, one matrix product for every component: (T, N*M)
+            prec = (1.0 / self.covars_).reshape(N * M, K)
+            mu = self.means_.reshape(N * M, K)
+            quad = (X * X) @ prec.T - 2.0 * X @ (mu * prec).T + np.sum(mu * mu * prec, axis=1)
+            quad = np.maximum(quad, 0.0).reshape(len(X), N, M)
             log_det = np.sum(np.log(self.covars_), axis=-1)
         else:
+            diff = X[:, None, None, :] - self.means_[None]  # (T, N, M, K)
             L = np.linalg.cholesky(self.covars_)  # (N, M, K, K)
             z = np.linalg.solve(L[None], diff[..., None])[..., 0]
             quad = np.sum(z**2, axis=-1)
@@ -110,9 +115,37 @@ class GMMHMM:
             [forward(self.log_emission(x), self.startprob_, self.transmat_)[1] for x in self._seqs(sequences)]
         )
 
+    def log_likelihood_stacked(self, X: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """Log-likelihood of sequences stored one after another, shape (S,).
+
+        ``X`` has shape (sum T_s, K); sequence s is ``X[offsets[s]:offsets[s + 1]]``
+        (the interface :class:`~hhmm_gym.hmm.GaussianHMM` offers the primitive library).
+        """
+        return self.log_likelihood([X[a:b] for a, b in zip(offsets[:-1], offsets[1:], strict=True)])
+
     def score(self, X: np.ndarray) -> float:
         """Log-likelihood of one sequence ``X``, shape (T, K)."""
         return float(self.log_likelihood([X])[0])
+
+    @property
+    def n_features_(self) -> int | None:
+        return None if self.means_ is None else int(self.means_.shape[2])
+
+    def expected_durations(self) -> np.ndarray:
+        """Expected frames spent in each state per visit, ``1 / (1 - a_ii)``, shape (N,)."""
+        self._check_fitted()
+        return expected_durations(self.transmat_)
+
+    def generate_mean_trajectory(self, n_frames: int | None = None) -> np.ndarray:
+        """A smooth path through the states' mixture means (``sum_m c_jm mu_jm``), shape (n_frames, K).
+
+        As :meth:`GaussianHMM.generate_mean_trajectory`: states in order, each
+        for its expected duration (:func:`~hhmm_gym.hmm.trajectory.mean_path`).
+        """
+        self._check_fitted()
+        order = state_order(self.startprob_, self.transmat_, self.left_right)
+        means = np.einsum("nm,nmk->nk", self.weights_, self.means_)
+        return mean_path(means[order], self.expected_durations()[order], n_frames)
 
     # ------------------------------------------------------------------ learning
     def fit(self, sequences: Sequence[np.ndarray] | np.ndarray) -> GMMHMM:
@@ -184,7 +217,7 @@ class GMMHMM:
         return total
 
     def _init(self, seqs: list[np.ndarray]) -> None:
-        from sklearn.cluster import KMeans
+        from .gaussian import kmeans
 
         rng = np.random.default_rng(self.seed)
         X = np.concatenate(seqs)
@@ -205,7 +238,7 @@ class GMMHMM:
                     A[j, j + 1] = 0.5
             self.transmat_ = A
         else:
-            lab = KMeans(N, n_init=3, random_state=int(rng.integers(2**31))).fit_predict(X)
+            lab = kmeans(X, N, rng)[1]
             groups = [X[lab == j] if np.any(lab == j) else X for j in range(N)]
             self.startprob_ = np.full(N, 1.0 / N)
             self.transmat_ = np.full((N, N), 1.0 / N)
@@ -215,8 +248,7 @@ class GMMHMM:
         self.covars_ = np.empty((N, M, K)) if self.covariance_type == "diag" else np.empty((N, M, K, K))
         for j, g in enumerate(groups):
             if len(g) >= M:
-                km = KMeans(M, n_init=3, random_state=int(rng.integers(2**31))).fit(g)
-                self.means_[j] = km.cluster_centers_
+                self.means_[j] = kmeans(g, M, rng)[0]
             else:
                 self.means_[j] = g[rng.integers(len(g), size=M)]
             v = np.var(g, axis=0) + self.min_covar if len(g) > 1 else var

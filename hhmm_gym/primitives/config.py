@@ -117,6 +117,19 @@ class LibraryConfig:
     rerecognise : bool
         Once a primitive forms (or grows by a merge), the root's unknown
         segments it now recognises become its exemplars.
+    model : {"hmm", "gmm-hmm", "fhmm"}
+        The primitives' model (each segment's own small model stays a
+        Gaussian HMM): a left-right HMM with one Gaussian per state
+        (``"hmm"``), with a mixture of ``n_mix`` Gaussians per state
+        (``"gmm-hmm"``, the paper's eq. 1-2), or a factorial HMM of
+        ``n_chains`` left-right chains whose contributions add
+        (``"fhmm"``, as Kulic et al. used to tell similar motions apart).
+        ``scripts/eval_models.py`` measures the three.
+    n_mix : int
+        Gaussians per state of a ``"gmm-hmm"`` primitive.
+    n_chains : int
+        Chains of an ``"fhmm"`` primitive (each with the state count a
+        ``"hmm"`` primitive would have; exact inference over their joint states).
     """
 
     segment_states: int = 5
@@ -144,6 +157,9 @@ class LibraryConfig:
     merge_accept: float = 0.5
     rerecognise: bool = True
     merge_existing: bool = False
+    model: str = "hmm"
+    n_mix: int = 2
+    n_chains: int = 2
 
     def __post_init__(self) -> None:
         for name in (
@@ -153,6 +169,8 @@ class LibraryConfig:
             "retrain_every",
             "max_exemplars",
             "max_unknown",
+            "n_mix",
+            "n_chains",
         ):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
@@ -172,6 +190,14 @@ class LibraryConfig:
         if self.recognition not in ("distance", "likelihood"):
             raise ValueError(
                 f"LibraryConfig.recognition must be 'distance' or 'likelihood', got {self.recognition!r}"
+            )
+        if self.model not in ("hmm", "gmm-hmm", "fhmm"):
+            raise ValueError(f"LibraryConfig.model must be 'hmm', 'gmm-hmm' or 'fhmm', got {self.model!r}")
+        if self.model == "fhmm" and self.primitive_states**self.n_chains > 4096:
+            raise ValueError(
+                f"LibraryConfig: {self.n_chains} chains of up to {self.primitive_states} states is "
+                f"{self.primitive_states**self.n_chains} joint states, too many for exact inference; "
+                "use fewer chains or primitive_states"
             )
         for name in ("merge", "rerecognise", "merge_existing"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):

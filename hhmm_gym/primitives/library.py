@@ -32,7 +32,7 @@ import numpy as np
 from scipy.cluster.hierarchy import linkage
 from scipy.spatial.distance import squareform
 
-from ..hmm import GaussianHMM, ModelBank
+from ..hmm import GMMHMM, FactorialHMM, GaussianHMM, ModelBank
 from ..hmm.validation import stacked
 from ..motion import Motion, features_to_qpos
 from ..motion.humanoid import plant_feet
@@ -42,6 +42,17 @@ from .tree import Exemplar, Node
 
 log = logging.getLogger(__name__)
 ROOT = -1
+PrimitiveModel = GaussianHMM | GMMHMM | FactorialHMM
+
+
+class _Models:
+    """Scores a segment under models that a :class:`ModelBank` cannot stack, one at a time."""
+
+    def __init__(self, models: list) -> None:
+        self.models = models
+
+    def log_likelihood(self, X: np.ndarray) -> np.ndarray:
+        return np.array([float(m.log_likelihood([X])[0]) for m in self.models])
 
 
 @dataclass
@@ -174,7 +185,7 @@ class PrimitiveLibrary:
             )
         return "\n".join(lines)
 
-    def model(self, pid: int) -> GaussianHMM:
+    def model(self, pid: int) -> PrimitiveModel:
         if pid not in self.nodes_ or pid < 0:
             raise KeyError(f"no primitive {pid}; known: {self.primitives}")
         return self.nodes_[pid].model
@@ -232,7 +243,11 @@ class PrimitiveLibrary:
         if self.n_primitives == 0:
             return np.zeros(0)
         if self._bank is None:
-            self._bank = ModelBank([self.nodes_[i].model for i in self.primitives])
+            models = [self.nodes_[i].model for i in self.primitives]
+            if all(isinstance(m, GaussianHMM) for m in models):
+                self._bank = ModelBank(models)
+            else:  # mixture and factorial primitives: one recursion per model
+                self._bank = _Models(models)
         return self._bank.log_likelihood(z)
 
     def recognise(self, frames: np.ndarray) -> tuple[int | None, np.ndarray, np.ndarray]:
@@ -438,17 +453,22 @@ class PrimitiveLibrary:
         node.version += 1
         self._bank = None
 
-    def _primitive_hmm(self, seqs: list[np.ndarray]) -> GaussianHMM:
-        """An untrained left-right HMM for a primitive with exemplars ``seqs``.
+    def _primitive_hmm(self, seqs: list[np.ndarray]) -> PrimitiveModel:
+        """An untrained left-right model (``LibraryConfig.model``) for a primitive with exemplars ``seqs``.
 
         One state per ``state_duration`` seconds of the exemplars' median
         length, between 2 and ``primitive_states``: a state needs several
         frames of every exemplar to estimate its mean and variance, so short
-        movements get fewer states.
+        movements get fewer states. A factorial primitive has that many
+        states in each chain.
         """
         cfg = self.config
         frames = float(np.median([len(x) for x in seqs])) / (cfg.state_duration * self.rate)
         n = int(np.clip(round(frames), 2, cfg.primitive_states))
+        if cfg.model == "gmm-hmm":
+            return GMMHMM(n, cfg.n_mix, min_covar=cfg.min_covar, n_iter=cfg.n_iter, left_right=True)
+        if cfg.model == "fhmm":
+            return FactorialHMM(cfg.n_chains, n, min_covar=cfg.min_covar, n_iter=cfg.n_iter, left_right=True)
         return GaussianHMM(n, min_covar=cfg.min_covar, n_iter=cfg.n_iter)
 
     def _held_out(self, seqs: list[np.ndarray]) -> np.ndarray:

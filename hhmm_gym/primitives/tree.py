@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..hmm import GaussianHMM
+from ..hmm import GMMHMM, FactorialHMM, GaussianHMM
 
 
 @dataclass
@@ -55,7 +55,8 @@ class Node:
     cross : ndarray, shape (n, n)
         ``cross[i, j]`` = per-frame log-likelihood of exemplar i under exemplar j's model.
     children : list of int
-    model : GaussianHMM or None
+    model : GaussianHMM, GMMHMM, FactorialHMM or None
+        The primitive's model (``LibraryConfig.model``).
     member_ll : ndarray, shape (n,)
         Per-frame log-likelihood of each exemplar under the node's model.
     accept : float
@@ -73,7 +74,7 @@ class Node:
     exemplars: list[Exemplar] = field(default_factory=list)
     cross: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     children: list[int] = field(default_factory=list)
-    model: GaussianHMM | None = None
+    model: GaussianHMM | GMMHMM | FactorialHMM | None = None
     member_ll: np.ndarray = field(default_factory=lambda: np.zeros(0))
     version: int = 0
     accept: float = -np.inf

@@ -1,0 +1,84 @@
+"""Mean trajectories through the states of a Markov chain (generation from any of the HMMs here).
+
+:meth:`GaussianHMM.generate_mean_trajectory`, :meth:`GMMHMM.generate_mean_trajectory` and
+:meth:`FactorialHMM.generate_mean_trajectory` all visit their states in order, each for its
+expected duration, and interpolate between the states' means; this module holds that shared part.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+
+
+def state_order(startprob: np.ndarray, transmat: np.ndarray, left_right: bool) -> list[int]:
+    """The order a chain visits its states: 0, 1, ... (left-right), or the most likely chain (ergodic).
+
+    Parameters
+    ----------
+    startprob : ndarray, shape (N,)
+    transmat : ndarray, shape (N, N)
+    left_right : bool
+
+    Returns
+    -------
+    list of int, length N
+    """
+    N = len(startprob)
+    if left_right:
+        return list(range(N))
+    order = [int(np.argmax(startprob))]
+    while len(order) < N:
+        row = np.array(transmat[order[-1]], dtype=float)
+        row[order] = -1.0
+        order.append(int(np.argmax(row)))
+    return order
+
+
+def expected_durations(transmat: np.ndarray) -> np.ndarray:
+    """Expected frames spent in each state per visit, ``1 / (1 - a_ii)``, shape (N,)."""
+    stay = np.clip(np.diag(transmat), 0.0, 1.0 - 1e-6)
+    return 1.0 / (1.0 - stay)
+
+
+def mean_path(means: np.ndarray, durations: np.ndarray, n_frames: int | None = None) -> np.ndarray:
+    """A smooth path through state means visited in the given order.
+
+    Each state gets a share of the frames proportional to its expected
+    duration (an absorbing state, as the last of a left-right chain, gets the
+    mean share of the others); the piecewise-constant means are linearly
+    interpolated between state centres and smoothed with a Gaussian of width
+    a quarter of the shortest share.
+
+    Parameters
+    ----------
+    means : ndarray, shape (N, K)
+        The states' means, in the order they are visited.
+    durations : ndarray, shape (N,)
+        Their expected durations (frames), same order.
+    n_frames : int, optional
+        Defaults to the sum of the durations (rounded, at least N).
+
+    Returns
+    -------
+    ndarray, shape (n_frames, K)
+    """
+    means = np.asarray(means, dtype=float)
+    dur = np.array(durations, dtype=float)
+    N = len(dur)
+    absorbing = dur >= 1e5
+    if absorbing.any():
+        dur[absorbing] = np.mean(dur[~absorbing]) if (~absorbing).any() else 1.0
+    if n_frames is None:
+        n_frames = max(N, int(round(dur.sum())))
+    n_frames = int(n_frames)
+    if n_frames < 1:
+        raise ValueError(f"n_frames must be >= 1, got {n_frames}")
+    edges = np.concatenate([[0.0], np.cumsum(dur)]) / dur.sum() * n_frames
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    t = np.arange(n_frames) + 0.5
+    traj = np.stack([np.interp(t, centres, means[:, k]) for k in range(means.shape[1])], axis=1)
+    sigma = 0.25 * float(np.min(np.diff(edges)))
+    if sigma > 0.3:
+        traj = gaussian_filter1d(traj, sigma, axis=0, mode="nearest")
+    return traj

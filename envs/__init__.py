@@ -2,8 +2,10 @@
 
 * ``hhmm_gym/DemoStream-v0`` (:class:`DemoStreamEnv`): a humanoid streams a
   demonstrator's motion; the agent predicts the next pose.
-* ``hhmm_gym/Tracking-v0`` (:class:`TrackingEnv`): a simulated humanoid with
-  PD actuators follows a reference motion.
+* ``hhmm_gym/Tracking-v1`` (:class:`TrackingEnv`): a simulated humanoid with
+  PD actuators follows a reference motion; episodes end on the pose error
+  (body positions and joints). ``hhmm_gym/Tracking-v0``: the first version,
+  ending on the mean joint error alone.
 
 Gymnasium 1.x loads no plugins on its own: ``import envs`` (or
 ``gym.make("envs:hhmm_gym/DemoStream-v0")``) registers the ids.
@@ -24,13 +26,19 @@ __all__ = ["DemoStreamEnv", "TrackingEnv", "register"]
 
 def register() -> None:
     """Register the environment ids (idempotent)."""
-    for name, entry in (
-        ("DemoStream-v0", "envs.demo_stream:DemoStreamEnv"),
-        ("Tracking-v0", "envs.tracking:TrackingEnv"),
+    for name, entry, kwargs in (
+        ("DemoStream-v0", "envs.demo_stream:DemoStreamEnv", {}),
+        ("Tracking-v0", "envs.tracking:TrackingEnv", {}),
+        (
+            "Tracking-v1",
+            "envs.tracking:TrackingEnv",
+            {"root": "fixed", "termination": "pose", "reachable": True},
+        ),
     ):
         env_id = f"hhmm_gym/{name}"
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry)
+            steps = 300 if name == "Tracking-v1" else None  # 10 s at 30 Hz per episode
+            gym.register(id=env_id, entry_point=entry, kwargs=kwargs, max_episode_steps=steps)
 
 
 register()

@@ -1,4 +1,4 @@
-"""``hhmm_gym/Tracking-v0``: a simulated CMU humanoid with PD actuators follows a reference motion.
+"""``hhmm_gym/Tracking-v1`` (and v0): a simulated CMU humanoid with PD actuators follows a reference motion.
 
 One module, one environment (as Gymnasium's MuJoCo environments are), above the usual 400 lines
 because of its documentation and the balance reflex.
@@ -17,6 +17,7 @@ from hhmm_gym.motion import Motion, pose_features
 from hhmm_gym.motion.humanoid import sole_height
 
 from .sources import check_options, load_source
+from .tracking_errors import body_positions, tracking_errors
 
 END_EFFECTORS = ("lhand", "rhand", "lfoot", "rfoot", "head")
 REWARD_WEIGHTS = {"pose": 0.65, "velocity": 0.1, "end_effector": 0.15, "com": 0.1}
@@ -117,17 +118,42 @@ class TrackingEnv(gym.Env):
     ## Starting state
 
     Each reference is first moved up or down (once, the same for all its
-    frames) so that its lowest sole point touches the floor.
+    frames) so that its lowest sole point touches the floor, and with
+    ``reachable`` (v1) its hinge angles are clipped to the joint ranges: CMU
+    recordings exceed them in every frame (13_29: the wrist twists by 0.2
+    rad on average), so the raw reference is a pose no controller can reach
+    and the humanoid started in it is pushed out by the joint limits.
     Reference state initialisation: a random frame of the reference (from
     the env's seeded generator), the humanoid set to its pose and velocity;
     ``options={"start": k}`` picks frame k.
 
     ## Episode end
 
-    * ``terminated``: the mean absolute joint-angle error exceeds
-      ``max_joint_error`` (0.6 rad), or (``root="free"``) the pelvis drops
-      below half its reference height: a fall.
+    * ``terminated`` (``termination="pose"``, v1): the pose error passes
+      ``max_pose_error`` (0.05), or (``root="free"``) the pelvis drops below
+      half its reference height: a fall. The pose error is dm_control's
+      reference-pose termination error, 0.5 x the mean absolute
+      body-position error (every body, each coordinate, world frame, m) +
+      0.5 x the mean absolute joint error (rad). dm_control ends at 0.3;
+      here 0.05, because a humanoid standing folded 70-90 degrees at the
+      waist (lowerbackrx 0.79, upperbackrx 0.47 rad) scores only 0.082,
+      while the PD actuators alone, root fixed, track the paper protocol
+      at 0.012-0.016 on average (at most 0.035; free, with the balance
+      reflex, they pass 0.05 within 1-2 s).
+    * ``terminated`` (``termination="joint"``, v0): the mean absolute
+      joint-angle error exceeds ``max_joint_error`` (0.6 rad), or the fall.
+      (The folded humanoid above has a mean joint error of 0.02 rad: v0 lets it go on.)
     * ``truncated``: the reference runs out (K frames must remain ahead).
+
+    ## Info
+
+    Every step: ``frame``, ``time``, ``fell``, ``reward_terms`` (dict) and
+    the same flat as ``reward_pose``, ``reward_velocity``,
+    ``reward_end_effector``, ``reward_com``; ``mean_joint_error`` (rad), and
+    the errors of :func:`~envs.tracking_errors.tracking_errors`:
+    ``joint_error``, ``body_error`` (root-relative, m), ``body_error_global``,
+    ``max_body_error``, ``root_position_error``, ``root_orientation_error``,
+    ``termination_error`` and ``looks_right`` (every body within 10 cm, root-relative).
 
     ## Arguments
 
@@ -136,12 +162,15 @@ class TrackingEnv(gym.Env):
     | ``source``, ``script``, ``seed`` | | as DemoStream-v0 | where the reference comes from |
     | ``n_primitives``, ``files``, ``motion`` | | as DemoStream-v0 | (the same) |
     | ``references`` | list of Motion | ``None`` | one drawn at each reset (``options={"reference": i}``) |
-    | ``root`` | str | ``"free"`` | ``"free"``, or ``"fixed"``: the pelvis follows the reference |
+    | ``root`` | str | ``"free"`` (v1: ``"fixed"``) | ``"free"``, or ``"fixed"`` (pelvis on the reference) |
     | ``rate`` | float | ``30.0`` | control steps per second |
     | ``lookahead`` | int | ``3`` | reference frames ahead in the observation |
     | ``action_scale`` | float | ``0.3`` | rad of PD-target offset per unit of action |
     | ``kp_scale`` | float | ``4.0`` | factor on the model's actuator gains |
-    | ``max_joint_error`` | float | ``0.6`` | mean joint error (rad) that ends an episode |
+    | ``termination`` | str | ``"joint"`` (v1: ``"pose"``) | what ends an episode (above) |
+    | ``max_pose_error`` | float | ``0.05`` | pose error that ends an episode (``"pose"``) |
+    | ``max_joint_error`` | float | ``0.6`` | mean joint error (rad) that ends an episode (``"joint"``) |
+    | ``reachable`` | bool | ``False`` (v1: ``True``) | clip the reference's hinges to the joint ranges |
     | ``balance`` | tuple of float | ``None`` | balance reflex gains, 2 or 4 (below) |
     | ``action_filter`` | float | ``0.0`` | low-pass on the action offsets (below) |
     | ``render_mode`` | str | ``None`` | ``"rgb_array"`` to render |
@@ -172,6 +201,12 @@ class TrackingEnv(gym.Env):
 
     ## Version history
 
+    * v1: episodes end on the pose error (``termination="pose"``, body
+      positions and joints, as dm_control's reference-pose tracking does),
+      not on the mean joint error alone; per-step errors and flat
+      ``reward_*`` terms in ``info``; registered with ``root="fixed"`` (the
+      CLI's default), ``reachable=True`` (references clipped to the joint
+      ranges) and ``max_episode_steps=300`` (10 s at 30 Hz).
     * v0: first version (unreleased; before hhmm-gym 0.1.0 it gained the
       floor shift of references, ``kp_scale`` 4 instead of 1, ``balance``
       (relative to the reference's balance, with an optional sideways part)
@@ -195,6 +230,9 @@ class TrackingEnv(gym.Env):
         action_scale: float = 0.3,
         kp_scale: float = 4.0,
         max_joint_error: float = 0.6,
+        termination: str = "joint",
+        max_pose_error: float = 0.05,
+        reachable: bool = False,
         balance: tuple[float, float] | None = None,
         action_filter: float = 0.0,
         render_mode: str | None = None,
@@ -205,6 +243,8 @@ class TrackingEnv(gym.Env):
             raise ValueError(f"root must be 'free' or 'fixed', got {root!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if termination not in ("joint", "pose"):
+            raise ValueError(f"termination must be 'joint' (v0) or 'pose' (v1), got {termination!r}")
         if int(lookahead) < 1:
             raise ValueError(f"lookahead must be >= 1, got {lookahead}")
         for name, v in (
@@ -212,11 +252,14 @@ class TrackingEnv(gym.Env):
             ("action_scale", action_scale),
             ("kp_scale", kp_scale),
             ("max_joint_error", max_joint_error),
+            ("max_pose_error", max_pose_error),
         ):
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v}")
         self.root, self.rate, self.lookahead = root, float(rate), int(lookahead)
         self.action_scale, self.max_joint_error = float(action_scale), float(max_joint_error)
+        self.termination, self.max_pose_error = termination, float(max_pose_error)
+        self.reachable = bool(reachable)
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": self.rate}
         if balance is not None:
@@ -279,6 +322,8 @@ class TrackingEnv(gym.Env):
         T = m.n_frames
         q = m.qpos.copy()
         q[:, 3:7] /= np.linalg.norm(q[:, 3:7], axis=1, keepdims=True)
+        if self.reachable:  # a pose past the joint limits cannot be tracked, only approached
+            q[:, 7:] = np.clip(q[:, 7:], self._lo, self._hi)
         # put the lowest sole point (over all frames) on the floor, one shift for the whole motion so
         # that jumps stay jumps: feet floating above the floor or sunk into it would make the
         # humanoid drop or pop at the start
@@ -295,10 +340,13 @@ class TrackingEnv(gym.Env):
         com = np.zeros((T, 3))
         # the balance reflex's reference: the CoM's offset from the ankles, forward and to the side
         lean, rate = np.zeros((T, 2)), np.zeros((T, 2))
+        world = np.zeros((T, self.model.nbody - 1, 3))
+        local = np.zeros_like(world)
         for t in range(T):
             d.qpos[:] = q[t]
             mujoco.mj_kinematics(self.model, d)
             mujoco.mj_comPos(self.model, d)
+            world[t], local[t] = body_positions(self.model, d)
             ee[t] = d.xpos[self._ee] - d.xpos[1]
             com[t] = d.subtree_com[1]
             heading = _heading(d.xmat[1])
@@ -309,7 +357,7 @@ class TrackingEnv(gym.Env):
         rate[-1] = rate[-2]
         return {
             "motion": m, "q": q, "qvel": qvel, "ee": ee, "com": com, "feat": pose_features(m).values,
-            "lean": lean, "lean_rate": rate,
+            "lean": lean, "lean_rate": rate, "world": world, "local": local,
         }  # fmt: skip
 
     def _use(self, i: int) -> None:
@@ -318,6 +366,7 @@ class TrackingEnv(gym.Env):
         self._ref_q, self._ref_qvel, self._ref_ee, self._ref_com = pk["q"], pk["qvel"], pk["ee"], pk["com"]
         self._ref_feat = pk["feat"]
         self._ref_lean, self._ref_lean_rate = pk["lean"], pk["lean_rate"]
+        self._ref_world, self._ref_local = pk["world"], pk["local"]
         self._last = self.reference.n_frames - 1 - self.lookahead
         self.reference_index = i
 
@@ -388,18 +437,38 @@ class TrackingEnv(gym.Env):
         self._t = t1
         terms, err = self._reward_terms()
         reward = float(sum(REWARD_WEIGHTS[k] * v for k, v in terms.items()))
+        errors = self.tracking_errors()
         fell = self.root == "free" and self.data.qpos[2] < 0.5 * self._ref_q[t1, 2]
-        terminated = bool(err > self.max_joint_error or fell)
+        if self.termination == "pose":
+            off = errors["termination_error"] > self.max_pose_error
+        else:
+            off = err > self.max_joint_error
+        terminated = bool(off or fell)
         truncated = bool(not terminated and self._t >= self._last)
         self._done = terminated or truncated
         info = {
             "frame": self._t,
             "time": self._t / self.rate,
             "reward_terms": terms,
+            **{f"reward_{k}": v for k, v in terms.items()},
             "mean_joint_error": err,
+            **errors,
             "fell": bool(fell),
         }
         return self._obs(), reward, terminated, truncated, info
+
+    def tracking_errors(self) -> dict[str, float]:
+        """The errors of the humanoid's current pose against the reference's at this frame.
+
+        :func:`~envs.tracking_errors.tracking_errors` (joint, body positions
+        root-relative and global, root, dm_control's termination error, looks right).
+        """
+        mujoco.mj_kinematics(self.model, self.data)
+        world, local = body_positions(self.model, self.data)
+        t = self._t
+        return tracking_errors(
+            self.data.qpos, world, local, self._ref_q[t], self._ref_world[t], self._ref_local[t]
+        )
 
     def _reflex(self) -> tuple[float, float]:
         """The balance reflex's actions: for the ankle pitches and for the hip rolls.

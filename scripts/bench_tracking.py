@@ -3,9 +3,13 @@
 Held-out references: ``--sequences`` sequences of ``--length`` primitives
 sampled from the learner's upper HMM with a seed not used in training
 (each at least 5 s). For each policy folder given (and the PD-only
-baseline, zero offsets) and its root: mean joint error (rad), normalised
-episode length, normalised return, falls, and the sequence accuracy of
-the executed motion re-recognised by the learner's library. Train the
+baseline, zero offsets) and its root, under Tracking-v1's termination (the
+pose error, ``--max-pose-error``; ``--termination joint`` for v0's): mean
+per-body position error (cm, root-relative and global), root position (cm)
+and orientation (deg) error, joint error (rad), the share of frames with
+every body within 10 cm of the reference ("looks right"), normalised
+episode length, normalised return, falls, and the sequence accuracy of the
+executed motion re-recognised by the learner's library. Train the
 policies first with ``hhmm-gym train-tracker`` (the budget is in each
 folder's policy.json). Writes the figures (and the command) to --json.
 
@@ -23,7 +27,7 @@ import time
 from pathlib import Path
 
 from agents.tracker import NumpyPolicy, ZeroPolicy, env_settings, evaluate, sequence_accuracy
-from agents.tracker_job import references, seen_in_training
+from agents.tracker_job import references, seen_in_training, summary_line
 
 
 def main() -> None:
@@ -33,6 +37,10 @@ def main() -> None:
     ap.add_argument("--sequences", type=int, default=4)
     ap.add_argument("--length", type=int, default=8)
     ap.add_argument("--seed", type=int, default=1000)
+    ap.add_argument(
+        "--termination", choices=["pose", "joint"], default="pose", help="v1 (pose) or v0 (joint)"
+    )
+    ap.add_argument("--max-pose-error", type=float, default=0.05, help="v1's termination threshold")
     ap.add_argument("--json")
     args = ap.parse_args()
     runs = [(Path(p), NumpyPolicy.load(p)) for p in args.policy]
@@ -68,20 +76,17 @@ def main() -> None:
         ]
         for name, steps, pol, env in cands + mine:
             t0 = time.perf_counter()
-            res = evaluate(pol, refs, root, record=True, **env)
+            ends = {"termination": args.termination, "max_pose_error": args.max_pose_error}
+            res = evaluate(pol, refs, root, record=True, **env, **ends)
             executed = res.pop("executed")
+            res.pop("step_errors")
             res["sequence_accuracy"] = sequence_accuracy(lr.library, refs, executed)
             res["seconds"] = time.perf_counter() - t0
             res.update(env)
             if steps is not None:
                 res["training_steps"] = steps
             out["results"][f"{root}:{name}"] = res
-            print(
-                f"root={root:5s} {name:32s} mean_joint_error {res['mean_joint_error']:.3f} rad, "
-                f"normalised_episode_length {res['normalised_episode_length']:.3f}, "
-                f"normalised_return {res['normalised_return']:.3f}, falls {res['falls']}/{res['episodes']}, "
-                f"sequence accuracy {res['sequence_accuracy']:.3f}"
-            )
+            print(f"root={root:5s} {name:32s} {summary_line(res)}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=2, default=float))

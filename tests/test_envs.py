@@ -33,9 +33,9 @@ def test_demo_stream_passes_both_checkers(kwargs):
         sb3_check_env(env, warn=False)
 
 
-@pytest.mark.parametrize("root", ["fixed", "free"])
-def test_tracking_passes_both_checkers(root, short_motion):
-    env = TrackingEnv(source="motion", motion=short_motion, root=root)
+@pytest.mark.parametrize("root, termination", [("fixed", "joint"), ("free", "joint"), ("fixed", "pose")])
+def test_tracking_passes_both_checkers(root, termination, short_motion):
+    env = TrackingEnv(source="motion", motion=short_motion, root=root, termination=termination)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         gym_check_env(env, skip_render_check=True)
@@ -274,3 +274,52 @@ def test_env_docs_follow_gymnasium_and_list_every_argument(cls_name):
     for name in inspect.signature(cls.__init__).parameters:
         if name != "self":
             assert f"``{name}``" in table, f"{cls_name}: argument {name} is not in the Arguments table"
+
+
+def test_tracking_v1_is_registered_with_pose_termination_a_fixed_root_and_a_time_limit(short_motion):
+    env = gym.make("hhmm_gym/Tracking-v1", source="motion", motion=short_motion)
+    assert env.spec.max_episode_steps == 300
+    assert env.unwrapped.root == "fixed" and env.unwrapped.termination == "pose"
+    v0 = gym.make("hhmm_gym/Tracking-v0", source="motion", motion=short_motion)
+    assert v0.unwrapped.termination == "joint" and v0.unwrapped.root == "free"  # v0 as it was
+    env.reset(seed=0, options={"start": 0})
+    _, _, _, _, info = env.step(np.zeros(56, np.float32))
+    for k in ("reward_pose", "reward_velocity", "reward_end_effector", "reward_com"):
+        assert info[k] == info["reward_terms"][k.removeprefix("reward_")]
+    for k in ("body_error", "body_error_global", "root_position_error", "termination_error", "looks_right"):
+        assert np.isfinite(info[k])
+
+
+def test_the_errors_are_zero_on_the_reference_itself(short_motion):
+    env = TrackingEnv(source="motion", motion=short_motion, root="free", termination="pose")
+    for start in (0, 40, 120):
+        env.reset(seed=0, options={"start": start})  # the humanoid is put in the reference pose
+        e = env.tracking_errors()
+        assert e["looks_right"] == 1.0
+        for k, v in e.items():
+            if k != "looks_right":
+                assert v == pytest.approx(0.0, abs=1e-9), k
+
+
+def test_v1_ends_an_episode_bent_at_the_waist_that_v0_lets_go_on(short_motion):
+    # The case of issue 18: pelvis at its height (pinned here), upper body folded forward.
+    outcome = {}
+    for termination in ("joint", "pose"):
+        env = TrackingEnv(
+            source="motion", motion=short_motion, root="fixed", termination=termination, action_scale=1.0
+        )
+        names = [env.model.joint(j).name for j in range(1, env.model.njnt)]
+        bend = np.zeros(56, np.float32)
+        for n in ("lowerbackrx", "upperbackrx", "thoraxrx"):
+            bend[names.index(n)] = 1.0  # PD targets 1 rad forward of the reference at each joint
+        env.reset(seed=0, options={"start": 0})
+        steps, term, trunc = 0, False, False
+        while steps < 60 and not (term or trunc):
+            _, _, term, trunc, info = env.step(bend)
+            steps += 1
+        outcome[termination] = (term, steps, info)
+    term, _, info = outcome["joint"]
+    assert not term and info["mean_joint_error"] < 0.6  # v0: the fold hardly moves the mean joint error
+    term, step, info = outcome["pose"]
+    assert term and step < 30 and not info["fell"]
+    assert info["termination_error"] > 0.05 and info["max_body_error"] > 0.2 and info["looks_right"] == 0.0

@@ -70,6 +70,7 @@ def test_training_checkpoints_resume_and_export_match_sb3(tmp_path):
         eval_every=128,
         eval_episodes=1,
         checkpoint_every=128,
+        ent_coef=0.02,
     )
     train(cfg, refs, refs[:1], tmp_path, progress=False)
     ckpts = sorted((tmp_path / "checkpoints").glob("model_*_steps.zip"))
@@ -105,6 +106,25 @@ def test_training_checkpoints_resume_and_export_match_sb3(tmp_path):
     assert NumpyPolicy.load(tmp_path / "best").meta["steps"] == best_steps
     with pytest.raises(FileNotFoundError, match="no complete checkpoint"):
         export_checkpoint(tmp_path, 999)
+    # the run folder holds the policy as SB3 saves it too: PPO.load, and fine-tuning from it
+    from agents.tracker import load_sb3
+
+    zipped = PPO.load(str(tmp_path / "sb3_model.zip"), device="cpu")
+    assert zipped.num_timesteps == 512 and zipped.ent_coef == 0.02  # --set ent_coef reaches SB3
+    model, vecnorm = load_sb3(tmp_path, DummyVecEnv([make_env(refs, "fixed", 0)]))
+    obs = vecnorm.reset()
+    sb3, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(
+        ours_now := NumpyPolicy.load(tmp_path)(vecnorm.get_original_obs()), np.clip(sb3, -1, 1), atol=1e-5
+    )
+    assert ours_now.shape == (1, 56)
+    vecnorm.training = True
+    model.learn(128, reset_num_timesteps=False)
+    assert model.num_timesteps == 640
+    vecnorm.close()
+    assert PPO.load(str(tmp_path / "best" / "sb3_model.zip"), device="cpu").num_timesteps == best_steps
+    with pytest.raises(FileNotFoundError, match="sb3_model.zip"):
+        load_sb3(tmp_path / "checkpoints")
 
 
 def test_policy_files_are_validated(tmp_path):
@@ -130,8 +150,16 @@ def test_the_committed_policy_evaluates(learner, tmp_path):
     assert res["mean_joint_error"] < 0.1
     from agents.tracker_job import _video
 
-    mp4 = _video(refs[0], res["executed"][0][:20], tmp_path / "e.mp4", size=96)
-    assert mp4.stat().st_size > 1000
+    two = [refs[0], refs[0]]  # every evaluated sequence goes into the video, one after the other
+    exe = [res["executed"][0][:20], res["executed"][0][:12]]
+    err = [res["step_errors"][0]["body_error_cm"][:19], res["step_errors"][0]["body_error_cm"][:11]]
+    mp4 = _video(two, exe, err, tmp_path / "e.mp4", size=96)
+    import imageio
+
+    with imageio.get_reader(mp4) as rd:
+        frames = [f for f in rd]
+    assert len(frames) == 32 and frames[0].shape[1] == 2 * frames[0].shape[0]
+    assert len(res["step_errors"][0]["looks_right"]) == len(res["executed"][0]) - 1
     meta = json.loads((POLICY / "policy.json").read_text())
     assert meta["mujoco"] and meta["stable_baselines3"]
     assert {"kp_scale", "action_filter", "balance"} <= set(meta["config"])  # the env settings it needs
@@ -158,9 +186,11 @@ def test_the_balance_reflex_keeps_the_free_humanoid_up_longer(learner):
 
     rng = np.random.default_rng(5)
     refs = [sequence_motion(learner.library, sample_sequence(learner.upper, 6, rng), 30.0) for _ in range(3)]
-    plain = evaluate(ZeroPolicy(), refs, "free")["normalised_episode_length"]
-    forward = evaluate(ZeroPolicy(), refs, "free", balance=[45.0, 8.0])["normalised_episode_length"]
-    both = evaluate(ZeroPolicy(), refs, "free", balance=[45.0, 8.0, 30.0, 3.0])["normalised_episode_length"]
+    up = {"termination": "joint"}  # staying up is the question here: episodes end on a fall (v0's rule)
+    plain = evaluate(ZeroPolicy(), refs, "free", **up)["normalised_episode_length"]
+    forward = evaluate(ZeroPolicy(), refs, "free", balance=[45.0, 8.0], **up)["normalised_episode_length"]
+    both = evaluate(ZeroPolicy(), refs, "free", balance=[45.0, 8.0, 30.0, 3.0], **up)
+    both = both["normalised_episode_length"]
     # the ankles hold the forward lean; without the hips' sideways reflex the body tips over sideways
     assert both > 1.5 * plain and both > forward
     for bad in [(1.0, float("nan")), (1.0, 2.0, 3.0)]:
@@ -264,7 +294,7 @@ def test_numpy_policy_works_with_sb3_evaluate_policy():
     policy = NumpyPolicy.load(POLICY)
     ref = markov_script(3, seed=0)
     env = Monitor(
-        gym.make("hhmm_gym/Tracking-v0", references=[ref], root="fixed", **env_settings(policy.meta))
+        gym.make("hhmm_gym/Tracking-v1", references=[ref], root="fixed", **env_settings(policy.meta))
     )
     mean, std = evaluate_policy(policy, env, n_eval_episodes=2, deterministic=True)
     assert np.isfinite(mean) and mean > 0 and std >= 0
@@ -289,3 +319,27 @@ def test_evaluate_leaves_the_policy_folder_untouched(tmp_path, monkeypatch):
     assert {p.name: p.stat().st_mtime_ns for p in folder.iterdir()} == before
     (run,) = (tmp_path / "runs").iterdir()
     assert run.name.startswith("eval-") and (run / "evaluation.json").is_file()
+
+
+def test_set_takes_any_tracker_config_field():
+    from agents.tracker_job import _overrides
+    from hhmm_gym.runs import JobError
+
+    got = _overrides(
+        ["net=128,64", "ent_coef=0.01", "tensorboard_log=runs/tb", "termination=joint", "gamma=0.99"]
+    )
+    assert got == {
+        "net": [128, 64],
+        "ent_coef": 0.01,
+        "tensorboard_log": "runs/tb",
+        "termination": "joint",
+        "gamma": 0.99,
+    }
+    assert TrackerConfig(**got).net == [128, 64]
+    for bad, msg in (
+        ("nope=1", "TrackerConfig field"),
+        ("net=a,b", "comma-separated"),
+        ("termination=x", "termination"),
+    ):
+        with pytest.raises(JobError, match=msg):
+            _overrides([bad])

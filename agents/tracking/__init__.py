@@ -1,8 +1,8 @@
-"""A Stable-Baselines3 tracking policy for ``Tracking-v0``, one module per job (after SB3's ``common/``).
+"""A Stable-Baselines3 tracking policy for ``Tracking-v1``, one module per job (after SB3's ``common/``).
 
 * :mod:`.config`: :class:`TrackerConfig`, :func:`env_settings`, :func:`make_env`;
 * :mod:`.policy`: :class:`NumpyPolicy` (pickle-free export), :class:`ZeroPolicy`, :func:`export`,
-  :func:`export_checkpoint`;
+  :func:`export_checkpoint`, :func:`save_sb3`, :func:`load_sb3`;
 * :mod:`.training`: :func:`train`, :func:`plot_curve` (callbacks in :mod:`.callbacks`);
 * :mod:`.evaluation`: :func:`evaluate`;
 * :mod:`.metrics`: :func:`recognised_sequence`, :func:`sequence_accuracy`, :func:`edit_distance`.
@@ -11,7 +11,16 @@
 from .config import TrackerConfig, env_settings, make_env
 from .evaluation import evaluate
 from .metrics import edit_distance, recognised_sequence, sequence_accuracy
-from .policy import POLICY_FORMAT, POLICY_VERSION, NumpyPolicy, ZeroPolicy, export, export_checkpoint
+from .policy import (
+    POLICY_FORMAT,
+    POLICY_VERSION,
+    NumpyPolicy,
+    ZeroPolicy,
+    export,
+    export_checkpoint,
+    load_sb3,
+    save_sb3,
+)
 from .training import plot_curve, train
 
 __all__ = [
@@ -25,9 +34,11 @@ __all__ = [
     "evaluate",
     "export",
     "export_checkpoint",
+    "load_sb3",
     "make_env",
     "plot_curve",
     "recognised_sequence",
+    "save_sb3",
     "sequence_accuracy",
     "train",
 ]

@@ -15,10 +15,17 @@ from hhmm_gym.motion import Motion
 
 from .config import TrackerConfig
 from .evaluation import evaluate
-from .policy import _meta, export
+from .policy import _meta, export, save_sb3
 
 log = logging.getLogger(__name__)
-CURVE_COLUMNS = ["steps", "mean_joint_error", "normalised_episode_length", "normalised_return"]
+CURVE_COLUMNS = [
+    "steps",
+    "mean_joint_error",
+    "normalised_episode_length",
+    "normalised_return",
+    "body_error_cm",
+    "looks_right",
+]
 
 
 class CurveCallback(BaseCallback):
@@ -51,17 +58,28 @@ class CurveCallback(BaseCallback):
         if self.num_timesteps % cfg.eval_every >= cfg.n_envs:
             return True
         pol = export(self.model, self.training_env, {})
-        res = evaluate(pol, self.eval_references, cfg.root, episodes=cfg.eval_episodes, **cfg.env())
+        res = evaluate(
+            pol,
+            self.eval_references,
+            cfg.root,
+            episodes=cfg.eval_episodes,
+            **cfg.env(),
+            termination=cfg.termination,
+            max_pose_error=cfg.max_pose_error,
+        )
         new = not self.curve_path.exists()
+        # a run resumed from before the body columns keeps its own columns
+        cols = CURVE_COLUMNS if new else self.curve_path.read_text().splitlines()[0].split(",")
         with open(self.curve_path, "a", newline="") as f:
             w = csv.writer(f)
             if new:
-                w.writerow(CURVE_COLUMNS)
-            w.writerow([self.num_timesteps, *(res[k] for k in CURVE_COLUMNS[1:])])
+                w.writerow(cols)
+            w.writerow([self.num_timesteps, *(res[k] for k in cols[1:])])
         if res["normalised_return"] > self.best:  # the best so far on the held-out sequences
             self.best = res["normalised_return"]
             meta = _meta(cfg, int(self.num_timesteps))
             export(self.model, self.training_env, meta).save(self.out / "best")
+            save_sb3(self.model, self.training_env, self.out / "best")
         log.info(
             "%d steps: joint error %.3f rad, episode length %.2f",
             self.num_timesteps,

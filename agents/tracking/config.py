@@ -1,5 +1,5 @@
 """Tracking settings: :class:`TrackerConfig` (the trainer's hyperparameters), the env settings a
-policy was trained with, and the factory of ``Tracking-v0`` environments for SB3's vectorised envs."""
+policy was trained with, and the factory of ``Tracking-v1`` environments for SB3's vectorised envs."""
 
 from __future__ import annotations
 
@@ -25,7 +25,12 @@ class TrackerConfig:
     the reflex worse (measured in ``results/README.md``).
     ``kp_scale``, ``action_filter``: the env's PD gain scale and action
     low-pass (a policy is only valid with the env settings it was trained
-    with; :func:`env_settings` reads them back).
+    with; :func:`env_settings` reads them back). ``termination``,
+    ``max_pose_error``: what ends a training episode (Tracking-v1's pose
+    error by default; ``"joint"`` trains as on v0). ``ent_coef``: the
+    entropy bonus (None: the algorithm's default, 0 for PPO and "auto" for
+    SAC). ``tensorboard_log``: a folder for SB3's TensorBoard logs (needs
+    ``pip install tensorboard``).
     """
 
     root: str = "fixed"
@@ -48,17 +53,31 @@ class TrackerConfig:
     balance: list[float] | None = None
     kp_scale: float = 4.0
     action_filter: float = 0.0
+    termination: str = "pose"
+    max_pose_error: float = 0.05
+    ent_coef: float | None = None
+    tensorboard_log: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.root not in ("fixed", "free"):
+            raise ValueError(f"root must be 'fixed' or 'free', got {self.root!r}")
+        if self.algo not in ("ppo", "sac"):
+            raise ValueError(f"algo must be 'ppo' or 'sac', got {self.algo!r}")
+        if self.termination not in ("pose", "joint"):
+            raise ValueError(f"termination must be 'pose' (v1) or 'joint' (v0), got {self.termination!r}")
+        if not self.net or any(int(n) < 1 for n in self.net):
+            raise ValueError(f"net must be a list of layer widths >= 1, got {self.net!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     def env(self) -> dict:
-        """The Tracking-v0 settings of this run (``balance``, ``kp_scale``, ``action_filter``)."""
+        """The physics settings of this run's env (``balance``, ``kp_scale``, ``action_filter``)."""
         return env_settings({"config": self.to_dict()})
 
 
 def env_settings(meta: dict) -> dict:
-    """The Tracking-v0 settings a policy was trained with, from its ``policy.json`` (or a run's config).
+    """The env's physics settings a policy was trained with, from its ``policy.json`` (or a run's config).
 
     Policies from before these were recorded ran with ``kp_scale`` 1 and no reflex.
     """
@@ -77,8 +96,10 @@ def make_env(
     balance: list[float] | None = None,
     kp_scale: float = 4.0,
     action_filter: float = 0.0,
+    termination: str = "pose",
+    max_pose_error: float = 0.05,
 ):
-    """A picklable factory of ``Tracking-v0`` over ``references`` (for SubprocVecEnv)."""
+    """A picklable factory of ``Tracking-v1`` over ``references`` (for SubprocVecEnv)."""
 
     def _make():
         import gymnasium as gym
@@ -87,12 +108,14 @@ def make_env(
         import envs  # noqa: F401
 
         env = gym.make(
-            "hhmm_gym/Tracking-v0",
+            "hhmm_gym/Tracking-v1",
             references=references,
             root=root,
             balance=balance,
             kp_scale=kp_scale,
             action_filter=action_filter,
+            termination=termination,
+            max_pose_error=max_pose_error,
         )
         env = RecordEpisodeStatistics(env)
         env.reset(seed=seed)

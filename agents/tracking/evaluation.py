@@ -1,10 +1,20 @@
-"""Running a policy on Tracking-v0 over references: the tracking figures of ``hhmm-gym evaluate``."""
+"""Running a policy on Tracking-v1 over references: the tracking figures of ``hhmm-gym evaluate``."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from hhmm_gym.motion import Motion
+
+# per-step errors averaged over every step of every episode: (info key, report key, unit factor)
+ERRORS = (
+    ("joint_error", "mean_joint_error", 1.0),
+    ("body_error", "body_error_cm", 100.0),
+    ("body_error_global", "body_error_global_cm", 100.0),
+    ("root_position_error", "root_position_error_cm", 100.0),
+    ("root_orientation_error", "root_orientation_error_deg", 180.0 / np.pi),
+    ("looks_right", "looks_right", 1.0),
+)
 
 
 def evaluate(
@@ -14,61 +24,85 @@ def evaluate(
     episodes: int | None = None,
     start: int = 0,
     record: bool = False,
-    balance: list[float] | None = None,
-    kp_scale: float = 4.0,
-    action_filter: float = 0.0,
+    progress: str | None = None,
+    **env,
 ) -> dict:
     """Run a policy from the first frame of each reference; its tracking figures.
 
-    ``balance``, ``kp_scale``, ``action_filter``: the env settings the policy
-    was trained with (:func:`~agents.tracking.config.env_settings` reads them from a policy's metadata).
+    ``env``: :class:`~envs.TrackingEnv` arguments, with Tracking-v1's rules
+    by default (``termination="pose"``, ``max_pose_error=0.05``,
+    ``reachable=True``: every figure here is measured under them;
+    ``termination="joint"`` for v0's). Give the settings the policy was
+    trained with, ``balance``, ``kp_scale``, ``action_filter``
+    (:func:`~agents.tracking.config.env_settings` reads them from a policy's
+    metadata). ``progress``: a progress bar over the episodes with this description.
 
     Returns
     -------
     dict
-        ``mean_joint_error`` (rad, over all steps), ``normalised_episode_length``
-        (steps survived / steps possible), ``normalised_return`` (return /
-        steps possible; 1 is perfect tracking), ``falls``, ``terminated``
-        (episodes ended early: a fall or a joint error past the limit), per-episode lists,
-        and with ``record`` the executed qpos of each episode.
+        Over every step of every episode: ``mean_joint_error`` (rad),
+        ``body_error_cm`` (mean distance of a body from the reference's,
+        root-relative), ``body_error_global_cm``, ``root_position_error_cm``,
+        ``root_orientation_error_deg``, ``looks_right`` (fraction of frames
+        with every body within 10 cm of the reference, root-relative); and
+        ``normalised_episode_length`` (steps survived / steps possible),
+        ``normalised_return`` (return / steps possible; 1 is perfect
+        tracking), ``falls``, ``terminated`` (episodes ended early: a fall or
+        the pose error past the limit), per-episode lists, and with
+        ``record`` the executed qpos of each episode (``executed``, each
+        (steps + 1, 63)) and its errors per step (``step_errors``: per
+        episode a dict of the keys above, each a list over steps).
     """
     from envs import TrackingEnv
 
-    env = TrackingEnv(
-        references=references, root=root, balance=balance, kp_scale=kp_scale, action_filter=action_filter
-    )
-    errs, lengths, returns, falls, ended, executed = [], [], [], 0, 0, []
+    rules = {"termination": "pose", "max_pose_error": 0.05, "reachable": True, **env}
+    env = TrackingEnv(references=references, root=root, **rules)
+    sums = {k: [] for _, k, _ in ERRORS}
+    lengths, returns, falls, ended, executed, step_errors = [], [], 0, 0, [], []
     n = len(references) if episodes is None else min(episodes, len(references))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n, desc=progress, unit="sequence", leave=False)
     for i in range(n):
         obs, _ = env.reset(seed=i, options={"reference": i, "start": start})
         possible = env.last_frame - start
-        ret, steps, ep_err, qs = 0.0, 0, [], [env.data.qpos.copy()]
+        ret, steps, qs = 0.0, 0, [env.data.qpos.copy()]
         while True:
             obs, r, term, trunc, info = env.step(policy(obs))
             ret += r
             steps += 1
-            ep_err.append(info["mean_joint_error"])
+            for key, name, scale in ERRORS:
+                sums[name].append(info[key] * scale)
             if record:
                 qs.append(env.data.qpos.copy())
             if term or trunc:
                 falls += int(info["fell"])
                 ended += int(term)
                 break
-        errs += ep_err
         lengths.append(steps / possible)
         returns.append(ret / possible)
         if record:
             executed.append(np.array(qs))
+            step_errors.append({name: v[-steps:] for name, v in sums.items()})
+        if bar is not None:
+            bar.update()
+    if bar is not None:
+        bar.close()
     res = {
-        "mean_joint_error": float(np.mean(errs)),
+        **{name: float(np.mean(v)) for name, v in sums.items()},
         "normalised_episode_length": float(np.mean(lengths)),
         "normalised_return": float(np.mean(returns)),
         "falls": falls,
         "terminated": ended,
         "episodes": n,
+        "termination": env.termination,
+        "max_pose_error": env.max_pose_error,
         "episode_lengths": lengths,
         "episode_returns": returns,
     }
     if record:
         res["executed"] = executed
+        res["step_errors"] = step_errors
     return res

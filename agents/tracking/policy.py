@@ -3,8 +3,12 @@ normaliser, exported from SB3), the PD-only :class:`ZeroPolicy` baseline, and ex
 and checkpoints.
 
 A policy is ``policy.npz`` (weights, float32) + ``policy.json`` (format, version, layout, the
-training settings); it loads without torch, pickle or SB3. SB3's own checkpoints (zip and
-VecNormalize pickle) are only for resuming your own training run: never load them from someone else.
+training settings); it loads without torch, pickle or SB3. Beside it, for SB3 users, a run
+folder has ``sb3_model.zip`` (SB3's own ``model.save``: ``PPO.load`` it to fine-tune, with its
+critic and optimiser) and ``vecnormalize.npz`` (the observation normaliser's statistics, as
+arrays); :func:`load_sb3` loads the pair. Loading an SB3 zip unpickles parts of it, as SB3
+always does: load only zips you trust (this repository's, your own runs); ``NumpyPolicy`` is the
+safe format. SB3's checkpoints (zip and VecNormalize pickle) are for resuming your own run.
 """
 
 from __future__ import annotations
@@ -142,6 +146,69 @@ def export(model, vecnorm, meta: dict) -> NumpyPolicy:
     )
 
 
+def save_sb3(model, vecnorm, folder: str | Path) -> tuple[Path, Path]:
+    """Write ``sb3_model.zip`` (SB3's ``model.save``) and ``vecnormalize.npz`` (the normaliser's arrays)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    zip_path = folder / "sb3_model.zip"
+    model.save(str(zip_path))
+    rms = vecnorm.obs_rms
+    stats = folder / "vecnormalize.npz"
+    np.savez(
+        stats,
+        mean=rms.mean,
+        var=rms.var,
+        count=np.array(rms.count, dtype=np.float64),
+        clip_obs=np.array(vecnorm.clip_obs, dtype=np.float64),
+        epsilon=np.array(vecnorm.epsilon, dtype=np.float64),
+        gamma=np.array(vecnorm.gamma, dtype=np.float64),
+    )
+    return zip_path, stats
+
+
+def load_sb3(folder: str | Path, venv=None, training: bool = False):
+    """The SB3 model of a policy folder, and its observation normaliser around ``venv``.
+
+    Parameters
+    ----------
+    folder : path
+        A train-tracker run folder (or a committed policy) with ``sb3_model.zip`` and ``vecnormalize.npz``.
+    venv : VecEnv, optional
+        Wrapped in a ``VecNormalize`` with the saved statistics (observations only, as in training)
+        and set as the model's env: ``model.learn(...)`` then fine-tunes.
+    training : bool
+        Whether the normaliser goes on updating its statistics (True to fine-tune).
+
+    Returns
+    -------
+    model : PPO or SAC
+    vecnorm : VecNormalize or None
+        None without ``venv``.
+    """
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    folder = Path(folder)
+    zip_path, stats = folder / "sb3_model.zip", folder / "vecnormalize.npz"
+    if not zip_path.exists() or not stats.exists():
+        raise FileNotFoundError(
+            f"{folder}: no sb3_model.zip and vecnormalize.npz (policies trained since issue 18 have them)"
+        )
+    algo = json.loads((folder / "policy.json").read_text()).get("algo", "ppo")
+    model = (PPO if algo == "ppo" else SAC).load(str(zip_path), device="cpu")
+    if venv is None:
+        return model, None
+    with np.load(stats, allow_pickle=False) as z:
+        vecnorm = VecNormalize(
+            venv, training=training, norm_obs=True, norm_reward=False, clip_obs=float(z["clip_obs"]),
+            gamma=float(z["gamma"]), epsilon=float(z["epsilon"]),
+        )  # fmt: skip
+        vecnorm.obs_rms.mean, vecnorm.obs_rms.var = z["mean"].copy(), z["var"].copy()
+        vecnorm.obs_rms.count = float(z["count"])
+    model.set_env(vecnorm)
+    return model, vecnorm
+
+
 def _meta(cfg: TrackerConfig, steps: int) -> dict:
     """What a policy's ``policy.json`` records besides its weights."""
     import mujoco
@@ -179,7 +246,7 @@ def export_checkpoint(run: str | Path, steps: int) -> NumpyPolicy:
 
 
 def _spaces_only(observation_space, action_space):
-    """A Gymnasium env that only has spaces, for loading a VecNormalize without building Tracking-v0."""
+    """A Gymnasium env that only has spaces, for loading a VecNormalize without building Tracking-v1."""
     import gymnasium as gym
 
     class SpacesOnly(gym.Env):

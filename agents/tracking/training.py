@@ -17,7 +17,7 @@ import numpy as np
 from hhmm_gym.motion import Motion
 
 from .config import TrackerConfig, make_env
-from .policy import NumpyPolicy, _meta, export
+from .policy import NumpyPolicy, _meta, export, save_sb3
 
 log = logging.getLogger(__name__)
 
@@ -42,9 +42,17 @@ def train(
     # the cores MuJoCo needs (measured on 2 cores: two single-env runs side by side made 80 env
     # steps/s each with torch's default threads, 450 each with one).
     torch.set_num_threads(1)
+    if cfg.tensorboard_log:
+        try:
+            import tensorboard  # noqa: F401
+        except ImportError:
+            raise ValueError(
+                "tensorboard_log needs TensorBoard: pip install tensorboard (or leave tensorboard_log unset)"
+            ) from None
     out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "checkpoints"
-    fns = [make_env(references, cfg.root, cfg.seed + i, **cfg.env()) for i in range(cfg.n_envs)]
+    ends = {"termination": cfg.termination, "max_pose_error": cfg.max_pose_error}
+    fns = [make_env(references, cfg.root, cfg.seed + i, **cfg.env(), **ends) for i in range(cfg.n_envs)]
     venv = SubprocVecEnv(fns, start_method="forkserver") if cfg.n_envs > 1 else DummyVecEnv(fns)
     # the newest checkpoint whose normaliser was written too (a run killed between the two writes
     # falls back to the pair before)
@@ -57,7 +65,7 @@ def train(
         stats = ckpt / f"model_vecnormalize_{steps}_steps.pkl"
         venv = VecNormalize.load(str(stats), venv)
         algo = PPO if cfg.algo == "ppo" else SAC
-        model = algo.load(str(last[-1]), env=venv, device="cpu")
+        model = algo.load(str(last[-1]), env=venv, device="cpu", tensorboard_log=cfg.tensorboard_log)
         buffer = ckpt / f"model_replay_buffer_{steps}_steps.pkl"
         if cfg.algo == "sac" and buffer.exists():
             model.load_replay_buffer(str(buffer))
@@ -74,7 +82,10 @@ def train(
             seed=cfg.seed,
             device="cpu",
             verbose=0,
+            tensorboard_log=cfg.tensorboard_log,
         )
+        if cfg.ent_coef is not None:
+            kw["ent_coef"] = cfg.ent_coef
         if cfg.algo == "ppo":
             model = PPO(
                 "MlpPolicy",
@@ -108,6 +119,7 @@ def train(
     venv.save(str(ckpt / f"model_vecnormalize_{model.num_timesteps}_steps.pkl"))
     pol = export(model, venv, _meta(cfg, int(model.num_timesteps)))
     pol.save(out)
+    save_sb3(model, venv, out)  # the same policy as SB3 itself saves it, for PPO.load and fine-tuning
     venv.close()
     plot_curve(curve_path, out / "curve.png")
     return pol

@@ -343,3 +343,22 @@ def test_set_takes_any_tracker_config_field():
     ):
         with pytest.raises(JobError, match=msg):
             _overrides([bad])
+
+
+@pytest.mark.skipif(not (POLICY / "sb3_model.zip").exists(), reason="no committed SB3 zip")
+def test_the_committed_sb3_zip_loads_and_acts_as_the_numpy_policy():
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from agents.tracker import load_sb3, make_env
+
+    assert PPO.load(str(POLICY / "sb3_model.zip"), device="cpu").policy is not None
+    pol = NumpyPolicy.load(POLICY)
+    refs = [markov_script(3, seed=0)]
+    model, vecnorm = load_sb3(POLICY, DummyVecEnv([make_env(refs, "fixed", 0, **env_settings(pol.meta))]))
+    obs = vecnorm.reset()
+    for _ in range(5):
+        sb3, _ = model.predict(obs, deterministic=True)
+        np.testing.assert_allclose(pol(vecnorm.get_original_obs()), np.clip(sb3, -1, 1), atol=1e-5)
+        obs, *_ = vecnorm.step(sb3)
+    vecnorm.close()

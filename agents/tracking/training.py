@@ -126,19 +126,32 @@ def train(
 
 
 def plot_curve(csv_path: Path, png: Path) -> Path | None:
+    """The held-out validation curve: joint error, episode length and return, and (runs since
+    Tracking-v1) body error and the share of frames that look right, against env steps."""
     if not csv_path.exists():
         return None
     from hhmm_gym.figures import plt, save_figure
 
-    rows = np.array([[float(v) for v in r] for r in list(csv.reader(open(csv_path)))[1:]])
+    lines = list(csv.reader(open(csv_path)))
+    head, rows = lines[0], np.array([[float(v) for v in r] for r in lines[1:]])
     if len(rows) == 0:
         return None
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
-    ax[0].plot(rows[:, 0], rows[:, 1], "o-")
-    ax[0].set_xlabel("env steps")
+    col = {name: rows[:, k] for k, name in enumerate(head)}
+    body = "body_error_cm" in col
+    fig, ax = plt.subplots(1, 3 if body else 2, figsize=(15 if body else 10, 3.5))
+    steps = col["steps"]
+    ax[0].plot(steps, col["mean_joint_error"], "o-")
     ax[0].set_ylabel("mean joint error (rad)")
-    ax[1].plot(rows[:, 0], rows[:, 2], "o-", label="normalised episode length")
-    ax[1].plot(rows[:, 0], rows[:, 3], "s-", label="normalised return")
-    ax[1].set_xlabel("env steps")
+    ax[1].plot(steps, col["normalised_episode_length"], "o-", label="normalised episode length")
+    ax[1].plot(steps, col["normalised_return"], "s-", label="normalised return")
     ax[1].legend()
+    if body:
+        ax[2].plot(steps, col["body_error_cm"], "o-", color="tab:red", label="body error (cm)")
+        ax[2].set_ylabel("mean body error (cm, root-relative)")
+        twin = ax[2].twinx()
+        twin.plot(steps, col["looks_right"], "s--", color="tab:green", label="looks right")
+        twin.set_ylabel("frames with every body within 10 cm")
+        twin.set_ylim(0, 1)
+    for a in ax:
+        a.set_xlabel("env steps")
     return save_figure(fig, png)

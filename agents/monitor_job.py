@@ -51,7 +51,13 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, help="synthetic seed (default: the watched seed + 1)")
     p.add_argument("--n-primitives", type=int, help="length of a Markov script (default: as watched)")
     p.add_argument("--files", nargs="+", metavar="AMC", help="AMC files for --source amc")
-    p.add_argument("--threshold", type=float, default=MonitorConfig().threshold, help="flag threshold, z")
+    p.add_argument(
+        "--threshold",
+        type=float,
+        default=MonitorConfig().threshold,
+        help="every signal's flag threshold, z (with --calibrate: only for a signal the calibration "
+        "stream gives fewer than 5 values of)",
+    )
     p.add_argument(
         "--calibrate", action="store_true", help="set each signal's threshold from a normal performance"
     )
@@ -175,7 +181,12 @@ def run(args: argparse.Namespace) -> int:
                 pose_features(load_source(**cal, rate=learner.config.rate)).values, args.false_alarm
             )
         except ValueError as exc:
-            raise JobError(f"--calibrate: {exc}") from None
+            hint = (
+                " (--n-primitives N for a longer Markov script, or --calibrate-files)"
+                if cal.get("source") == "synthetic"
+                else ""
+            )
+            raise JobError(f"--calibrate: {exc}{hint}") from None
         calibration["source"] = cal
     reports = mon.watch(F)
     summary = mon.summary()

@@ -207,6 +207,10 @@ class TrackingEnv(gym.Env):
       ``reward_*`` terms in ``info``; registered with ``root="fixed"`` (the
       CLI's default), ``reachable=True`` (references clipped to the joint
       ranges) and ``max_episode_steps=300`` (10 s at 30 Hz).
+      With the root free, v1 computes the reward, the balance reflex and the
+      observation from body positions after the last physics substep; v0
+      (``termination="joint"``) still reads them one substep old, and
+      steps exactly as it did.
     * v0: first version (unreleased; before hhmm-gym 0.1.0 it gained the
       floor shift of references, ``kp_scale`` 4 instead of 1, ``balance``
       (relative to the reference's balance, with an optional sideways part)
@@ -280,6 +284,7 @@ class TrackingEnv(gym.Env):
         self.model_timestep = 1.0 / (self.rate * self.substeps)
         self.model = position_controlled_model(float(kp_scale), 1.0, self.model_timestep)
         self.data = mujoco.MjData(self.model)
+        self._scratch = mujoco.MjData(self.model)
         self._lo, self._hi = self.model.jnt_range[1:].T.copy()
         # actuator i drives hinge _hinge[i] (the XML lists actuators in another order than joints)
         self._hinge = self.model.jnt_qposadr[self.model.actuator_trnid[:, 0]] - 7
@@ -433,6 +438,9 @@ class TrackingEnv(gym.Env):
             mujoco.mj_step(self.model, self.data)
         if self.root == "fixed":
             self._pin_root(self._t, 1.0)
+        if self.root == "fixed" or self.termination == "pose":
+            # v1: positions after the last substep for the reward, reflex and observation (v0 read
+            # them one substep old with the root free, and steps on exactly as it did)
             mujoco.mj_kinematics(self.model, self.data)
         self._t = t1
         terms, err = self._reward_terms()
@@ -463,8 +471,10 @@ class TrackingEnv(gym.Env):
         :func:`~envs.tracking_errors.tracking_errors` (joint, body positions
         root-relative and global, root, dm_control's termination error, looks right).
         """
-        mujoco.mj_kinematics(self.model, self.data)
-        world, local = body_positions(self.model, self.data)
+        d = self._scratch  # a copy: measuring the errors changes nothing in the simulation
+        d.qpos[:] = self.data.qpos
+        mujoco.mj_kinematics(self.model, d)
+        world, local = body_positions(self.model, d)
         t = self._t
         return tracking_errors(
             self.data.qpos, world, local, self._ref_q[t], self._ref_world[t], self._ref_local[t]

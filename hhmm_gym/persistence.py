@@ -419,7 +419,14 @@ def check_loaded(name: str, obj: Any) -> None:
                 _fail(name, "covars_ must be positive (definite)")
     elif name.endswith(":GMMHMM"):
         N, M = _int(name, obj, "n_states", 1), _int(name, obj, "n_mix", 1)
+        if getattr(obj, "covariance_type", None) not in ("diag", "full"):
+            _fail(
+                name,
+                f"covariance_type must be 'diag' or 'full', got {getattr(obj, 'covariance_type', None)!r}",
+            )
         if getattr(obj, "means_", None) is not None:
+            if np.ndim(obj.means_) != 3:
+                _fail(name, f"means_ must have shape (n_states, n_mix, K), got {np.shape(obj.means_)}")
             means = _array(name, obj, "means_", (N, M, np.shape(obj.means_)[-1]))
             K = means.shape[2]
             _stochastic(name, obj, "startprob_", (N,))
@@ -432,6 +439,8 @@ def check_loaded(name: str, obj: Any) -> None:
     elif name.endswith(":FactorialHMM"):
         C, K = _int(name, obj, "n_chains", 1), _int(name, obj, "n_states", 1)
         if getattr(obj, "weights_", None) is not None:
+            if np.ndim(obj.weights_) != 3:
+                _fail(name, f"weights_ must have shape (n_chains, D, n_states), got {np.shape(obj.weights_)}")
             D = _array(name, obj, "weights_", (C, np.shape(obj.weights_)[1], K)).shape[1]
             _stochastic(name, obj, "startprob_", (C, K))
             _stochastic(name, obj, "transmat_", (C, K, K))

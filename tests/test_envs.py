@@ -323,3 +323,23 @@ def test_v1_ends_an_episode_bent_at_the_waist_that_v0_lets_go_on(short_motion):
     term, step, info = outcome["pose"]
     assert term and step < 30 and not info["fell"]
     assert info["termination_error"] > 0.05 and info["max_body_error"] > 0.2 and info["looks_right"] == 0.0
+
+
+@pytest.mark.parametrize("termination", ["joint", "pose"])
+def test_measuring_the_tracking_errors_changes_nothing_in_the_simulation(short_motion, termination):
+    runs = []
+    for extra in (False, True):
+        env = TrackingEnv(
+            source="motion", motion=short_motion, root="free", balance=(45, 8, 30, 3), termination=termination
+        )
+        env.reset(seed=0, options={"start": 0})
+        out = []
+        for k in range(30):
+            if extra:
+                env.tracking_errors()
+            obs, r, term, trunc, _ = env.step(np.full(56, 0.1 * np.sin(k), np.float32))
+            out.append(np.r_[obs, r, env.data.qpos])
+            if term or trunc:
+                break
+        runs.append(np.array(out))
+    np.testing.assert_array_equal(runs[0], runs[1])

@@ -105,3 +105,20 @@ def test_a_wrong_model_name_or_too_many_joint_states_is_refused():
         LibraryConfig(model="fhmm", n_chains=5, primitive_states=8)
     with pytest.raises(ValueError, match="n_mix"):
         LibraryConfig(model="gmm-hmm", n_mix=0)
+
+
+def test_a_malformed_mixture_or_factorial_model_in_a_file_is_a_format_error():
+    from hhmm_gym.persistence import FormatError, check_loaded
+
+    f = FactorialHMM(2, 3)
+    f.weights_ = np.zeros(5)
+    with pytest.raises(FormatError, match="weights_ must have shape"):
+        check_loaded("hhmm_gym.hmm.factorial:FactorialHMM", f)
+    g = GMMHMM(2, 2)
+    g.covariance_type = "spherical"
+    with pytest.raises(FormatError, match="covariance_type"):
+        check_loaded("hhmm_gym.hmm.mixture:GMMHMM", g)
+    g = GMMHMM(2, 2)
+    g.means_ = np.zeros((2, 3))
+    with pytest.raises(FormatError, match="means_ must have shape"):
+        check_loaded("hhmm_gym.hmm.mixture:GMMHMM", g)

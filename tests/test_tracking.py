@@ -362,3 +362,18 @@ def test_the_committed_sb3_zip_loads_and_acts_as_the_numpy_policy():
         np.testing.assert_allclose(pol(vecnorm.get_original_obs()), np.clip(sb3, -1, 1), atol=1e-5)
         obs, *_ = vecnorm.step(sb3)
     vecnorm.close()
+
+
+def test_a_run_saved_before_tracking_v1_resumes_and_exports_with_v0_rules():
+    from agents.tracker import config_from_saved, make_env
+
+    old = {"root": "fixed", "algo": "ppo", "kp_scale": 4.0, "action_filter": 0.7}  # no termination
+    cfg = config_from_saved(old)
+    assert cfg.termination == "joint" and cfg.reachable is False
+    assert config_from_saved({**old, "termination": "pose"}).reachable is True
+    refs = [markov_script(3, seed=0)]
+    env = make_env(refs, "fixed", 0, termination=cfg.termination, reachable=cfg.reachable)()
+    assert env.spec.id == "hhmm_gym/Tracking-v0" and env.spec.max_episode_steps is None
+    assert env.unwrapped.termination == "joint" and not env.unwrapped.reachable
+    new = make_env(refs, "fixed", 0)()
+    assert new.spec.id == "hhmm_gym/Tracking-v1" and new.spec.max_episode_steps == 300

@@ -8,7 +8,7 @@
 * :mod:`.metrics`: :func:`recognised_sequence`, :func:`sequence_accuracy`, :func:`edit_distance`.
 """
 
-from .config import TrackerConfig, env_settings, make_env
+from .config import TrackerConfig, config_from_saved, env_settings, make_env
 from .evaluation import evaluate
 from .metrics import edit_distance, recognised_sequence, sequence_accuracy
 from .policy import (
@@ -29,6 +29,7 @@ __all__ = [
     "NumpyPolicy",
     "TrackerConfig",
     "ZeroPolicy",
+    "config_from_saved",
     "edit_distance",
     "env_settings",
     "evaluate",

@@ -66,6 +66,7 @@ class CurveCallback(BaseCallback):
             **cfg.env(),
             termination=cfg.termination,
             max_pose_error=cfg.max_pose_error,
+            reachable=cfg.reachable,
         )
         new = not self.curve_path.exists()
         # a run resumed from before the body columns keeps its own columns

@@ -26,8 +26,12 @@ class TrackerConfig:
     ``kp_scale``, ``action_filter``: the env's PD gain scale and action
     low-pass (a policy is only valid with the env settings it was trained
     with; :func:`env_settings` reads them back). ``termination``,
-    ``max_pose_error``: what ends a training episode (Tracking-v1's pose
-    error by default; ``"joint"`` trains as on v0). ``ent_coef``: the
+    ``max_pose_error``, ``reachable``: what ends a training episode and
+    whether references are clipped to the joint ranges; Tracking-v1 (pose
+    error, clipped, 300-step episodes) by default, Tracking-v0 (episodes
+    end on the mean joint error or a fall, to the end of the reference)
+    with ``termination="joint"``. :func:`config_from_saved` gives runs saved
+    before these existed the v0 settings they trained with. ``ent_coef``: the
     entropy bonus (None: the algorithm's default, 0 for PPO and "auto" for
     SAC). ``tensorboard_log``: a folder for SB3's TensorBoard logs (needs
     ``pip install tensorboard``).
@@ -55,6 +59,7 @@ class TrackerConfig:
     action_filter: float = 0.0
     termination: str = "pose"
     max_pose_error: float = 0.05
+    reachable: bool = True
     ent_coef: float | None = None
     tensorboard_log: str | None = None
 
@@ -74,6 +79,18 @@ class TrackerConfig:
     def env(self) -> dict:
         """The physics settings of this run's env (``balance``, ``kp_scale``, ``action_filter``)."""
         return env_settings({"config": self.to_dict()})
+
+
+def config_from_saved(saved: dict) -> TrackerConfig:
+    """The TrackerConfig of a saved run's ``config.json`` (or a policy's ``config``).
+
+    Runs saved before Tracking-v1 trained on v0: their episodes ended on the
+    mean joint error, with raw references; that is what they get back.
+    """
+    fields = {k: v for k, v in saved.items() if k in TrackerConfig.__dataclass_fields__}
+    if "termination" not in fields:
+        fields.update(termination="joint", reachable=False)
+    return TrackerConfig(**fields)
 
 
 def env_settings(meta: dict) -> dict:
@@ -98,8 +115,12 @@ def make_env(
     action_filter: float = 0.0,
     termination: str = "pose",
     max_pose_error: float = 0.05,
+    reachable: bool = True,
 ):
-    """A picklable factory of ``Tracking-v1`` over ``references`` (for SubprocVecEnv)."""
+    """A picklable factory of ``Tracking-v1`` over ``references`` (for SubprocVecEnv).
+
+    ``Tracking-v0`` (no step limit) when ``termination="joint"``, as a run trained on v0's rule had.
+    """
 
     def _make():
         import gymnasium as gym
@@ -108,7 +129,7 @@ def make_env(
         import envs  # noqa: F401
 
         env = gym.make(
-            "hhmm_gym/Tracking-v1",
+            "hhmm_gym/Tracking-v1" if termination == "pose" else "hhmm_gym/Tracking-v0",
             references=references,
             root=root,
             balance=balance,
@@ -116,6 +137,7 @@ def make_env(
             action_filter=action_filter,
             termination=termination,
             max_pose_error=max_pose_error,
+            reachable=reachable,
         )
         env = RecordEpisodeStatistics(env)
         env.reset(seed=seed)

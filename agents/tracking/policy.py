@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import TrackerConfig
+from .config import TrackerConfig, config_from_saved
 
 POLICY_FORMAT = "hhmm-gym-tracking-policy"
 POLICY_VERSION = 1
@@ -234,7 +234,7 @@ def export_checkpoint(run: str | Path, steps: int) -> NumpyPolicy:
 
     run = Path(run)
     saved = json.loads((run / "config.json").read_text())
-    cfg = TrackerConfig(**{k: v for k, v in saved.items() if k in TrackerConfig.__dataclass_fields__})
+    cfg = config_from_saved(saved)
     zip_path = run / "checkpoints" / f"model_{steps}_steps.zip"
     stats = run / "checkpoints" / f"model_vecnormalize_{steps}_steps.pkl"
     if not zip_path.exists() or not stats.exists():

@@ -51,7 +51,7 @@ def train(
             ) from None
     out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "checkpoints"
-    ends = {"termination": cfg.termination, "max_pose_error": cfg.max_pose_error}
+    ends = {"termination": cfg.termination, "max_pose_error": cfg.max_pose_error, "reachable": cfg.reachable}
     fns = [make_env(references, cfg.root, cfg.seed + i, **cfg.env(), **ends) for i in range(cfg.n_envs)]
     venv = SubprocVecEnv(fns, start_method="forkserver") if cfg.n_envs > 1 else DummyVecEnv(fns)
     # the newest checkpoint whose normaliser was written too (a run killed between the two writes

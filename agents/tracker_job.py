@@ -69,9 +69,15 @@ def references(
 def training_sets(learner_dir: str | None, n: int, length: int, seed: int) -> tuple[list, list]:
     """What ``train-tracker`` trains on (``n`` sequences, ``seed``) and validates on (4, ``seed`` + 1).
 
-    The validation sequences differ from the training ones where the learner has enough.
+    The ``n`` training sequences differ from one another, and the validation sequences from them,
+    where the learner's upper HMM has enough (it is nearly deterministic: 8 plain draws of the
+    paper protocol's learner hold 5 distinct sequences); otherwise some repeat, with a warning.
     """
-    train, _ = references(learner_dir, n, length, seed)
+    try:
+        train, _ = references(learner_dir, n, length, seed, avoid=[])
+    except ValueError as err:
+        log.warning("training sequences may repeat: %s", err)
+        train, _ = references(learner_dir, n, length, seed)
     try:
         held, _ = references(learner_dir, 4, length, seed + 1, avoid=train)
     except ValueError as err:

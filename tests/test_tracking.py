@@ -240,9 +240,9 @@ def test_train_tracker_and_evaluate_from_the_command_line(learner, tmp_path):
         and len(held) == 4
         and all(len(s) == 8 and all(isinstance(i, int) for i in s) for s in train)
     )
-    assert train == [
-        [int(m.labels[b]) for b in m.boundaries] for m in references(str(tmp_path / "learn"), 8, 8, 0)[0]
-    ]
+    drawn = references(str(tmp_path / "learn"), 8, 8, 0, avoid=[])[0]  # 8 that differ
+    assert train == [[int(m.labels[b]) for b in m.boundaries] for m in drawn]
+    assert len({tuple(s) for s in train}) == 8
     assert seen_in_training(str(tmp_path / "learn"), [NumpyPolicy.load(out)], 8) == train + held
     assert NumpyPolicy.load(out / "best").meta["training_sequences"] == train  # the best checkpoint too
     ev = tmp_path / "eval"
@@ -377,3 +377,13 @@ def test_a_run_saved_before_tracking_v1_resumes_and_exports_with_v0_rules():
     assert env.unwrapped.termination == "joint" and not env.unwrapped.reachable
     new = make_env(refs, "fixed", 0)()
     assert new.spec.id == "hhmm_gym/Tracking-v1" and new.spec.max_episode_steps == 300
+
+
+def test_training_sequences_differ_from_each_other_and_from_validation(learner, tmp_path):
+    from agents.tracker_job import primitive_ids, training_sets
+
+    learner.save(tmp_path / "learner.npz")
+    train, held = training_sets(str(tmp_path / "learner.npz"), 8, 8, 0)
+    ids = [tuple(primitive_ids(m)) for m in train]
+    assert len(set(ids)) == len(ids) == 8  # plain draws from this nearly deterministic upper HMM repeat
+    assert not set(ids) & {tuple(primitive_ids(m)) for m in held}

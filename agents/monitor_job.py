@@ -69,10 +69,12 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def source_args(run_dir: str | Path, args: argparse.Namespace) -> tuple[IncrementalHHMMLearner, dict]:
-    """The run's learner and the source to monitor (the watched one, changed by the options)."""
+def source_args(run_dir: str | Path, args: argparse.Namespace) -> tuple[IncrementalHHMMLearner, dict, dict]:
+    """The run's learner, the source to monitor (the watched one, changed by the options), and
+    the watched source itself."""
     learner, extra = load_run_learner(run_dir)
-    src = dict(extra.get("source_args") or {})
+    watched = dict(extra.get("source_args") or {})
+    src = dict(watched)
     if args.source is not None and args.source != src.get("source"):
         src = {"source": args.source}
     elif src.get("source") == "synthetic" and args.seed is None:
@@ -89,10 +91,10 @@ def source_args(run_dir: str | Path, args: argparse.Namespace) -> tuple[Incremen
             raise JobError(f"no such AMC file: {missing[0]}")
     if not src:
         raise JobError(f"{run_dir} does not say what it watched; give --source")
-    return learner, src
+    return learner, src, watched
 
 
-def calibration_source(learner: IncrementalHHMMLearner, src: dict, args: argparse.Namespace) -> dict:
+def calibration_source(src: dict, watched: dict, args: argparse.Namespace) -> dict:
     """The normal performance ``--calibrate`` uses: not the watched one, not the monitored one."""
     if args.calibrate_files:
         missing = [f for f in args.calibrate_files if not Path(f).is_file()]
@@ -103,9 +105,8 @@ def calibration_source(learner: IncrementalHHMMLearner, src: dict, args: argpars
         raise JobError(
             "--calibrate on AMC needs --calibrate-files: a normal performance the learner did not watch"
         )
-    _, extra = load_run_learner(args.run)
-    watched = int((extra.get("source_args") or {}).get("seed", 0))
-    seed = max(watched, int(src.get("seed", watched))) + 1
+    seen = int(watched.get("seed", 0))
+    seed = max(seen, int(src.get("seed", seen))) + 1
     return {**src, "seed": seed}
 
 
@@ -168,14 +169,14 @@ def plot_scores(
 
 
 def run(args: argparse.Namespace) -> int:
-    learner, src = source_args(args.run, args)
+    learner, src, watched = source_args(args.run, args)
     cfg = MonitorConfig(threshold=args.threshold)
     mon = ActivityMonitor(learner, cfg)
     motion = load_source(**src, rate=learner.config.rate)
     F = pose_features(motion).values
     calibration = None
     if args.calibrate:
-        cal = calibration_source(learner, src, args)
+        cal = calibration_source(src, watched, args)
         try:
             calibration = mon.calibrate(
                 pose_features(load_source(**cal, rate=learner.config.rate)).values, args.false_alarm

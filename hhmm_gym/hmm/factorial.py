@@ -25,7 +25,7 @@ import numpy as np
 
 from .emissions import diag_log_density
 from .recursions import estep, forward
-from .trajectory import expected_durations, mean_path, state_order
+from .trajectory import expected_durations, finite_durations, mean_path, state_order
 from .validation import as_sequences
 
 
@@ -115,13 +115,15 @@ class FactorialHMM:
     def log_emission(self, X: np.ndarray) -> np.ndarray:
         """Log-density of each frame under each joint state, shape (T, K^C)."""
         _, _, means = self.joint_params()
-        x = self._frames(X)
+        return self._emission(self._frames(X), means)
+
+    def _emission(self, x: np.ndarray, means: np.ndarray) -> np.ndarray:
+        """:meth:`log_emission` of checked frames ``x``, given the joint means of :meth:`joint_params`."""
         return diag_log_density(x, means, np.broadcast_to(self.covars_, means.shape))
 
     def log_likelihood(self, sequences: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:
         """Log-likelihood of each sequence, shape (n_sequences,)."""
-        pi, A, _ = self.joint_params()
-        return np.array([forward(self.log_emission(x), pi, A)[1] for x in self._seqs(sequences)])
+        return self._log_likelihood(self._seqs(sequences))
 
     def log_likelihood_stacked(self, X: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         """Log-likelihood of sequences stored one after another, shape (S,).
@@ -129,12 +131,11 @@ class FactorialHMM:
         ``X`` has shape (sum T_s, D); sequence s is ``X[offsets[s]:offsets[s + 1]]``
         (the interface :class:`~hhmm_gym.hmm.GaussianHMM` offers the primitive library).
         """
-        pi, A, means = self.joint_params()
-        var = np.broadcast_to(self.covars_, means.shape)
-        out = np.empty(len(offsets) - 1)
-        for s, (a, b) in enumerate(zip(offsets[:-1], offsets[1:], strict=True)):
-            out[s] = forward(diag_log_density(X[a:b], means, var), pi, A)[1]
-        return out
+        return self._log_likelihood([X[a:b] for a, b in zip(offsets[:-1], offsets[1:], strict=True)])
+
+    def _log_likelihood(self, seqs: list[np.ndarray]) -> np.ndarray:
+        pi, A, means = self.joint_params()  # once for all the sequences
+        return np.array([forward(self._emission(x, means), pi, A)[1] for x in seqs])
 
     def score(self, X: np.ndarray) -> float:
         """Log-likelihood of one sequence ``X``, shape (T, D)."""
@@ -154,8 +155,7 @@ class FactorialHMM:
         ]
         durs = [expected_durations(self.transmat_[c])[o] for c, o in enumerate(orders)]
         if n_frames is None:
-            fin = [np.where(d >= 1e5, np.mean(d[d < 1e5]) if (d < 1e5).any() else 1.0, d) for d in durs]
-            n_frames = max(self.n_states, int(round(np.mean([f.sum() for f in fin]))))
+            n_frames = max(self.n_states, int(round(np.mean([finite_durations(d).sum() for d in durs]))))
         for c, (o, d) in enumerate(zip(orders, durs, strict=True)):
             paths.append(mean_path(self.weights_[c].T[o], d, n_frames))
         return np.sum(paths, axis=0)
@@ -185,7 +185,7 @@ class FactorialHMM:
         onehot = np.zeros((S, C * K))
         for c in range(C):
             onehot[np.arange(S), c * K + J[:, c]] = 1.0
-        pi, A, _ = self.joint_params()
+        pi, A, means = self.joint_params()
         ys = np.zeros((D, C * K))
         ss = np.zeros((C * K, C * K))
         yy = np.zeros(D)
@@ -193,7 +193,7 @@ class FactorialHMM:
         xi_c = np.zeros((C, K, K))
         n, total = 0, 0.0
         for x in seqs:
-            lo = self.log_emission(x)
+            lo = self._emission(x, means)
             gamma, xi, ll = estep(lo, pi, A)  # (T, S), (S, S)
             gamma0 = gamma[0]
             es = gamma @ onehot  # E[S_t], (T, C*K)

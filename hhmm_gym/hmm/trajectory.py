@@ -41,6 +41,16 @@ def expected_durations(transmat: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 - stay)
 
 
+def finite_durations(durations: np.ndarray) -> np.ndarray:
+    """Expected durations, shape (N,), with an absorbing state's (>= 1e5 frames, as the last state
+    of a left-right chain) replaced by the mean of the others (1 if every state is absorbing)."""
+    dur = np.array(durations, dtype=float)
+    absorbing = dur >= 1e5
+    if absorbing.any():
+        dur[absorbing] = np.mean(dur[~absorbing]) if (~absorbing).any() else 1.0
+    return dur
+
+
 def mean_path(means: np.ndarray, durations: np.ndarray, n_frames: int | None = None) -> np.ndarray:
     """A smooth path through state means visited in the given order.
 
@@ -64,11 +74,8 @@ def mean_path(means: np.ndarray, durations: np.ndarray, n_frames: int | None = N
     ndarray, shape (n_frames, K)
     """
     means = np.asarray(means, dtype=float)
-    dur = np.array(durations, dtype=float)
+    dur = finite_durations(durations)
     N = len(dur)
-    absorbing = dur >= 1e5
-    if absorbing.any():
-        dur[absorbing] = np.mean(dur[~absorbing]) if (~absorbing).any() else 1.0
     if n_frames is None:
         n_frames = max(N, int(round(dur.sum())))
     n_frames = int(n_frames)

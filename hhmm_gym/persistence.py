@@ -74,6 +74,7 @@ LEGACY: dict[str, dict[str, object]] = {
         "merge": False,
         "rerecognise": False,
         "merge_existing": False,
+        "extremity_weight": 1.0,
     },
 }
 

@@ -320,3 +320,82 @@ def test_a_stream_with_merges_of_existing_primitives_stays_consistent():
     # the records agree with the library: most SL segments are recognised as the one SL primitive
     sl = [p for p in lr.library.primitives if lr.library.nodes_[p].majority_label() == "SL"]
     assert len(sl) == 1
+
+
+def _pose_seg(rng: np.random.Generator, hands: float = 0.0, joint: str = "lfemurrx") -> np.ndarray:
+    """30 frames of the humanoid's 59 pose features: ``joint`` moves 0 to 1 rad (the left hip
+    raises the thigh); ``hands`` offsets both hands' and the neck's angles (how one holds them)."""
+    from hhmm_gym.motion.features import feature_names
+
+    names = feature_names()
+    x = rng.normal(0.0, 0.02, (T, len(names)))
+    x[:, names.index(joint)] += (1 - np.cos(np.pi * np.linspace(0, 1, T))) / 2
+    for n in ("lhandrx", "rhandrx", "lowerneckrx", "upperneckrx"):
+        x[:, names.index(n)] += hands
+    return x
+
+
+@pytest.mark.parametrize("weight", [1.0, 0.25])
+def test_down_weighted_extremities_let_another_persons_hand_posture_be_recognised(weight):
+    """extremity_weight: a movement learned from one person is recognised in another who holds
+    the hands and neck 0.35 rad differently only where those angles are down-weighted."""
+    rng = np.random.default_rng(0)
+    lib = PrimitiveLibrary(rate=30.0, config=LibraryConfig(min_exemplars=3, extremity_weight=weight))
+    for _ in range(4):
+        lib.observe(_pose_seg(rng), label="A")
+        lib.observe(_pose_seg(rng, joint="rhumerusrx"), label="B")
+    assert lib.n_primitives == 2
+    a = lib.recognise(_pose_seg(rng))[0]
+    other = [lib.recognise(_pose_seg(rng, hands=0.35))[0] for _ in range(4)]
+    same = [lib.recognise(_pose_seg(rng))[0] for _ in range(4)]
+    assert a is not None and same == [a] * 4
+    assert other == ([None] * 4 if weight == 1.0 else [a] * 4)
+
+
+def test_extremity_weight_scales_the_model_columns_and_generation_keeps_the_units():
+    from hhmm_gym.motion.features import feature_names
+
+    names = feature_names()
+    rng = np.random.default_rng(1)
+    lib = PrimitiveLibrary(rate=30.0, config=LibraryConfig(min_exemplars=3, extremity_weight=0.5))
+    segs = [_pose_seg(rng, hands=0.4) for _ in range(4)]
+    for x in segs:
+        lib.observe(x, label="A")
+        lib.observe(_pose_seg(rng, joint="rhumerusrx"), label="B")
+    z = lib.observation(segs[0])
+    h, f = names.index("lhandrx"), names.index("lfemurrx")
+    np.testing.assert_allclose(z[:, h], 0.5 * segs[0][:, h])
+    np.testing.assert_allclose(z[:, f], segs[0][:, f])
+    traj = lib.trajectory(lib.recognise(segs[0])[0])
+    assert traj.shape[1] == len(names)
+    # the generated path holds the hand where the person did (0.4 rad), not at the model's 0.2
+    assert abs(float(np.mean(traj[:, h])) - 0.4) < 0.05
+    assert float(np.ptp(traj[:, f])) > 0.7
+    # frames that are not the humanoid's pose features are left as they are
+    small = PrimitiveLibrary(n_features=K, rate=30.0, config=LibraryConfig(extremity_weight=0.5))
+    x = seg(0, rng)
+    np.testing.assert_array_equal(small.observation(x)[:, :K], x)
+    with pytest.raises(ValueError, match="extremity_weight"):
+        LibraryConfig(extremity_weight=0.0)
+
+
+def test_a_learner_saved_before_extremity_weight_keeps_every_angle_alike(tmp_path):
+    """Its exemplars were learned unweighted: loading must not scale them as it goes on."""
+    import json
+
+    from hhmm_gym.learner import IncrementalHHMMLearner, LearnerConfig
+
+    lr = IncrementalHHMMLearner(LearnerConfig(library=LibraryConfig(extremity_weight=0.5)))
+    for x in np.random.default_rng(0).normal(0, 0.1, (40, K)):
+        lr.observe(x)
+    path = lr.save(tmp_path / "new.npz")
+    with np.load(path) as f:
+        arrays = {k: f[k] for k in f.files}
+    text = arrays["__meta__"].tobytes().decode()
+    field = '"extremity_weight": {"__float__": "0.5"}, '
+    assert text.count(field) == 1
+    old = text.replace(field, "")
+    arrays["__meta__"] = np.frombuffer(json.dumps(json.loads(old)).encode(), dtype=np.uint8)
+    np.savez(tmp_path / "old.npz", **arrays)
+    assert IncrementalHHMMLearner.load(tmp_path / "old.npz").library.config.extremity_weight == 1.0
+    assert IncrementalHHMMLearner.load(path).library.config.extremity_weight == 0.5

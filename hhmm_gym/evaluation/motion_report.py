@@ -35,8 +35,7 @@ def _floor(f, execs: list[np.ndarray]) -> float | None:
 def primitive_paths(library, pid: int) -> dict[str, np.ndarray]:
     """Pose-feature paths (T, K) of one primitive by each motion generator."""
     gen = library.trajectory(pid)
-    K = gen.shape[1]
-    ex = [e.frames[:, :K] for e in library.nodes_[pid].exemplars]
+    ex = [library.pose_frames(e.frames) for e in library.nodes_[pid].exemplars]
     return {
         "hmm_mean": gen,
         "replay_medoid": ex[mm.medoid(ex)],

@@ -34,6 +34,18 @@ class LibraryConfig:
         0 = poses only (the paper's observation).
     direction_speed : float
         rad/s per feature (RMS): the speed below which the direction fades.
+    extremity_weight : float
+        In (0, 1]: the primitive HMMs see the angles of the hands, wrists,
+        fingers, thumbs, toes, neck and head (23 of the 59 pose columns)
+        scaled by this, where the frames are the humanoid's pose features
+        (:func:`~hhmm_gym.motion.features.feature_names`, with or without
+        velocities; other frames are left as they are). Their share of a
+        distance falls with it, and the variance floor ``min_covar`` hides
+        their small offsets: these angles carry how a person holds their
+        hands and head more than which movement they make (the paper's
+        kinematic model had 34 joint DoFs, not 56). Generated trajectories
+        come back in the original units. 1 (the default) = every angle
+        counts alike; ``docs/primitives.md`` measures 0.5 and 0.25 on CMU.
     velocity_window : float
         Seconds over which the velocity is a central difference (at least
         one frame each side; one-sided at a segment's ends).
@@ -137,6 +149,7 @@ class LibraryConfig:
     state_duration: float = 0.3
     direction_scale: float = 0.2
     direction_speed: float = 0.05
+    extremity_weight: float = 1.0
     velocity_window: float = 0.13
     min_covar: float = 0.06**2
     n_iter: int = 10
@@ -202,6 +215,8 @@ class LibraryConfig:
         for name in ("merge", "rerecognise", "merge_existing"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"LibraryConfig.{name} must be True or False, got {getattr(self, name)!r}")
+        if not 0 < self.extremity_weight <= 1:
+            raise ValueError(f"LibraryConfig.extremity_weight must be in (0, 1], got {self.extremity_weight}")
         if self.direction_scale < 0:
             raise ValueError(f"LibraryConfig.direction_scale must be >= 0, got {self.direction_scale}")
         if self.min_frames < max(self.segment_states, self.primitive_states):

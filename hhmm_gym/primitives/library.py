@@ -35,10 +35,15 @@ from scipy.spatial.distance import squareform
 from ..hmm import GMMHMM, FactorialHMM, GaussianHMM, ModelBank
 from ..hmm.validation import stacked
 from ..motion import Motion, features_to_qpos
+from ..motion.features import feature_names
 from ..motion.humanoid import plant_feet
 from ..validation import as_float_array, check_finite
 from .config import LibraryConfig
 from .tree import Exemplar, Node
+
+# The angles LibraryConfig.extremity_weight scales, by the parts of their names.
+EXTREMITIES = ("hand", "wrist", "fingers", "thumb", "toes", "neck", "head")
+_POSE_NAMES = {len(n): n for n in (feature_names(), feature_names(velocities=True))}
 
 log = logging.getLogger(__name__)
 ROOT = -1
@@ -221,8 +226,32 @@ class PrimitiveLibrary:
         x, _ = self._frames(frames)
         return self._augment(x)
 
+    def pose_weights(self, n_columns: int) -> np.ndarray | None:
+        """The scale of each pose column in the models (``LibraryConfig.extremity_weight``), shape (K,).
+
+        None where every column keeps its scale: a weight of 1, or frames
+        that are not the humanoid's pose features (with or without velocities).
+        """
+        w = self.config.extremity_weight
+        if w == 1:
+            return None
+        names = _POSE_NAMES.get(n_columns)
+        if names is None:
+            return None
+        return np.array([w if any(part in n for part in EXTREMITIES) else 1.0 for n in names])
+
+    def pose_frames(self, z: np.ndarray) -> np.ndarray:
+        """Model-space frames (an exemplar's, a trajectory's), shape (T, >= K), as pose features (T, K)."""
+        K = self.n_features or z.shape[1]
+        x = z[:, :K]
+        w = self.pose_weights(K)
+        return x if w is None else x / w
+
     def _augment(self, x: np.ndarray) -> np.ndarray:
         cfg = self.config
+        w = self.pose_weights(x.shape[1])
+        if w is not None:
+            x = x * w
         if cfg.direction_scale == 0:
             return x
         T, K = x.shape
@@ -865,8 +894,7 @@ class PrimitiveLibrary:
         model = self.model(pid)
         if n_frames is None:
             n_frames = max(2, int(round(np.mean([len(e.frames) for e in self.nodes_[pid].exemplars]))))
-        traj = model.generate_mean_trajectory(n_frames)
-        return traj[:, : self.n_features] if self.n_features else traj
+        return self.pose_frames(model.generate_mean_trajectory(n_frames))
 
     def generate(self, pid: int, n_frames: int | None = None, duration: float | None = None) -> Motion:
         """A joint-space trajectory that performs a primitive.

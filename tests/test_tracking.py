@@ -346,21 +346,50 @@ def test_set_takes_any_tracker_config_field():
 
 
 @pytest.mark.skipif(not (POLICY / "sb3_model.zip").exists(), reason="no committed SB3 zip")
-def test_the_committed_sb3_zip_loads_and_acts_as_the_numpy_policy():
+@pytest.mark.parametrize("folder", [POLICY, FREE_POLICY], ids=["fixed", "free"])
+def test_the_committed_sb3_zip_loads_and_acts_as_the_numpy_policy(folder):
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from agents.tracker import load_sb3, make_env
 
-    assert PPO.load(str(POLICY / "sb3_model.zip"), device="cpu").policy is not None
-    pol = NumpyPolicy.load(POLICY)
+    assert PPO.load(str(folder / "sb3_model.zip"), device="cpu").policy is not None
+    pol = NumpyPolicy.load(folder)
     refs = [markov_script(3, seed=0)]
-    model, vecnorm = load_sb3(POLICY, DummyVecEnv([make_env(refs, "fixed", 0, **env_settings(pol.meta))]))
+    env = make_env(refs, pol.meta["root"], 0, **env_settings(pol.meta))
+    model, vecnorm = load_sb3(folder, DummyVecEnv([env]))
     obs = vecnorm.reset()
     for _ in range(5):
         sb3, _ = model.predict(obs, deterministic=True)
         np.testing.assert_allclose(pol(vecnorm.get_original_obs()), np.clip(sb3, -1, 1), atol=1e-5)
         obs, *_ = vecnorm.step(sb3)
+    vecnorm.close()
+
+
+def test_an_export_without_an_sb3_zip_is_converted_and_fine_tunes(tmp_path):
+    """to_sb3: a NumpyPolicy alone (no zip) becomes a PPO model with the same actions that learns on."""
+    import shutil
+
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from agents.tracker import load_sb3, make_env, to_sb3
+
+    for f in ("policy.json", "policy.npz"):
+        shutil.copy(POLICY / f, tmp_path / f)
+    pol = NumpyPolicy.load(tmp_path)
+    to_sb3(pol, tmp_path)
+    refs = [markov_script(3, seed=0)]
+    venv = DummyVecEnv([make_env(refs, "fixed", 0, **env_settings(pol.meta))])
+    model, vecnorm = load_sb3(tmp_path, venv)
+    obs = vecnorm.reset()
+    sb3, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(pol(vecnorm.get_original_obs()), np.clip(sb3, -1, 1), atol=1e-5)
+    vecnorm.training = True
+    model.n_steps = model.rollout_buffer.buffer_size = 64  # a short rollout, then one update
+    model.rollout_buffer.reset()
+    before = model.policy.action_net.weight.detach().clone()
+    model.learn(64)
+    assert not np.allclose(before.numpy(), model.policy.action_net.weight.detach().numpy())
     vecnorm.close()
 
 

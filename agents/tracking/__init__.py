@@ -2,7 +2,7 @@
 
 * :mod:`.config`: :class:`TrackerConfig`, :func:`env_settings`, :func:`make_env`;
 * :mod:`.policy`: :class:`NumpyPolicy` (pickle-free export), :class:`ZeroPolicy`, :func:`export`,
-  :func:`export_checkpoint`, :func:`save_sb3`, :func:`load_sb3`;
+  :func:`export_checkpoint`, :func:`save_sb3`, :func:`load_sb3`, :func:`to_sb3`;
 * :mod:`.training`: :func:`train`, :func:`plot_curve` (callbacks in :mod:`.callbacks`);
 * :mod:`.evaluation`: :func:`evaluate`;
 * :mod:`.metrics`: :func:`recognised_sequence`, :func:`sequence_accuracy`, :func:`edit_distance`.
@@ -20,6 +20,7 @@ from .policy import (
     export_checkpoint,
     load_sb3,
     save_sb3,
+    to_sb3,
 )
 from .training import plot_curve, train
 
@@ -41,5 +42,6 @@ __all__ = [
     "recognised_sequence",
     "save_sb3",
     "sequence_accuracy",
+    "to_sb3",
     "train",
 ]

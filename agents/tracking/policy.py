@@ -14,6 +14,7 @@ safe format. SB3's checkpoints (zip and VecNormalize pickle) are for resuming yo
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -166,6 +167,90 @@ def save_sb3(model, vecnorm, folder: str | Path) -> tuple[Path, Path]:
     return zip_path, stats
 
 
+def new_model(cfg: TrackerConfig, venv):
+    """An untrained SB3 model (PPO or SAC, ``cfg.algo``) with the settings of ``cfg`` on ``venv``."""
+    from stable_baselines3 import PPO, SAC
+
+    kw = dict(
+        policy_kwargs=dict(
+            net_arch=dict(pi=cfg.net, vf=cfg.net) if cfg.algo == "ppo" else cfg.net,
+            log_std_init=cfg.log_std_init,
+        ),
+        learning_rate=cfg.learning_rate,
+        gamma=cfg.gamma,
+        seed=cfg.seed,
+        device="cpu",
+        verbose=0,
+        tensorboard_log=cfg.tensorboard_log,
+    )
+    if cfg.ent_coef is not None:
+        kw["ent_coef"] = cfg.ent_coef
+    if cfg.algo == "ppo":
+        return PPO(
+            "MlpPolicy",
+            venv,
+            n_steps=cfg.n_steps,
+            batch_size=cfg.batch_size,
+            n_epochs=cfg.n_epochs,
+            gae_lambda=cfg.gae_lambda,
+            clip_range=cfg.clip_range,
+            **kw,
+        )
+    if cfg.algo == "sac":
+        kw["policy_kwargs"].pop("log_std_init")
+        return SAC("MlpPolicy", venv, batch_size=cfg.batch_size, **kw)
+    raise ValueError(f"algo must be 'ppo' or 'sac', got {cfg.algo!r}")
+
+
+def to_sb3(policy: NumpyPolicy, folder: str | Path) -> tuple[Path, Path]:
+    """Write an exported PPO policy as ``sb3_model.zip`` + ``vecnormalize.npz`` in ``folder``.
+
+    For a policy exported before SB3 zips were kept: a PPO model of the
+    policy's own settings (``policy.json``) whose actor is the exported one,
+    so ``PPO.load`` gives the same deterministic actions. The export has no
+    critic, optimiser state or action spread, so the critic starts untrained
+    and the log std at the configured ``log_std_init``: fine-tuning starts by
+    learning a value function.
+
+    Parameters
+    ----------
+    policy : NumpyPolicy
+        A PPO export (tanh layers, no squash).
+    folder : path
+
+    Returns
+    -------
+    zip_path, stats_path : Path
+    """
+    import gymnasium as gym
+    import torch
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    if policy.squash or policy.activation != "tanh":
+        raise ValueError("to_sb3 converts PPO exports (tanh layers, no squash); this one is SAC's")
+    cfg = config_from_saved({**policy.meta.get("config", {}), "algo": "ppo"})
+    n_obs, n_act = len(policy.obs_mean), len(policy.layers[-1][1])
+    hidden = [len(b) for _, b in policy.layers[:-1]]
+    obs_space = gym.spaces.Box(-np.inf, np.inf, (n_obs,), np.float32)
+    act_space = gym.spaces.Box(-1.0, 1.0, (n_act,), np.float32)
+    venv = DummyVecEnv([lambda: _spaces_only(obs_space, act_space)])
+    model = new_model(replace(cfg, net=hidden), venv)
+    sd = model.policy.state_dict()
+    for i, (W, b) in enumerate(policy.layers[:-1]):
+        sd[f"mlp_extractor.policy_net.{2 * i}.weight"] = torch.as_tensor(W, dtype=torch.float32)
+        sd[f"mlp_extractor.policy_net.{2 * i}.bias"] = torch.as_tensor(b, dtype=torch.float32)
+    W, b = policy.layers[-1]
+    sd["action_net.weight"] = torch.as_tensor(W, dtype=torch.float32)
+    sd["action_net.bias"] = torch.as_tensor(b, dtype=torch.float32)
+    model.policy.load_state_dict(sd)
+    vecnorm = VecNormalize(
+        venv, training=False, norm_obs=True, norm_reward=False, clip_obs=policy.clip_obs,
+        gamma=cfg.gamma, epsilon=policy.epsilon,
+    )  # fmt: skip
+    vecnorm.obs_rms.mean, vecnorm.obs_rms.var = policy.obs_mean.copy(), policy.obs_var.copy()
+    return save_sb3(model, vecnorm, folder)
+
+
 def load_sb3(folder: str | Path, venv=None, training: bool = False):
     """The SB3 model of a policy folder, and its observation normaliser around ``venv``.
 
@@ -194,10 +279,9 @@ def load_sb3(folder: str | Path, venv=None, training: bool = False):
         raise FileNotFoundError(
             f"{folder}: no sb3_model.zip and vecnormalize.npz (policies trained since issue 18 have them)"
         )
-    algo = json.loads((folder / "policy.json").read_text()).get("algo", "ppo")
-    model = (PPO if algo == "ppo" else SAC).load(str(zip_path), device="cpu")
+    algo = PPO if json.loads((folder / "policy.json").read_text()).get("algo", "ppo") == "ppo" else SAC
     if venv is None:
-        return model, None
+        return algo.load(str(zip_path), device="cpu"), None
     with np.load(stats, allow_pickle=False) as z:
         vecnorm = VecNormalize(
             venv, training=training, norm_obs=True, norm_reward=False, clip_obs=float(z["clip_obs"]),
@@ -205,8 +289,8 @@ def load_sb3(folder: str | Path, venv=None, training: bool = False):
         )  # fmt: skip
         vecnorm.obs_rms.mean, vecnorm.obs_rms.var = z["mean"].copy(), z["var"].copy()
         vecnorm.obs_rms.count = float(z["count"])
-    model.set_env(vecnorm)
-    return model, vecnorm
+    # load with the env (not set_env): the model may have been trained with another number of workers
+    return algo.load(str(zip_path), env=vecnorm, device="cpu"), vecnorm
 
 
 def _meta(cfg: TrackerConfig, steps: int) -> dict:

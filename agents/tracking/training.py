@@ -17,7 +17,7 @@ import numpy as np
 from hhmm_gym.motion import Motion
 
 from .config import TrackerConfig, make_env
-from .policy import NumpyPolicy, _meta, export, save_sb3
+from .policy import NumpyPolicy, _meta, export, new_model, save_sb3
 
 log = logging.getLogger(__name__)
 
@@ -72,36 +72,7 @@ def train(
         log.info("resuming from %s", last[-1])
     else:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=False, gamma=cfg.gamma)
-        kw = dict(
-            policy_kwargs=dict(
-                net_arch=dict(pi=cfg.net, vf=cfg.net) if cfg.algo == "ppo" else cfg.net,
-                log_std_init=cfg.log_std_init,
-            ),
-            learning_rate=cfg.learning_rate,
-            gamma=cfg.gamma,
-            seed=cfg.seed,
-            device="cpu",
-            verbose=0,
-            tensorboard_log=cfg.tensorboard_log,
-        )
-        if cfg.ent_coef is not None:
-            kw["ent_coef"] = cfg.ent_coef
-        if cfg.algo == "ppo":
-            model = PPO(
-                "MlpPolicy",
-                venv,
-                n_steps=cfg.n_steps,
-                batch_size=cfg.batch_size,
-                n_epochs=cfg.n_epochs,
-                gae_lambda=cfg.gae_lambda,
-                clip_range=cfg.clip_range,
-                **kw,
-            )
-        elif cfg.algo == "sac":
-            kw["policy_kwargs"].pop("log_std_init")
-            model = SAC("MlpPolicy", venv, batch_size=cfg.batch_size, **kw)
-        else:
-            raise ValueError(f"algo must be 'ppo' or 'sac', got {cfg.algo!r}")
+        model = new_model(cfg, venv)
     curve_path = out / "curve.csv"
     every = max(cfg.checkpoint_every // cfg.n_envs, 1)
     cbs = [

@@ -4,8 +4,11 @@
   demonstrator's motion; the agent predicts the next pose.
 * ``hhmm_gym/Tracking-v1`` (:class:`TrackingEnv`): a simulated humanoid with
   PD actuators follows a reference motion; episodes end on the pose error
-  (body positions and joints). ``hhmm_gym/Tracking-v0``: the first version,
-  ending on the mean joint error alone.
+  (body positions and joints). ``hhmm_gym/Tracking-v2``: v1 with the
+  motors' feedforward on (``feedforward=True``: they damp towards the
+  reference's joint speed and hold against the joint springs).
+  ``hhmm_gym/Tracking-v0``: the first version, ending on the mean joint
+  error alone.
 
 Gymnasium 1.x loads no plugins on its own: ``import envs`` (or
 ``gym.make("envs:hhmm_gym/DemoStream-v0")``) registers the ids.
@@ -34,10 +37,15 @@ def register() -> None:
             "envs.tracking:TrackingEnv",
             {"root": "fixed", "termination": "pose", "reachable": True},
         ),
+        (
+            "Tracking-v2",
+            "envs.tracking:TrackingEnv",
+            {"root": "fixed", "termination": "pose", "reachable": True, "feedforward": True},
+        ),
     ):
         env_id = f"hhmm_gym/{name}"
         if env_id not in gym.registry:
-            steps = 300 if name == "Tracking-v1" else None  # 10 s at 30 Hz per episode
+            steps = 300 if name in ("Tracking-v1", "Tracking-v2") else None  # 10 s at 30 Hz per episode
             gym.register(id=env_id, entry_point=entry, kwargs=kwargs, max_episode_steps=steps)
 
 

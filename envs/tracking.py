@@ -26,7 +26,7 @@ REWARD_SCALES = {"pose": 2.0, "velocity": 0.1, "end_effector": 40.0, "com": 10.0
 
 @functools.lru_cache(maxsize=8)
 def position_controlled_model(
-    kp_scale: float = 1.0, damping_ratio: float = 1.0, timestep: float | None = None
+    kp_scale: float = 1.0, damping_ratio: float = 1.0, timestep: float | None = None, wide_ctrl: bool = False
 ) -> mujoco.MjModel:
     """dm_control's CMU humanoid with its 56 torque motors turned into PD position actuators.
 
@@ -41,7 +41,9 @@ def position_controlled_model(
       0.3 rad offsets too little ankle torque to hold the body up);
     * ``kv_j = 2 * damping_ratio * sqrt(kp_j * (m_j l_j^2 + armature_j))``:
       critically damped for the inertia it moves;
-    * force limited to ``+/- g_j``; target range = joint range;
+    * force limited to ``+/- g_j``; target range = joint range (with
+      ``wide_ctrl``, the joint range widened by its width on each side, for
+      targets shifted by a feedforward torque: the force limit still holds);
     * ``timestep`` (s) replaces the model's own (0.002 s) when given.
 
     Cached per process (do not modify the returned model).
@@ -67,7 +69,7 @@ def position_controlled_model(
         act.set_to_position(kp=kp, kv=kv)
         act.gear[0] = 1.0
         act.ctrllimited = 1
-        act.ctrlrange = [lo, hi]
+        act.ctrlrange = [lo - (hi - lo), hi + (hi - lo)] if wide_ctrl else [lo, hi]
         act.forcelimited = 1
         act.forcerange = [-gear, gear]
     if timestep is not None:
@@ -173,6 +175,7 @@ class TrackingEnv(gym.Env):
     | ``reachable`` | bool | ``False`` (v1: ``True``) | clip the reference's hinges to the joint ranges |
     | ``balance`` | tuple of float | ``None`` | balance reflex gains, 2 or 4 (below) |
     | ``action_filter`` | float | ``0.0`` | low-pass on the action offsets (below) |
+    | ``feedforward`` | bool | ``False`` | motors follow the reference's speed, hold the springs (below) |
     | ``render_mode`` | str | ``None`` | ``"rgb_array"`` to render |
     | ``width``, ``height`` | int | ``320`` | rendered image size |
 
@@ -199,8 +202,24 @@ class TrackingEnv(gym.Env):
     that out of the executed motion. The filtered offsets are not part of
     the observation, so with a filter the policy sees only part of the state.
 
+    ``feedforward``: each motor's PD torque ``kp (q* - q) - kv q'`` becomes
+    ``kp (q* - q) + kv (q*' - q') + k_s (q - q_s)``, within the same torque
+    limit: the derivative term damps towards the reference's joint speed
+    ``q*'`` (the difference of the next two reference frames) instead of
+    towards standing still, and the motor holds against the joint's passive
+    spring (stiffness ``k_s`` up to 30 N m/rad in dm_control's humanoid, rest
+    angle ``q_s``), which plain PD leaves to the position error. Without it
+    the PD targets lag every movement and sag wherever the springs pull
+    (fixed root, PD alone: episodes end at 0.62 of a held-out sequence under
+    v1; with it, all end complete, `docs/tracking.md`). It is done by
+    shifting each actuator's target by the feedforward torque over ``kp`` at
+    every physics substep (the model's target range is widened for it).
+
     ## Version history
 
+    * v2: v1 with ``feedforward=True`` (the motors damp towards the
+      reference's joint speed and hold against the joint springs); the
+      CLI's ``train-tracker`` trains on it by default.
     * v1: episodes end on the pose error (``termination="pose"``, body
       positions and joints, as dm_control's reference-pose tracking does),
       not on the mean joint error alone; per-step errors and flat
@@ -239,6 +258,7 @@ class TrackingEnv(gym.Env):
         reachable: bool = False,
         balance: tuple[float, float] | None = None,
         action_filter: float = 0.0,
+        feedforward: bool = False,
         render_mode: str | None = None,
         width: int = 320,
         height: int = 320,
@@ -282,12 +302,20 @@ class TrackingEnv(gym.Env):
         # whole substeps per frame, the physics step shortened so they add up to exactly one frame
         self.substeps = max(1, int(round(1.0 / (self.rate * base))))
         self.model_timestep = 1.0 / (self.rate * self.substeps)
-        self.model = position_controlled_model(float(kp_scale), 1.0, self.model_timestep)
+        self.feedforward = bool(feedforward)
+        self.model = position_controlled_model(float(kp_scale), 1.0, self.model_timestep, self.feedforward)
         self.data = mujoco.MjData(self.model)
         self._scratch = mujoco.MjData(self.model)
         self._lo, self._hi = self.model.jnt_range[1:].T.copy()
         # actuator i drives hinge _hinge[i] (the XML lists actuators in another order than joints)
         self._hinge = self.model.jnt_qposadr[self.model.actuator_trnid[:, 0]] - 7
+        # feedforward, per actuator: its hinge's qpos index, spring stiffness and rest angle, kp and kv
+        joint = self.model.actuator_trnid[:, 0]
+        self._ff_q = self.model.jnt_qposadr[joint]
+        self._ff_spring = self.model.jnt_stiffness[joint].copy()
+        self._ff_rest = self.model.qpos_spring[self._ff_q].copy()
+        self._ff_kp = self.model.actuator_gainprm[:, 0].copy()
+        self._ff_kv = -self.model.actuator_biasprm[:, 2].copy()
         self._ee = np.array([self.model.body(n).id for n in END_EFFECTORS])
         self._ankles = np.array([self.model.body(n).id for n in ("lfoot", "rfoot")])
         names = [self.model.joint(j).name for j in range(1, self.model.njnt)]
@@ -431,10 +459,16 @@ class TrackingEnv(gym.Env):
         t1 = self._t + 1
         target = np.clip(self._ref_q[t1, 7:] + self.action_scale * a, self._lo, self._hi)
         self.data.ctrl[:] = target[self._hinge]
+        if self.feedforward:
+            pd_target = self.data.ctrl.copy()
+            speed = ((self._ref_q[t1, 7:] - self._ref_q[self._t, 7:]) * self.rate)[self._hinge]
         for k in range(self.substeps):
             if self.root == "fixed":
                 w = (k + 1) / self.substeps
                 self._pin_root(self._t, w)
+            if self.feedforward:
+                spring = self._ff_spring * (self.data.qpos[self._ff_q] - self._ff_rest)
+                self.data.ctrl[:] = pd_target + (self._ff_kv * speed + spring) / self._ff_kp
             mujoco.mj_step(self.model, self.data)
         if self.root == "fixed":
             self._pin_root(self._t, 1.0)

@@ -3,7 +3,8 @@
 Held-out references: ``--sequences`` sequences of ``--length`` primitives
 sampled from the learner's upper HMM with a seed not used in training
 (each at least 5 s). For each policy folder given (and the PD-only
-baseline, zero offsets) and its root, under Tracking-v1's termination (the
+baseline, zero offsets: plain, and with the motors' feedforward where a
+policy trained with it) and its root, under Tracking-v1's termination (the
 pose error, ``--max-pose-error``; ``--termination joint`` for v0's): mean
 per-body position error (cm, root-relative and global), root position (cm)
 and orientation (deg) error, joint error (rad), the share of frames with
@@ -59,21 +60,20 @@ def main() -> None:
         mine = [
             (str(d), p.meta.get("steps"), p, env_settings(p.meta)) for d, p in runs if p.meta["root"] == root
         ]
-        kinds = {(st["kp_scale"], tuple(st["balance"] or ())) for *_, st in mine} or {(4.0, ())}
+        kinds = {(st["kp_scale"], tuple(st["balance"] or ()), st["feedforward"]) for *_, st in mine}
+        kinds = kinds or {(4.0, (), False)}
+
+        def pd(kp: float, ff: bool, balance: tuple = ()) -> tuple:
+            name = "pd_and_reflex_" + "_".join(f"{g:g}" for g in balance) if balance else "pd_only"
+            name += f"_kp{kp:g}" + ("_feedforward" if ff else "")
+            env = {"kp_scale": kp, "balance": list(balance) or None, "action_filter": 0.0, "feedforward": ff}
+            return (name, None, ZeroPolicy(), env)
+
+        # plain PD always, PD with feedforward where a policy trained with it
         cands = [
-            (f"pd_only_kp{kp:g}", None, ZeroPolicy(), {"kp_scale": kp, "balance": None, "action_filter": 0.0})
-            for kp in sorted({k for k, _ in kinds})
+            pd(kp, ff) for kp, ff in sorted({(k, f) for k, _, f in kinds} | {(k, False) for k, *_ in kinds})
         ]
-        cands += [
-            (
-                "pd_and_reflex_" + "_".join(f"{g:g}" for g in b) + f"_kp{kp:g}",
-                None,
-                ZeroPolicy(),
-                {"kp_scale": kp, "balance": list(b), "action_filter": 0.0},
-            )
-            for kp, b in sorted(kinds)
-            if b
-        ]
+        cands += [pd(kp, ff, b) for kp, b, ff in sorted(kinds) if b]
         for name, steps, pol, env in cands + mine:
             t0 = time.perf_counter()
             ends = {"termination": args.termination, "max_pose_error": args.max_pose_error}

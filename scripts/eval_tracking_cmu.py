@@ -4,7 +4,8 @@ Each labelled AMC recording (``--data``, default ``../shared/data/cmu``) is
 cut into consecutive clips of ``--clip`` seconds; every clip is tracked from
 its first frame under Tracking-v1's rules (an episode ends when the pose
 error passes ``--max-pose-error``, or on a fall) by: the PD actuators alone
-(root fixed and free), PD + the balance reflex (free), and each policy
+(root fixed and free), PD + the balance reflex (free), the same with the
+motors' feedforward (``TrackingEnv(feedforward=True)``), and each policy
 given (``--policy``, on the root it was trained for, with its env settings).
 Every step's errors are attributed to the exercise of the reference frame
 it tracks, so each exercise gets: its mean body error (cm, root-relative and
@@ -135,6 +136,13 @@ def main(argv: list[str] | None = None) -> None:
         ("pd_fixed", "fixed", ZeroPolicy(), {"kp_scale": 4.0}),
         ("pd_free", "free", ZeroPolicy(), {"kp_scale": 4.0}),
         ("pd_reflex_free", "free", ZeroPolicy(), {"kp_scale": 4.0, "balance": REFLEX}),
+        ("pd_feedforward_fixed", "fixed", ZeroPolicy(), {"kp_scale": 4.0, "feedforward": True}),
+        (
+            "pd_feedforward_reflex_free",
+            "free",
+            ZeroPolicy(),
+            {"kp_scale": 4.0, "balance": REFLEX, "feedforward": True},
+        ),
     ]
     for p in args.policy:
         pol = NumpyPolicy.load(p)

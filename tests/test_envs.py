@@ -33,9 +33,14 @@ def test_demo_stream_passes_both_checkers(kwargs):
         sb3_check_env(env, warn=False)
 
 
-@pytest.mark.parametrize("root, termination", [("fixed", "joint"), ("free", "joint"), ("fixed", "pose")])
-def test_tracking_passes_both_checkers(root, termination, short_motion):
-    env = TrackingEnv(source="motion", motion=short_motion, root=root, termination=termination)
+@pytest.mark.parametrize(
+    "root, termination, feedforward",
+    [("fixed", "joint", False), ("free", "joint", False), ("fixed", "pose", False), ("free", "pose", True)],
+)
+def test_tracking_passes_both_checkers(root, termination, feedforward, short_motion):
+    env = TrackingEnv(
+        source="motion", motion=short_motion, root=root, termination=termination, feedforward=feedforward
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         gym_check_env(env, skip_render_check=True)
@@ -280,6 +285,9 @@ def test_tracking_v1_is_registered_with_pose_termination_a_fixed_root_and_a_time
     env = gym.make("hhmm_gym/Tracking-v1", source="motion", motion=short_motion)
     assert env.spec.max_episode_steps == 300
     assert env.unwrapped.root == "fixed" and env.unwrapped.termination == "pose"
+    v2 = gym.make("hhmm_gym/Tracking-v2", source="motion", motion=short_motion)
+    assert v2.spec.max_episode_steps == 300 and v2.unwrapped.feedforward and not env.unwrapped.feedforward
+    assert v2.unwrapped.termination == "pose" and v2.unwrapped.root == "fixed"
     v0 = gym.make("hhmm_gym/Tracking-v0", source="motion", motion=short_motion)
     assert v0.unwrapped.termination == "joint" and v0.unwrapped.root == "free"  # v0 as it was
     env.reset(seed=0, options={"start": 0})
@@ -343,3 +351,39 @@ def test_measuring_the_tracking_errors_changes_nothing_in_the_simulation(short_m
                 break
         runs.append(np.array(out))
     np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def _still(motion, names: dict[str, float]):
+    """``motion`` held at its first frame, with some hinges moved (rad): a pose held still."""
+    from hhmm_gym.motion import Motion
+
+    q = np.repeat(motion.qpos[:1], 90, axis=0)
+    joints = TrackingEnv(source="motion", motion=motion).model
+    for n, v in names.items():
+        q[:, joints.jnt_qposadr[joints.joint(n).id]] += v
+    return Motion(q, motion.rate, "still", np.zeros(len(q), int), ["still"])
+
+
+@pytest.mark.parametrize("feedforward", [False, True])
+def test_feedforward_holds_a_pose_against_the_joint_springs_and_follows_a_movement(short_motion, feedforward):
+    """PD alone, root fixed. Held still with the shoulders drawn forward 0.25 rad at the clavicles,
+    plain PD settles off target (their 30 N m/rad springs pull, the position error has to hold
+    them); with feedforward it holds the pose. On a moving reference plain PD lags (it damps
+    towards standing still), feedforward follows."""
+    spine = ("lclaviclerz", "rclaviclerz")
+    held = _still(short_motion, {"lclaviclerz": 0.25, "rclaviclerz": -0.25})
+    env = TrackingEnv(source="motion", motion=held, root="fixed", feedforward=feedforward, reachable=True)
+    env.reset(seed=0, options={"start": 0})
+    for _ in range(60):
+        env.step(np.zeros(56, np.float32))
+    twist = [env.model.jnt_qposadr[env.model.joint(n).id] for n in spine]
+    off = np.abs(env.data.qpos[twist] - env._ref_q[env._t, twist])
+    moving = TrackingEnv(source="motion", motion=short_motion, root="fixed", feedforward=feedforward)
+    moving.reset(seed=0, options={"start": 0})
+    errs = [moving.step(np.zeros(56, np.float32))[4]["mean_joint_error"] for _ in range(150)]
+    if feedforward:
+        assert off.max() < 0.006
+        assert np.mean(errs) < 0.007
+    else:
+        assert off.min() > 0.012
+        assert np.mean(errs) > 0.009

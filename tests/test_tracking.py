@@ -406,6 +406,11 @@ def test_a_run_saved_before_tracking_v1_resumes_and_exports_with_v0_rules():
     assert env.unwrapped.termination == "joint" and not env.unwrapped.reachable
     new = make_env(refs, "fixed", 0)()
     assert new.spec.id == "hhmm_gym/Tracking-v1" and new.spec.max_episode_steps == 300
+    # runs from before the motors' feedforward trained without it; new runs train on v2
+    assert cfg.feedforward is False and config_from_saved({**old, "termination": "pose"}).feedforward is False
+    assert TrackerConfig().feedforward is True
+    ff = make_env(refs, "fixed", 0, feedforward=True)()
+    assert ff.spec.id == "hhmm_gym/Tracking-v2" and ff.unwrapped.feedforward
 
 
 def test_training_sequences_differ_from_each_other_and_from_validation(learner, tmp_path):

@@ -23,9 +23,11 @@ class TrackerConfig:
     (free root) use gamma 0.99, log_std_init -2 and learning_rate 1e-4: with
     the defaults the exploration noise knocks the humanoid over and PPO makes
     the reflex worse (measured in ``results/README.md``).
-    ``kp_scale``, ``action_filter``: the env's PD gain scale and action
-    low-pass (a policy is only valid with the env settings it was trained
-    with; :func:`env_settings` reads them back). ``termination``,
+    ``kp_scale``, ``action_filter``, ``feedforward``: the env's PD gain
+    scale, action low-pass and motor feedforward (the reference's joint
+    speed and the joint springs, :class:`~envs.TrackingEnv`); a policy is
+    only valid with the env settings it was trained with, and
+    :func:`env_settings` reads them back. ``termination``,
     ``max_pose_error``, ``reachable``: what ends a training episode and
     whether references are clipped to the joint ranges; Tracking-v1 (pose
     error, clipped, 300-step episodes) by default, Tracking-v0 (episodes
@@ -57,6 +59,7 @@ class TrackerConfig:
     balance: list[float] | None = None
     kp_scale: float = 4.0
     action_filter: float = 0.0
+    feedforward: bool = True
     termination: str = "pose"
     max_pose_error: float = 0.05
     reachable: bool = True
@@ -77,7 +80,8 @@ class TrackerConfig:
         return asdict(self)
 
     def env(self) -> dict:
-        """The physics settings of this run's env (``balance``, ``kp_scale``, ``action_filter``)."""
+        """The physics settings of this run's env (``balance``, ``kp_scale``, ``action_filter``,
+        ``feedforward``)."""
         return env_settings({"config": self.to_dict()})
 
 
@@ -85,24 +89,27 @@ def config_from_saved(saved: dict) -> TrackerConfig:
     """The TrackerConfig of a saved run's ``config.json`` (or a policy's ``config``).
 
     Runs saved before Tracking-v1 trained on v0: their episodes ended on the
-    mean joint error, with raw references; that is what they get back.
+    mean joint error, with raw references; that is what they get back. Runs
+    saved before the motors' feedforward trained without it.
     """
     fields = {k: v for k, v in saved.items() if k in TrackerConfig.__dataclass_fields__}
     if "termination" not in fields:
         fields.update(termination="joint", reachable=False)
+    fields.setdefault("feedforward", False)
     return TrackerConfig(**fields)
 
 
 def env_settings(meta: dict) -> dict:
     """The env's physics settings a policy was trained with, from its ``policy.json`` (or a run's config).
 
-    Policies from before these were recorded ran with ``kp_scale`` 1 and no reflex.
+    Policies from before these were recorded ran with ``kp_scale`` 1, no reflex and no feedforward.
     """
     cfg = meta.get("config", {})
     return {
         "balance": cfg.get("balance"),
         "kp_scale": float(cfg.get("kp_scale", 1.0)),
         "action_filter": float(cfg.get("action_filter", 0.0)),
+        "feedforward": bool(cfg.get("feedforward", False)),
     }
 
 
@@ -116,10 +123,12 @@ def make_env(
     termination: str = "pose",
     max_pose_error: float = 0.05,
     reachable: bool = True,
+    feedforward: bool = False,
 ):
-    """A picklable factory of ``Tracking-v1`` over ``references`` (for SubprocVecEnv).
+    """A picklable factory of ``Tracking-v2`` (``Tracking-v1`` without feedforward) over ``references``.
 
-    ``Tracking-v0`` (no step limit) when ``termination="joint"``, as a run trained on v0's rule had.
+    For SubprocVecEnv. ``Tracking-v0`` (no step limit) when ``termination="joint"``, as a run
+    trained on v0's rule had.
     """
 
     def _make():
@@ -129,12 +138,15 @@ def make_env(
         import envs  # noqa: F401
 
         env = gym.make(
-            "hhmm_gym/Tracking-v1" if termination == "pose" else "hhmm_gym/Tracking-v0",
+            ("hhmm_gym/Tracking-v2" if feedforward else "hhmm_gym/Tracking-v1")
+            if termination == "pose"
+            else "hhmm_gym/Tracking-v0",
             references=references,
             root=root,
             balance=balance,
             kp_scale=kp_scale,
             action_filter=action_filter,
+            feedforward=feedforward,
             termination=termination,
             max_pose_error=max_pose_error,
             reachable=reachable,

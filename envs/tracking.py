@@ -1,4 +1,4 @@
-"""``hhmm_gym/Tracking-v1`` (and v0): a simulated CMU humanoid with PD actuators follows a reference motion.
+"""``hhmm_gym/Tracking-v2`` (v1, v0): a simulated CMU humanoid with PD actuators follows a reference motion.
 
 One module, one environment (as Gymnasium's MuJoCo environments are), above the usual 400 lines
 because of its documentation and the balance reflex.
@@ -205,7 +205,8 @@ class TrackingEnv(gym.Env):
     ``feedforward``: each motor's PD torque ``kp (q* - q) - kv q'`` becomes
     ``kp (q* - q) + kv (q*' - q') + k_s (q - q_s)``, within the same torque
     limit: the derivative term damps towards the reference's joint speed
-    ``q*'`` (the difference of the next two reference frames) instead of
+    ``q*'`` (the reference's step from this frame to the next, times the
+    rate) instead of
     towards standing still, and the motor holds against the joint's passive
     spring (stiffness ``k_s`` up to 30 N m/rad in dm_control's humanoid, rest
     angle ``q_s``), which plain PD leaves to the position error. Without it

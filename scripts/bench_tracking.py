@@ -3,8 +3,8 @@
 Held-out references: ``--sequences`` sequences of ``--length`` primitives
 sampled from the learner's upper HMM with a seed not used in training
 (each at least 5 s). For each policy folder given (and the PD-only
-baseline, zero offsets: plain, and with the motors' feedforward where a
-policy trained with it) and its root, under Tracking-v1's termination (the
+baselines, zero offsets, with and without the motors' feedforward and the
+policies' reflex) and its root, under Tracking-v1's termination (the
 pose error, ``--max-pose-error``; ``--termination joint`` for v0's): mean
 per-body position error (cm, root-relative and global), root position (cm)
 and orientation (deg) error, joint error (rad), the share of frames with
@@ -69,11 +69,11 @@ def main() -> None:
             env = {"kp_scale": kp, "balance": list(balance) or None, "action_filter": 0.0, "feedforward": ff}
             return (name, None, ZeroPolicy(), env)
 
-        # plain PD always, PD with feedforward where a policy trained with it
-        cands = [
-            pd(kp, ff) for kp, ff in sorted({(k, f) for k, _, f in kinds} | {(k, False) for k, *_ in kinds})
-        ]
-        cands += [pd(kp, ff, b) for kp, b, ff in sorted(kinds) if b]
+        # PD with and without the motors' feedforward, with each gain and reflex the policies used
+        gains = sorted({kp for kp, *_ in kinds})
+        reflexes = sorted({(kp, b) for kp, b, _ in kinds if b})
+        cands = [pd(kp, ff) for kp in gains for ff in (False, True)]
+        cands += [pd(kp, ff, b) for kp, b in reflexes for ff in (False, True)]
         for name, steps, pol, env in cands + mine:
             t0 = time.perf_counter()
             ends = {"termination": args.termination, "max_pose_error": args.max_pose_error}

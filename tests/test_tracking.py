@@ -390,6 +390,10 @@ def test_an_export_without_an_sb3_zip_is_converted_and_fine_tunes(tmp_path):
     before = model.policy.action_net.weight.detach().clone()
     model.learn(64)
     assert not np.allclose(before.numpy(), model.policy.action_net.weight.detach().numpy())
+    # the normaliser carries its training statistics on (64 more steps barely move them)
+    np.testing.assert_allclose(vecnorm.obs_rms.mean, pol.obs_mean, atol=0.05 * np.sqrt(pol.obs_var).max())
+    ratio = vecnorm.obs_rms.var / pol.obs_var
+    assert 0.9 < ratio.min() and ratio.max() < 1.1
     vecnorm.close()
 
 

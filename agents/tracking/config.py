@@ -1,5 +1,6 @@
 """Tracking settings: :class:`TrackerConfig` (the trainer's hyperparameters), the env settings a
-policy was trained with, and the factory of ``Tracking-v1`` environments for SB3's vectorised envs."""
+policy was trained with, and the factory of ``Tracking-v2`` (v1, v0) environments for SB3's vectorised
+envs."""
 
 from __future__ import annotations
 
@@ -29,8 +30,9 @@ class TrackerConfig:
     only valid with the env settings it was trained with, and
     :func:`env_settings` reads them back. ``termination``,
     ``max_pose_error``, ``reachable``: what ends a training episode and
-    whether references are clipped to the joint ranges; Tracking-v1 (pose
-    error, clipped, 300-step episodes) by default, Tracking-v0 (episodes
+    whether references are clipped to the joint ranges; Tracking-v1's (pose
+    error, clipped, 300-step episodes) by default, on Tracking-v2 with
+    ``feedforward`` (the default) and v1 without, Tracking-v0 (episodes
     end on the mean joint error or a fall, to the end of the reference)
     with ``termination="joint"``. :func:`config_from_saved` gives runs saved
     before these existed the v0 settings they trained with. ``ent_coef``: the

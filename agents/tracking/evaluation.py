@@ -33,7 +33,7 @@ def evaluate(
     by default (``termination="pose"``, ``max_pose_error=0.05``,
     ``reachable=True``: every figure here is measured under them;
     ``termination="joint"`` for v0's). Give the settings the policy was
-    trained with, ``balance``, ``kp_scale``, ``action_filter``
+    trained with, ``balance``, ``kp_scale``, ``action_filter``, ``feedforward``
     (:func:`~agents.tracking.config.env_settings` reads them from a policy's
     metadata). ``progress``: a progress bar over the episodes with this description.
 

@@ -248,6 +248,9 @@ def to_sb3(policy: NumpyPolicy, folder: str | Path) -> tuple[Path, Path]:
         gamma=cfg.gamma, epsilon=policy.epsilon,
     )  # fmt: skip
     vecnorm.obs_rms.mean, vecnorm.obs_rms.var = policy.obs_mean.copy(), policy.obs_var.copy()
+    # the statistics stand for every observation of training (one per step): with VecNormalize's
+    # fresh count (1e-4) the first fine-tuning step would all but replace them
+    vecnorm.obs_rms.count = float(policy.meta.get("steps") or 1e6)
     return save_sb3(model, vecnorm, folder)
 
 

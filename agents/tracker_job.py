@@ -381,14 +381,14 @@ def run_evaluate(args: argparse.Namespace) -> int:
         runs.append(("reflex_only", ZeroPolicy(), env))
     for name, pol, settings in runs:
         res = evaluate(pol, refs, root, record=True, **settings, progress=name)
-        executed = res.pop("executed")
+        executed, tracked = res.pop("executed"), res.pop("tracked_references")
         step_errors = [e["body_error_cm"] for e in res.pop("step_errors")]
         if lr is not None:
             res["sequence_accuracy"] = sequence_accuracy(lr.library, refs, executed)
         report[name] = res
         print(f"{name:11s} root={root}: {summary_line(res)}")
         if name == "policy" and args.video:
-            _video(refs, executed, step_errors, out / "evaluation.mp4")
+            _video(refs, executed, step_errors, out / "evaluation.mp4", tracked=tracked)
     (out / "evaluation.json").write_text(json.dumps(report, indent=2, default=float))
     print(f"wrote {out}/evaluation.json" + (" and evaluation.mp4" if args.video else ""))
     return 0
@@ -406,11 +406,20 @@ def summary_line(res: dict) -> str:
     )
 
 
-def _video(references: list, executed: list[np.ndarray], errors: list, path: Path, size: int = 240) -> Path:
+def _video(
+    references: list,
+    executed: list[np.ndarray],
+    errors: list,
+    path: Path,
+    size: int = 240,
+    tracked: list[np.ndarray] | None = None,
+) -> Path:
     """Every evaluated sequence in turn: the reference (left) and the executed humanoid (right).
 
     Each panel is labelled: "reference" with the primitive it is performing, "executed" with its
-    mean body error (cm, root-relative) at that frame, and the sequence's number.
+    mean body error (cm, root-relative) at that frame, and the sequence's number. ``tracked``: the
+    references as the env tracked them (``evaluate``'s ``tracked_references``: on the floor, clipped
+    to the joint ranges), drawn instead of the raw ones.
     """
     import imageio
     from PIL import Image, ImageDraw
@@ -429,12 +438,13 @@ def _video(references: list, executed: list[np.ndarray], errors: list, path: Pat
         imageio.get_writer(path, fps=references[0].rate, macro_block_size=16) as w,
     ):
         for i, (ref, exe, err) in enumerate(zip(references, executed, errors, strict=True)):
+            shown = ref.qpos if tracked is None else tracked[i]
             for t in range(len(exe)):
                 k = min(t, ref.n_frames - 1)
                 lab = int(ref.labels[k]) if ref.labels is not None else -1
                 prim = ref.label_names[lab] if 0 <= lab < len(ref.label_names) else "-"
                 e = err[t - 1] if t > 0 else 0.0  # the error after step t (frame 0 is the reference's pose)
-                left = label(r.render(ref.qpos[k]), [f"reference  {i + 1}/{len(references)}", prim])
+                left = label(r.render(shown[k]), [f"reference  {i + 1}/{len(references)}", prim])
                 right = label(r.render(exe[t]), ["executed", f"body error {e:.1f} cm"])
                 w.append_data(np.concatenate([left, right], axis=1))
     return path

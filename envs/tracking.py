@@ -406,6 +406,12 @@ class TrackingEnv(gym.Env):
 
     # ----------------------------------------------------------------------- api
     @property
+    def reference_qpos(self) -> np.ndarray:
+        """The reference as this episode tracks it, shape (T, 63): on the floor, and clipped to the
+        joint ranges with ``reachable`` (a copy)."""
+        return self._ref_q.copy()
+
+    @property
     def last_frame(self) -> int:
         """The last reference frame an episode can reach (``lookahead`` frames must remain ahead of it)."""
         return self._last

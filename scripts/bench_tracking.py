@@ -79,7 +79,7 @@ def main() -> None:
             ends = {"termination": args.termination, "max_pose_error": args.max_pose_error}
             res = evaluate(pol, refs, root, record=True, **env, **ends)
             executed = res.pop("executed")
-            res.pop("step_errors")
+            res.pop("step_errors"), res.pop("tracked_references")
             res["sequence_accuracy"] = sequence_accuracy(lr.library, refs, executed)
             res["seconds"] = time.perf_counter() - t0
             res.update(env)

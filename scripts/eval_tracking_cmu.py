@@ -158,7 +158,7 @@ def main(argv: list[str] | None = None) -> None:
     }
     for name, root, pol, env in cands:
         res = evaluate(pol, refs, root, record=True, **env, max_pose_error=args.max_pose_error, progress=name)
-        res.pop("executed")
+        res.pop("executed"), res.pop("tracked_references")
         ex = per_exercise(refs, res)
         res.pop("step_errors")
         doc["controllers"][name] = {"root": root, **env, **res, "per_exercise": ex}

@@ -153,7 +153,14 @@ def test_the_committed_policy_evaluates(learner, tmp_path):
     two = [refs[0], refs[0]]  # every evaluated sequence goes into the video, one after the other
     exe = [res["executed"][0][:20], res["executed"][0][:12]]
     err = [res["step_errors"][0]["body_error_cm"][:19], res["step_errors"][0]["body_error_cm"][:11]]
-    mp4 = _video(two, exe, err, tmp_path / "e.mp4", size=96)
+    # the reference drawn is the one the env tracked: on the floor, within the joint ranges
+    from envs import TrackingEnv
+
+    tracked = res["tracked_references"][0]
+    assert tracked.shape == refs[0].qpos.shape
+    lo, hi = TrackingEnv(references=refs).model.jnt_range[1:].T
+    assert np.all(tracked[:, 7:] >= lo - 1e-9) and np.all(tracked[:, 7:] <= hi + 1e-9)
+    mp4 = _video(two, exe, err, tmp_path / "e.mp4", size=96, tracked=[tracked, tracked])
     import imageio
 
     with imageio.get_reader(mp4) as rd:

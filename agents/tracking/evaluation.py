@@ -50,7 +50,9 @@ def evaluate(
         tracking), ``falls``, ``terminated`` (episodes ended early: a fall or
         the pose error past the limit), per-episode lists, and with
         ``record`` the executed qpos of each episode (``executed``, each
-        (steps + 1, 63)) and its errors per step (``step_errors``: per
+        (steps + 1, 63)), the reference as the env tracked it
+        (``tracked_references``, each (T, 63): on the floor, clipped to the
+        joint ranges) and its errors per step (``step_errors``: per
         episode a dict of the keys above, each a list over steps).
     """
     from envs import TrackingEnv
@@ -58,7 +60,7 @@ def evaluate(
     rules = {"termination": "pose", "max_pose_error": 0.05, "reachable": True, **env}
     env = TrackingEnv(references=references, root=root, **rules)
     sums = {k: [] for _, k, _ in ERRORS}
-    lengths, returns, falls, ended, executed, step_errors = [], [], 0, 0, [], []
+    lengths, returns, falls, ended, executed, step_errors, tracked = [], [], 0, 0, [], [], []
     n = len(references) if episodes is None else min(episodes, len(references))
     bar = None
     if progress:
@@ -85,6 +87,7 @@ def evaluate(
         returns.append(ret / possible)
         if record:
             executed.append(np.array(qs))
+            tracked.append(env.reference_qpos)
             step_errors.append({name: v[-steps:] for name, v in sums.items()})
         if bar is not None:
             bar.update()
@@ -104,5 +107,6 @@ def evaluate(
     }
     if record:
         res["executed"] = executed
+        res["tracked_references"] = tracked
         res["step_errors"] = step_errors
     return res

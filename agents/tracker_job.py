@@ -304,11 +304,10 @@ def run_train(args: argparse.Namespace) -> int:
         raise JobError(
             f"--balance takes 2 gains (KP KD) or 4 (KP KD KP_SIDE KD_SIDE), got {len(args.balance)}"
         )
-    if overrides.get("tensorboard_log"):
-        import importlib.util
-
-        if importlib.util.find_spec("tensorboard") is None:
-            raise JobError("--set tensorboard_log needs TensorBoard: pip install tensorboard")
+    try:
+        TrackerConfig(**overrides).check_tensorboard()  # before anything is written
+    except ValueError as exc:
+        raise JobError(f"--set {exc}") from None
     out = new_run_dir(args.out, "tracker")
     refs, held = training_sets(args.learner, args.references, args.length, args.seed)  # held: curve, best/
     recorded = (

@@ -310,11 +310,10 @@ class TrackingEnv(gym.Env):
         self._lo, self._hi = self.model.jnt_range[1:].T.copy()
         # actuator i drives hinge _hinge[i] (the XML lists actuators in another order than joints)
         self._hinge = self.model.jnt_qposadr[self.model.actuator_trnid[:, 0]] - 7
-        # feedforward, per actuator: its hinge's qpos index, spring stiffness and rest angle, kp and kv
+        # feedforward, per actuator: its hinge's spring stiffness and rest angle, kp and kv
         joint = self.model.actuator_trnid[:, 0]
-        self._ff_q = self.model.jnt_qposadr[joint]
         self._ff_spring = self.model.jnt_stiffness[joint].copy()
-        self._ff_rest = self.model.qpos_spring[self._ff_q].copy()
+        self._ff_rest = self.model.qpos_spring[7:][self._hinge].copy()
         self._ff_kp = self.model.actuator_gainprm[:, 0].copy()
         self._ff_kv = -self.model.actuator_biasprm[:, 2].copy()
         self._ee = np.array([self.model.body(n).id for n in END_EFFECTORS])
@@ -474,7 +473,7 @@ class TrackingEnv(gym.Env):
                 w = (k + 1) / self.substeps
                 self._pin_root(self._t, w)
             if self.feedforward:
-                spring = self._ff_spring * (self.data.qpos[self._ff_q] - self._ff_rest)
+                spring = self._ff_spring * (self.data.qpos[7:][self._hinge] - self._ff_rest)
                 self.data.ctrl[:] = pd_target + (self._ff_kv * speed + spring) / self._ff_kp
             mujoco.mj_step(self.model, self.data)
         if self.root == "fixed":

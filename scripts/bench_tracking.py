@@ -60,8 +60,7 @@ def main() -> None:
         mine = [
             (str(d), p.meta.get("steps"), p, env_settings(p.meta)) for d, p in runs if p.meta["root"] == root
         ]
-        kinds = {(st["kp_scale"], tuple(st["balance"] or ()), st["feedforward"]) for *_, st in mine}
-        kinds = kinds or {(4.0, (), False)}
+        kinds = {(st["kp_scale"], tuple(st["balance"] or ())) for *_, st in mine} or {(4.0, ())}
 
         def pd(kp: float, ff: bool, balance: tuple = ()) -> tuple:
             name = "pd_and_reflex_" + "_".join(f"{g:g}" for g in balance) if balance else "pd_only"
@@ -70,8 +69,8 @@ def main() -> None:
             return (name, None, ZeroPolicy(), env)
 
         # PD with and without the motors' feedforward, with each gain and reflex the policies used
-        gains = sorted({kp for kp, *_ in kinds})
-        reflexes = sorted({(kp, b) for kp, b, _ in kinds if b})
+        gains = sorted({kp for kp, _ in kinds})
+        reflexes = sorted((kp, b) for kp, b in kinds if b)
         cands = [pd(kp, ff) for kp in gains for ff in (False, True)]
         cands += [pd(kp, ff, b) for kp, b in reflexes for ff in (False, True)]
         for name, steps, pol, env in cands + mine:

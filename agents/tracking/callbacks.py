@@ -64,9 +64,7 @@ class CurveCallback(BaseCallback):
             cfg.root,
             episodes=cfg.eval_episodes,
             **cfg.env(),
-            termination=cfg.termination,
-            max_pose_error=cfg.max_pose_error,
-            reachable=cfg.reachable,
+            **cfg.rules(),
         )
         new = not self.curve_path.exists()
         # a run resumed from before the body columns keeps its own columns

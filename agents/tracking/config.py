@@ -86,6 +86,24 @@ class TrackerConfig:
         ``feedforward``)."""
         return env_settings({"config": self.to_dict()})
 
+    def rules(self) -> dict:
+        """What ends this run's episodes and what they track (``termination``, ``max_pose_error``,
+        ``reachable``), for its training envs and its validation episodes alike."""
+        return {
+            "termination": self.termination,
+            "max_pose_error": self.max_pose_error,
+            "reachable": self.reachable,
+        }
+
+    def check_tensorboard(self) -> None:
+        """Raise ValueError when ``tensorboard_log`` is set and TensorBoard is not installed."""
+        import importlib.util
+
+        if self.tensorboard_log and importlib.util.find_spec("tensorboard") is None:
+            raise ValueError(
+                "tensorboard_log needs TensorBoard: pip install tensorboard (or leave tensorboard_log unset)"
+            )
+
 
 def config_from_saved(saved: dict) -> TrackerConfig:
     """The TrackerConfig of a saved run's ``config.json`` (or a policy's ``config``).

@@ -42,17 +42,11 @@ def train(
     # the cores MuJoCo needs (measured on 2 cores: two single-env runs side by side made 80 env
     # steps/s each with torch's default threads, 450 each with one).
     torch.set_num_threads(1)
-    if cfg.tensorboard_log:
-        try:
-            import tensorboard  # noqa: F401
-        except ImportError:
-            raise ValueError(
-                "tensorboard_log needs TensorBoard: pip install tensorboard (or leave tensorboard_log unset)"
-            ) from None
+    cfg.check_tensorboard()
     out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "checkpoints"
-    ends = {"termination": cfg.termination, "max_pose_error": cfg.max_pose_error, "reachable": cfg.reachable}
-    fns = [make_env(references, cfg.root, cfg.seed + i, **cfg.env(), **ends) for i in range(cfg.n_envs)]
+    settings = {**cfg.env(), **cfg.rules()}
+    fns = [make_env(references, cfg.root, cfg.seed + i, **settings) for i in range(cfg.n_envs)]
     venv = SubprocVecEnv(fns, start_method="forkserver") if cfg.n_envs > 1 else DummyVecEnv(fns)
     # the newest checkpoint whose normaliser was written too (a run killed between the two writes
     # falls back to the pair before)

@@ -24,6 +24,7 @@ direction of movement (:meth:`PrimitiveLibrary.observation`).
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -44,6 +45,16 @@ from .tree import Exemplar, Node
 # The angles LibraryConfig.extremity_weight scales, by the parts of their names.
 EXTREMITIES = ("hand", "wrist", "fingers", "thumb", "toes", "neck", "head")
 _POSE_NAMES = {len(n): n for n in (feature_names(), feature_names(velocities=True))}
+
+
+@functools.lru_cache(maxsize=8)
+def _extremity_weights(n_columns: int, weight: float) -> np.ndarray:
+    """The per-column scales of the humanoid's ``n_columns`` pose features (read-only, shared)."""
+    names = _POSE_NAMES[n_columns]
+    w = np.array([weight if any(part in n for part in EXTREMITIES) else 1.0 for n in names])
+    w.flags.writeable = False
+    return w
+
 
 log = logging.getLogger(__name__)
 ROOT = -1
@@ -233,12 +244,7 @@ class PrimitiveLibrary:
         that are not the humanoid's pose features (with or without velocities).
         """
         w = self.config.extremity_weight
-        if w == 1:
-            return None
-        names = _POSE_NAMES.get(n_columns)
-        if names is None:
-            return None
-        return np.array([w if any(part in n for part in EXTREMITIES) else 1.0 for n in names])
+        return None if w == 1 or n_columns not in _POSE_NAMES else _extremity_weights(n_columns, w)
 
     def pose_frames(self, z: np.ndarray) -> np.ndarray:
         """Model-space frames (an exemplar's, a trajectory's), shape (T, >= K), as pose features (T, K)."""

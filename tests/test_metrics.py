@@ -33,6 +33,21 @@ def test_many_to_one_and_hamming():
         many_to_one_accuracy(est, -np.ones(8, int))
 
 
+def test_hamming_is_at_least_one_minus_many_to_one():
+    """The bound docs/primitives.md uses: Hungarian Hamming >= 1 - many-to-one accuracy, for any labels.
+
+    So a labelling beats a baseline's Hamming h only if its many-to-one accuracy exceeds 1 - h.
+    """
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        n_true, n_est = rng.integers(1, 7), rng.integers(1, 20)
+        true = rng.integers(0, n_true, 60)
+        est = np.where(rng.random(60) < 0.5, true, rng.integers(0, n_est, 60))  # partly right
+        assert hamming(est, true) >= 1 - many_to_one_accuracy(est, true) - 1e-12
+    true = np.repeat([0, 1, 2], 5)
+    assert hamming(true + 10, true) == 1 - many_to_one_accuracy(true + 10, true) == 0.0  # equal: one-to-one
+
+
 def test_strict_scores_count_unknown_frames_as_wrong():
     from hhmm_gym.metrics import strict_scores
 

@@ -1,0 +1,225 @@
+"""Why a primitive learned on one person does not recognise another: margins and body parts.
+
+For every ordered pair of labelled recordings (learned, then tested): a
+learner streams the learned recording alone; the tested recording is cut by
+a fresh segmenter (the same cuts the learner would make) and each of its
+segments is scored by the learned library without learning from it. For
+each segment of an exercise that the library has a primitive of (the
+primitive's exemplars mostly that exercise: labels used for the report
+only), it gives:
+
+- the **margin**: the best same-exercise primitive's per-frame
+  log-likelihood less that primitive's acceptance threshold (the library
+  accepts at margin >= 0);
+- what the library **recognises** it as: the right exercise, another, or
+  unknown;
+- the **body parts** that lose the likelihood: the segment's per-part
+  expected log-likelihood under that primitive, less the mean over the
+  primitive's own segments (:mod:`hhmm_gym.evaluation.body_parts`).
+
+Pairs of recordings of one subject (same CMU subject number, the part of
+the name before ``_``) are the control; pairs across subjects are the
+cross-subject case that ``scripts/eval_cmu.py``'s in-turn 14_14 measures.
+
+Usage:
+    python scripts/eval_cross_subject.py [--data DIR] [--json PATH] [--markdown PATH] [--plot PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from agents.sweep import learner_config, load_recordings, parse_setting, stream_recording
+from hhmm_gym.evaluation.body_parts import PARTS, part_log_likelihood
+from hhmm_gym.learner import IncrementalHHMMLearner
+from hhmm_gym.motion.amc import default_data_dir
+from hhmm_gym.segmentation import OnlineSegmenter
+
+
+def segments_of(rec: dict, cfg) -> list[tuple[np.ndarray, str]]:
+    """The recording's non-idle segments (frames, majority exercise) as the learner's segmenter cuts them."""
+    seg = OnlineSegmenter(rate=cfg.rate, config=cfg.segmenter)
+    out = []
+    cuts = [s for t in range(len(rec["features"])) for s in seg.push(rec["features"][t])] + seg.flush()
+    for s in cuts:
+        lab = rec["labels"][s.start : s.end]
+        lab = lab[lab >= 0]
+        if s.idle or len(lab) == 0 or s.end - s.start < cfg.library.min_frames:
+            continue
+        out.append((s.frames, rec["label_names"][Counter(lab.tolist()).most_common(1)[0][0]]))
+    return out
+
+
+def pair(learned: dict, tested: list[tuple[np.ndarray, str]], cfg) -> dict:
+    """Score the tested segments under a library learned on one recording alone."""
+    lr = IncrementalHHMMLearner(cfg)
+    stream_recording(lr, learned)
+    lr.flush()
+    lib = lr.library
+    exercise = {p: lib.nodes_[p].majority_label() for p in lib.primitives}
+    rows = []
+    for x, ex in tested:
+        same = [k for k, p in enumerate(lib.primitives) if exercise[p] == ex]
+        if not same:
+            continue  # nothing of this exercise was learned
+        z = lib.observation(x)
+        per = lib.score(x) / len(x)
+        margin = per - np.array([lib.nodes_[p].accept for p in lib.primitives])
+        best = same[int(np.argmax(margin[same]))]
+        pid = lib.primitives[best]
+        node = lib.nodes_[pid]
+        own = [part_log_likelihood(node.model, e.frames) for e in node.exemplars]  # frames as observed
+        mine = part_log_likelihood(node.model, z)
+        got = lib.recognise(x)[0]
+        rows.append(
+            {
+                "exercise": ex,
+                "margin": float(margin[best]),
+                "recognised": "unknown" if got is None else ("right" if exercise[got] == ex else "other"),
+                "part_deficit": {p: mine[p] - float(np.mean([o[p] for o in own])) for p in PARTS},
+            }
+        )
+    return {"learned": learned["name"], "n_primitives": lib.n_primitives, "segments": rows}
+
+
+def summarise(pairs: list[dict], same_subject: bool) -> dict:
+    rows = [r for p in pairs if p["same_subject"] == same_subject for r in p["segments"]]
+    if not rows:
+        return {"n_segments": 0}
+    out = {
+        "n_segments": len(rows),
+        "recognised_right": float(np.mean([r["recognised"] == "right" for r in rows])),
+        "recognised_other": float(np.mean([r["recognised"] == "other" for r in rows])),
+        "unknown": float(np.mean([r["recognised"] == "unknown" for r in rows])),
+        "accepted_by_same_exercise": float(np.mean([r["margin"] >= 0 for r in rows])),
+        "margin_median": float(np.median([r["margin"] for r in rows])),
+        "part_deficit_median": {p: float(np.median([r["part_deficit"][p] for r in rows])) for p in PARTS},
+        "per_exercise": {},
+    }
+    for ex in sorted({r["exercise"] for r in rows}):
+        sub = [r for r in rows if r["exercise"] == ex]
+        out["per_exercise"][ex] = {
+            "n_segments": len(sub),
+            "recognised_right": float(np.mean([r["recognised"] == "right" for r in sub])),
+            "margin_median": float(np.median([r["margin"] for r in sub])),
+            "part_deficit_median": {p: float(np.median([r["part_deficit"][p] for r in sub])) for p in PARTS},
+        }
+    return out
+
+
+def markdown(doc: dict) -> str:
+    lines = [
+        f"Recordings: {', '.join(doc['recordings'])}; each library learned on one recording alone, "
+        f"then another recording's segments scored without learning ({doc['seconds']:.0f} s).",
+        "",
+        "Margin: the best same-exercise primitive's per-frame log-likelihood less its acceptance "
+        "threshold (accepted at >= 0). Part deficit: the segment's per-part expected log-likelihood "
+        "under that primitive less the mean over the primitive's own segments (nats per frame; medians).",
+        "",
+        "| pairs | segments | recognised right / other / unknown | accepted by its exercise | margin "
+        "| " + " | ".join(PARTS) + " |",
+        "| --- | --- | --- | --- | --- | " + " | ".join("---" for _ in PARTS) + " |",
+    ]
+    for key, title in (("same_subject", "same subject"), ("cross_subject", "other subject")):
+        s = doc["summary"][key]
+        if not s["n_segments"]:
+            lines.append(f"| {title} | 0 | | | | " + " | ".join("" for _ in PARTS) + " |")
+            continue
+        lines.append(
+            f"| {title} | {s['n_segments']} | {s['recognised_right']:.2f} / {s['recognised_other']:.2f} / "
+            f"{s['unknown']:.2f} | {s['accepted_by_same_exercise']:.2f} | {s['margin_median']:.0f} | "
+            + " | ".join(f"{s['part_deficit_median'][p]:.0f}" for p in PARTS)
+            + " |"
+        )
+    lines += ["", "Per exercise (other subject):", ""]
+    lines += ["| exercise | segments | recognised right | margin | " + " | ".join(PARTS) + " |"]
+    lines += ["| --- | --- | --- | --- | " + " | ".join("---" for _ in PARTS) + " |"]
+    for ex, e in doc["summary"]["cross_subject"].get("per_exercise", {}).items():
+        lines.append(
+            f"| {ex} | {e['n_segments']} | {e['recognised_right']:.2f} | {e['margin_median']:.0f} | "
+            + " | ".join(f"{e['part_deficit_median'][p]:.0f}" for p in PARTS)
+            + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plot(doc: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    w = 0.38
+    xs = np.arange(len(PARTS))
+    for i, (key, title) in enumerate((("same_subject", "same subject"), ("cross_subject", "other subject"))):
+        s = doc["summary"][key]
+        if s["n_segments"]:
+            ax.bar(xs + (i - 0.5) * w, [s["part_deficit_median"][p] for p in PARTS], w, label=title)
+    ax.set_xticks(xs, [p.replace("_", " ") for p in PARTS])
+    ax.set_ylabel("nats per frame below\nthe primitive's own segments")
+    ax.set_title("Where a primitive loses a new segment of its own exercise (medians)")
+    ax.axhline(0, color="k", lw=0.5)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, default=None, help="AMC folder with labels/")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a library setting")
+    ap.add_argument("--json", type=Path, default=None, help="write the result here")
+    ap.add_argument("--markdown", type=Path, default=None, help="write the tables here")
+    ap.add_argument("--plot", type=Path, default=None, help="a PNG of the per-part deficits")
+    args = ap.parse_args(argv)
+    data = args.data or default_data_dir()
+    fixed = {}
+    for spec in args.set:
+        name, vals = parse_setting(spec, random=False)
+        if len(vals) != 1:
+            ap.error(f"--set takes one value: {spec}")
+        fixed[name] = vals[0]
+    cfg = learner_config(fixed)
+    recs = load_recordings(data)
+    if len(recs) < 2:
+        ap.error(f"{data} holds {len(recs)} labelled recording; the pairs need two or more")
+    t0 = time.perf_counter()
+    cut = {r["name"]: segments_of(r, cfg) for r in recs}
+    pairs = []
+    for a in tqdm([(a, b) for a in recs for b in recs if a is not b], desc="pairs"):
+        learned, tested = a
+        p = pair(learned, cut[tested["name"]], cfg)
+        p["tested"] = tested["name"]
+        p["same_subject"] = learned["name"].split("_")[0] == tested["name"].split("_")[0]
+        pairs.append(p)
+    doc = {
+        "recordings": [r["name"] for r in recs],
+        "settings": fixed,
+        "seconds": time.perf_counter() - t0,
+        "summary": {"same_subject": summarise(pairs, True), "cross_subject": summarise(pairs, False)},
+        "pairs": pairs,
+    }
+    md = markdown(doc)
+    print(md)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(doc, indent=1))
+    if args.markdown:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text(md)
+    if args.plot:
+        plot(doc, args.plot)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

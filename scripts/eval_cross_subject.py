@@ -21,8 +21,12 @@ Pairs of recordings of one subject (same CMU subject number, the part of
 the name before ``_``) are the control; pairs across subjects are the
 cross-subject case that ``scripts/eval_cmu.py``'s in-turn 14_14 measures.
 
+``--grid NAME=V1,V2`` (repeatable) runs each value on its own beside the
+defaults and adds a table of the spread.
+
 Usage:
     python scripts/eval_cross_subject.py [--data DIR] [--json PATH] [--markdown PATH] [--plot PATH]
+        [--grid library.tightness=0.8,1.0]
 """
 
 from __future__ import annotations
@@ -173,13 +177,52 @@ def plot(doc: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def run(recs: list[dict], settings: dict) -> dict:
+    """Every ordered pair of recordings under one setting."""
+    cfg = learner_config(settings)
+    t0 = time.perf_counter()
+    cut = {r["name"]: segments_of(r, cfg) for r in recs}
+    pairs = []
+    for learned, tested in [(a, b) for a in recs for b in recs if a is not b]:
+        p = pair(learned, cut[tested["name"]], cfg)
+        p["tested"] = tested["name"]
+        p["same_subject"] = learned["name"].split("_")[0] == tested["name"].split("_")[0]
+        pairs.append(p)
+    return {
+        "settings": settings,
+        "seconds": time.perf_counter() - t0,
+        "summary": {"same_subject": summarise(pairs, True), "cross_subject": summarise(pairs, False)},
+        "pairs": pairs,
+    }
+
+
+def spread(results: list[dict]) -> str:
+    """One row per setting: recognised right and median margin, same subject against other subject."""
+    lines = [
+        "| setting | same subject: recognised right, margin | other subject: recognised right, margin |",
+        "| --- | --- | --- |",
+    ]
+    for r in results:
+        name = ", ".join(f"{k}={v}" for k, v in r["settings"].items()) or "defaults"
+        a, b = r["summary"]["same_subject"], r["summary"]["cross_subject"]
+        cells = [
+            f"{s['recognised_right']:.2f}, {s['margin_median']:.0f}" if s["n_segments"] else "none"
+            for s in (a, b)
+        ]
+        lines.append(f"| {name} | {cells[0]} | {cells[1]} |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=None, help="AMC folder with labels/")
-    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a library setting")
-    ap.add_argument("--json", type=Path, default=None, help="write the result here")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a fixed setting")
+    ap.add_argument(
+        "--grid", action="append", default=[], metavar="NAME=V1,V2", help="settings tried one at a time"
+    )
+    ap.add_argument("--json", type=Path, default=None, help="write every result here")
     ap.add_argument("--markdown", type=Path, default=None, help="write the tables here")
-    ap.add_argument("--plot", type=Path, default=None, help="a PNG of the per-part deficits")
+    ap.add_argument("--plot", type=Path, default=None, help="a PNG of the first setting's per-part deficits")
     args = ap.parse_args(argv)
     data = args.data or default_data_dir()
     fixed = {}
@@ -188,27 +231,18 @@ def main(argv: list[str] | None = None) -> int:
         if len(vals) != 1:
             ap.error(f"--set takes one value: {spec}")
         fixed[name] = vals[0]
-    cfg = learner_config(fixed)
+    # the fixed setting first, then each grid value on its own (not their product)
+    points = [fixed] + [
+        {**fixed, name: v} for name, vals in (parse_setting(g, random=False) for g in args.grid) for v in vals
+    ]
     recs = load_recordings(data)
     if len(recs) < 2:
         ap.error(f"{data} holds {len(recs)} labelled recording; the pairs need two or more")
-    t0 = time.perf_counter()
-    cut = {r["name"]: segments_of(r, cfg) for r in recs}
-    pairs = []
-    for a in tqdm([(a, b) for a in recs for b in recs if a is not b], desc="pairs"):
-        learned, tested = a
-        p = pair(learned, cut[tested["name"]], cfg)
-        p["tested"] = tested["name"]
-        p["same_subject"] = learned["name"].split("_")[0] == tested["name"].split("_")[0]
-        pairs.append(p)
-    doc = {
-        "recordings": [r["name"] for r in recs],
-        "settings": fixed,
-        "seconds": time.perf_counter() - t0,
-        "summary": {"same_subject": summarise(pairs, True), "cross_subject": summarise(pairs, False)},
-        "pairs": pairs,
-    }
-    md = markdown(doc)
+    results = [run(recs, pt) for pt in tqdm(points, desc="settings", disable=len(points) == 1)]
+    doc = {"recordings": [r["name"] for r in recs], "results": results}
+    md = markdown({"recordings": doc["recordings"], **results[0]})
+    if len(results) > 1:
+        md += "\nOver the settings (each alone):\n\n" + spread(results)
     print(md)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -217,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(md)
     if args.plot:
-        plot(doc, args.plot)
+        plot(results[0], args.plot)
     return 0
 
 

@@ -80,10 +80,13 @@ def test_cross_subject_script_on_cmu(tmp_path):
     import eval_cross_subject
 
     out, md, png = tmp_path / "cs.json", tmp_path / "cs.md", tmp_path / "cs.png"
-    eval_cross_subject.main(["--json", str(out), "--markdown", str(md), "--plot", str(png)])
+    argv = ["--json", str(out), "--markdown", str(md), "--plot", str(png)]
+    eval_cross_subject.main(argv + ["--grid", "library.tightness=1.0"])
     doc = json.loads(out.read_text())
-    assert len(doc["pairs"]) == 6 and sum(p["same_subject"] for p in doc["pairs"]) == 2
-    same, cross = doc["summary"]["same_subject"], doc["summary"]["cross_subject"]
+    assert [r["settings"] for r in doc["results"]] == [{}, {"library.tightness": 1.0}]
+    first = doc["results"][0]
+    assert len(first["pairs"]) == 6 and sum(p["same_subject"] for p in first["pairs"]) == 2
+    same, cross = first["summary"]["same_subject"], first["summary"]["cross_subject"]
     assert same["n_segments"] > 10 and cross["n_segments"] > 10
     # the figure docs/primitives.md reports: a primitive recognises its own subject's new repetitions
     # far more often than another subject's
@@ -91,4 +94,6 @@ def test_cross_subject_script_on_cmu(tmp_path):
     assert same["margin_median"] > 0 > cross["margin_median"]
     for s in (same, cross):
         assert s["recognised_right"] + s["recognised_other"] + s["unknown"] == pytest.approx(1.0)
-    assert png.stat().st_size > 10_000 and "| other subject |" in md.read_text()
+    text = md.read_text()
+    assert png.stat().st_size > 10_000 and "| other subject |" in text
+    assert "| library.tightness=1.0 |" in text  # the spread table

@@ -17,6 +17,12 @@ only), it gives:
   expected log-likelihood under that primitive, less the mean over the
   primitive's own segments (:mod:`hhmm_gym.evaluation.body_parts`).
 
+Beside them, each recording's **first-sight ceiling**: the online strict
+accuracy of a learner that recognises none of an exercise's first
+``min_exemplars`` segments (it has no primitive of it yet, or none that
+accepts this person) and every later one: what a library that does not
+recognise a new person can score online at most.
+
 Pairs of recordings of one subject (same CMU subject number, the part of
 the name before ``_``) are the control; pairs across subjects are the
 cross-subject case that ``scripts/eval_cmu.py``'s in-turn 14_14 measures.
@@ -47,8 +53,11 @@ from hhmm_gym.motion.amc import default_data_dir
 from hhmm_gym.segmentation import OnlineSegmenter
 
 
-def segments_of(rec: dict, cfg) -> list[tuple[np.ndarray, str]]:
-    """The recording's non-idle segments (frames, majority exercise) as the learner's segmenter cuts them."""
+def segments_of(rec: dict, cfg) -> list[dict]:
+    """The recording's non-idle segments as the learner's segmenter cuts them.
+
+    Each: ``frames`` (T, D), ``exercise`` (the majority label's name), ``start``, ``end``.
+    """
     seg = OnlineSegmenter(rate=cfg.rate, config=cfg.segmenter)
     out = []
     cuts = [s for t in range(len(rec["features"])) for s in seg.push(rec["features"][t])] + seg.flush()
@@ -57,11 +66,30 @@ def segments_of(rec: dict, cfg) -> list[tuple[np.ndarray, str]]:
         lab = lab[lab >= 0]
         if s.idle or len(lab) == 0 or s.end - s.start < cfg.library.min_frames:
             continue
-        out.append((s.frames, rec["label_names"][Counter(lab.tolist()).most_common(1)[0][0]]))
+        name = rec["label_names"][Counter(lab.tolist()).most_common(1)[0][0]]
+        out.append({"frames": s.frames, "exercise": name, "start": s.start, "end": s.end})
     return out
 
 
-def pair(learned: dict, tested: list[tuple[np.ndarray, str]], cfg) -> dict:
+def first_sight_ceiling(rec: dict, segments: list[dict], k: int) -> float:
+    """Online strict accuracy of a learner that recognises no repetition before it has seen ``k``.
+
+    Each exercise's first ``k`` segments are wrong (no primitive of it yet, as for a
+    person whose movements no primitive accepts), every later one right: the most a
+    library that does not recognise a new person's movements can score online.
+    """
+    labels = rec["labels"]
+    right = np.zeros(len(labels), dtype=bool)
+    seen: Counter = Counter()
+    for s in segments:
+        seen[s["exercise"]] += 1
+        if seen[s["exercise"]] > k:
+            idx = rec["label_names"].index(s["exercise"])
+            right[s["start"] : s["end"]] = labels[s["start"] : s["end"]] == idx
+    return float(right[labels >= 0].mean())
+
+
+def pair(learned: dict, tested: list[dict], cfg) -> dict:
     """Score the tested segments under a library learned on one recording alone."""
     lr = IncrementalHHMMLearner(cfg)
     stream_recording(lr, learned)
@@ -69,7 +97,8 @@ def pair(learned: dict, tested: list[tuple[np.ndarray, str]], cfg) -> dict:
     lib = lr.library
     exercise = {p: lib.nodes_[p].majority_label() for p in lib.primitives}
     rows = []
-    for x, ex in tested:
+    for t in tested:
+        x, ex = t["frames"], t["exercise"]
         same = [k for k, p in enumerate(lib.primitives) if exercise[p] == ex]
         if not same:
             continue  # nothing of this exercise was learned
@@ -142,6 +171,12 @@ def markdown(doc: dict) -> str:
             + " | ".join(f"{s['part_deficit_median'][p]:.0f}" for p in PARTS)
             + " |"
         )
+    ceil = ", ".join(f"{n} {v:.2f}" for n, v in doc["first_sight_ceiling"].items())
+    lines += [
+        "",
+        "First-sight ceiling (online strict accuracy if each exercise's first "
+        f"min_exemplars segments are wrong and every later one right): {ceil}.",
+    ]
     lines += ["", "Per exercise (other subject):", ""]
     lines += ["| exercise | segments | recognised right | margin | " + " | ".join(PARTS) + " |"]
     lines += ["| --- | --- | --- | --- | " + " | ".join("---" for _ in PARTS) + " |"]
@@ -188,9 +223,11 @@ def run(recs: list[dict], settings: dict) -> dict:
         p["tested"] = tested["name"]
         p["same_subject"] = learned["name"].split("_")[0] == tested["name"].split("_")[0]
         pairs.append(p)
+    k = cfg.library.min_exemplars
     return {
         "settings": settings,
         "seconds": time.perf_counter() - t0,
+        "first_sight_ceiling": {r["name"]: first_sight_ceiling(r, cut[r["name"]], k) for r in recs},
         "summary": {"same_subject": summarise(pairs, True), "cross_subject": summarise(pairs, False)},
         "pairs": pairs,
     }

@@ -94,6 +94,21 @@ def test_cross_subject_script_on_cmu(tmp_path):
     assert same["margin_median"] > 0 > cross["margin_median"]
     for s in (same, cross):
         assert s["recognised_right"] + s["recognised_other"] + s["unknown"] == pytest.approx(1.0)
+    ceiling = first["first_sight_ceiling"]
+    assert set(ceiling) == {"13_29", "13_30", "14_14"} and all(0 < v < 1 for v in ceiling.values())
     text = md.read_text()
     assert png.stat().st_size > 10_000 and "| other subject |" in text
     assert "| library.tightness=1.0 |" in text  # the spread table
+
+
+def test_first_sight_ceiling_counts_all_but_the_first_k():
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import eval_cross_subject
+
+    labels = np.array([0] * 40 + [1] * 20)  # 4 segments of A, 2 of B, 10 frames each
+    rec = {"labels": labels, "label_names": ["A", "B"]}
+    segs = [{"exercise": "AB"[i >= 4], "start": 10 * i, "end": 10 * i + 10} for i in range(6)]
+    assert eval_cross_subject.first_sight_ceiling(rec, segs, 3) == pytest.approx(10 / 60)  # A's 4th only
+    assert eval_cross_subject.first_sight_ceiling(rec, segs, 1) == pytest.approx(40 / 60)
+    segs[5]["exercise"] = "A"  # a segment named for the wrong exercise scores nothing
+    assert eval_cross_subject.first_sight_ceiling(rec, segs, 1) == pytest.approx(30 / 60)

@@ -48,9 +48,9 @@ from tqdm import tqdm
 
 from agents.sweep import learner_config, load_recordings, parse_setting, stream_recording
 from hhmm_gym.evaluation.body_parts import PARTS, part_log_likelihood
+from hhmm_gym.evaluation.order_report import segment_motion
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.motion.amc import default_data_dir
-from hhmm_gym.segmentation import OnlineSegmenter
 
 
 def segments_of(rec: dict, cfg) -> list[dict]:
@@ -58,10 +58,8 @@ def segments_of(rec: dict, cfg) -> list[dict]:
 
     Each: ``frames`` (T, D), ``exercise`` (the majority label's name), ``start``, ``end``.
     """
-    seg = OnlineSegmenter(rate=cfg.rate, config=cfg.segmenter)
     out = []
-    cuts = [s for t in range(len(rec["features"])) for s in seg.push(rec["features"][t])] + seg.flush()
-    for s in cuts:
+    for s in segment_motion(cfg, rec["features"]):
         lab = rec["labels"][s.start : s.end]
         lab = lab[lab >= 0]
         if s.idle or len(lab) == 0 or s.end - s.start < cfg.library.min_frames:
@@ -96,27 +94,29 @@ def pair(learned: dict, tested: list[dict], cfg) -> dict:
     lr.flush()
     lib = lr.library
     exercise = {p: lib.nodes_[p].majority_label() for p in lib.primitives}
+    accept = np.array([lib.nodes_[p].accept for p in lib.primitives])
+    own: dict[int, dict[str, float]] = {}  # per primitive: the mean per-part score of its own segments
     rows = []
     for t in tested:
         x, ex = t["frames"], t["exercise"]
         same = [k for k, p in enumerate(lib.primitives) if exercise[p] == ex]
         if not same:
             continue  # nothing of this exercise was learned
-        z = lib.observation(x)
-        per = lib.score(x) / len(x)
-        margin = per - np.array([lib.nodes_[p].accept for p in lib.primitives])
+        got, ll, _ = lib.recognise(x)
+        margin = ll / len(x) - accept
         best = same[int(np.argmax(margin[same]))]
         pid = lib.primitives[best]
         node = lib.nodes_[pid]
-        own = [part_log_likelihood(node.model, e.frames) for e in node.exemplars]  # frames as observed
-        mine = part_log_likelihood(node.model, z)
-        got = lib.recognise(x)[0]
+        if pid not in own:
+            scores = [part_log_likelihood(node.model, e.frames) for e in node.exemplars]  # as observed
+            own[pid] = {p: float(np.mean([sc[p] for sc in scores])) for p in PARTS}
+        mine = part_log_likelihood(node.model, lib.observation(x))
         rows.append(
             {
                 "exercise": ex,
                 "margin": float(margin[best]),
                 "recognised": "unknown" if got is None else ("right" if exercise[got] == ex else "other"),
-                "part_deficit": {p: mine[p] - float(np.mean([o[p] for o in own])) for p in PARTS},
+                "part_deficit": {p: mine[p] - own[pid][p] for p in PARTS},
             }
         )
     return {"learned": learned["name"], "n_primitives": lib.n_primitives, "segments": rows}

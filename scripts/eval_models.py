@@ -43,10 +43,11 @@ from pathlib import Path
 
 import numpy as np
 from eval_cmu import evaluate as evaluate_cmu
-from eval_primitives import PAPER_SIX, RATE, primitive_report, run, segment_stream
+from eval_primitives import PAPER_SIX, RATE, STREAM, primitive_report, run
 from tqdm import tqdm
 
 from agents.sweep import load_recordings
+from hhmm_gym.evaluation.order_report import segment_motion
 from hhmm_gym.motion import paper_protocol, pose_features
 from hhmm_gym.motion.amc import default_data_dir
 from hhmm_gym.motion.synthetic import PRIMITIVES, markov_script
@@ -61,7 +62,7 @@ MAX_TRAIN = 20  # segments per class model (a primitive keeps up to 30; fewer is
 def labelled_segments(features: np.ndarray, labels: np.ndarray, names: list[str]) -> list[tuple]:
     """(frames, label) of the clean, moving segments the online segmenter cuts from one stream."""
     out = []
-    for s in segment_stream(features):
+    for s in segment_motion(STREAM, features):
         lab = labels[s.start : s.end]
         if s.idle or len(lab) == 0 or (lab < 0).all():
             continue

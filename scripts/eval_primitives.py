@@ -32,24 +32,18 @@ import numpy as np
 from sklearn.cluster import KMeans
 
 from agents.sweep import SweepError, parse_value
+from hhmm_gym.evaluation.order_report import segment_motion
+from hhmm_gym.learner import LearnerConfig
 from hhmm_gym.metrics import many_to_one_accuracy
 from hhmm_gym.motion import load_amc, paper_protocol, pose_features
 from hhmm_gym.motion.amc import default_data_dir
 from hhmm_gym.motion.synthetic import markov_script
 from hhmm_gym.primitives import LibraryConfig, PrimitiveLibrary
 from hhmm_gym.primitives.plot import plot_tree
-from hhmm_gym.segmentation import OnlineSegmenter
 
 RATE = 30.0
+STREAM = LearnerConfig(rate=RATE)  # the segmenter's settings: the defaults
 PAPER_SIX = ["AR", "AL", "BL", "BR", "SL", "SR"]
-
-
-def segment_stream(frames: np.ndarray) -> list:
-    seg = OnlineSegmenter(rate=RATE)
-    out = []
-    for x in frames:
-        out += seg.push(x)
-    return out + seg.flush()
 
 
 def run(motions: list, lib: PrimitiveLibrary) -> list[dict]:
@@ -57,7 +51,7 @@ def run(motions: list, lib: PrimitiveLibrary) -> list[dict]:
     records = []
     for m in motions:
         F = pose_features(m).values
-        for s in segment_stream(F):
+        for s in segment_motion(STREAM, F):
             lab = m.labels[s.start : s.end]
             counts = np.bincount(lab[lab >= 0], minlength=len(m.label_names))
             true = m.label_names[int(np.argmax(counts))]

@@ -13,6 +13,9 @@ a new person's movement a primitive learned on another person rejects.
 
 from __future__ import annotations
 
+import functools
+from types import MappingProxyType
+
 import numpy as np
 
 from ..hmm import GaussianHMM
@@ -30,7 +33,8 @@ PARTS: dict[str, tuple[str, ...]] = {
 }
 
 
-def part_columns(n_columns: int) -> dict[str, np.ndarray]:
+@functools.lru_cache(maxsize=4)
+def part_columns(n_columns: int) -> MappingProxyType:
     """Column indices of each body part in a primitive's observation.
 
     Parameters
@@ -41,8 +45,8 @@ def part_columns(n_columns: int) -> dict[str, np.ndarray]:
 
     Returns
     -------
-    dict of str to ndarray of int
-        Every column belongs to exactly one part.
+    mapping of str to ndarray of int
+        Every column belongs to exactly one part (read-only, shared between calls).
     """
     names = feature_names()
     if n_columns not in (len(names), 2 * len(names)):
@@ -56,7 +60,10 @@ def part_columns(n_columns: int) -> dict[str, np.ndarray]:
             raise ValueError(f"feature {n!r} belongs to {len(hits)} body parts, not one")
         part.append(hits[0])
     part = np.array(part * (n_columns // len(names)))
-    return {p: np.flatnonzero(part == p) for p in PARTS}
+    cols = {p: np.flatnonzero(part == p) for p in PARTS}
+    for c in cols.values():
+        c.flags.writeable = False
+    return MappingProxyType(cols)
 
 
 def part_log_likelihood(model: GaussianHMM, z: np.ndarray) -> dict[str, float]:

@@ -26,8 +26,12 @@ def runs_of(ids: list[int | None]) -> list[list[int]]:
 
 
 def segment_motion(learner, features: np.ndarray) -> list:
-    """A fresh segmenter with the learner's settings, run over ``features`` (T, K): its segments."""
-    seg = OnlineSegmenter(rate=learner.config.rate, config=learner.config.segmenter)
+    """A fresh segmenter with the learner's settings, run over ``features`` (T, K): its segments.
+
+    ``learner``: an :class:`~hhmm_gym.learner.IncrementalHHMMLearner` or its ``LearnerConfig``.
+    """
+    cfg = getattr(learner, "config", learner)
+    seg = OnlineSegmenter(rate=cfg.rate, config=cfg.segmenter)
     out = []
     for f in features:
         out += seg.push(f)

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
 from hhmm_gym.learner import IncrementalHHMMLearner
-from hhmm_gym.runs import JobError, command_settings, new_run_dir, output_header
+from hhmm_gym.runs import JobError, command_settings, dumps_json, new_run_dir, output_header
+
+from .options import at_least, check_seed
 
 
 def add_generate_parser(sub) -> None:
@@ -52,6 +53,9 @@ def _primitive_id(learner: IncrementalHHMMLearner, token: str) -> int:
 def run_generate(args: argparse.Namespace) -> int:
     from hhmm_gym.generation import sample_sequence, sequence_motion
 
+    at_least("--primitives", args.primitives, 1, "primitives")
+    at_least("--blend", args.blend, 0, "frames")
+    check_seed("--seed", args.seed)
     path = Path(args.learner)
     learner = IncrementalHHMMLearner.load(path)
     if learner.library.n_primitives == 0:
@@ -68,7 +72,7 @@ def run_generate(args: argparse.Namespace) -> int:
     m.save(out / "generated.npz")
     names = [learner.library.name(i) for i in ids]
     (out / "sequence.json").write_text(
-        json.dumps(
+        dumps_json(
             {
                 **output_header("hhmm-gym/generated-sequence", 1, command_settings(args)),
                 "ids": ids,

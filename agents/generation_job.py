@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 from datetime import datetime
 from pathlib import Path
@@ -14,7 +13,16 @@ from hhmm_gym.evaluation.report import GenerationResult
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.motion import Motion
 from hhmm_gym.motion.synthetic import default_markov_chain
-from hhmm_gym.runs import JobError, RunFolder, command_settings, package_versions
+from hhmm_gym.runs import (
+    JobError,
+    RunFolder,
+    command_settings,
+    dumps_json,
+    package_versions,
+    refuse_taken,
+)
+
+from .options import at_least, check_seed, existing_file
 
 log = logging.getLogger(__name__)
 
@@ -117,9 +125,8 @@ def load_inputs(run_dir: str | Path, held_out: list[str] | None = None, held_out
     chain = None
     held: Motion | None = None
     if held_out:
-        missing = [f for f in held_out if not Path(f).is_file()]
-        if missing:
-            raise JobError(f"no such AMC file: {missing[0]}")
+        for f in held_out:
+            existing_file(f, "AMC file")
         held = load_source("amc", files=held_out, rate=rate)
     elif src.get("source") == "synthetic":
         seed = src.get("seed", 0) + 1 if held_out_seed is None else held_out_seed
@@ -134,7 +141,7 @@ def write_outputs(result: GenerationResult, out: Path, video: bool = True) -> li
     from hhmm_gym.evaluation.plots import plot_bigrams, plot_overlays, save_generated_strip
 
     paths = [out / "generation.json"]
-    paths[0].write_text(json.dumps(result.report, indent=1))
+    paths[0].write_text(dumps_json(result.report, indent=1))
     paths.append(plot_bigrams(result, out / "bigrams.png"))
     if any(d["real"] for d in result.trajectories.values()):
         paths.append(plot_overlays(result, out / "overlays.png"))
@@ -206,8 +213,14 @@ def summary_lines(report: dict) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    refuse_taken(args.out)  # before the evaluation, which takes a while
     if not getattr(args, "verbose", False):  # the summary says it all
         logging.getLogger("hhmm_gym").setLevel(logging.WARNING)
+    at_least("--repeats", args.repeats, 1, "generated runs per observed run")
+    at_least("--sequences", args.sequences, 1, "generated motions")
+    at_least("--sequence-length", args.sequence_length, 2, "primitives per generated motion")
+    check_seed("--seed", args.seed)
+    check_seed("--held-out-seed", args.held_out_seed)
     settings = GenerationSettings(
         repeats=args.repeats, sequences=args.sequences, sequence_length=args.sequence_length, seed=args.seed
     )

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import json
 import logging
 import math
 import signal
@@ -19,11 +18,13 @@ from hhmm_gym import backend
 from hhmm_gym.errors import BadFrameError
 from hhmm_gym.learner import IncrementalHHMMLearner, LearnerConfig
 from hhmm_gym.motion import pose_features
-from hhmm_gym.motion.ik import MarkerIK
+from hhmm_gym.motion.ik import IKConfig, MarkerIK
+from hhmm_gym.motion.markers import MAX_NOISE_MM
 from hhmm_gym.primitives import LibraryConfig
-from hhmm_gym.runs import JobError, RunFolder, command_settings, output_header
+from hhmm_gym.runs import JobError, RunFolder, command_settings, dumps_json, output_header
 
 from .learn_report import learn_report, print_report, write_report_files
+from .options import check_seed, existing_file
 
 log = logging.getLogger("hhmm_gym")
 CHECKPOINT = "learner.npz"
@@ -136,6 +137,10 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
+MAX_MARKOV = 5000  # primitives in a --markov script
+MAX_SWAPS = 10000  # --marker-swaps
+
+
 def learner_settings(args: argparse.Namespace) -> LearnerConfig:
     """The learner's settings: ``--min-exemplars``, then every ``--set SECTION.FIELD=VALUE``."""
     from .sweep import SweepError, learner_config, parse_setting
@@ -170,15 +175,13 @@ def _motion_source_args(args: argparse.Namespace) -> dict:
     if args.source == "c3d":
         if len(args.files) != 1:
             raise JobError("--source c3d reads one C3D file")
-        if not Path(args.files[0]).is_file():
-            raise JobError(f"no such C3D file: {args.files[0]}")
+        existing_file(args.files[0], "C3D file")
         return {"source": "c3d", "files": [str(Path(args.files[0]).resolve())]}
     if args.source == "amc":
         if not args.files:
             raise JobError("--source amc needs one or more AMC files")
-        missing = [f for f in args.files if not Path(f).is_file()]
-        if missing:
-            raise JobError(f"no such AMC file: {missing[0]}")
+        for f in args.files:
+            existing_file(f, "AMC file")
         src = {"source": "amc", "files": [str(Path(f).resolve()) for f in args.files]}
         if args.skip_bad_frames:
             src["bad_frames"] = "skip"
@@ -197,16 +200,22 @@ def _motion_source_args(args: argparse.Namespace) -> dict:
 
 def _check_options(args: argparse.Namespace) -> None:
     """Every numeric option in range, before anything is created."""
-    if args.markov is not None and args.markov < 1:
-        raise JobError(f"--markov must be >= 1 (primitives in the script), got {args.markov}")
-    if args.seed < 0:
-        raise JobError(f"--seed must be >= 0, got {args.seed}")
-    if not (math.isfinite(args.marker_noise) and args.marker_noise >= 0):
-        raise JobError(f"--marker-noise must be a number of mm >= 0, got {args.marker_noise}")
+    if args.markov is not None and not 1 <= args.markov <= MAX_MARKOV:
+        raise JobError(
+            f"--markov must be in [1, {MAX_MARKOV}] primitives (about 100 minutes of motion; the script is "
+            f"made before the stream starts), got {args.markov}"
+        )
+    check_seed("--seed", args.seed)
+    if not (math.isfinite(args.marker_noise) and 0 <= args.marker_noise <= MAX_NOISE_MM):
+        raise JobError(
+            f"--marker-noise must be a number of mm in [0, {MAX_NOISE_MM:g}], got {args.marker_noise}"
+        )
     if not 0 <= args.marker_dropout < 1:
         raise JobError(f"--marker-dropout must be in [0, 1), got {args.marker_dropout}")
-    if args.marker_swaps < 0:
-        raise JobError(f"--marker-swaps must be >= 0, got {args.marker_swaps}")
+    if not 0 <= args.marker_swaps <= MAX_SWAPS:
+        raise JobError(
+            f"--marker-swaps must be in [0, {MAX_SWAPS}] (label swaps in the stream), got {args.marker_swaps}"
+        )
     faults = args.marker_noise or args.marker_dropout or args.marker_swaps
     if faults and not args.markers and args.source != "c3d":
         raise JobError("--marker-noise, --marker-dropout and --marker-swaps need --markers")
@@ -306,7 +315,13 @@ def run(args: argparse.Namespace) -> int:
             f"the checkpoint is at frame {start}, but the source has only {env.motion.n_frames} frames"
         )
     # resuming into the same folder keeps it; into another one, that folder starts a run of its own
-    with RunFolder(args.out or args.resume, "learn", resume=same, overwrite=args.overwrite) as folder:
+    with RunFolder(
+        args.out or args.resume,
+        "learn",
+        resume=same,
+        overwrite=args.overwrite,
+        options=("--resume", "--overwrite"),
+    ) as folder:
         return _stream(args, learner, env, src, fingerprint, folder.path, every_s, skip, start, skipped)
 
 
@@ -337,7 +352,9 @@ def _stream(
     if learner.finished:
         print("the checkpoint is of a finished stream; reporting it")
     # markers in: online IK turns each frame into pose features (a resumed run starts it cold)
-    front = MarkerIK() if env.observation == "markers" else None
+    # the IK's smoothness prior expects the stream's own noise (never less than a calibrated system's)
+    ik = IKConfig(noise_mm=max(IKConfig().noise_mm, env.marker_noise))
+    front = MarkerIK(config=ik) if env.observation == "markers" else None
     total = env.motion.n_frames
     compile_s = backend.warm_up()
     if compile_s > 0.5:
@@ -438,7 +455,7 @@ def _stream(
     report["skipped_frames"] = len(skipped)
     settings = {"command": command_settings(args), "source": src, "learner": learner.config.to_dict()}
     report = {**output_header("hhmm-gym/learn-report", 1, settings), **report}
-    (out / "report.json").write_text(json.dumps(report, indent=2, default=float))
+    (out / "report.json").write_text(dumps_json(report, indent=2))
     print(
         f"\nwrote {out}/ (learner.npz, report.json, assignments.csv, PNGs"
         f"{', MP4s' if not args.no_video else ''})"

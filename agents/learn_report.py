@@ -14,6 +14,7 @@ from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.metrics import hamming, many_to_one_accuracy, strict_scores
 from hhmm_gym.motion import Motion, pose_features
 from hhmm_gym.primitives.plot import plot_tree
+from hhmm_gym.runs import csv_header
 from hhmm_gym.segmentation import Segment
 from hhmm_gym.segmentation.plot import plot_segmentation
 from hhmm_gym.upper import format_table, plot_table
@@ -190,7 +191,7 @@ def write_report_files(
     for k, t in enumerate(rep["tables"], start=1):
         plot_table(
             np.array(t["transmat"]), t["states"], out / f"table_{k}.png", np.array(t["trained"]),
-            title=f"after sequence {k}",
+            title=f"after sequence {k}", ids=learner.tables[k - 1].get("ids"),
         )  # fmt: skip
     if "offline" in rep:
         off = rep["offline"]
@@ -201,6 +202,7 @@ def write_report_files(
     fr = frame_assignments(learner, motion, index)
     labels = fr["labels"]
     with open(out / "assignments.csv", "w", newline="") as f:
+        f.write(csv_header("assignments.csv"))
         w = csv.writer(f)
         w.writerow(["frame", "source_frame", "time_s", "segment", "primitive", "label"])
         for t in range(

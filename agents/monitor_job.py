@@ -3,17 +3,24 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
 
 from envs.sources import load_source
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.monitor import FORMAT, FORMAT_VERSION, ActivityMonitor, MonitorConfig, MonitorReport
 from hhmm_gym.motion import pose_features
-from hhmm_gym.runs import JobError, RunFolder, command_settings, output_header
+from hhmm_gym.runs import JobError, RunFolder, command_settings, dumps_json, output_header, refuse_taken
 
 from .generation_job import load_run_learner
+from .options import at_least, check_seed, existing_file, in_range
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 log = logging.getLogger(__name__)
 
@@ -86,9 +93,8 @@ def source_args(run_dir: str | Path, args: argparse.Namespace) -> tuple[Incremen
         files = src.get("files") or []
         if not files:
             raise JobError("--source amc needs --files")
-        missing = [f for f in files if not Path(f).is_file()]
-        if missing:
-            raise JobError(f"no such AMC file: {missing[0]}")
+        for f in files:
+            existing_file(f, "AMC file")
     if not src:
         raise JobError(f"{run_dir} does not say what it watched; give --source")
     return learner, src, watched
@@ -97,9 +103,8 @@ def source_args(run_dir: str | Path, args: argparse.Namespace) -> tuple[Incremen
 def calibration_source(src: dict, watched: dict, args: argparse.Namespace) -> dict:
     """The normal performance ``--calibrate`` uses: not the watched one, not the monitored one."""
     if args.calibrate_files:
-        missing = [f for f in args.calibrate_files if not Path(f).is_file()]
-        if missing:
-            raise JobError(f"no such AMC file: {missing[0]}")
+        for f in args.calibrate_files:
+            existing_file(f, "AMC file")
         return {"source": "amc", "files": list(args.calibrate_files)}
     if src.get("source") != "synthetic":
         raise JobError(
@@ -110,18 +115,52 @@ def calibration_source(src: dict, watched: dict, args: argparse.Namespace) -> di
     return {**src, "seed": seed}
 
 
-def plot_scores(
+def level_ticks(top: float) -> list[float]:
+    """Ticks for the monitor's level axis (symlog, linear below 1) up to ``top``.
+
+    Parameters
+    ----------
+    top : float
+        The axis's upper limit.
+
+    Returns
+    -------
+    list of float
+        Quarter steps (halves once the axis spans a decade above 1) from 0 to
+        1, then 1.5, 2, 3, 5 x each power of ten up to ``top`` (fewer steps a
+        decade as the axis spans more decades).
+    """
+    decades = float(np.log10(top)) if top > 1 else 0.0
+    lin = [0.0, 0.25, 0.5, 0.75, 1.0] if decades < 1 else [0.0, 0.5, 1.0]
+    steps = (1.5, 2.0, 3.0, 5.0) if decades < 1 else (2.0, 5.0) if decades < 3 else ()
+    above = sorted({m * 10.0**k for k in range(int(decades) + 1) for m in (*steps, 10.0)})
+    return lin + [v for v in above if v <= top * (1 + 1e-9)]
+
+
+def scores_figure(
     reports: list[MonitorReport],
     rate: float,
-    path: Path,
-    spans: list[tuple[str, int, int]] = (),
-) -> Path:
-    """Every segment's level over time (its largest z over that signal's threshold), and each flag.
+    spans: Sequence[tuple[str, int, int]] = (),
+) -> Figure:
+    """The figure of :func:`plot_scores`, laid out, as a Figure (not saved, not closed).
 
-    A segment above the dashed line at 1 passed a threshold.
+    Parameters
+    ----------
+    reports : list of MonitorReport
+        The watched segments (idle ones are not drawn).
+    rate : float
+        Frames per second.
+    spans : sequence of (name, start, end)
+        Frame spans shaded and named, e.g. injected anomalies.
 
-    ``spans``: (name, start, end) frames shaded and named, e.g. injected anomalies.
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The level axis is symlog (linear below the threshold at 1) with the
+        ticks of :func:`level_ticks`, labelled as plain numbers.
     """
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
+
     from hhmm_gym.figures import plt
 
     fig, ax = plt.subplots(figsize=(12, 3.5))
@@ -137,8 +176,9 @@ def plot_scores(
             fontsize=7,
         )
     moving = [r for r in reports if not r.idle]
-    for r in moving:
-        ax.plot([r.start / rate, r.end / rate], [r.level, r.level], color="0.3", lw=2)
+    for k, r in enumerate(moving):
+        lab = "segment (its level)" if k == 0 else None
+        ax.plot([r.start / rate, r.end / rate], [r.level, r.level], color="0.3", lw=2, label=lab)
     colours = {
         "unknown movement": "tab:red",
         "unusual order": "tab:purple",
@@ -157,18 +197,57 @@ def plot_scores(
     ax.set_xlabel("time (s)")
     ax.set_ylabel("level (largest z / its threshold)")
     ax.set_yscale("symlog", linthresh=1.0)
-    ax.set_ylim(bottom=0)
+    levels = [r.level for r in moving if np.isfinite(r.level)]
+    top = max([1.0, *levels])
+    top = top * 1.15 if top > 1 else 1.15
+    ax.set_ylim(0, top)
+    ax.yaxis.set_major_locator(FixedLocator(level_ticks(top)))
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+    ax.yaxis.set_minor_locator(NullLocator())
+    ax.grid(axis="y", alpha=0.25)
     ax.set_title(
         "activity monitor: each segment's level (its largest z over that signal's threshold) and flags"
     )
-    ax.legend(loc="lower right", fontsize=8, ncols=4)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8, frameon=False)  # off the data
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
+
+
+def plot_scores(
+    reports: list[MonitorReport],
+    rate: float,
+    path: Path,
+    spans: list[tuple[str, int, int]] = (),
+) -> Path:
+    """Every segment's level over time (its largest z over that signal's threshold), and each flag.
+
+    A segment above the dashed line at 1 passed a threshold.
+
+    Parameters
+    ----------
+    reports : list of MonitorReport
+    rate : float
+        Frames per second.
+    path : Path
+        The PNG to write.
+    spans : list of (name, start, end)
+        Frames shaded and named, e.g. injected anomalies.
+
+    Returns
+    -------
+    Path
+    """
+    from hhmm_gym.figures import save_figure
+
+    return save_figure(scores_figure(reports, rate, spans), path)
 
 
 def run(args: argparse.Namespace) -> int:
+    refuse_taken(args.out)  # before the monitoring, which takes a while
+    check_seed("--seed", args.seed)
+    at_least("--n-primitives", args.n_primitives, 1, "primitives")
+    at_least("--threshold", args.threshold, 0, "(a z score)")
+    in_range("--false-alarm", args.false_alarm, 1e-6, 0.5, "a fraction of segments")
     learner, src, watched = source_args(args.run, args)
     cfg = MonitorConfig(threshold=args.threshold)
     mon = ActivityMonitor(learner, cfg)
@@ -205,7 +284,7 @@ def run(args: argparse.Namespace) -> int:
         "segments": [r.to_dict() for r in reports],
     }
     with RunFolder(args.out, "monitor") as folder:
-        (folder.path / "monitor.json").write_text(json.dumps(doc, indent=1, default=float))
+        (folder.path / "monitor.json").write_text(dumps_json(doc, indent=1))
         plot_scores(reports, learner.config.rate, folder.path / "monitor.png")
     lib = learner.library
     print(

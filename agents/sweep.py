@@ -28,11 +28,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import itertools
-import json
 import logging
 import math
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -41,8 +41,11 @@ from hhmm_gym.learner import IncrementalHHMMLearner, LearnerConfig
 from hhmm_gym.metrics import strict_scores
 from hhmm_gym.motion import load_amc, pose_features
 from hhmm_gym.primitives import LibraryConfig
-from hhmm_gym.runs import command_settings, new_run_dir, output_header
+from hhmm_gym.runs import command_settings, csv_header, dumps_json, new_run_dir, output_header
 from hhmm_gym.segmentation import SegmenterConfig
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 log = logging.getLogger(__name__)
 RATE = 30.0
@@ -358,6 +361,73 @@ _SCORE_KEYS = {
 }
 
 
+def _setting_axis(ax, values: list) -> list:
+    """Positions to plot a setting's values at, with ticks that show only values it can take.
+
+    Integers get integer ticks (each value, when there are few), booleans False/True, and
+    text or None one tick per value; floats keep matplotlib's ticks.
+    """
+    from matplotlib.ticker import MaxNLocator
+
+    if all(isinstance(v, bool) for v in values):
+        ax.set_xticks([0, 1], ["False", "True"])
+        ax.set_xlim(-0.5, 1.5)
+        return [int(v) for v in values]
+    if all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in values):
+        distinct = sorted(set(values))
+        if len(distinct) <= 8:
+            ax.set_xticks(distinct)
+        else:
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        return values
+    if all(isinstance(v, (int, float, np.number)) and not isinstance(v, bool) for v in values):
+        return values
+    labels = sorted({str(v) for v in values})
+    ax.set_xticks(range(len(labels)), labels)
+    return [labels.index(str(v)) for v in values]
+
+
+def sweep_figure(rows: list[dict], keys: list[str], metric: str) -> Figure:
+    """The picture of ``sweep.png``: the metric against each swept setting, laid out, as a Figure.
+
+    Parameters
+    ----------
+    rows : list of dict
+        One trial each: the settings in ``keys``, ``metric`` and ``n_primitives``.
+    keys : list of str
+        The swept settings, one panel each.
+    metric : str
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Not saved, not closed. An integer setting has integer ticks only (its
+        values, when few); points are coloured by the number of primitives
+        (integer colour-bar ticks when every count is whole).
+    """
+    from matplotlib.ticker import MaxNLocator
+
+    from hhmm_gym.figures import plt
+
+    vals = [r[metric] for r in rows]
+    prims = [r["n_primitives"] for r in rows]
+    fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys) + 0.8, 3.4), squeeze=False)
+    for ax, k in zip(axes[0], keys, strict=True):
+        xs = _setting_axis(ax, [r[k] for r in rows])
+        pts = ax.scatter(xs, vals, c=prims, cmap="viridis")
+        ax.set_xlabel(k)
+        ax.set_ylabel(metric)
+        ax.yaxis.set_major_locator(MaxNLocator(nbins=6))
+        ax.grid(alpha=0.3)
+    bar = fig.colorbar(pts, ax=axes[0][-1], label="primitives")
+    if all(float(p).is_integer() for p in prims):
+        bar.locator = MaxNLocator(integer=True)
+        bar.update_ticks()
+    axes[0][0].set_title(f"{len(rows)} trials", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
 def write_results(rows: list[dict], keys: list[str], metric: str, out: Path, meta: dict) -> list[Path]:
     """results.csv, results.json and sweep.png (the metric against each swept setting)."""
     import csv
@@ -366,6 +436,7 @@ def write_results(rows: list[dict], keys: list[str], metric: str, out: Path, met
 
     cols = keys + sorted(_SCORE_KEYS)
     with open(out / "results.csv", "w", newline="") as f:
+        f.write(csv_header("results.csv"))
         w = csv.DictWriter(f, fieldnames=cols)
         w.writeheader()
         for r in rows:
@@ -373,26 +444,13 @@ def write_results(rows: list[dict], keys: list[str], metric: str, out: Path, met
     vals = [r[metric] for r in rows]
     best = rows[int(np.argmin(vals) if "hamming" in metric else np.argmax(vals))]
     doc = {**meta, "metric": metric, "swept": keys, "trials": rows, "best": best}
-    (out / "results.json").write_text(json.dumps(doc, indent=2))
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.2), squeeze=False)
-    for ax, k in zip(axes[0], keys, strict=True):
-        xs = [r[k] for r in rows]
-        pts = ax.scatter(xs, vals, c=[r["n_primitives"] for r in rows], cmap="viridis")
-        ax.set_xlabel(k)
-        ax.set_ylabel(metric)
-        ax.grid(alpha=0.3)
-    fig.colorbar(pts, ax=axes[0][-1], label="primitives")
-    axes[0][0].set_title(f"{len(rows)} trials", fontsize=9)
-    save_figure(fig, out / "sweep.png")
+    (out / "results.json").write_text(dumps_json(doc, indent=2))
+    save_figure(sweep_figure(rows, keys, metric), out / "sweep.png")
     return [out / "results.csv", out / "results.json", out / "sweep.png"]
 
 
 # ----------------------------------------------------------------------- CLI
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from hhmm_gym.motion.amc import default_data_dir
-
     p = sub.add_parser(
         "sweep",
         help="grid or random search over learner settings on labelled recordings (Ray Tune)",
@@ -414,7 +472,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         choices=sorted(_SCORE_KEYS - {"learn_seconds", "n_primitives"}),
         help="what the sweep ranks by",
     )
-    p.add_argument("--data", type=Path, default=default_data_dir(), help="folder of AMC files with labels/")
+    p.add_argument(
+        "--data", type=Path, default=None, help="folder of AMC files and labels/ (default ../shared/data/cmu)"
+    )
     p.add_argument(
         "--max-seconds", type=float, default=None, help="use only the first seconds of each recording"
     )
@@ -431,7 +491,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         return _run(args)
     except SweepError as exc:
-        print(f"hhmm-gym sweep: {exc}", file=sys.stderr)
+        print(f"hhmm-gym sweep: error: {exc}", file=sys.stderr)
         return 2
 
 
@@ -440,6 +500,10 @@ def _run(args: argparse.Namespace) -> int:
         raise SweepError("nothing to sweep: give at least one --set SECTION.FIELD=VALUES")
     if args.random < 0:
         raise SweepError("--random must be >= 0")
+    if args.seed < 0:
+        raise SweepError(f"--seed must be >= 0 (a random seed), got {args.seed}")
+    if args.num_cpus is not None and args.num_cpus < 1:
+        raise SweepError(f"--num-cpus must be >= 1, got {args.num_cpus}")
     if args.max_seconds is not None and not args.max_seconds > 0:
         raise SweepError("--max-seconds must be > 0")
     space = dict(parse_setting(s, random=args.random > 0) for s in args.set)
@@ -450,6 +514,13 @@ def _run(args: argparse.Namespace) -> int:
                 raise SweepError(f"{k}: a range needs --random N")
         for point in grid_points(space):
             learner_config(point)  # refuse bad values before Ray starts
+    if args.data is None:
+        from hhmm_gym.motion.amc import default_data_dir
+
+        try:
+            args.data = default_data_dir()
+        except FileNotFoundError as exc:
+            raise SweepError(f"{exc} with --data") from None
     recordings = load_recordings(args.data, args.max_seconds)
     out = new_run_dir(args.out, "sweep")
     n = args.random or len(grid_points(space))

@@ -5,13 +5,16 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
+import shutil
 from pathlib import Path
 
 import numpy as np
 
 from hhmm_gym.learner import IncrementalHHMMLearner
-from hhmm_gym.runs import JobError, command_settings, new_run_dir, output_header
+from hhmm_gym.runs import JobError, command_settings, dumps_json, new_run_dir, output_header
 
+from .options import at_least, check_seed, existing_file
 from .tracker import (
     NumpyPolicy,
     TrackerConfig,
@@ -130,8 +133,7 @@ def amc_clips(files: list[str], seconds: float, rate: float = 30.0) -> list:
         raise JobError(f"--clip must be > 0 seconds, got {seconds}")
     out = []
     for f in files:
-        if not Path(f).is_file():
-            raise JobError(f"no AMC file {f}")
+        existing_file(f, "AMC file")
         m = load_amc(f, rate=rate, labels=False)
         n = max(2, int(round(seconds * rate)))
         starts = list(range(0, m.n_frames, n))
@@ -193,7 +195,8 @@ def add_parsers(sub) -> None:
         default=[],
         metavar="NAME=VALUE",
         help="set any TrackerConfig field, e.g. --set log_std_init=-2, --set net=128,128, "
-        "--set ent_coef=0.01, --set tensorboard_log=runs/tb (needs pip install tensorboard) (repeatable)",
+        "--set ent_coef=0.01, --set tensorboard_log=runs/tb (needs the train extra: "
+        "pip install -e '.[train]') (repeatable)",
     )
     p.add_argument("--seed", type=int, default=0, help="seeds the training sequences and SB3")
     p.add_argument(
@@ -277,6 +280,22 @@ def _overrides(items: list[str]) -> dict:
     return out
 
 
+def _check_train_options(args: argparse.Namespace, learner: str | None) -> None:
+    """train-tracker's numbers in range and its inputs there, before a folder is made."""
+    at_least("--steps", args.steps, 1, "environment steps")
+    at_least("--envs", args.envs, 1, "parallel environments")
+    at_least("--references", args.references, 1, "training sequences")
+    at_least("--length", args.length, 1, "primitives per sequence")
+    at_least("--eval-every", args.eval_every, 1, "steps")
+    check_seed("--seed", args.seed)
+    if not args.clip > 0 or not math.isfinite(args.clip):
+        raise JobError(f"--clip must be a finite number of seconds > 0, got {args.clip}")
+    for f in args.amc:
+        existing_file(f, "AMC file")
+    if learner:
+        learner_file(learner)
+
+
 def run_train(args: argparse.Namespace) -> int:
     if args.resume:
         if not args.out or not (Path(args.out) / "config.json").exists():
@@ -300,6 +319,11 @@ def run_train(args: argparse.Namespace) -> int:
         overrides = {**{k: v for k, v in own.items() if k not in _OWN}, **env}
     else:
         overrides = _overrides(args.set)  # refused before anything is written
+    # what the sequences come from: on --resume the run's own copy, wherever the run was started
+    source = args.learner
+    if args.resume and args.learner and (Path(args.out) / LEARNER_FILE).is_file():
+        source = str(Path(args.out) / LEARNER_FILE)
+    _check_train_options(args, source)
     if args.balance and len(args.balance) not in (2, 4):
         raise JobError(
             f"--balance takes 2 gains (KP KD) or 4 (KP KD KP_SIDE KD_SIDE), got {len(args.balance)}"
@@ -308,8 +332,8 @@ def run_train(args: argparse.Namespace) -> int:
         TrackerConfig(**overrides).check_tensorboard()  # before anything is written
     except ValueError as exc:
         raise JobError(f"--set {exc}") from None
-    out = new_run_dir(args.out, "tracker")
-    refs, held = training_sets(args.learner, args.references, args.length, args.seed)  # held: curve, best/
+    out = new_run_dir(args.out, "tracker", resume=args.resume)
+    refs, held = training_sets(source, args.references, args.length, args.seed)  # held: curve, best/
     recorded = (
         {
             "training_sequences": [primitive_ids(m) for m in refs],
@@ -331,7 +355,7 @@ def run_train(args: argparse.Namespace) -> int:
     )
     cfg = TrackerConfig(**{**base, **overrides})
     (out / "config.json").write_text(
-        json.dumps(
+        dumps_json(
             {
                 **output_header("hhmm-gym/tracker-config", 1, command_settings(args)),
                 **cfg.to_dict(),
@@ -344,24 +368,67 @@ def run_train(args: argparse.Namespace) -> int:
             indent=2,
         )
     )
+    if source:  # the policy folder carries the learner it was trained with: it works anywhere
+        kept = out / LEARNER_FILE
+        if learner_file(source).resolve() != kept.resolve():
+            shutil.copyfile(learner_file(source), kept)
     train(cfg, refs, held, out, resume=args.resume, progress=True)
     meta = json.loads((out / "policy.json").read_text())
-    meta["learner"] = str(Path(args.learner).resolve()) if args.learner else None
+    meta["learner"] = LEARNER_FILE if args.learner else None  # relative to the policy folder
     meta.update(recorded)
-    (out / "policy.json").write_text(json.dumps(meta, indent=2))
+    (out / "policy.json").write_text(dumps_json(meta, indent=2))
     best = out / "best" / "policy.json"
     if best.is_file():  # the best checkpoint was trained on the same sequences
         best_meta = json.loads(best.read_text())
-        best_meta.update({"learner": meta["learner"], **recorded})
-        best.write_text(json.dumps(best_meta, indent=2))
+        best_meta.update({"learner": f"../{LEARNER_FILE}" if args.learner else None, **recorded})
+        best.write_text(dumps_json(best_meta, indent=2))
     print(f"wrote {out}/ (policy.npz, policy.json, curve.csv, curve.png, checkpoints/)")
     return 0
 
 
+LEARNER_FILE = "learner.npz"  # the copy of its learner a train-tracker run folder keeps
+
+
+def learner_file(path: str | Path) -> Path:
+    """The ``learner.npz`` of a learn run folder (or the file itself), which must exist."""
+    p = Path(path)
+    f = p / LEARNER_FILE if p.is_dir() else p
+    if not f.is_file():
+        raise JobError(f"{path}: no learner (expected a learn run folder or its learner.npz)")
+    return f
+
+
+def policy_learner(policy_dir: str | Path, recorded: str | None) -> str | None:
+    """The learner a policy was trained with, from its ``policy.json`` ``learner`` entry.
+
+    Policies keep a copy (``learner.npz``) and name it relative to their folder, so a
+    committed or copied policy finds it anywhere. A policy trained before that names an
+    absolute path on the machine that trained it; where that path is gone the caller is
+    told what to pass instead of failing deep inside the loader.
+    """
+    if recorded is None:
+        return None
+    p = Path(recorded)
+    if not p.is_absolute():
+        p = Path(policy_dir) / p
+    if not p.exists():
+        raise JobError(
+            f"{policy_dir}/policy.json names the learner it was trained with as {recorded}, which is not "
+            "here; pass --learner RUN (the learn run folder the policy was trained with, e.g. the output "
+            "of 'hhmm-gym learn --no-video')"
+        )
+    return str(p)
+
+
 def run_evaluate(args: argparse.Namespace) -> int:
+    at_least("--sequences", args.sequences, 1, "held-out sequences")
+    at_least("--length", args.length, 1, "primitives per sequence")
+    check_seed("--seed", args.seed)
+    if args.learner:
+        learner_file(args.learner)
     policy = NumpyPolicy.load(args.policy)
     root = args.root or policy.meta.get("root", "fixed")
-    learner_dir = args.learner or policy.meta.get("learner")
+    learner_dir = args.learner or policy_learner(args.policy, policy.meta.get("learner"))
     avoid = seen_in_training(learner_dir, [policy], args.length)  # held out: not trained on
     refs, lr = references(learner_dir, args.sequences, args.length, args.seed, avoid=avoid)
     out = new_run_dir(args.out, "eval")
@@ -388,7 +455,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
         print(f"{name:11s} root={root}: {summary_line(res)}")
         if name == "policy" and args.video:
             _video(refs, executed, step_errors, out / "evaluation.mp4", tracked=tracked)
-    (out / "evaluation.json").write_text(json.dumps(report, indent=2, default=float))
+    (out / "evaluation.json").write_text(dumps_json(report, indent=2))
     print(f"wrote {out}/evaluation.json" + (" and evaluation.mp4" if args.video else ""))
     return 0
 

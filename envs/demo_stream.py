@@ -157,6 +157,7 @@ class DemoStreamEnv(gym.Env):
         if observation not in ("features", "markers"):
             raise ValueError(f"observation must be 'features' or 'markers', got {observation!r}")
         self.observation = observation
+        self.marker_noise = float(marker_noise)  # what the online IK's smoothness prior must expect
         self._faults = {
             "noise_mm": float(marker_noise),
             "dropout": float(marker_dropout),

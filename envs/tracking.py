@@ -77,6 +77,12 @@ def position_controlled_model(
     return spec.compile()
 
 
+# Bounds that keep one step() short: frames per second the physics runs whole substeps of, and
+# frames of the reference the observation looks ahead (each adds 59 numbers).
+MIN_RATE, MAX_RATE = 1.0, 1000.0
+MAX_LOOKAHEAD = 300
+
+
 class TrackingEnv(gym.Env):
     """Follow a reference motion with the simulated CMU humanoid.
 
@@ -270,17 +276,34 @@ class TrackingEnv(gym.Env):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if termination not in ("joint", "pose"):
             raise ValueError(f"termination must be 'joint' (v0) or 'pose' (v1), got {termination!r}")
-        if int(lookahead) < 1:
-            raise ValueError(f"lookahead must be >= 1, got {lookahead}")
         for name, v in (
+            ("lookahead", lookahead),
             ("rate", rate),
             ("action_scale", action_scale),
             ("kp_scale", kp_scale),
             ("max_joint_error", max_joint_error),
             ("max_pose_error", max_pose_error),
+            ("action_filter", action_filter),
         ):
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v}")
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise TypeError(f"{name} must be a number, got {type(v).__name__} {v!r}")
+        if int(lookahead) != lookahead or not 1 <= lookahead <= MAX_LOOKAHEAD:
+            raise ValueError(
+                f"lookahead must be a whole number of frames in [1, {MAX_LOOKAHEAD}], got {lookahead}"
+            )
+        if not (np.isfinite(rate) and MIN_RATE <= rate <= MAX_RATE):
+            raise ValueError(
+                f"rate must be in [{MIN_RATE}, {MAX_RATE}] frames per second (the physics runs whole "
+                f"substeps per frame), got {rate}"
+            )
+        for name, v in (
+            ("action_scale", action_scale),
+            ("kp_scale", kp_scale),
+            ("max_joint_error", max_joint_error),
+            ("max_pose_error", max_pose_error),
+        ):
+            if not (np.isfinite(v) and 0 < v <= 1e6):
+                raise ValueError(f"{name} must be a finite number in (0, 1e6], got {v}")
         self.root, self.rate, self.lookahead = root, float(rate), int(lookahead)
         self.action_scale, self.max_joint_error = float(action_scale), float(max_joint_error)
         self.termination, self.max_pose_error = termination, float(max_pose_error)

@@ -39,6 +39,8 @@ def join(trajectories: list[np.ndarray], blend: int = 10) -> np.ndarray:
     """
     if not trajectories:
         raise ValueError("nothing to join")
+    if int(blend) != blend or blend < 0:
+        raise ValueError(f"blend must be a whole number of frames >= 0, got {blend}")
     if len(trajectories[0]) < 2:
         raise ValueError("every trajectory needs at least 2 frames")
     out = [np.asarray(trajectories[0], dtype=np.float64)]

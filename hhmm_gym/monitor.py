@@ -23,6 +23,10 @@ standard deviations) serves them all:
   transition from the previous segment's primitive under the upper HMM,
   against the surprise of the transitions the learner watched (within runs
   not broken by idle or unknown segments, rows the upper HMM trained only).
+  A transition the learner watched (:func:`watched_transitions`: the watched
+  stream as the final library recognises it) scores at most 1, though the
+  upper HMM's rows lack it: they learned online, from partial sequences cut
+  wherever a segment was not yet known, often at a change of exercise.
 
 Flags, when a signal passes its threshold: ``"unknown movement"`` (no
 primitive accepts the segment), ``"unusual order"`` and ``"unusual
@@ -95,6 +99,36 @@ class MonitorConfig:
                 raise ValueError(f"MonitorConfig.{name} must be a finite number > 0, got {v!r}")
         if int(self.smooth) != self.smooth or self.smooth < 3:
             raise ValueError(f"MonitorConfig.smooth must be an integer >= 3, got {self.smooth!r}")
+
+
+def watched_transitions(ids: list[int | None], n: int) -> np.ndarray:
+    """How often each primitive came right after each other in the watched stream.
+
+    ``ids`` is the watched stream recognised by the final library
+    (:func:`~hhmm_gym.evaluation.recognition.recognise_watched`). The upper
+    HMM learned online, from partial sequences cut wherever a segment was
+    unknown at the time: a transition whose segment was only recognised
+    later (often the first repetition of a new exercise, a change of
+    exercise) is here but in none of its rows.
+
+    Parameters
+    ----------
+    ids : list of int or None
+        Each watched segment's primitive (None: idle or unknown), in stream order.
+    n : int
+        Size of the table (primitive ids run below it).
+
+    Returns
+    -------
+    ndarray of int, shape (n, n)
+        ``[a, b]``: how often segment ``b`` directly followed segment ``a`` (no idle
+        or unknown segment between).
+    """
+    counts = np.zeros((n, n), dtype=np.int64)
+    for a, b in zip(ids[:-1], ids[1:], strict=True):
+        if a is not None and b is not None and 0 <= a < n and 0 <= b < n:
+            counts[a, b] += 1
+    return counts
 
 
 def roughness(x: np.ndarray, smooth: int = 5) -> float:
@@ -242,6 +276,7 @@ class ActivityMonitor:
             )
         self._stats: dict[int, tuple[tuple, PrimitiveStats]] = {}
         self._order: tuple[tuple, tuple[float, float] | None] | None = None
+        self._watched: np.ndarray | None = None  # transitions in the watched stream (_calibrate_order)
         self.thresholds = {k: float(self.config.threshold) for k in SIGNALS}
         self.reset()
 
@@ -368,6 +403,7 @@ class ActivityMonitor:
 
     def _calibrate_order(self) -> tuple[float, float] | None:
         ids = recognise_watched(self.learner)
+        self._watched = watched_transitions(ids, self.upper.transmat_.shape[0])
         s = []
         for a, b in zip(ids[:-1], ids[1:], strict=True):
             if a is not None and b is not None and self._trained(a):
@@ -381,6 +417,22 @@ class ActivityMonitor:
 
     def _surprise(self, a: int, b: int) -> float:
         return float(-np.log(max(self.upper.transmat_[a, b], 1e-300)))
+
+    def _order_z(self, a: int, b: int, order: tuple[float, float]) -> tuple[float, float]:
+        """The surprise of ``a -> b`` and its z against the watched transitions.
+
+        The upper HMM learned online, within partial sequences cut wherever a
+        segment was not yet known (often at a change of exercise), so a
+        transition the learner watched may be in none of them and its row give
+        it almost nothing. Watched, it is not unusual when it comes again: its z
+        is at most 1.
+        """
+        sur = self._surprise(a, b)
+        z = (sur - order[0]) / order[1]
+        w = self._watched
+        if w is not None and a < len(w) and b < len(w) and w[a, b] > 0:
+            z = min(z, 1.0)
+        return sur, z
 
     # ------------------------------------------------------------------ streaming
     def push(self, frame: np.ndarray) -> list[MonitorReport]:
@@ -453,8 +505,7 @@ class ActivityMonitor:
             and self.order is not None
             and self._trained(self._prev)
         ):
-            sur = self._surprise(self._prev, best)
-            rep.z["order"] = (sur - self.order[0]) / self.order[1]
+            sur, rep.z["order"] = self._order_z(self._prev, best, self.order)
             self._run.append(sur)
         th = self.thresholds
         rep.level = float(max(v / th[k] for k, v in excess(rep.z).items()))

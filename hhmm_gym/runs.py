@@ -19,10 +19,15 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import json
 import logging
+import math
 import os
 from datetime import datetime
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 log = logging.getLogger(__name__)
 LOCK = ".hhmm-gym.lock"
@@ -37,8 +42,10 @@ RUN_OUTPUTS = (
     "primitive_*.mp4",
     "learner.npz.*.tmp",
 )
-# Files only a run writes: a folder without one of them is not a run's, whatever else it holds.
-RUN_MARKERS = ("learner.npz", "report.json")
+#: The file every command writes first into the folder it makes or takes: what says a folder is a
+#: run's (``--overwrite`` empties no other). JSON: format, version and the command.
+RUN_MARK = ".hhmm-gym-run"
+RUN_MARK_FORMAT = ("hhmm-gym/run-folder", 1)
 ORPHANS = "learner.npz.*.tmp"  # what a write killed midway leaves (persistence.save_state)
 
 
@@ -95,6 +102,87 @@ def output_header(kind: str, version: int, settings: dict) -> dict:
     }
 
 
+def _finite(obj: Any) -> Any:
+    """``obj`` with numpy scalars and arrays as Python values and every NaN or infinity as None."""
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _finite(obj.tolist())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    return obj
+
+
+def dumps_json(obj: Any, indent: int | None = 2) -> str:
+    """``obj`` as strict JSON: a figure that is NaN or infinite (nothing measured) is written ``null``.
+
+    ``json.dumps`` writes bare ``NaN`` and ``Infinity`` tokens, which are not JSON
+    and which most readers other than Python's refuse; every JSON file the command
+    line and the scripts write goes through here instead.
+
+    Parameters
+    ----------
+    obj : JSON-able data, numpy scalars and arrays allowed
+    indent : int or None
+
+    Returns
+    -------
+    str
+    """
+    return json.dumps(_finite(obj), indent=indent, allow_nan=False, default=str)
+
+
+#: CSV outputs (format name, version), each written with :func:`csv_header` as its first line.
+CSV_FORMATS = {
+    "assignments.csv": ("hhmm-gym/assignments", 1),
+    "curve.csv": ("hhmm-gym/tracking-curve", 1),
+    "results.csv": ("hhmm-gym/sweep-results", 1),
+}
+
+
+def csv_header(name: str) -> str:
+    """The first line of CSV output ``name``: ``# format: hhmm-gym/<kind>, version: N``.
+
+    A ``#`` comment, which ``pandas.read_csv(path, comment="#")`` and
+    ``numpy.genfromtxt`` skip; :func:`read_csv` checks it. The column header
+    follows on the next line.
+    """
+    kind, version = CSV_FORMATS[name]
+    return f"# format: {kind}, version: {version}\n"
+
+
+def read_csv(path: str | Path) -> list[dict[str, str]]:
+    """The rows of a CSV output (:data:`CSV_FORMATS`), checked against its format line.
+
+    Files written before the format line was added (no leading ``#``) are read as version 1.
+
+    Raises
+    ------
+    ValueError
+        The format line names another format or a newer version.
+    """
+    import csv
+
+    path = Path(path)
+    lines = path.read_text().splitlines()
+    if lines and lines[0].startswith("#"):
+        kind, version = CSV_FORMATS.get(path.name, (None, 1))
+        head = dict(part.strip().split(": ", 1) for part in lines[0].lstrip("# ").split(",") if ": " in part)
+        if kind is not None and (head.get("format") != kind or int(head.get("version", 0)) > version):
+            raise ValueError(
+                f"{path} is {head.get('format')} version {head.get('version')}; "
+                f"this hhmm-gym reads {kind} version {version}"
+            )
+        lines = lines[1:]
+    return list(csv.DictReader(lines))
+
+
 def command_settings(args) -> dict:
     """A command's parsed options (an ``argparse.Namespace``) as JSON-able settings."""
     out = {}
@@ -116,26 +204,103 @@ class JobError(ValueError):
 _created: list[Path] = []  # folders new_run_dir made, removed again if a failed command left them empty
 
 
-def new_run_dir(out: str | Path | None, name: str) -> Path:
+def new_run_dir(out: str | Path | None, name: str, resume: bool = False) -> Path:
     """The run folder ``out`` (default ``runs/<name>-<time>``), created if needed.
 
-    A folder made here and left empty when the command fails is removed by
-    :func:`drop_empty_run_dirs`, which the command line calls at the end of every command.
+    An existing folder must be empty (or, with ``resume``, a run of ``name``'s):
+    a command never writes over what a folder already holds. A folder made
+    here and left empty when the command fails is removed by
+    :func:`drop_empty_run_dirs`, which the command line calls at the end of
+    every command.
+
+    Raises
+    ------
+    RunFolderError
+        ``out`` is a file, lies below one, cannot be made, or holds files.
     """
     path = Path(out) if out is not None else Path("runs") / f"{name}-{datetime.now():%Y%m%d-%H%M%S}"
     if path.exists() and not path.is_dir():
         raise RunFolderError(f"{path} is a file, not a run folder")
+    if not resume:
+        refuse_taken(path)
     if not path.exists():
+        _make(path)
         _created.append(path)
-    path.mkdir(parents=True, exist_ok=True)
+    mark_run_folder(path, name)
     return path
+
+
+def refuse_taken(out: str | Path | None) -> None:
+    """Refuse an ``--out`` that already holds files, before a command spends time on its work.
+
+    Raises
+    ------
+    RunFolderError
+        ``out`` is a file, or a folder that is not empty.
+    """
+    if out is None:
+        return
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise RunFolderError(f"{path} is a file, not a run folder")
+    if path.is_dir():
+        held = sorted(p.name for p in path.iterdir())
+        if held:
+            names = ", ".join(held[:5]) + (", ..." if len(held) > 5 else "")
+            raise RunFolderError(
+                f"{path} already holds files ({names}); give another --out (a new or empty folder)"
+            )
+
+
+def _make(path: Path) -> None:
+    """``mkdir -p`` with the reasons it fails said as a :class:`RunFolderError`."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except (NotADirectoryError, FileExistsError):
+        raise RunFolderError(f"cannot make {path}: a part of that path is a file, not a folder") from None
+    except PermissionError:
+        raise RunFolderError(f"cannot make {path}: permission denied; give an --out you can write") from None
+    except OSError as exc:
+        raise RunFolderError(f"cannot make {path}: {exc.strerror or exc}") from None
+
+
+def mark_run_folder(path: Path, command: str) -> None:
+    """Write :data:`RUN_MARK` into ``path`` (once): the folder is a run's from now on."""
+    mark = path / RUN_MARK
+    if not mark.exists():
+        kind, version = RUN_MARK_FORMAT
+        mark.write_text(json.dumps({"format": kind, "version": version, "command": command}) + "\n")
+
+
+def is_run_folder(path: Path) -> bool:
+    """Whether ``path`` was made by a command (it holds a readable :data:`RUN_MARK`), or is a ``learn``
+    run from before the mark (it holds a learner.npz that reads as one)."""
+    mark = path / RUN_MARK
+    if mark.is_file():
+        try:
+            doc = json.loads(mark.read_text())
+        except (OSError, ValueError):
+            return False
+        return isinstance(doc, dict) and doc.get("format") == RUN_MARK_FORMAT[0]
+    learner = path / "learner.npz"
+    if not learner.is_file():
+        return False
+    from .learner import FORMAT, FORMAT_VERSION
+    from .persistence import FormatError, read_meta
+
+    try:
+        read_meta(learner, FORMAT, FORMAT_VERSION)
+    except (FormatError, OSError, ValueError):
+        return False
+    return True
 
 
 def drop_empty_run_dirs() -> None:
     """Remove the folders :func:`new_run_dir` made that are still empty."""
     while _created:
         path = _created.pop()
-        if path.is_dir() and not any(path.iterdir()):
+        if path.is_dir() and all(p.name == RUN_MARK for p in path.iterdir()):
+            (path / RUN_MARK).unlink(missing_ok=True)
             path.rmdir()
 
 
@@ -157,6 +322,9 @@ class RunFolder:
         ``--out ~ --overwrite`` deletes nothing.
     outputs : tuple of str
         Glob patterns of the files a run writes.
+    options : tuple of str
+        The command's options that take a folder holding a run (``--resume``,
+        ``--overwrite``), named in the refusal; none for a command without them.
 
     Raises
     ------
@@ -184,6 +352,7 @@ class RunFolder:
         resume: bool = False,
         overwrite: bool = False,
         outputs: tuple[str, ...] = RUN_OUTPUTS,
+        options: tuple[str, ...] = (),
     ) -> None:
         if out is None:
             out = Path("runs") / f"{name}-{datetime.now():%Y%m%d-%H%M%S}"
@@ -191,22 +360,26 @@ class RunFolder:
         if self.path.exists() and not self.path.is_dir():
             raise RunFolderError(f"{self.path} is a file, not a run folder")
         self.created = not self.path.exists()
-        self.path.mkdir(parents=True, exist_ok=True)
+        _make(self.path)
         self._lock = self.path / LOCK
         self._fd: int | None = None
         self._take_lock()
         try:
-            held = [p for p in self.path.iterdir() if p.name != LOCK]
+            held = [p for p in self.path.iterdir() if p.name not in (LOCK, RUN_MARK)]
             if held and not resume:
                 names = ", ".join(sorted(p.name for p in held)[:5]) + (", ..." if len(held) > 5 else "")
                 if not overwrite:
+                    offer = " or ".join(
+                        {"--resume": "--resume it", "--overwrite": "--overwrite to replace it"}[o]
+                        for o in options
+                    )
                     raise RunFolderError(
-                        f"{self.path} already holds a run ({names}); "
-                        "give another --out, --resume it, or --overwrite to replace it"
+                        f"{self.path} already holds a run or other files ({names}); give another --out"
+                        + (f", {offer}" if offer else "")
                     )
                 foreign = [p for p in held if not (p.is_file() and any(p.match(g) for g in outputs))]
-                if not any((self.path / m).is_file() for m in RUN_MARKERS):
-                    foreign = foreign or held
+                if not is_run_folder(self.path):  # a run's names in a folder no run made are a user's
+                    foreign = held
                 if foreign:
                     listed = ", ".join(sorted(p.name for p in foreign)[:5])
                     raise RunFolderError(
@@ -217,6 +390,7 @@ class RunFolder:
                     p.unlink()
                 log.info("removed the previous run's outputs from %s", self.path)
             self._clean_orphans()  # the folder is ours now
+            mark_run_folder(self.path, name)
         except BaseException:
             self.release()
             raise
@@ -271,8 +445,13 @@ class RunFolder:
             self._lock.unlink(missing_ok=True)  # while still holding it: nobody else owns this file
             os.close(self._fd)
             self._fd = None
-        if self.created and self.path.is_dir() and not any(self.path.iterdir()):
-            self.path.rmdir()
+        if self.path.is_dir():
+            left = list(self.path.iterdir())
+            if all(p.name == RUN_MARK for p in left):  # nothing written: leave the folder as it was
+                for p in left:
+                    p.unlink()
+                if self.created:
+                    self.path.rmdir()
 
     def __enter__(self) -> RunFolder:
         return self

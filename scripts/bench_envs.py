@@ -16,7 +16,6 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import mujoco
@@ -24,6 +23,7 @@ import numpy as np
 
 import envs  # noqa: F401
 from envs import DemoStreamEnv, TrackingEnv
+from hhmm_gym.runs import dumps_json
 
 
 def rate(fn, n: int, repeats: int) -> float:
@@ -109,7 +109,7 @@ def main() -> None:
         )
     if args.json:
         with open(args.json, "w") as f:
-            json.dump(out, f, indent=2)
+            f.write(dumps_json(out, indent=2))
 
 
 if __name__ == "__main__":

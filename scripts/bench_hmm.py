@@ -15,7 +15,6 @@ numpy reference loops and the compiled (numba) ones. Usage:
 from __future__ import annotations
 
 import argparse
-import json
 import time
 import warnings
 
@@ -24,6 +23,7 @@ from hmmlearn import hmm as hl
 
 from hhmm_gym import backend
 from hhmm_gym.hmm import GaussianHMM, ModelBank
+from hhmm_gym.runs import dumps_json
 
 
 def make_model(rng: np.random.Generator, n_states: int = 10, n_features: int = 62) -> GaussianHMM:
@@ -71,7 +71,7 @@ def main() -> None:
             out[name] = run_cases(args.repeats)
     if args.json:
         with open(args.json, "w") as f:
-            json.dump(out, f, indent=2)
+            f.write(dumps_json(out, indent=2))
 
 
 def run_cases(repeats: int) -> dict[str, dict[str, float]]:

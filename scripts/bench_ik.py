@@ -26,7 +26,6 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -39,6 +38,7 @@ from hhmm_gym.motion.amc import default_data_dir
 from hhmm_gym.motion.humanoid import hinge_names
 from hhmm_gym.motion.ik import IKConfig, MarkerIK
 from hhmm_gym.motion.markers import marker_model, marker_names, markers_from_motion
+from hhmm_gym.runs import dumps_json
 
 CONDITIONS = {"clean": {}, "5 mm noise + 10% dropouts": {"noise_mm": 5.0, "dropout": 0.1}}
 
@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> None:
             print(f"{name + ' / ' + cname:52s} {cells[0]}   {cells[1]}  {case['speed_ratio']:.1f}x")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(doc, indent=1))
+        args.json.write_text(dumps_json(doc, indent=1))
 
 
 if __name__ == "__main__":

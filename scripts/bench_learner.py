@@ -26,7 +26,6 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -41,6 +40,7 @@ from envs.sources import load_source
 from hhmm_gym import backend
 from hhmm_gym.motion import pose_features
 from hhmm_gym.primitives import PrimitiveLibrary
+from hhmm_gym.runs import dumps_json
 
 RATE = 30.0
 CMU = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu"
@@ -270,7 +270,7 @@ def main() -> None:
         results["compile"] = compile_case()
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(results, indent=2))
+        args.json.write_text(dumps_json(results, indent=2))
         print(f"wrote {args.json}")
 
 

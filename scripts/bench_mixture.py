@@ -22,7 +22,6 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -34,6 +33,7 @@ from hhmm_gym.hmm import FactorialHMM, GaussianHMM
 from hhmm_gym.hmm.mixture import GMMHMM
 from hhmm_gym.motion import load_amc, markov_script, pose_features
 from hhmm_gym.motion.amc import default_data_dir
+from hhmm_gym.runs import dumps_json
 from hhmm_gym.segmentation import segment_offline
 
 FLOOR = 0.06**2
@@ -165,7 +165,7 @@ def main() -> None:
         f"hmmlearn {c['hmmlearn'] * 1e3:.1f} ms (hmmlearn / ours = {c['ratio_hmmlearn_over_ours']:.2f})"
     )
     if args.json:
-        args.json.write_text(json.dumps(result, indent=1))
+        args.json.write_text(dumps_json(result, indent=1))
         print(f"wrote {args.json}")
 
 

@@ -21,7 +21,6 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_v] = "1"
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -31,6 +30,7 @@ import ruptures as rpt  # noqa: E402
 from hhmm_gym import backend  # noqa: E402
 from hhmm_gym.metrics import label_changes  # noqa: E402
 from hhmm_gym.motion import load_cmu_trial, pose_features  # noqa: E402
+from hhmm_gym.runs import dumps_json  # noqa: E402
 from hhmm_gym.segmentation import OnlineSegmenter, segment_offline  # noqa: E402
 
 RATE = 30.0
@@ -102,7 +102,7 @@ def main() -> None:
         )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(out, indent=2))
+        args.json.write_text(dumps_json(out, indent=2))
         print(f"wrote {args.json}")
 
 

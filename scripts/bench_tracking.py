@@ -22,13 +22,13 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 from agents.tracker import NumpyPolicy, ZeroPolicy, env_settings, evaluate, sequence_accuracy
 from agents.tracker_job import references, seen_in_training, summary_line
+from hhmm_gym.runs import dumps_json
 
 
 def main() -> None:
@@ -88,7 +88,7 @@ def main() -> None:
             print(f"root={root:5s} {name:32s} {summary_line(res)}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(out, indent=2, default=float))
+        Path(args.json).write_text(dumps_json(out, indent=2))
         print(f"wrote {args.json}")
 
 

@@ -17,13 +17,13 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import json
 import time
 import warnings
 
 import numpy as np
 from hmmlearn.base import BaseHMM
 
+from hhmm_gym.runs import dumps_json
 from hhmm_gym.upper import UpperHMM
 
 
@@ -113,7 +113,7 @@ def main() -> None:
     )
     if args.json:
         with open(args.json, "w") as f:
-            json.dump(out, f, indent=2)
+            f.write(dumps_json(out, indent=2))
 
 
 if __name__ == "__main__":

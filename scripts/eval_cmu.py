@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import time
 from collections import Counter
 from pathlib import Path
@@ -54,6 +53,7 @@ from agents.sweep import (
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.metrics import label_changes, strict_scores
 from hhmm_gym.motion.amc import default_data_dir
+from hhmm_gym.runs import dumps_json
 
 
 def baselines(F: np.ndarray, true: np.ndarray, k: int, seed: int = 0) -> dict[str, dict]:
@@ -290,7 +290,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         indent = 2 if len(results) == 1 else None  # a grid: one line, it is read by programs
-        args.json.write_text(json.dumps(doc, indent=indent, default=float))
+        args.json.write_text(dumps_json(doc, indent=indent))
         print(f"\nwrote {args.json}")
     if args.markdown:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)

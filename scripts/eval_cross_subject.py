@@ -38,7 +38,6 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from collections import Counter
 from pathlib import Path
@@ -51,6 +50,7 @@ from hhmm_gym.evaluation.body_parts import PARTS, part_log_likelihood
 from hhmm_gym.evaluation.order_report import segment_motion
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.motion.amc import default_data_dir
+from hhmm_gym.runs import dumps_json
 
 
 def segments_of(rec: dict, cfg) -> list[dict]:
@@ -283,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
     print(md)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(doc, indent=1))
+        args.json.write_text(dumps_json(doc, indent=1))
     if args.markdown:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(md)

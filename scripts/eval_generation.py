@@ -21,12 +21,13 @@ fold of each case, the pictures in ``results/generation/<case>/``.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from hhmm_gym.runs import dumps_json
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -279,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
         "seconds": time.perf_counter() - t0,
     }
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "eval_generation.json").write_text(json.dumps({**meta, "runs": full}))
+    (args.out / "eval_generation.json").write_text(dumps_json({**meta, "runs": full}, indent=None))
     (args.out / "eval_generation.md").write_text(markdown(rows, meta))
     print(f"wrote {args.out / 'eval_generation.json'} and {args.out / 'eval_generation.md'}")
     return 0

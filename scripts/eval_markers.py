@@ -24,7 +24,6 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -37,6 +36,7 @@ from hhmm_gym.motion.humanoid import hinge_names, hinge_ranges
 from hhmm_gym.motion.ik import IKConfig, MarkerIK
 from hhmm_gym.motion.markers import markers_from_motion
 from hhmm_gym.primitives import LibraryConfig, PrimitiveLibrary
+from hhmm_gym.runs import dumps_json
 
 CONDITIONS = {
     "clean": {},
@@ -137,7 +137,7 @@ def main() -> None:
         )
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(out, indent=2))
+        Path(args.json).write_text(dumps_json(out, indent=2))
         print(f"\nwrote {args.json}")
 
 

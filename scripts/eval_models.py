@@ -35,7 +35,6 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from collections import defaultdict
@@ -52,6 +51,7 @@ from hhmm_gym.motion import paper_protocol, pose_features
 from hhmm_gym.motion.amc import default_data_dir
 from hhmm_gym.motion.synthetic import PRIMITIVES, markov_script
 from hhmm_gym.primitives import LibraryConfig, PrimitiveLibrary
+from hhmm_gym.runs import dumps_json
 
 MODELS = ("hmm", "gmm-hmm", "fhmm")
 PAIRS = [(p.name, r.name) for p in PRIMITIVES.values() for r in PRIMITIVES.values() if p.end == r.start]
@@ -305,7 +305,7 @@ def main(argv: list[str] | None = None) -> None:
     print("\n" + text)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(doc, indent=1))
+        args.json.write_text(dumps_json(doc, indent=1))
     if args.markdown:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(text)

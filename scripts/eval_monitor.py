@@ -26,7 +26,6 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -37,7 +36,7 @@ from tqdm import tqdm
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.monitor import ActivityMonitor, MonitorConfig
 from hhmm_gym.motion.anomalies import KINDS, anomalous_stream, normal_features
-from hhmm_gym.runs import output_header
+from hhmm_gym.runs import dumps_json, output_header
 
 RATE = 30.0
 RIGHT_FLAG = {
@@ -237,7 +236,7 @@ def main() -> None:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         head = output_header("hhmm-gym/eval-monitor", 1, vars(args))
-        args.json.write_text(json.dumps({**head, "summary": summary, "runs": runs}, indent=1, default=str))
+        args.json.write_text(dumps_json({**head, "summary": summary, "runs": runs}, indent=1))
         print(f"wrote {args.json}")
     if args.markdown:
         args.markdown.write_text(md)

@@ -23,7 +23,6 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from collections import Counter
 from pathlib import Path
@@ -40,6 +39,7 @@ from hhmm_gym.motion.amc import default_data_dir
 from hhmm_gym.motion.synthetic import markov_script
 from hhmm_gym.primitives import LibraryConfig, PrimitiveLibrary
 from hhmm_gym.primitives.plot import plot_tree
+from hhmm_gym.runs import dumps_json
 
 RATE = 30.0
 STREAM = LearnerConfig(rate=RATE)  # the segmenter's settings: the defaults
@@ -255,7 +255,7 @@ def main() -> None:
             plot_tree(lib, args.plot / "tree_cmu.png", title="primitive tree, CMU trials")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2, default=float))
+        args.json.write_text(dumps_json(result, indent=2))
         print(f"\nwrote {args.json}")
 
 

@@ -15,7 +15,6 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -25,6 +24,7 @@ import ruptures as rpt
 from hhmm_gym.metrics import boundary_scores, change_recall, label_changes
 from hhmm_gym.motion import load_amc, paper_protocol, pose_features
 from hhmm_gym.motion.amc import default_data_dir
+from hhmm_gym.runs import dumps_json
 from hhmm_gym.segmentation import OnlineSegmenter
 from hhmm_gym.segmentation.plot import plot_segmentation
 from hhmm_gym.segmentation.signal import velocity
@@ -221,7 +221,7 @@ def main() -> None:
             print(f"{'pooled':>8} {n:<22} {'':>7} {r:7.3f}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2))
+        args.json.write_text(dumps_json(result, indent=2))
         print(f"\nwrote {args.json}")
 
 

@@ -22,7 +22,6 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from collections import defaultdict
@@ -33,6 +32,7 @@ import numpy as np
 from agents.tracker import NumpyPolicy, ZeroPolicy, env_settings, evaluate
 from hhmm_gym.motion import load_amc
 from hhmm_gym.motion.amc import default_data_dir
+from hhmm_gym.runs import dumps_json
 
 RATE = 30.0
 REFLEX = [45.0, 8.0, 30.0, 3.0]
@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> None:
     print("\n" + text)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(doc, indent=1, default=float))
+        args.json.write_text(dumps_json(doc, indent=1))
     if args.markdown:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(text)

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import time
 
 import numpy as np
@@ -35,6 +34,7 @@ import numpy as np
 from hhmm_gym.motion import pose_features
 from hhmm_gym.motion.synthetic import IDLE, default_markov_chain, markov_script
 from hhmm_gym.primitives import PrimitiveLibrary, Recognition
+from hhmm_gym.runs import dumps_json
 from hhmm_gym.segmentation import segment_offline
 from hhmm_gym.upper import PartialSequences, TransitionGraph, UpperHMM
 
@@ -217,7 +217,7 @@ def main() -> None:
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump(result, f, indent=2, default=float)
+            f.write(dumps_json(result, indent=2))
 
 
 if __name__ == "__main__":

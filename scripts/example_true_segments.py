@@ -14,12 +14,13 @@ learns from the stream itself, is ``hhmm-gym learn``.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from hhmm_gym.runs import dumps_json
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -83,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     for n in r["primitives"]:
         print(f"{n:>5s} " + " ".join(f"{r['confusion'][n][m]:4d}" for m in r["primitives"]))
     if args.json:
-        args.json.write_text(json.dumps(r, indent=2))
+        args.json.write_text(dumps_json(r, indent=2))
     if args.strip:
         from hhmm_gym.motion.render import save_strip
 

@@ -21,7 +21,6 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -29,6 +28,7 @@ import numpy as np
 
 from hhmm_gym.motion import paper_protocol, pose_features
 from hhmm_gym.primitives import LibraryConfig, PrimitiveLibrary
+from hhmm_gym.runs import dumps_json
 from hhmm_gym.segmentation import OnlineSegmenter
 from hhmm_gym.upper import PartialSequences, UpperHMM, format_table, plot_table
 
@@ -139,7 +139,7 @@ def main() -> None:
     result["incremental_vs_offline_mae"] = mad
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2))
+        args.json.write_text(dumps_json(result, indent=2))
 
 
 if __name__ == "__main__":

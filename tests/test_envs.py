@@ -387,3 +387,29 @@ def test_feedforward_holds_a_pose_against_the_joint_springs_and_follows_a_moveme
     else:
         assert off.min() > 0.012
         assert np.mean(errs) > 0.009
+
+
+def test_a_users_own_envs_folder_shadows_the_ids_and_envs_file_tells(tmp_path):
+    """docs/envs.md: the NamespaceNotFound a user met, its cause, and the documented imports."""
+    import subprocess
+    import sys
+
+    (tmp_path / "envs").mkdir()
+    (tmp_path / "envs" / "__init__.py").write_text("")  # a user's own package of the same name
+    script = (
+        "import gymnasium as gym, envs, hhmm_gym\n"
+        "print(envs.__file__)\n"
+        "try:\n    gym.make('hhmm_gym/Tracking-v2')\n"
+        "except gym.error.NamespaceNotFound:\n    print('not found')\n"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 0, r.stderr[-1000:]
+    assert str(tmp_path) in r.stdout and "not found" in r.stdout
+    ok = "import gymnasium as gym, envs\ngym.register_envs(envs)\n"
+    ok += "print(gym.make('hhmm_gym/Tracking-v2').spec.id)\n"
+    r = subprocess.run(
+        [sys.executable, "-c", ok], cwd=tmp_path.parent, capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 0 and "hhmm_gym/Tracking-v2" in r.stdout, r.stderr[-1000:]

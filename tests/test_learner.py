@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import zipfile
 
@@ -14,6 +13,7 @@ from agents.cli import main
 from hhmm_gym.motion import markov_script, paper_protocol, pose_features
 from hhmm_gym.persistence import FormatError
 from hhmm_gym.primitives import LibraryConfig
+from hhmm_gym.runs import read_csv
 
 
 @pytest.fixture(scope="module")
@@ -146,7 +146,8 @@ def test_the_main_job_writes_its_run_folder(tmp_path, capsys):
         rep["n_primitives"] >= 1 and np.isfinite(rep["many_to_one_accuracy"]) and np.isfinite(rep["hamming"])
     )
     assert rep["prediction"]["mse"] > 0 and rep["realtime_factor"] > 1
-    rows = list(csv.DictReader(open(out / "assignments.csv")))
+    assert (out / "assignments.csv").read_text().startswith("# format: hhmm-gym/assignments, version: 1\n")
+    rows = read_csv(out / "assignments.csv")
     assert len(rows) == rep["frames"] and rows[0].keys() == {
         "frame",
         "source_frame",
@@ -243,3 +244,58 @@ def test_a_learner_saved_with_the_unused_library_seed_loads(tmp_path):
     assert found  # the file really holds a LibraryConfig with a seed
     back = IncrementalHHMMLearner.load(old)
     assert not hasattr(back.library.config, "seed") and back.n_frames == lr.n_frames
+
+
+# ------------------------------------------------ frames at the boundary (issue 38, API)
+def test_a_reused_frame_buffer_gives_what_fresh_frames_give(stream):
+    """A caller that reads every frame into one buffer (as a sensor loop does) gets the same learner."""
+    m, F = stream
+    fresh, reused = IncrementalHHMMLearner(), IncrementalHHMMLearner()
+    buf = np.empty(F.shape[1])
+    for t in range(400):
+        fresh.observe(F[t].copy(), m.label_name(t))
+        fresh.act(F[t].copy())
+        buf[:] = F[t]
+        reused.observe(buf, m.label_name(t))
+        reused.act(buf)
+    assert reused.prediction == fresh.prediction and reused.prediction["copy_sse"] > 0
+    assert reused.segments == fresh.segments
+    for a, b in zip(reused._recent, fresh._recent, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def _strings(x):
+    return x.astype(str)
+
+
+def _object_strings(x):
+    return np.array([str(v) for v in x], dtype=object)
+
+
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda x: x.astype(complex), "complex"),
+        (lambda x: x + 1e-3j, "complex"),
+        (_strings, "text"),
+        (lambda x: [str(v) for v in x], "text"),
+        (_object_strings, "text"),
+        (lambda x: np.full(len(x), np.datetime64("2024-01-01", "D")), "date"),
+        (lambda x: np.full(len(x), np.timedelta64(1, "s")), "date"),
+    ],
+)
+def test_a_frame_that_is_not_real_numbers_is_refused_and_changes_nothing(stream, make, match, recwarn):
+    """Complex numbers, numeric strings and dates are refused at observe() and act(), with what to do."""
+    m, F = stream
+    lr, ref = IncrementalHHMMLearner(), IncrementalHHMMLearner()
+    for t in range(300):
+        if t == 150:
+            with pytest.raises(ValueError, match=match):
+                lr.observe(make(F[t]))
+            with pytest.raises(ValueError, match=match):
+                lr.act(make(F[t]))
+        for learner in (lr, ref):
+            learner.observe(F[t], m.label_name(t))
+            learner.act(F[t])
+    same_model(lr, ref)
+    assert not [w for w in recwarn if "complex" in str(w.message).lower()]

@@ -261,3 +261,31 @@ def test_features_of_ik_match_pose_features_on_clean_markers(paper_slice: Motion
     f = np.array([ik.features(p) for p in mk.positions])
     want = pose_features(paper_slice.slice(0, 5)).values
     assert np.abs(f - want)[:, DETERMINED].max() < 0.03
+
+
+def test_the_streams_marker_noise_reaches_the_online_ik(tmp_path: Path, monkeypatch) -> None:
+    import agents.job
+    from hhmm_gym.runs import read_csv
+
+    made: list[IKConfig] = []
+
+    class Recording(MarkerIK):  # the real IK, remembering its settings
+        def __init__(self, names=None, config=None) -> None:
+            super().__init__(names, config)
+            made.append(self.config)
+
+    monkeypatch.setattr(agents.job, "MarkerIK", Recording)
+    run = tmp_path / "run"
+    argv = ["learn", "--markers", "--marker-noise", "5", "--marker-dropout", "0.1", "--stop-at", "22"]
+    assert main([*argv, "--no-video", "-q", "--out", str(run)]) == 0
+    assert [c.noise_mm for c in made] == [5.0]  # the smoothness prior expects the stream's noise
+    rep = json.loads((run / "report.json").read_text())
+    assert {"AR", "AL"} <= {p.split(":")[-1] for p in rep["primitives"]}
+    counts: dict[str, dict[str, int]] = {}
+    for r in read_csv(run / "assignments.csv"):
+        if r["primitive"] != "-1" and r["label"] in ("AR", "AL"):
+            c = counts.setdefault(r["primitive"], {})
+            c[r["label"]] = c.get(r["label"], 0) + 1
+    for c in counts.values():  # each arm primitive holds one arm
+        if sum(c.values()) > 30:
+            assert max(c.values()) / sum(c.values()) > 0.9, counts

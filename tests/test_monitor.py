@@ -182,3 +182,47 @@ def test_a_learner_that_monitors_judges_each_segment_before_learning_it(tmp_path
     over = [r for r in over if min(r.end, t0 + a.end) > max(r.start, t0 + a.start)]
     assert any("unknown movement" in r.flags for r in over)
     assert mon.reports and all(r in mon.reports for r in over)
+
+
+def test_watched_transitions_count_direct_successions_only():
+    from hhmm_gym.monitor import watched_transitions
+
+    w = watched_transitions([0, 1, None, 2, 1, 2, 7], 3)
+    expect = np.zeros((3, 3), dtype=int)
+    expect[0, 1] = expect[2, 1] = expect[1, 2] = 1  # 1 -> 2 across the idle span is not counted once more
+    np.testing.assert_array_equal(w, expect)
+
+
+def test_a_watched_transition_the_upper_hmm_missed_is_not_an_unusual_order(trained, monkeypatch):
+    """The upper HMM learns online, from partial sequences cut where a segment was not known yet
+    (often at a change of exercise): a transition the learner watched can be missing from its rows."""
+    import copy
+
+    import hhmm_gym.monitor as monitor_module
+    from hhmm_gym.evaluation.recognition import recognise_watched
+
+    def successions(ids):
+        return [(a, b) for a, b in zip(ids[:-1], ids[1:], strict=True) if a is not None and b is not None]
+
+    lr = copy.deepcopy(trained)
+    watched = successions(recognise_watched(lr))
+    F = normal_features(60, np.random.default_rng(2))
+    seen = successions([r.primitive for r in ActivityMonitor(lr).watch(F) if not r.idle])
+    # the rarest watched transition that the monitored stream makes too (a change of exercise is rare)...
+    a, b = min((p for p in set(watched) if p in seen), key=watched.count)
+    A = lr.upper.transmat_
+    A[a, b] = 1e-3  # ...and that the upper HMM's row has not learned
+    A[a] /= A[a].sum()
+
+    def order_flags(mon):
+        reps = [r for r in mon.watch(F) if not r.idle]
+        hits = [r for r, s in zip(reps[1:], reps[:-1], strict=True) if (s.primitive, r.primitive) == (a, b)]
+        assert hits  # the monitored stream makes that transition
+        return sum("unusual order" in r.flags for r in hits), len(hits)
+
+    flagged, n = order_flags(ActivityMonitor(lr))
+    assert flagged == 0, (flagged, n)
+    # without the watched transitions, each one is flagged: the mechanism is what keeps them usual
+    monkeypatch.setattr(monitor_module, "watched_transitions", lambda ids, n: np.zeros((n, n), dtype=int))
+    flagged, n = order_flags(ActivityMonitor(lr))
+    assert flagged >= n // 2, (flagged, n)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import sys
 
@@ -12,6 +11,7 @@ import pytest
 from agents import sweep
 from agents.cli import main
 from hhmm_gym.motion.amc import default_data_dir
+from hhmm_gym.runs import read_csv
 
 DATA = default_data_dir()
 needs_cmu = pytest.mark.skipif(not (DATA / "13_29.amc").exists(), reason="needs ../shared/data/cmu")
@@ -73,8 +73,8 @@ def test_tiny_grid_on_local_ray(tmp_path, capsys: pytest.CaptureFixture) -> None
     out = tmp_path / "sweep"
     argv = ["sweep", "--set", "library.min_exemplars=3,6", "--max-seconds", "20", "--num-cpus", "2"]
     assert main([*argv, "--out", str(out)]) == 0
-    with open(out / "results.csv") as f:
-        rows = list(csv.DictReader(f))
+    assert (out / "results.csv").read_text().startswith("# format: hhmm-gym/sweep-results, version: 1\n")
+    rows = read_csv(out / "results.csv")
     assert [int(r["library.min_exemplars"]) for r in rows] == [3, 6]
     doc = json.loads((out / "results.json").read_text())
     assert (

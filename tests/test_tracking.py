@@ -21,7 +21,7 @@ from agents.tracker import (
 )
 from hhmm_gym.generation import sequence_motion
 from hhmm_gym.motion import markov_script
-from hhmm_gym.runs import JobError
+from hhmm_gym.runs import JobError, read_csv
 from tests.conftest import watched
 
 POLICY = Path(__file__).resolve().parents[1] / "policies" / "tracking_fixed"
@@ -101,8 +101,10 @@ def test_training_checkpoints_resume_and_export_match_sb3(tmp_path):
     (tmp_path / "config.json").write_text(json.dumps(cfg.to_dict()))
     again = export_checkpoint(tmp_path, 512)
     np.testing.assert_allclose(again(raw), ours, atol=1e-6)
-    rows = [line.split(",") for line in (tmp_path / "curve.csv").read_text().split()[1:]]
-    best_steps = int(max(rows, key=lambda r: float(r[3]))[0])  # over both runs, not just the resumed one
+    rows = read_csv(tmp_path / "curve.csv")  # one format line and one header, though written by two runs
+    assert (tmp_path / "curve.csv").read_text().count("# format: hhmm-gym/tracking-curve") == 1
+    best = max(rows, key=lambda r: float(r["normalised_return"]))  # over both runs, not the resumed one
+    best_steps = int(best["steps"])
     assert NumpyPolicy.load(tmp_path / "best").meta["steps"] == best_steps
     with pytest.raises(FileNotFoundError, match="no complete checkpoint"):
         export_checkpoint(tmp_path, 999)
@@ -183,7 +185,7 @@ def test_mocap_clips_cover_the_file(tmp_path):
     assert sum(c.n_frames for c in clips) == whole.n_frames
     assert all(5.0 <= c.duration < 15.0 for c in clips)
     np.testing.assert_array_equal(clips[1].qpos[0], whole.qpos[300])
-    with pytest.raises(JobError, match="no AMC file"):
+    with pytest.raises(JobError, match="no such AMC file"):
         amc_clips([str(tmp_path / "missing.amc")], 10.0)
 
 
@@ -252,6 +254,12 @@ def test_train_tracker_and_evaluate_from_the_command_line(learner, tmp_path):
     assert len({tuple(s) for s in train}) == 8
     assert seen_in_training(str(tmp_path / "learn"), [NumpyPolicy.load(out)], 8) == train + held
     assert NumpyPolicy.load(out / "best").meta["training_sequences"] == train  # the best checkpoint too
+    # the run keeps its learner and names it relative to itself: it works once the learn run is gone
+    assert meta["learner"] == "learner.npz" and (out / "learner.npz").is_file()
+    assert NumpyPolicy.load(out / "best").meta["learner"] == "../learner.npz"
+    import shutil
+
+    shutil.rmtree(tmp_path / "learn")
     ev = tmp_path / "eval"
     assert main(["evaluate", str(out), "--sequences", "1", "--length", "3", "--out", str(ev)]) == 0
     report = json.loads((ev / "evaluation.json").read_text())

@@ -2,7 +2,7 @@
 
 * :mod:`.config`: :class:`TrackerConfig`, :func:`env_settings`, :func:`make_env`;
 * :mod:`.policy`: :class:`NumpyPolicy` (pickle-free export), :class:`ZeroPolicy`, :func:`export`,
-  :func:`export_checkpoint`, :func:`save_sb3`, :func:`load_sb3`, :func:`to_sb3`;
+  :func:`export_checkpoint`, :func:`save_sb3`, :func:`load_sb3`, :func:`load_vecnormalize`, :func:`to_sb3`;
 * :mod:`.training`: :func:`train`, :func:`plot_curve` (callbacks in :mod:`.callbacks`);
 * :mod:`.evaluation`: :func:`evaluate`;
 * :mod:`.metrics`: :func:`recognised_sequence`, :func:`sequence_accuracy`, :func:`edit_distance`.
@@ -19,6 +19,7 @@ from .policy import (
     export,
     export_checkpoint,
     load_sb3,
+    load_vecnormalize,
     save_sb3,
     to_sb3,
 )
@@ -37,6 +38,7 @@ __all__ = [
     "export",
     "export_checkpoint",
     "load_sb3",
+    "load_vecnormalize",
     "make_env",
     "plot_curve",
     "recognised_sequence",

@@ -12,6 +12,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from hhmm_gym.motion import Motion
+from hhmm_gym.runs import csv_header, read_csv
 
 from .config import TrackerConfig
 from .evaluation import evaluate
@@ -26,6 +27,12 @@ CURVE_COLUMNS = [
     "body_error_cm",
     "looks_right",
 ]
+
+
+def curve_columns(path: Path) -> list[str]:
+    """The column names of an existing ``curve.csv`` (after its format line, if it has one)."""
+    lines = [ln for ln in path.read_text().splitlines() if not ln.startswith("#")]
+    return lines[0].split(",") if lines else list(CURVE_COLUMNS)
 
 
 class CurveCallback(BaseCallback):
@@ -50,7 +57,7 @@ class CurveCallback(BaseCallback):
         self.curve_path = out / "curve.csv"
         self.best = -np.inf
         if resume and self.curve_path.exists() and (out / "best" / "policy.npz").exists():
-            rows = csv.DictReader(self.curve_path.read_text().splitlines())
+            rows = read_csv(self.curve_path)
             self.best = max((float(r["normalised_return"]) for r in rows), default=-np.inf)
 
     def _on_step(self) -> bool:
@@ -68,10 +75,11 @@ class CurveCallback(BaseCallback):
         )
         new = not self.curve_path.exists()
         # a run resumed from before the body columns keeps its own columns
-        cols = CURVE_COLUMNS if new else self.curve_path.read_text().splitlines()[0].split(",")
+        cols = CURVE_COLUMNS if new else curve_columns(self.curve_path)
         with open(self.curve_path, "a", newline="") as f:
             w = csv.writer(f)
             if new:
+                f.write(csv_header("curve.csv"))
                 w.writerow(cols)
             w.writerow([self.num_timesteps, *(res[k] for k in cols[1:])])
         if res["normalised_return"] > self.best:  # the best so far on the held-out sequences

@@ -38,7 +38,7 @@ class TrackerConfig:
     before these existed the v0 settings they trained with. ``ent_coef``: the
     entropy bonus (None: the algorithm's default, 0 for PPO and "auto" for
     SAC). ``tensorboard_log``: a folder for SB3's TensorBoard logs (needs
-    ``pip install tensorboard``).
+    the ``train`` extra: ``pip install -e '.[train]'``).
     """
 
     root: str = "fixed"
@@ -101,7 +101,8 @@ class TrackerConfig:
 
         if self.tensorboard_log and importlib.util.find_spec("tensorboard") is None:
             raise ValueError(
-                "tensorboard_log needs TensorBoard: pip install tensorboard (or leave tensorboard_log unset)"
+                "tensorboard_log needs TensorBoard: pip install -c constraints.txt -e '.[train]' (or leave "
+                "tensorboard_log unset)"
             )
 
 

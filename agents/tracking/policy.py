@@ -19,10 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
+from hhmm_gym.runs import dumps_json
+
 from .config import TrackerConfig, config_from_saved
 
 POLICY_FORMAT = "hhmm-gym-tracking-policy"
 POLICY_VERSION = 1
+
+
+ACTIVATIONS = ("tanh", "relu")  # PPO's hidden layers, SAC's
 
 
 class NumpyPolicy:
@@ -44,6 +49,39 @@ class NumpyPolicy:
         self.layers, self.obs_mean, self.obs_var = layers, obs_mean, obs_var
         self.clip_obs, self.epsilon, self.activation, self.squash = clip_obs, epsilon, activation, squash
         self.meta = meta or {}
+        self._check()
+
+    def _check(self) -> None:
+        """Refuse what would act wrongly later: an unknown activation, NaN weights, shapes that do
+        not chain from the observation to 56 actions."""
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {', '.join(ACTIVATIONS)}, got {self.activation!r}")
+        if not isinstance(self.squash, (bool, np.bool_)):
+            raise ValueError(f"squash must be true or false, got {self.squash!r}")
+        for name, v in (("clip_obs", self.clip_obs), ("epsilon", self.epsilon)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        mean, var = np.asarray(self.obs_mean), np.asarray(self.obs_var)
+        if mean.ndim != 1 or var.shape != mean.shape:
+            raise ValueError(
+                f"obs_mean and obs_var must be vectors of one length, got {mean.shape}, {var.shape}"
+            )
+        if not (np.isfinite(mean).all() and np.isfinite(var).all() and (var >= 0).all()):
+            raise ValueError("obs_mean and obs_var must be finite, obs_var >= 0")
+        if not self.layers:
+            raise ValueError("a policy needs at least one layer")
+        width = len(mean)
+        for i, (W, b) in enumerate(self.layers):
+            W, b = np.asarray(W), np.asarray(b)
+            if W.ndim != 2 or W.shape[1] != width or b.shape != (W.shape[0],):
+                raise ValueError(
+                    f"layer {i}: weights {W.shape} and bias {b.shape} do not take {width} inputs"
+                )
+            if not (np.isfinite(W).all() and np.isfinite(b).all()):
+                raise ValueError(f"layer {i} holds NaN or infinite weights")
+            width = W.shape[0]
+        if width != 56:
+            raise ValueError(f"the last layer gives {width} actions; the humanoid takes 56")
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Actions, shape (..., 56), in [-1, 1]."""
@@ -94,7 +132,7 @@ class NumpyPolicy:
             "squash": self.squash,
             **self.meta,
         }
-        (folder / "policy.json").write_text(json.dumps(meta, indent=2))
+        (folder / "policy.json").write_text(dumps_json(meta, indent=2))
         return folder
 
     @classmethod
@@ -116,9 +154,12 @@ class NumpyPolicy:
                 f"{folder}: policy format {meta.get('format')} v{meta.get('version')} is not "
                 f"{POLICY_FORMAT} v{POLICY_VERSION}"
             )
-        return cls(
-            layers, mean, var, meta["clip_obs"], meta["epsilon"], meta["activation"], meta["squash"], meta
-        )
+        try:
+            return cls(
+                layers, mean, var, meta["clip_obs"], meta["epsilon"], meta["activation"], meta["squash"], meta
+            )
+        except (KeyError, ValueError) as exc:
+            raise ValueError(f"{folder} does not hold a usable tracking policy: {exc}") from None
 
 
 def export(model, vecnorm, meta: dict) -> NumpyPolicy:
@@ -254,6 +295,39 @@ def to_sb3(policy: NumpyPolicy, folder: str | Path) -> tuple[Path, Path]:
     return save_sb3(model, vecnorm, folder)
 
 
+def load_vecnormalize(path: str | Path, venv, training: bool = False):
+    """SB3's ``VecNormalize`` around ``venv`` with the statistics of a ``vecnormalize.npz``.
+
+    What ``VecNormalize.load(path, venv)`` does for SB3's own pickle, from the
+    project's npz (arrays only: loading it runs no code). ``VecNormalize.load``
+    itself cannot read the npz: it unpickles.
+
+    Parameters
+    ----------
+    path : path
+        A ``vecnormalize.npz`` written by :func:`save_sb3` (keys ``mean``, ``var``, ``count``,
+        ``clip_obs``, ``epsilon``, ``gamma``).
+    venv : VecEnv
+    training : bool
+        Whether the normaliser goes on updating its statistics.
+
+    Returns
+    -------
+    VecNormalize
+        Observations normalised as in training; rewards not.
+    """
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    with np.load(path, allow_pickle=False) as z:
+        vecnorm = VecNormalize(
+            venv, training=training, norm_obs=True, norm_reward=False, clip_obs=float(z["clip_obs"]),
+            gamma=float(z["gamma"]), epsilon=float(z["epsilon"]),
+        )  # fmt: skip
+        vecnorm.obs_rms.mean, vecnorm.obs_rms.var = z["mean"].copy(), z["var"].copy()
+        vecnorm.obs_rms.count = float(z["count"])
+    return vecnorm
+
+
 def load_sb3(folder: str | Path, venv=None, training: bool = False):
     """The SB3 model of a policy folder, and its observation normaliser around ``venv``.
 
@@ -274,7 +348,6 @@ def load_sb3(folder: str | Path, venv=None, training: bool = False):
         None without ``venv``.
     """
     from stable_baselines3 import PPO, SAC
-    from stable_baselines3.common.vec_env import VecNormalize
 
     folder = Path(folder)
     zip_path, stats = folder / "sb3_model.zip", folder / "vecnormalize.npz"
@@ -285,13 +358,7 @@ def load_sb3(folder: str | Path, venv=None, training: bool = False):
     algo = PPO if json.loads((folder / "policy.json").read_text()).get("algo", "ppo") == "ppo" else SAC
     if venv is None:
         return algo.load(str(zip_path), device="cpu"), None
-    with np.load(stats, allow_pickle=False) as z:
-        vecnorm = VecNormalize(
-            venv, training=training, norm_obs=True, norm_reward=False, clip_obs=float(z["clip_obs"]),
-            gamma=float(z["gamma"]), epsilon=float(z["epsilon"]),
-        )  # fmt: skip
-        vecnorm.obs_rms.mean, vecnorm.obs_rms.var = z["mean"].copy(), z["var"].copy()
-        vecnorm.obs_rms.count = float(z["count"])
+    vecnorm = load_vecnormalize(stats, venv, training=training)
     # load with the env (not set_env): the model may have been trained with another number of workers
     return algo.load(str(zip_path), env=vecnorm, device="cpu"), vecnorm
 

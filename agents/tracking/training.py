@@ -8,16 +8,20 @@ checkpoints), the held-out evaluation curve and a progress bar
 
 from __future__ import annotations
 
-import csv
 import logging
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hhmm_gym.motion import Motion
+from hhmm_gym.runs import read_csv
 
 from .config import TrackerConfig, make_env
 from .policy import NumpyPolicy, _meta, export, new_model, save_sb3
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 log = logging.getLogger(__name__)
 
@@ -95,28 +99,77 @@ def plot_curve(csv_path: Path, png: Path) -> Path | None:
     Tracking-v1) body error and the share of frames that look right, against env steps."""
     if not csv_path.exists():
         return None
-    from hhmm_gym.figures import plt, save_figure
+    from hhmm_gym.figures import save_figure
 
-    lines = list(csv.reader(open(csv_path)))
-    head, rows = lines[0], np.array([[float(v) for v in r] for r in lines[1:]])
-    if len(rows) == 0:
+    records = read_csv(csv_path)
+    if not records:
         return None
-    col = {name: rows[:, k] for k, name in enumerate(head)}
+    col = {name: np.array([float(r[name]) for r in records]) for name in records[0]}
+    return save_figure(curve_figure(col), png)
+
+
+def _steps_label(x: float, _pos: object = None) -> str:
+    """Env steps as short tick labels: ``"50k"``, ``"1.2M"``."""
+    for scale, unit in ((1e6, "M"), (1e3, "k")):
+        if abs(x) >= scale:
+            return f"{x / scale:.3g}{unit}"
+    return f"{x:.0f}"
+
+
+def curve_figure(col: dict[str, np.ndarray]) -> Figure:
+    """The figure of :func:`plot_curve`, laid out, as a Figure (not saved, not closed).
+
+    Parameters
+    ----------
+    col : dict of str to ndarray
+        The columns of ``curve.csv``: ``steps``, ``mean_joint_error``,
+        ``normalised_episode_length``, ``normalised_return`` and (runs since
+        Tracking-v1) ``body_error_cm`` and ``looks_right``.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Two or three panels against env steps (ticks as ``50k``, at most six);
+        every panel with two curves has a legend naming both.
+    """
+    from matplotlib.ticker import FuncFormatter, MaxNLocator
+
+    from hhmm_gym.figures import plt
+
     body = "body_error_cm" in col
-    fig, ax = plt.subplots(1, 3 if body else 2, figsize=(15 if body else 10, 3.5))
+    fig, ax = plt.subplots(1, 3 if body else 2, figsize=(15 if body else 10, 3.8))
     steps = col["steps"]
     ax[0].plot(steps, col["mean_joint_error"], "o-")
     ax[0].set_ylabel("mean joint error (rad)")
+    ax[0].set_title("joint error", fontsize=10)
     ax[1].plot(steps, col["normalised_episode_length"], "o-", label="normalised episode length")
     ax[1].plot(steps, col["normalised_return"], "s-", label="normalised return")
-    ax[1].legend()
+    ax[1].set_ylabel("normalised (1 = perfect)")
+    ax[1].set_title("episode length and return", fontsize=10)
+    ax[1].legend(fontsize=8)
     if body:
-        ax[2].plot(steps, col["body_error_cm"], "o-", color="tab:red", label="body error (cm)")
-        ax[2].set_ylabel("mean body error (cm, root-relative)")
+        err = ax[2].plot(steps, col["body_error_cm"], "o-", color="tab:red", label="body error (left axis)")
+        ax[2].set_ylabel("mean body error (cm, root-relative)", color="tab:red")
         twin = ax[2].twinx()
-        twin.plot(steps, col["looks_right"], "s--", color="tab:green", label="looks right")
-        twin.set_ylabel("frames with every body within 10 cm")
+        right = twin.plot(
+            steps, col["looks_right"], "s--", color="tab:green", label="frames that look right (right axis)"
+        )
+        twin.set_ylabel("frames with every body within 10 cm", color="tab:green")
         twin.set_ylim(0, 1)
+        # above the panel, where neither curve runs; on the twin so that it is drawn over both
+        lines = err + right
+        twin.legend(
+            lines,
+            [ln.get_label() for ln in lines],
+            fontsize=8,
+            loc="lower center",
+            bbox_to_anchor=(0.5, 1.0),
+            ncols=2,
+            frameon=False,
+        )
     for a in ax:
         a.set_xlabel("env steps")
-    return save_figure(fig, png)
+        a.xaxis.set_major_locator(MaxNLocator(nbins=6, integer=True))
+        a.xaxis.set_major_formatter(FuncFormatter(_steps_label))
+    fig.tight_layout()
+    return fig

@@ -21,30 +21,97 @@ LABELS = {
 }
 
 
+def bigrams_figure(result: GenerationResult, generators: tuple[str, ...] | None = None) -> plt.Figure:
+    """The figure of :func:`plot_bigrams` as a Figure (not saved, not closed).
+
+    Parameters
+    ----------
+    result : GenerationResult
+        Its ``bigrams`` (generator -> joint bigram counts), ``names`` (primitive
+        names in id order, ``"P3:JumpJack"``) and the report's bigram TVs.
+    generators : tuple of str, optional
+        Which panels, in order (default: every generator in :data:`LABELS` the
+        result has).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Up to three panels a row; the full primitive names on the left column's
+        ``current`` axis and under the bottom row's ``next`` axis, the others
+        sharing them; one colour bar for ``P(next | current)``. Laid out by
+        matplotlib's constrained layout when drawn.
+    """
+    keys = [k for k in (generators or tuple(LABELS)) if k in result.bigrams]
+    if not keys:
+        raise ValueError("the result has none of the generators asked for")
+    n = len(result.names)
+    names = [s.replace(":", " ", 1) for s in result.names]
+    cols = min(3, len(keys))
+    rows = -(-len(keys) // cols)
+    # cells of 0.17 in (room for 7 pt labels), panels at least 2.6 in; the margins hold the names
+    side = max(2.6, 0.17 * n)
+    label_in = 0.2 + 0.065 * max((len(s) for s in names), default=1)
+    fig, axes = plt.subplots(
+        rows,
+        cols,
+        figsize=(cols * (side + 0.35) + label_in + 1.2, rows * (side + 0.75) + label_in + 0.3),
+        squeeze=False,
+        sharex=True,
+        sharey=True,
+        layout="constrained",
+    )
+    size = 7 if n <= 30 else 5
+    gens = result.report["sequences"]["generators"]
+    for ax, k in zip(axes.flat, keys, strict=False):
+        B = result.bigrams[k]
+        P = B / np.maximum(B.sum(1, keepdims=True), 1e-300)
+        im = ax.imshow(P, vmin=0, vmax=1, cmap="Blues")
+        title = LABELS.get(k, k)
+        if k in gens:
+            title += f"\nbigram TV {gens[k]['bigram_tv']:.3f}"
+        ax.set_title(title, fontsize=9)
+        ax.set_xticks(range(n), names, rotation=90, fontsize=size)
+        ax.set_yticks(range(n), names, fontsize=size)
+        ax.tick_params(labelbottom=False, labelleft=False)
+    for ax in axes.flat[len(keys) :]:
+        ax.set_axis_off()
+    for r in range(rows):
+        axes[r, 0].tick_params(labelleft=True)
+        axes[r, 0].set_ylabel("current", fontsize=9)
+    for c in range(cols):
+        # the lowest panel drawn in each column carries the names and the "next" label
+        r = max(r for r in range(rows) if r * cols + c < len(keys))
+        axes[r, c].tick_params(labelbottom=True)
+        axes[r, c].set_xlabel("next", fontsize=9)
+    fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.6, aspect=30, label="P(next | current)")
+    return fig
+
+
 def plot_bigrams(
     result: GenerationResult, path: str | Path, generators: tuple[str, ...] | None = None
 ) -> Path:
     """Observed and generated transition matrices, ``P(next | current)``, side by side.
 
     Each panel is titled with its bigram total-variation distance to the observed runs.
+
+    Parameters
+    ----------
+    result : GenerationResult
+    path : str or Path
+        The PNG to write.
+    generators : tuple of str, optional
+        Which panels (see :func:`bigrams_figure`).
+
+    Returns
+    -------
+    Path
     """
-    keys = [k for k in (generators or tuple(LABELS)) if k in result.bigrams]
-    n = len(result.names)
-    fig, axes = plt.subplots(1, len(keys), figsize=(3.1 * len(keys), 3.3), squeeze=False)
-    gens = result.report["sequences"]["generators"]
-    for ax, k in zip(axes[0], keys, strict=True):
-        B = result.bigrams[k]
-        rows = B / np.maximum(B.sum(1, keepdims=True), 1e-300)
-        ax.imshow(rows, vmin=0, vmax=1, cmap="Blues")
-        title = LABELS.get(k, k)
-        if k in gens:
-            title += f"\nbigram TV {gens[k]['bigram_tv']:.3f}"
-        ax.set_title(title, fontsize=9)
-        ax.set_xticks(range(n), result.names, rotation=90, fontsize=6)
-        ax.set_yticks(range(n), result.names, fontsize=6)
-        ax.set_xlabel("next", fontsize=8)
-    axes[0, 0].set_ylabel("current", fontsize=8)
-    return save_figure(fig, path)
+    fig = bigrams_figure(result, generators)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def plot_overlays(

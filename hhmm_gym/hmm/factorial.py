@@ -71,7 +71,7 @@ class FactorialHMM:
         for name, v in (("n_chains", n_chains), ("n_states", n_states)):
             if int(v) != v or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-        if n_states**n_chains > 4096:
+        if n_states ** min(n_chains, 13) > 4096:  # (2^13 is above it: no need to raise to more)
             raise ValueError(
                 f"{n_states}^{n_chains} joint states is too many for exact inference; "
                 "use fewer chains or states"

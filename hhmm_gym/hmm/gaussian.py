@@ -44,10 +44,79 @@ _VISIT_EPS = 1e-10
 _BATCH_BUDGET = 4_000_000
 
 
+def kmeans_plusplus(X: np.ndarray, k: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """k-means++ seeding (Arthur & Vassilvitskii, 2007): ``k`` frames drawn by D^2 sampling.
+
+    The first centre is a uniformly drawn frame; each next one is frame
+    ``i`` with probability ``D(i)^2 / sum_j D(j)^2``, ``D`` the distance to
+    the nearest centre so far. Where every frame lies on a centre
+    (``sum D^2 = 0``) the next one is drawn uniformly.
+
+    Why not :func:`sklearn.cluster.kmeans_plusplus` (measured, scikit-learn 1.9):
+
+    * it cannot draw from the caller's :class:`numpy.random.Generator`
+      (``random_state`` is an int or a ``RandomState``; a Generator raises
+      ``InvalidParameterError``, a ``ValueError``). Every model here is
+      seeded by one Generator, ``np.random.default_rng(seed)``, that
+      k-means++ and the draws after it share, so one seed reproduces a whole
+      run; sklearn with an int drawn from that Generator takes other centres
+      and shifts every later draw.
+    * by default it is the *greedy* variant (the best of ``2 + ln k``
+      candidates per centre), a different distribution; with
+      ``n_local_trials=1`` it is this one.
+    * swapped in (an int seed drawn from the Generator, greedy or
+      ``n_local_trials=1``), ``hhmm-gym learn --set library.model=gmm-hmm``
+      printed the same figures, but 145 of the 530 arrays of the learner it
+      saved changed (42 in shape; mixture means by up to 1.6) and it fitted a
+      different number of models (690 k-means calls against 750 or 1215):
+      the committed gmm-hmm results (``results/eval_models.*``,
+      ``results/eval_cmu_models_gmm-hmm.*``) would change. (The default
+      single-Gaussian learner never calls k-means.)
+    * it is no faster at the sizes met here (2 shared cores): X of shape
+      (27, 118), k = 2 (a segment's frames in one state of a mixture
+      primitive) 0.08 ms here, 1.0 ms (``n_local_trials=1``) and 1.1 ms
+      (greedy) in sklearn; (3111, 118), k = 6: 4.0, 4.4 and 45 ms.
+
+    ``tests/test_dependency_equivalence.py`` checks this against sklearn's
+    ``n_local_trials=1`` in distribution: the law of the first centres drawn
+    (both against the exact D^2 probabilities), how often the centres fall
+    one in each of well-separated clusters, and, after :func:`kmeans`'s
+    Lloyd iterations, how often the best inertia is reached.
+
+    Parameters
+    ----------
+    X : ndarray, shape (T, K)
+    k : int
+    rng : numpy.random.Generator
+        The draws: one ``integers`` for the first centre, then one ``choice``
+        (or ``integers``) per further centre.
+
+    Returns
+    -------
+    centres : ndarray of float, shape (k, K)
+        ``X[indices]``.
+    indices : ndarray of int, shape (k,)
+        The frames chosen, in order (a frame may repeat when fewer than
+        ``k`` frames are distinct).
+    """
+    T = len(X)
+    centres = np.empty((k, X.shape[1]))
+    indices = np.empty(k, dtype=int)
+    indices[0] = rng.integers(T)
+    centres[0] = X[indices[0]]
+    d2 = np.sum((X - centres[0]) ** 2, axis=1)
+    for c in range(1, k):
+        total = d2.sum()
+        indices[c] = rng.choice(T, p=d2 / total) if total > 0 else rng.integers(T)
+        centres[c] = X[indices[c]]
+        d2 = np.minimum(d2, np.sum((X - centres[c]) ** 2, axis=1))
+    return centres, indices
+
+
 def kmeans(
     X: np.ndarray, k: int, rng: np.random.Generator, n_iter: int = 30
 ) -> tuple[np.ndarray, np.ndarray]:
-    """k-means++ seeding followed by Lloyd iterations.
+    """k-means++ seeding (:func:`kmeans_plusplus`) followed by Lloyd iterations.
 
     Degenerate data (fewer distinct frames than clusters) is fine: the
     extra centres duplicate frames and their clusters may stay empty.
@@ -57,6 +126,9 @@ def kmeans(
     X : ndarray, shape (T, K)
     k : int
     rng : numpy.random.Generator
+        Drawn from by the seeding (why not scikit-learn's: :func:`kmeans_plusplus`).
+    n_iter : int
+        At most this many Lloyd iterations (fewer once the labels stop changing).
 
     Returns
     -------
@@ -64,14 +136,7 @@ def kmeans(
     labels : ndarray of int, shape (T,)
     """
     T = len(X)
-    centres = np.empty((k, X.shape[1]))
-    centres[0] = X[rng.integers(T)]
-    d2 = np.sum((X - centres[0]) ** 2, axis=1)
-    for c in range(1, k):
-        total = d2.sum()
-        idx = rng.choice(T, p=d2 / total) if total > 0 else rng.integers(T)
-        centres[c] = X[idx]
-        d2 = np.minimum(d2, np.sum((X - centres[c]) ** 2, axis=1))
+    centres, _ = kmeans_plusplus(X, k, rng)
     labels = np.zeros(T, dtype=int)
     for it in range(n_iter):
         dist = (X * X).sum(1)[:, None] - 2.0 * X @ centres.T + (centres * centres).sum(1)[None]

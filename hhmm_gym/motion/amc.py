@@ -242,11 +242,11 @@ def load_labels(path: str | Path, n_amc_frames: int) -> np.ndarray:
         tokens = path.read_text(encoding="utf-8-sig").split()
     except UnicodeDecodeError as exc:
         raise AMCError(f"{path}: not a text label file (byte {exc.start} is not UTF-8)") from None
-    try:
-        raw = np.array([int(t) for t in tokens], dtype=int)
-    except ValueError:
-        bad = next(t for t in tokens if not t.lstrip("-").isdigit())
-        raise AMCError(f"{path}: label {bad!r} is not an integer") from None
+    bad = next((t for t in tokens if not (t.lstrip("-").isdigit() and len(t) <= 6)), None)
+    if bad is not None:  # a label is a small integer: refuse text and absurd numbers alike
+        what = "an exercise number" if bad.lstrip("-").isdigit() else "an integer"
+        raise AMCError(f"{path}: label {bad[:30]!r} is not {what} (1..{len(EXERCISE_NAMES)})")
+    raw = np.array([int(t) for t in tokens], dtype=int)
     want = math.ceil(n_amc_frames / FRAMES_PER_LABEL)
     if len(raw) != want:
         raise AMCError(
@@ -297,9 +297,13 @@ def load_amc(
 
 
 def default_data_dir() -> Path:
-    """``../shared/data/cmu`` relative to the working directory or this checkout."""
+    """``../shared/data/cmu`` relative to the working directory or this checkout.
+
+    Relative to the working directory where it is found there, so that what a
+    run records of it names no folder of this machine.
+    """
     here = Path(__file__).resolve().parents[3] / "shared" / "data" / "cmu"
-    for cand in (Path.cwd().parent / "shared" / "data" / "cmu", here):
+    for cand in (Path("..") / "shared" / "data" / "cmu", here):
         if cand.is_dir():
             return cand
     raise FileNotFoundError(

@@ -25,6 +25,7 @@ markers, travel in a parameter group ``HHMM_GYM`` (``LABEL_NAMES``, and
 from __future__ import annotations
 
 import logging
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -97,6 +98,37 @@ def _from_run_lengths(lines: list[str], n_frames: int) -> np.ndarray | None:
     return out
 
 
+MIN_RATE, MAX_RATE = 1.0, 10000.0  # frame rates (Hz) a marker stream may have
+
+
+def _declared_size(path: Path) -> tuple[int, int] | None:
+    """The bytes a C3D file's header says it holds, and its frames; None where it cannot say.
+
+    ezc3d reads a truncated file as its first frames and rewrites the header to
+    match, so the check is made on the raw header: the data's first block,
+    points and analog samples per frame, the first and last frame, and the
+    value size (4-byte floats where the scale factor is negative, else 2-byte
+    integers). Only little-endian files (Intel and DEC processors, the
+    usual ones) with a 16-bit frame range are checked.
+    """
+    with open(path, "rb") as f:
+        head = f.read(512)
+        f.seek(512)
+        param = f.read(4)
+    if len(head) < 512 or len(param) < 4 or param[3] not in (84, 85):  # 84 Intel, 85 DEC
+        return None
+    n_points, n_analog, first, last = struct.unpack_from("<4H", head, 2)
+    scale = struct.unpack_from("<f", head, 12)[0]
+    start = struct.unpack_from("<H", head, 16)[0]
+    if param[3] == 85:  # DEC floats: the same bytes, a factor of 4 in the exponent
+        scale = scale / 4.0
+    if not (1 <= first <= last < 65535) or start < 2:
+        return None
+    frames = last - first + 1
+    size = 4 if scale < 0 else 2
+    return (start - 1) * 512 + frames * (4 * n_points + n_analog) * size, frames
+
+
 def _strip(label: str) -> str:
     return label.strip().split(":")[-1]
 
@@ -142,8 +174,18 @@ def load_c3d(path: str | Path) -> Markers:
     if unit not in _UNITS:
         raise C3DError(f"{path}: POINT:UNITS is {unit!r}; expected one of {', '.join(_UNITS)}")
     rate = float(np.asarray(point["RATE"]["value"]).ravel()[0])
-    if not rate > 0:
-        raise C3DError(f"{path}: POINT:RATE is {rate}; a marker stream needs a frame rate > 0")
+    if not MIN_RATE <= rate <= MAX_RATE:
+        raise C3DError(
+            f"{path}: POINT:RATE is {rate}; a marker stream needs a frame rate in "
+            f"[{MIN_RATE:g}, {MAX_RATE:g}] Hz (motion capture runs at 30-2000)"
+        )
+    need = _declared_size(path)
+    if need is not None and path.stat().st_size < need[0]:
+        raise C3DError(
+            f"{path}: the header declares {need[1]} frames ({need[0]} bytes) but the file has "
+            f"{path.stat().st_size} bytes: it is truncated (an interrupted copy or export?); copy or "
+            "export it again"
+        )
     names = marker_names()
     have = {lab: i for i, lab in enumerate(labels[: pts.shape[1]])}
     found = [n for n in names if n in have]
@@ -175,7 +217,13 @@ def load_c3d(path: str | Path) -> Markers:
         labels_arr = _from_run_lengths(list(extra["FRAME_LABELS"]["value"]), T)
         if labels_arr is None:
             log.warning("%s: its HHMM_GYM:FRAME_LABELS do not fit its %d frames; labels ignored", path, T)
+        elif "LABEL_NAMES" not in extra:
+            log.warning("%s: HHMM_GYM:FRAME_LABELS without HHMM_GYM:LABEL_NAMES; labels ignored", path)
+            labels_arr = None
         else:
             label_names = [str(v).strip() for v in extra["LABEL_NAMES"]["value"]]
+            if labels_arr.size and labels_arr.max() >= len(label_names):
+                log.warning("%s: HHMM_GYM:FRAME_LABELS name more labels than LABEL_NAMES; ignored", path)
+                labels_arr, label_names = None, []
     source = str(extra["SOURCE"]["value"][0]).strip() if "SOURCE" in extra else path.name
     return Markers(out, names, rate, source, labels_arr, label_names)

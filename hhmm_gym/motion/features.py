@@ -42,11 +42,31 @@ class Features:
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices of unit quaternions (w, x, y, z).
+    """Rotation matrices of quaternions (w, x, y, z), each normalised first.
+
+    Hand-written rather than MuJoCo's ``mju_quat2Mat`` (or scipy's
+    ``Rotation.as_matrix``), measured (2 shared cores, numpy 2.4,
+    MuJoCo 4.0, scipy 1.17):
+
+    * ``mju_quat2Mat`` converts one quaternion per call; a Python loop over
+      a motion's frames is ~10x slower than this vectorised formula: 3111
+      frames (the paper protocol) 3.0 ms against 0.31 ms, 20000 frames 20
+      against 1.7 ms (at one quaternion it is faster, 2.6 against ~55 us).
+    * both give other roundings (``mju_quat2Mat`` uses w^2 + x^2 - y^2 - z^2
+      where this uses 1 - 2 (y^2 + z^2); half the entries differ in the last
+      bit, by at most 1e-15), and the root tilt made from this matrix is a
+      feature the learner sees and part of Tracking's observation: with
+      scipy's matrices ``hhmm-gym learn`` printed the same figures but 224
+      of the 524 arrays of the learner it saved changed (by up to 6e-12); a
+      trained policy's observations would change in their last bits.
+
+    ``tests/test_dependency_equivalence.py`` checks it against
+    ``mju_quat2Mat`` on random quaternions to 1e-12.
 
     Parameters
     ----------
     q : ndarray, shape (T, 4)
+        Any non-zero length (``mju_quat2Mat`` wants unit ones).
 
     Returns
     -------
@@ -62,6 +82,11 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
         ],
         -2,
     )
+
+
+# The converter's fixed AMC-to-MuJoCo root offset as a matrix, made once (root_tilt runs per step
+# in Tracking's observation).
+_ROOT_OFFSET_MATRIX = quat_to_matrix(ROOT_OFFSET_QUAT[None])[0]
 
 
 def root_tilt(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -80,7 +105,7 @@ def root_tilt(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     -------
     roll, pitch : ndarray, shape (T,), radians
     """
-    R = quat_to_matrix(quat) @ quat_to_matrix(ROOT_OFFSET_QUAT[None])[0].T
+    R = quat_to_matrix(quat) @ _ROOT_OFFSET_MATRIX.T
     pitch = np.arcsin(np.clip(-R[:, 2, 0], -1.0, 1.0))
     roll = np.arctan2(R[:, 2, 1], R[:, 2, 2])
     return roll, pitch
@@ -154,7 +179,7 @@ def features_to_qpos(values: np.ndarray, heading: float = 0.0, clip: bool = True
     Ry = np.zeros((T, 3, 3))
     Ry[:, 0, 0], Ry[:, 0, 2], Ry[:, 1, 1], Ry[:, 2, 0], Ry[:, 2, 2] = cp, sp, 1, -sp, cp
     Rz = np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]])
-    R = Rz[None] @ Ry @ Rx @ quat_to_matrix(ROOT_OFFSET_QUAT[None])[0]
+    R = Rz[None] @ Ry @ Rx @ _ROOT_OFFSET_MATRIX
     qpos = np.zeros((T, 7 + n))
     qpos[:, 2] = values[:, n]
     qpos[:, 3:7] = [_matrix_to_quat(r) for r in R]

@@ -423,7 +423,34 @@ class MarkerIK:
 
 
 def _kabsch(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation R and translation t minimising |R a_i + t - b_i|^2, a and b shape (n, 3)."""
+    """Kabsch: the rotation R and translation t minimising sum |R a_i + t - b_i|^2.
+
+    The SVD of the cross-covariance of the centred points, its last axis
+    flipped where that would give a reflection (so R is a proper rotation);
+    t carries a's centroid onto b's.
+
+    Kept rather than scipy's ``Rotation.align_vectors(b - cb, a - ca)``,
+    which gives the same rotation (measured, scipy 1.17: to 3e-13 on
+    2000 noisy sets of 3 points, 2e-14 on 4 to 41, and a proper rotation
+    for mirrored points too; ``tests/test_dependency_equivalence.py``
+    checks it to 1e-12) but through a quaternion, so not to the last bit:
+    swapped into the cold start, the IK of the 3111-frame paper protocol
+    moved by up to 1.1e-6 rad (clean markers; 1.8e-9 with 5 mm noise and
+    10% dropouts), and ``hhmm-gym learn --markers --marker-noise 5
+    --marker-dropout 0.1`` printed the same figures but 566 of the 688
+    arrays of the learner it saved changed (by up to 7e-6). It is also 3.4x
+    slower a call (252 against 75 us), once per cold start.
+
+    Parameters
+    ----------
+    a, b : ndarray, shape (n, 3)
+        Corresponding points, n >= 3 not on one line.
+
+    Returns
+    -------
+    R : ndarray, shape (3, 3)
+    t : ndarray, shape (3,)
+    """
     ca, cb = a.mean(0), b.mean(0)
     U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])

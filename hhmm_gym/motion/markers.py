@@ -278,6 +278,9 @@ class Markers:
         return self.label_names[self.labels[frame]]
 
 
+MAX_NOISE_MM = 1000.0  # sensor noise (mm per coordinate) a marker stream may be given
+
+
 def markers_from_motion(
     motion: Motion,
     noise_mm: float = 0.0,
@@ -311,8 +314,11 @@ def markers_from_motion(
     Markers
         With the motion's labels and boundaries.
     """
-    if noise_mm < 0 or not np.isfinite(noise_mm):
-        raise ValueError(f"noise_mm must be a finite number >= 0, got {noise_mm}")
+    if not (np.isfinite(noise_mm) and 0 <= noise_mm <= MAX_NOISE_MM):
+        raise ValueError(
+            f"noise_mm must be in [0, {MAX_NOISE_MM:g}] mm (beyond that no marker says where it is), "
+            f"got {noise_mm}"
+        )
     if not 0.0 <= dropout < 1.0:
         raise ValueError(f"dropout must be in [0, 1), got {dropout}")
     if swaps < 0:
@@ -322,6 +328,8 @@ def markers_from_motion(
     if pos.ndim == 2:
         pos = pos[None]
     T, K, _ = pos.shape
+    if swaps > T:
+        raise ValueError(f"swaps must be at most the motion's {T} frames (one per frame), got {swaps}")
     if noise_mm > 0:
         pos = pos + rng.normal(scale=noise_mm / 1000.0, size=pos.shape)
     if swaps:

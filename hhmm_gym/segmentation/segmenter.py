@@ -47,8 +47,13 @@ class _Series:
     """A growing float series that keeps only its last ``keep`` values."""
 
     def __init__(self, keep: int) -> None:
-        self.keep, self.start, self.data = keep, 0, np.zeros(max(16, 2 * keep))
+        self.keep, self.start, self.data = keep, 0, np.zeros(self.capacity(keep))
         self.n = 0
+
+    @staticmethod
+    def capacity(keep: int) -> int:
+        """Values held for ``keep`` kept: twice as many, so that the oldest are dropped rarely."""
+        return max(16, 2 * keep)
 
     def append(self, v: float) -> None:
         if self.n - self.start == len(self.data):
@@ -108,11 +113,7 @@ class OnlineSegmenter:
         self.sigma_: float | None = None
         self.switch_cost_: float | None = None
         fs = self.fs
-        self._reach = fs.window // 2
-        self._cap = fs.calibration + fs.horizon  # frames of held history while calibrating
-        self._keep = (
-            max(fs.max_segment, 10 * fs.horizon) + 4 * fs.window + fs.horizon + 2 * fs.smooth_half + 8
-        )
+        self._reach, self._cap, self._keep = self.layout(fs)
         self.n_frames = 0
         self._finished = False
         self._frames: list[np.ndarray] = []
@@ -130,6 +131,22 @@ class OnlineSegmenter:
         self._viterbi: SwitchViterbi | None = None
         self._kl_start = 0
         self._pending: list[int] = []  # raw boundary frames waiting for the snap
+
+    @staticmethod
+    def layout(fs: FrameSettings) -> tuple[int, int, int]:
+        """The sizes a segmenter with frame settings ``fs`` works with, before it allocates them.
+
+        Returns
+        -------
+        reach : int
+            Frames a boundary may move to the speed minimum (half a window).
+        cap : int
+            Frames of history held while calibrating.
+        keep : int
+            Frames of smoothed speed kept.
+        """
+        keep = max(fs.max_segment, 10 * fs.horizon) + 4 * fs.window + fs.horizon + 2 * fs.smooth_half + 8
+        return fs.window // 2, fs.calibration + fs.horizon, keep
 
     # -- public -------------------------------------------------------------------------
     @property

@@ -1,0 +1,65 @@
+"""Checks of command-line values, each naming the option it refuses.
+
+Every command checks its options with these before it creates a run folder or
+loads anything, so a bad value is one line (``hhmm-gym CMD: error: --opt ...``)
+with exit status 2, never a traceback from deep inside numpy or SB3.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from hhmm_gym.runs import JobError
+
+
+def at_least(option: str, value: int | float | None, minimum: int | float, what: str = "") -> None:
+    """Refuse ``value`` below ``minimum`` (None passes: the option was not given).
+
+    Parameters
+    ----------
+    option : str
+        The option as the user typed it, e.g. ``"--seed"``.
+    value : int, float or None
+    minimum : int or float
+    what : str
+        What the value counts, for the message (e.g. ``"primitives"``).
+    """
+    if value is None:
+        return
+    if not math.isfinite(value) or value < minimum:
+        unit = f" {what}" if what else ""
+        raise JobError(f"{option} must be a finite number >= {minimum}{unit}, got {value}")
+
+
+def in_range(option: str, value: float | None, low: float, high: float, what: str = "") -> None:
+    """Refuse ``value`` outside ``[low, high]`` (None passes)."""
+    if value is None:
+        return
+    if not (math.isfinite(value) and low <= value <= high):
+        unit = f" ({what})" if what else ""
+        raise JobError(f"{option} must be in [{low}, {high}]{unit}, got {value}")
+
+
+def check_seed(option: str, value: int | None) -> None:
+    """Refuse a negative seed (numpy's generators take seeds >= 0)."""
+    at_least(option, value, 0, "(a random seed)")
+
+
+def existing_file(path: str | Path, what: str) -> Path:
+    """``path`` as a readable file, or a :class:`JobError` that says what is there instead.
+
+    Parameters
+    ----------
+    path : str or Path
+    what : str
+        What the file should be, e.g. ``"AMC file"``.
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise JobError(f"{path} is a directory; give the {what} itself")
+    if not p.exists():
+        raise JobError(f"no such {what}: {path}")
+    if not p.is_file():
+        raise JobError(f"{path} is not a regular file; give the {what} itself")
+    return p

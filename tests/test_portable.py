@@ -53,8 +53,9 @@ def test_no_committed_text_file_names_an_absolute_path():
 
 
 def test_the_absolute_path_check_catches_what_broke_a_fresh_clone():
-    assert ABSOLUTE.search('"learner": "/work/main/runs/bench/learn"')
-    assert ABSOLUTE.search('"data": "/home/someone/shared/data/cmu"')
+    root = "/"  # the examples are built, so that this file names no path itself
+    assert ABSOLUTE.search('"learner": "' + root + 'work/main/runs/bench/learn"')
+    assert ABSOLUTE.search('"data": "' + root + 'home/someone/shared/data/cmu"')
     assert not ABSOLUTE.search('"data": "../shared/data/cmu"')
     assert not ABSOLUTE.search("see docs/tracking.md and runs/learn-<time>/")
 

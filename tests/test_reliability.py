@@ -442,7 +442,7 @@ def test_orphan_temporary_files_are_removed_at_start(tmp_path: Path) -> None:
     ],
 )
 def test_tracking_refuses_bad_arguments(kw: dict) -> None:
-    with pytest.raises(ValueError, match="must be a finite number > 0"):
+    with pytest.raises(ValueError, match="must be a finite number in"):
         TrackingEnv(**kw)
 
 
@@ -527,8 +527,8 @@ def test_a_signal_saves_a_checkpoint_and_says_how_to_resume(tmp_path: Path, sig)
 @pytest.mark.parametrize(
     "args,message",
     [
-        (["--markov", "0"], "--markov must be >= 1"),
-        (["--markov", "-5"], "--markov must be >= 1"),
+        (["--markov", "0"], "--markov must be in [1, 5000]"),
+        (["--markov", "-5"], "--markov must be in [1, 5000]"),
         (["--checkpoint-every", "inf"], "--checkpoint-every must be a finite"),
         (["--stop-at", "nan"], "--stop-at must be a finite"),
         (["--source", "amc", "missing.amc"], "no such AMC file"),

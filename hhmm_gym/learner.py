@@ -14,16 +14,18 @@ from pathlib import Path
 import numpy as np
 
 from . import backend
-from .errors import BadFrameError
+from .errors import BadFrameError, FormatError
 from .hmm.validation import stacked
 from .persistence import load_state, read_meta, save_state
 from .primitives import LibraryConfig, PrimitiveLibrary
 from .segmentation import OnlineSegmenter, SegmenterConfig
 from .upper import PartialSequences, UpperHMM
+from .validation import as_float_array, check_finite
 
 log = logging.getLogger(__name__)
 FORMAT = "hhmm-gym-learner"
 FORMAT_VERSION = 2
+MAX_KEPT = 10**9  # most frames matched or segments kept (a deque's length must fit a C size)
 
 
 def _mean_square(d: np.ndarray) -> float:
@@ -46,6 +48,7 @@ class LearnerConfig:
         Recent frames matched against the primitives' trajectories to predict the next pose.
     max_history : int
         Segments kept (with their frames) for the offline comparison model and reports.
+        Both at most :data:`MAX_KEPT`.
     """
 
     rate: float = 30.0
@@ -63,8 +66,8 @@ class LearnerConfig:
             raise ValueError(f"LearnerConfig.rate must be a finite number > 0, got {self.rate!r}")
         for name in ("match_frames", "max_history"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"LearnerConfig.{name} must be an integer >= 1, got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= v <= MAX_KEPT:
+                raise ValueError(f"LearnerConfig.{name} must be an integer in [1, {MAX_KEPT}], got {v!r}")
         for name in ("new_state_prob", "min_prob"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0 < v < 1):
@@ -197,8 +200,10 @@ class IncrementalHHMMLearner:
         Raises
         ------
         ValueError
-            A bad frame (wrong length, NaN): nothing learned is lost and the
-            next good frame continues normally.
+            A bad frame (wrong length, NaN, not real numbers: complex, text or
+            dates): nothing learned is lost and the next good frame continues
+            normally. The learner keeps a copy of each frame, so the caller may
+            reuse one buffer for every frame.
         """
         if self.finished:
             raise RuntimeError("this learner was flushed (end of stream); load a checkpoint to go on")
@@ -207,7 +212,7 @@ class IncrementalHHMMLearner:
                 f"label must be a str or None, got {type(label).__name__}; nothing was stored"
             )
         segs = self.segmenter.push(frame)  # validates first: a bad frame changes nothing
-        x = np.asarray(frame, dtype=np.float64)
+        x = np.array(frame, dtype=np.float64)  # a copy: the caller may read the next frame into its buffer
         if self._pending_prediction is not None:
             self.prediction["n"] += 1
             self.prediction["sse"] += _mean_square(self._pending_prediction - x)
@@ -379,16 +384,14 @@ class IncrementalHHMMLearner:
 
     def _check_obs(self, obs) -> np.ndarray:
         """``act``'s frame (normally the one just observed): the same checks as ``observe``'s."""
-        try:
-            x = np.asarray(obs, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"obs is not a numeric frame: {exc}") from None
-        D = len(self._recent[-1]) if self._recent else (x.shape[0] if x.ndim == 1 else -1)
-        if x.shape != (D,) or D == 0:
-            want = f"({D},)" if D > 0 else "(D,), one feature vector"
-            raise ValueError(f"obs must be one frame of shape {want}, got shape {x.shape}")
-        if not np.isfinite(x).all():
-            raise ValueError("obs contains NaN or inf; act() on the frame given to observe()")
+        D = len(self._recent[-1]) if self._recent else None
+        x = as_float_array(
+            obs, "obs", ndim=1, expect=f"one frame of shape ({D or 'D'},)", width=D,
+            hint="act() on the frame given to observe()", copy=False,
+        )  # fmt: skip
+        if len(x) == 0:
+            raise ValueError("obs must be one frame of shape (D,), one feature vector, got shape (0,)")
+        check_finite(x, "obs", axes=("feature",), advice="act() on the frame given to observe()")
         limit = self.config.segmenter.max_abs_value
         if np.abs(x).max() > limit:
             raise ValueError(f"obs has a feature outside +-{limit:g}, not a pose")
@@ -454,15 +457,17 @@ class IncrementalHHMMLearner:
 
         Raises
         ------
-        hhmm_gym.persistence.FormatError
-            (a ``ValueError``) for a corrupt, truncated or foreign file, or another format version.
+        hhmm_gym.errors.FormatError
+            (a ``ValueError``) for a corrupt, truncated or foreign file, another format version,
+            or any value the learner could not have written (naming the field): a file that
+            loads goes on as the learner that saved it would have.
         """
         path = Path(path)
         if path.is_dir():
             path = path / "learner.npz"
-        obj = load_state(path, FORMAT, FORMAT_VERSION)
+        obj = load_state(path, FORMAT, FORMAT_VERSION)  # every value checked (hhmm_gym.state_checks)
         if not isinstance(obj, cls):
-            raise ValueError(f"{path} does not hold an {cls.__name__}")
+            raise FormatError(f"{path} does not hold an {cls.__name__}")
         obj._traj = {}
         obj._match = None
         # files written before these were deques held lists

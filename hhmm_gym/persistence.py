@@ -1,33 +1,45 @@
 """Saving and loading learned state without pickle: one ``.npz`` holding arrays and a JSON tree.
 
 Above the usual 400 lines on purpose: the file format, what may be written and read (the allow-
-lists), and the checks of every loaded object stay in one place, so that nothing can be loaded that
-is not listed here.
+lists) and the reader that checks each zip member before it reads it stay in one place, so that
+nothing can be loaded that is not listed here; what every loaded value must satisfy is
+:mod:`hhmm_gym.state_checks`.
 
 Objects are written as their attributes, recursively: numbers, strings,
 lists, tuples, dicts (any keys), deques, Counters, numpy arrays (stored as
 npz members), and instances of a fixed allow-list of hhmm-gym classes
 (:data:`CLASSES`). Loading rebuilds exactly those classes and sets their
 attributes; nothing else can be instantiated, so a file cannot run code
-(the npz is read with ``allow_pickle=False``). Shared references (one
-object reached twice) and bound methods of allowed objects are kept.
+(no pickle: an array is read from its npy header and bytes, and only
+numbers and booleans are read). Every zip member's sizes, and every array's
+declared shape, are checked against the file before anything is
+decompressed or allocated, so a small file cannot make a load take much
+memory. Shared references (one object reached twice) and bound methods of
+allowed objects are kept.
 Writes go to a temporary file that is renamed into place, so a crash while
 writing never leaves a broken file.
 """
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import importlib
 import json
+import math
 import os
+import re
 import tempfile
 import types
+import zipfile
 from collections import Counter, deque
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .errors import FormatError
+from .state_checks import check_loaded, class_name
 
 # The classes a learner file may contain, as module:qualname.
 CLASSES = [
@@ -125,14 +137,6 @@ ATTRIBUTES = {
 METHODS = {("hhmm_gym.segmentation.segmenter:OnlineSegmenter", "_get_frames")}
 
 
-class FormatError(ValueError):
-    """A file that is not a readable hhmm-gym state file (corrupt, truncated, other format or version)."""
-
-
-def _name(obj: Any) -> str:
-    return f"{type(obj).__module__}:{type(obj).__qualname__}"
-
-
 class _Packer:
     def __init__(self) -> None:
         self.arrays: dict[str, np.ndarray] = {}
@@ -165,10 +169,10 @@ class _Packer:
         if isinstance(x, dict):
             return {"__dict__": [[self.pack(k), self.pack(v)] for k, v in x.items()]}
         if isinstance(x, types.MethodType):
-            if (_name(x.__self__), x.__func__.__name__) not in METHODS:
+            if (class_name(x.__self__), x.__func__.__name__) not in METHODS:
                 raise TypeError(f"cannot save the method {x.__func__.__qualname__} (not in METHODS)")
             return {"__method__": x.__func__.__name__, "self": self.pack(x.__self__)}
-        name = _name(x)
+        name = class_name(x)
         if name in CLASSES:
             if id(x) in self.memo:
                 return {"__ref__": self.memo[id(x)]}
@@ -205,22 +209,28 @@ class _Unpacker:
         if "__float__" in x:
             return float(x["__float__"])
         if "__array__" in x:
-            return np.array(self.arrays[x["__array__"]])
+            return self.arrays.read(x["__array__"])
         if "__counter__" in x:
-            return Counter({self.unpack(k): self.unpack(v) for k, v in x["__counter__"]})
+            return Counter({_hashable(self.unpack(k)): self.unpack(v) for k, v in _pairs(x["__counter__"])})
         if "__deque__" in x:
-            return deque([self.unpack(v) for v in x["__deque__"]], maxlen=x["maxlen"])
+            maxlen = x.get("maxlen")
+            if maxlen is not None and (isinstance(maxlen, bool) or not isinstance(maxlen, int) or maxlen < 0):
+                raise FormatError(f"a deque's maxlen must be an integer >= 0 or None, got {maxlen!r}")
+            return deque([self.unpack(v) for v in _listed(x["__deque__"])], maxlen=maxlen)
         if "__tuple__" in x:
-            return tuple(self.unpack(v) for v in x["__tuple__"])
+            return tuple(self.unpack(v) for v in _listed(x["__tuple__"]))
         if "__dict__" in x:
-            return {_hashable(self.unpack(k)): self.unpack(v) for k, v in x["__dict__"]}
+            return {_hashable(self.unpack(k)): self.unpack(v) for k, v in _pairs(x["__dict__"])}
         if "__ref__" in x:
+            if x["__ref__"] not in self.objects:
+                raise FormatError(f"the file refers to object {x['__ref__']!r} before it holds it")
             return self.objects[x["__ref__"]]
         if "__method__" in x:
             owner = self.unpack(x["self"])
-            if (_name(owner), x["__method__"]) not in METHODS:
+            if (class_name(owner), x["__method__"]) not in METHODS:
                 raise FormatError(
-                    f"the file refers to method {x['__method__']!r} of {_name(owner)}, which is not loaded"
+                    f"the file refers to method {x['__method__']!r} of {class_name(owner)}, "
+                    "which is not loaded"
                 )
             return getattr(owner, x["__method__"])
         if "__object__" in x:
@@ -243,7 +253,7 @@ class _Unpacker:
             cls = getattr(importlib.import_module(module), qual)
             obj = cls.__new__(cls)
             self.objects[x["ref"]] = obj
-            attrs = {k: self.unpack(v) for k, v in x["attrs"].items()}
+            attrs = {k: self._attribute(name, k, v) for k, v in x["attrs"].items()}
             for k, v in LEGACY.get(name, {}).items():  # a file from before the field: its old behaviour
                 attrs.setdefault(k, v)
             if dataclasses.is_dataclass(cls) and cls.__dataclass_params__.frozen:
@@ -251,14 +261,39 @@ class _Unpacker:
                     object.__setattr__(obj, k, v)
             else:
                 obj.__dict__.update(attrs)
-            if name.endswith(":PrimitiveLibrary"):
-                obj.__dict__["_bank"] = None  # a cache, rebuilt on first use
             self.loaded.append((name, obj))
             return obj
         raise FormatError(f"unknown entry in the file: {sorted(x)[:3]}")
 
+    def _attribute(self, name: str, attr: str, x: Any) -> Any:
+        """One attribute's value; what makes it unreadable is said of that attribute."""
+        try:
+            return self.unpack(x)
+        except FormatError as exc:
+            if getattr(exc, "named", False):  # said of an attribute inside this one
+                raise
+            err = FormatError(f"{name.split(':')[1]}.{attr}: {exc}")
+        except (TypeError, ValueError, KeyError, OverflowError, RecursionError) as exc:
+            err = FormatError(f"{name.split(':')[1]}.{attr} could not be read: {exc}")
+        err.named = True
+        raise err from None
+
+
+def _listed(v: Any) -> list:
+    if not isinstance(v, list):
+        raise FormatError(f"a sequence entry must hold a list, got {type(v).__name__}")
+    return v
+
+
+def _pairs(v: Any) -> list:
+    if not all(isinstance(p, list) and len(p) == 2 for p in _listed(v)):
+        raise FormatError("a dict entry must hold [key, value] pairs")
+    return v
+
 
 def _hashable(k: Any) -> Any:
+    if isinstance(k, dict):
+        raise FormatError("a dict key must be a number, string or list of them")
     return tuple(_hashable(v) for v in k) if isinstance(k, list) else k
 
 
@@ -308,38 +343,172 @@ def save_state(obj: Any, path: str | Path, kind: str, version: int, extra: dict 
     return path
 
 
-def _open(path: Path, kind: str, version: int):
+# A member may be this many times larger than it is stored (hhmm-gym writes them uncompressed; a
+# compressed copy of a real file is a few times smaller), and the file as a whole likewise.
+MAX_RATIO = 32
+_SLACK = 1 << 20  # bytes beyond that any member and the file may declare
+_NPY_HEADER = re.compile(  # the header numpy writes
+    r"\{'descr': '([<>|=]?[biuf][1-8])', 'fortran_order': (True|False), "
+    r"'shape': \(((?:\d+, ?)*\d*)\), \} *\n?"
+)
+
+
+class _Members:
+    """The arrays of an npz file, each read after its sizes were checked against the file.
+
+    The zip's central directory is read first: a member that declares more than
+    :data:`MAX_RATIO` times its stored size (plus a MiB), or members that together
+    declare more than that times the file, are refused before anything is
+    decompressed. An array is read from its npy header, which must declare a
+    numeric or boolean dtype and a shape whose bytes are exactly what the member
+    holds, then from its bytes: nothing is allocated that the file does not hold.
+    """
+
+    def __init__(self, path: Path) -> None:
+        size = path.stat().st_size
+        self.zip = zipfile.ZipFile(path)
+        try:
+            self._check(size)
+        except BaseException:
+            self.zip.close()
+            raise
+
+    def _check(self, size: int) -> None:
+        self.info: dict[str, zipfile.ZipInfo] = {}
+        total = 0
+        for info in self.zip.infolist():
+            name = info.filename
+            if not name.endswith(".npy") or name[:-4] in self.info:
+                raise FormatError(f"member {name!r} is not one array of an hhmm-gym file")
+            if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+                raise FormatError(
+                    f"member {name!r} is compressed with method {info.compress_type}, not deflate"
+                )
+            if info.file_size > MAX_RATIO * info.compress_size + _SLACK:
+                raise FormatError(
+                    f"member {name!r} declares {info.file_size} bytes compressed into {info.compress_size}: "
+                    f"more than {MAX_RATIO} times, no learner's array compresses so (a zip bomb?)"
+                )
+            total += info.file_size
+            self.info[name[:-4]] = info
+        if total > MAX_RATIO * size + _SLACK:
+            raise FormatError(
+                f"its members declare {total} bytes, more than {MAX_RATIO} times the file's {size} "
+                "(a zip bomb?)"
+            )
+
+    def __enter__(self) -> _Members:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.zip.close()
+
+    def read(self, key: str) -> np.ndarray:
+        """Array ``key`` (a new, writable, C-ordered array in native byte order)."""
+        info = self.info.get(key) if isinstance(key, str) else None
+        if info is None:
+            raise FormatError(f"the file refers to array {key!r}, which it does not hold")
+        with self.zip.open(info) as f:
+            head = f.read(10)
+            if len(head) < 10 or head[:6] != b"\x93NUMPY" or head[6] not in (1, 2, 3):
+                raise FormatError(f"array {key!r} is not in the npy format")
+            if head[6] == 1:
+                length, start = int.from_bytes(head[8:10], "little"), 10
+            else:
+                head += f.read(2)
+                length, start = int.from_bytes(head[8:12], "little"), 12
+            if length > 4096:
+                raise FormatError(f"array {key!r} has a header of {length} bytes")
+            dtype, fortran, shape = _npy_header(f.read(length), key)
+            nbytes = math.prod(shape) * dtype.itemsize
+            if start + length + nbytes != info.file_size:
+                raise FormatError(
+                    f"array {key!r} declares shape {shape} of {dtype} ({nbytes} bytes), but the file "
+                    f"holds {info.file_size - start - length} bytes of it"
+                )
+            data = f.read(nbytes)
+        if len(data) != nbytes:
+            raise FormatError(f"array {key!r} is truncated")
+        a = np.frombuffer(bytearray(data), dtype=dtype).reshape(shape, order="F" if fortran else "C")
+        if not dtype.isnative:
+            a = a.astype(dtype.newbyteorder("="))
+        return np.ascontiguousarray(a)
+
+
+def _npy_header(raw: bytes, key: str) -> tuple[np.dtype, bool, tuple[int, ...]]:
+    """An npy header's dtype (numbers and booleans only), order and shape."""
+    text = raw.decode("latin1")
+    m = _NPY_HEADER.fullmatch(text)
+    if m is not None:  # the header numpy writes: read without the Python parser
+        descr, fortran = m.group(1), m.group(2) == "True"
+        shape = tuple(int(n) for n in m.group(3).replace(" ", "").split(",") if n)
+    else:
+        try:
+            d = ast.literal_eval(text)
+            descr, fortran, shape = d["descr"], d["fortran_order"], tuple(d["shape"])
+        except Exception:
+            raise FormatError(f"array {key!r} has an unreadable npy header") from None
+        if not (isinstance(descr, str) and isinstance(fortran, bool)) or not all(
+            isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape
+        ):
+            raise FormatError(f"array {key!r} has an unreadable npy header")
+    try:
+        dtype = np.dtype(descr)
+    except TypeError:
+        raise FormatError(f"array {key!r} has an unknown dtype {descr!r}") from None
+    if dtype.kind not in "biuf" or dtype.fields is not None or dtype.subdtype is not None:
+        raise FormatError(f"array {key!r} holds {dtype}, not numbers (a learner file holds no other arrays)")
+    return dtype, fortran, shape
+
+
+def _open(path: Path, kind: str, version: int) -> tuple[_Members, dict]:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
     try:
-        z = np.load(path, allow_pickle=False)
-        meta = json.loads(bytes(z["__meta__"]).decode())
-    except Exception as exc:  # zip, key, decode or JSON errors all mean a broken file
+        z = _Members(path)
+    except FormatError as exc:
+        raise FormatError(f"{path} is not a readable hhmm-gym file: {exc}") from None
+    except Exception as exc:  # zip errors all mean a broken file
         raise FormatError(f"{path} is not a readable hhmm-gym file (corrupt or truncated?): {exc}") from None
-    if meta.get("format") != kind:
-        raise FormatError(f"{path} holds {meta.get('format')!r}, not {kind!r}")
+    try:
+        meta = json.loads(z.read("__meta__").tobytes().decode())
+    except Exception as exc:  # key, decode or JSON errors all mean a broken file
+        z.zip.close()
+        raise FormatError(f"{path} is not a readable hhmm-gym file (corrupt or truncated?): {exc}") from None
+    if not isinstance(meta, dict) or meta.get("format") != kind:
+        z.zip.close()
+        raise FormatError(
+            f"{path} holds {meta.get('format') if isinstance(meta, dict) else meta!r}, not {kind!r}"
+        )
     if meta.get("version") != version:
+        z.zip.close()
         raise FormatError(
             f"{path} is format version {meta.get('version')} (written by hhmm-gym {meta.get('hhmm_gym')}); "
             f"this hhmm-gym reads version {version} only: re-run the learning, or use the matching release"
         )
+    if not isinstance(meta.get("extra"), dict) or "state" not in meta:
+        z.zip.close()
+        raise FormatError(f"{path} has no state or no metadata (extra must be a JSON object)")
     return z, meta
 
 
 def read_meta(path: str | Path, kind: str, version: int) -> dict:
     """The ``extra`` metadata of a state file, without loading the state."""
     z, meta = _open(Path(path), kind, version)
-    z.close()
+    z.zip.close()
     return meta["extra"]
 
 
 def load_state(path: str | Path, kind: str, version: int) -> Any:
     """Read an object written by :func:`save_state`.
 
+    Every object is checked (:func:`hhmm_gym.state_checks.check_loaded`) before it is returned.
+
     Raises
     ------
     FormatError
-        A corrupt or truncated file, another format, or another version.
+        A corrupt or truncated file, another format, or another version, or a value that the
+        object could not have held (naming the class and the attribute).
     """
     path = Path(path)
     z, meta = _open(path, kind, version)
@@ -349,146 +518,10 @@ def load_state(path: str | Path, kind: str, version: int) -> Any:
             obj = u.unpack(meta["state"])
         for name, o in u.loaded:
             check_loaded(name, o)
+            if name.endswith(":PrimitiveLibrary"):
+                o._bank = None  # a cache, rebuilt on first use
         return obj
     except FormatError as exc:
         raise FormatError(f"{path}: {exc}") from None
     except Exception as exc:
         raise FormatError(f"{path} could not be read back: {exc}") from None
-
-
-def _fail(name: str, what: str) -> None:
-    raise FormatError(f"{name.split(':')[1]} {what}")
-
-
-def _array(name: str, obj: Any, attr: str, shape: tuple, kind: str = "f") -> np.ndarray:
-    a = getattr(obj, attr, None)
-    if not isinstance(a, np.ndarray) or a.dtype.kind not in ("f", "i", "u", "b") or a.shape != shape:
-        _fail(
-            name,
-            f"{attr} must be a numeric array of shape {shape}, got {getattr(a, 'shape', type(a).__name__)}",
-        )
-    if kind == "f" and not np.isfinite(a).all():
-        _fail(name, f"{attr} holds NaN or inf")
-    return a
-
-
-def _stochastic(name: str, obj: Any, attr: str, shape: tuple) -> None:
-    a = _array(name, obj, attr, shape)
-    if a.size and ((a < 0).any() or not np.allclose(a.sum(axis=-1), 1.0)):
-        _fail(name, f"{attr} must be non-negative with rows summing to 1")
-
-
-def _int(name: str, obj: Any, attr: str, lo: int = 0) -> int:
-    v = getattr(obj, attr, None)
-    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-        _fail(name, f"{attr} must be an integer >= {lo}, got {v!r}")
-    return v
-
-
-def check_loaded(name: str, obj: Any) -> None:
-    """Check a loaded object's structure: required attributes, shapes, dtypes and ranges.
-
-    Raises
-    ------
-    FormatError
-        Naming the class and attribute.
-    """
-    cls = type(obj)
-    if dataclasses.is_dataclass(cls):
-        for f in dataclasses.fields(cls):
-            if f.name not in vars(obj) and f.default is dataclasses.MISSING:
-                _fail(name, f"has no {f.name}")
-        post = getattr(obj, "__post_init__", None)
-        if post is not None:  # the configs check their own fields
-            try:
-                post()
-            except (TypeError, ValueError) as exc:
-                _fail(name, f"settings are not valid: {exc}")
-    if name.endswith(":GaussianHMM"):
-        N = _int(name, obj, "n_states", 1)
-        if hasattr(obj, "means_"):
-            means = _array(
-                name, obj, "means_", (N, np.shape(obj.means_)[-1] if np.ndim(obj.means_) == 2 else -1)
-            )
-            K = means.shape[1]
-            _stochastic(name, obj, "startprob_", (N,))
-            _stochastic(name, obj, "transmat_", (N, N))
-            shape = (N, K, K) if obj.covariance_type == "full" else (N, K)
-            cov = _array(name, obj, "covars_", shape)
-            pos = (cov > 0).all() if obj.covariance_type == "diag" else (np.linalg.eigvalsh(cov) > 0).all()
-            if not pos:
-                _fail(name, "covars_ must be positive (definite)")
-    elif name.endswith(":GMMHMM"):
-        N, M = _int(name, obj, "n_states", 1), _int(name, obj, "n_mix", 1)
-        if getattr(obj, "covariance_type", None) not in ("diag", "full"):
-            _fail(
-                name,
-                f"covariance_type must be 'diag' or 'full', got {getattr(obj, 'covariance_type', None)!r}",
-            )
-        if getattr(obj, "means_", None) is not None:
-            if np.ndim(obj.means_) != 3:
-                _fail(name, f"means_ must have shape (n_states, n_mix, K), got {np.shape(obj.means_)}")
-            means = _array(name, obj, "means_", (N, M, np.shape(obj.means_)[-1]))
-            K = means.shape[2]
-            _stochastic(name, obj, "startprob_", (N,))
-            _stochastic(name, obj, "transmat_", (N, N))
-            _stochastic(name, obj, "weights_", (N, M))
-            full = obj.covariance_type == "full"
-            cov = _array(name, obj, "covars_", (N, M, K, K) if full else (N, M, K))
-            if not ((np.linalg.eigvalsh(cov) > 0).all() if full else (cov > 0).all()):
-                _fail(name, "covars_ must be positive (definite)")
-    elif name.endswith(":FactorialHMM"):
-        C, K = _int(name, obj, "n_chains", 1), _int(name, obj, "n_states", 1)
-        if getattr(obj, "weights_", None) is not None:
-            if np.ndim(obj.weights_) != 3:
-                _fail(name, f"weights_ must have shape (n_chains, D, n_states), got {np.shape(obj.weights_)}")
-            D = _array(name, obj, "weights_", (C, np.shape(obj.weights_)[1], K)).shape[1]
-            _stochastic(name, obj, "startprob_", (C, K))
-            _stochastic(name, obj, "transmat_", (C, K, K))
-            if not (_array(name, obj, "covars_", (D,)) > 0).all():
-                _fail(name, "covars_ must be positive")
-    elif name.endswith(":UpperHMM"):
-        n = np.shape(getattr(obj, "transmat_", None))
-        N = n[0] if len(n) == 2 else -1
-        _stochastic(name, obj, "transmat_", (N, N))
-        _array(name, obj, "startprob_", (N,))
-        _array(name, obj, "trained_", (N,), kind="b")
-        counts = _array(name, obj, "row_counts_", (N,), kind="i")
-        if (counts < 0).any():
-            _fail(name, "row_counts_ must be non-negative")
-        _int(name, obj, "n_sequences_")
-    elif name.endswith(":IncrementalHHMMLearner"):
-        for attr in ATTRIBUTES[name]:
-            if attr not in vars(obj):
-                _fail(name, f"has no {attr}")
-        _int(name, obj, "n_frames")
-        for attr, want in (
-            ("config", "hhmm_gym.learner:LearnerConfig"),
-            ("library", "hhmm_gym.primitives.library:PrimitiveLibrary"),
-            ("segmenter", "hhmm_gym.segmentation.segmenter:OnlineSegmenter"),
-            ("upper", "hhmm_gym.upper.model:UpperHMM"),
-        ):
-            if _name(getattr(obj, attr)) != want:
-                _fail(name, f"{attr} must be a {want.split(':')[1]}")
-        if obj.segmenter.n_frames != obj.n_frames:
-            _fail(name, f"n_frames {obj.n_frames} disagrees with its segmenter's {obj.segmenter.n_frames}")
-    elif name.endswith(":PrimitiveLibrary"):
-        nodes = getattr(obj, "nodes_", None)
-        if not isinstance(nodes, dict) or -1 not in nodes:
-            _fail(name, "nodes_ must be a dict holding the root (-1)")
-        _int(name, obj, "n_observed")
-    elif name.endswith(":OnlineSegmenter"):
-        _int(name, obj, "n_frames")
-    elif name.endswith(":WindowDistanceStream"):  # its buffers go to compiled code: sizes must agree
-        W, H, D = _int(name, obj, "window", 1), _int(name, obj, "horizon", 1), _int(name, obj, "n_dims", 1)
-        B = _int(name, obj, "size", 1)
-        if B != W + H:
-            _fail(name, f"size {B} is not window + horizon ({W} + {H})")
-        _int(name, obj, "t", -1)
-        for attr, shape in (("_y", (B, D)), ("_k", (B, B)), ("_r", (B,)), ("_self", (B,))):
-            a = _array(name, obj, attr, shape)
-            if a.dtype != np.float64:
-                _fail(name, f"{attr} must be float64, got {a.dtype}")
-        inv = getattr(obj, "_inv", None)
-        if not isinstance(inv, float) or not np.isfinite(inv) or inv <= 0:
-            _fail(name, f"_inv must be a finite float > 0, got {inv!r}")

@@ -9,7 +9,38 @@ what is wrong with it.
 
 from __future__ import annotations
 
+import dataclasses
+import datetime
+import math
+import numbers
+
 import numpy as np
+
+# What a value is, for the message that refuses it, by numpy's dtype kind.
+_NOT_NUMBERS = {
+    "c": ("complex numbers", "pass np.real(x) if the imaginary part is only noise"),
+    "U": ("text", "convert it to numbers where it is read (np.asarray(x, dtype=float)), so that a "
+          "value that is no number is caught there"),
+    "M": ("dates or times", "pass the measured quantities, not time stamps"),
+    "V": ("records", "pass a plain array of numbers"),
+}  # fmt: skip
+_NOT_NUMBERS["S"] = _NOT_NUMBERS["U"]
+_NOT_NUMBERS["m"] = _NOT_NUMBERS["M"]
+
+
+def _kind_of(x) -> str:
+    """numpy's dtype kind of ``x`` as given: for an object array, the kind of its first non-number."""
+    a = x if isinstance(x, np.ndarray) else np.asarray(x) if not np.isscalar(x) else np.asarray([x])
+    if a.dtype != object:
+        return a.dtype.kind
+    for v in a.flat:
+        if isinstance(v, (str, bytes)):
+            return "U"
+        if isinstance(v, (datetime.date, datetime.timedelta, np.datetime64, np.timedelta64)):
+            return "M"
+        if isinstance(v, numbers.Complex) and not isinstance(v, numbers.Real):
+            return "c"
+    return "O"
 
 
 def as_float_array(
@@ -48,8 +79,16 @@ def as_float_array(
     Raises
     ------
     error
-        ``x`` is not numeric, has another number of dimensions, or another width.
+        ``x`` is not numeric (complex numbers, text such as ``"1.5"``, dates and records are
+        refused, not converted), has another number of dimensions, or another width.
     """
+    try:
+        kind = x.dtype.kind if isinstance(x, np.ndarray) and x.dtype != object else _kind_of(x)
+    except (TypeError, ValueError) as exc:  # a ragged list
+        raise error(f"{what} is not a numeric array: {exc}") from None
+    if kind in _NOT_NUMBERS:
+        held, advice = _NOT_NUMBERS[kind]
+        raise error(f"{what} is not a numeric array: it holds {held}; {advice}")
     try:
         a = np.array(x, dtype=np.float64) if copy else np.ascontiguousarray(x, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -81,3 +120,30 @@ def check_finite(
             f"{what} contains NaN or inf (first at {where}; {len(bad)} in all)"
             + (f": {advice}" if advice else "")
         )
+
+
+def check_fields(
+    settings, flags: tuple[str, ...] = (), texts: tuple[str, ...] = (), optional: tuple[str, ...] = ()
+) -> None:
+    """Every field of a settings dataclass is a finite real number, but for ``flags`` (True or
+    False), ``texts`` (strings) and ``optional`` ones (a finite real number or None).
+
+    Raises
+    ------
+    ValueError
+        Naming the first field of another type (``LibraryConfig.still_range must be a finite
+        number, got [1, 2]``); the ranges are each class's own checks.
+    """
+    for field in dataclasses.fields(settings):
+        v = getattr(settings, field.name)
+        if field.name in flags:
+            ok, want = isinstance(v, (bool, np.bool_)), "True or False"
+        elif field.name in texts:
+            ok, want = isinstance(v, str), "a string"
+        else:
+            ok = (v is None and field.name in optional) or (
+                isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_)) and math.isfinite(v)
+            )
+            want = "a finite number" + (" or None" if field.name in optional else "")
+        if not ok:
+            raise ValueError(f"{type(settings).__name__}.{field.name} must be {want}, got {v!r}")

@@ -6,6 +6,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ..validation import check_fields
+
 
 @dataclass(frozen=True)
 class LibraryConfig:
@@ -31,7 +33,8 @@ class LibraryConfig:
         small movements, and a twist to the left and the twist back visit
         the same poses: their directions are opposite. Being a direction,
         not a speed, it does not tell fast repetitions from slow ones.
-        0 = poses only (the paper's observation).
+        0 = poses only (the paper's observation); at most 100 (radians, the
+        limit of a pose feature).
     direction_speed : float
         rad/s per feature (RMS): the speed below which the direction fades.
     extremity_weight : float
@@ -48,12 +51,13 @@ class LibraryConfig:
         counts alike; ``docs/primitives.md`` measures 0.5 and 0.25 on CMU.
     velocity_window : float
         Seconds over which the velocity is a central difference (at least
-        one frame each side; one-sided at a segment's ends).
+        one frame each side; one-sided at a segment's ends); at most an hour.
     min_covar : float
         Variance floor of every Gaussian, in squared feature units:
         0.06^2 (about 3.5 degrees, or 6 cm of root height), the scale at
         which a person's repetitions of one movement differ. It keeps a
         one-segment model from claiming more precision than human motion has.
+        At least 1e-12 (a micro-radian squared: below it a model's log-likelihoods overflow).
     n_iter : int
         Baum-Welch iterations.
     min_exemplars : int
@@ -175,6 +179,15 @@ class LibraryConfig:
     n_chains: int = 2
 
     def __post_init__(self) -> None:
+        check_fields(self, flags=("merge", "rerecognise", "merge_existing"), texts=("recognition", "model"))
+        for name in ("held_out_folds", "min_frames"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 0:
+                raise ValueError(f"LibraryConfig.{name} must be an integer >= 0, got {v!r}")
+        if self.still_range < 0:
+            raise ValueError(f"LibraryConfig.still_range must be >= 0, got {self.still_range}")
+        if not self.min_covar >= 1e-12:
+            raise ValueError(f"LibraryConfig.min_covar must be >= 1e-12, got {self.min_covar}")
         for name in (
             "segment_states",
             "primitive_states",
@@ -193,9 +206,6 @@ class LibraryConfig:
                 f"LibraryConfig.min_exemplars must be an integer >= 2 (a primitive is what several "
                 f"segments have in common), got {self.min_exemplars!r}"
             )
-        for name, v in self.to_dict().items():
-            if isinstance(v, float) and not np.isfinite(v):
-                raise ValueError(f"LibraryConfig.{name} must be finite, got {v}")
         if min(self.max_exemplars, self.max_unknown) < self.min_exemplars:
             raise ValueError("LibraryConfig.max_exemplars and max_unknown must be >= min_exemplars")
         if not 0 < self.merge_accept <= 1:
@@ -206,25 +216,24 @@ class LibraryConfig:
             )
         if self.model not in ("hmm", "gmm-hmm", "fhmm"):
             raise ValueError(f"LibraryConfig.model must be 'hmm', 'gmm-hmm' or 'fhmm', got {self.model!r}")
-        if self.model == "fhmm" and self.primitive_states**self.n_chains > 4096:
+        if self.model == "fhmm" and self.primitive_states ** min(self.n_chains, 13) > 4096:
             raise ValueError(
-                f"LibraryConfig: {self.n_chains} chains of up to {self.primitive_states} states is "
-                f"{self.primitive_states**self.n_chains} joint states, too many for exact inference; "
+                f"LibraryConfig: {self.n_chains} chains of up to {self.primitive_states} states is more "
+                "than 4096 joint states, too many for exact inference; "
                 "use fewer chains or primitive_states"
             )
-        for name in ("merge", "rerecognise", "merge_existing"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise ValueError(f"LibraryConfig.{name} must be True or False, got {getattr(self, name)!r}")
         if not 0 < self.extremity_weight <= 1:
             raise ValueError(f"LibraryConfig.extremity_weight must be in (0, 1], got {self.extremity_weight}")
-        if self.direction_scale < 0:
-            raise ValueError(f"LibraryConfig.direction_scale must be >= 0, got {self.direction_scale}")
+        if not 0 <= self.direction_scale <= 100:
+            raise ValueError(f"LibraryConfig.direction_scale must be in [0, 100], got {self.direction_scale}")
+        if not 0 < self.velocity_window <= 3600:
+            v = self.velocity_window
+            raise ValueError(f"LibraryConfig.velocity_window must be in (0, 3600], got {v}")
         if self.min_frames < max(self.segment_states, self.primitive_states):
             raise ValueError("LibraryConfig.min_frames must be >= the number of HMM states")
         for name in (
             "min_covar",
             "state_duration",
-            "velocity_window",
             "direction_speed",
             "tightness",
             "split_ratio",

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
+
+from ..validation import check_fields
 
 
 @dataclass(frozen=True)
@@ -134,9 +135,8 @@ class SegmenterConfig:
     max_abs_value: float = 100.0
 
     def __post_init__(self) -> None:
-        for name, v in asdict(self).items():
-            if isinstance(v, float) and not math.isfinite(v):
-                raise ValueError(f"SegmenterConfig.{name} must be finite, got {v}")
+        optional = ("direction_speed", "sigma", "switch_cost", "turn_ratio", "cycle_corr")
+        check_fields(self, flags=("snap",), optional=optional)
         if not self.max_abs_value > 0:
             raise ValueError(f"SegmenterConfig.max_abs_value must be > 0, got {self.max_abs_value}")
         positive = (
@@ -153,7 +153,7 @@ class SegmenterConfig:
                 raise ValueError(f"SegmenterConfig.{name} must be > 0, got {getattr(self, name)}")
         if int(self.embed_dim) != self.embed_dim or self.embed_dim < 1:
             raise ValueError(f"SegmenterConfig.embed_dim must be an integer >= 1, got {self.embed_dim}")
-        for name in ("sigma", "switch_cost"):
+        for name in ("sigma", "switch_cost", "direction_speed"):
             v = getattr(self, name)
             if v is not None and not v > 0:
                 raise ValueError(f"SegmenterConfig.{name} must be > 0 or None, got {v}")

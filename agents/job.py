@@ -234,6 +234,52 @@ def _check_options(args: argparse.Namespace) -> None:
         raise JobError(f"--stop-at must be a finite number of seconds > 0, got {args.stop_at}")
 
 
+def resume_extra(ckpt: Path, extra) -> dict:
+    """A checkpoint's run metadata (what it watched, where it stopped), checked before it is used.
+
+    Raises
+    ------
+    JobError
+        A field of the wrong kind: the file was not written by ``hhmm-gym learn``, or was edited.
+    """
+
+    def bad(what: str) -> JobError:
+        return JobError(
+            f"{ckpt}: its run metadata {what}; it was not written by hhmm-gym learn: start a new run"
+        )
+
+    if not isinstance(extra, dict):
+        raise bad("is not a record")
+    src = extra.get("source_args")
+    if not isinstance(src, dict) or src.get("source") not in ("synthetic", "amc", "c3d"):
+        raise bad("does not say what it watched (source_args)")
+    files = src.get("files", [])
+    if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
+        raise bad("names its files wrongly (source_args.files)")
+    for key in ("skipped_frames",):
+        v = extra.get(key, [])
+        if not isinstance(v, list) or not all(
+            isinstance(f, int) and not isinstance(f, bool) and f >= 0 for f in v
+        ):
+            raise bad(f"has a {key} that is not a list of frame numbers")
+    for key in ("source_frame",):
+        v = extra.get(key, 0)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            raise bad(f"has a {key} that is not a frame number")
+    every = extra.get("checkpoint_every", 30.0)
+    if (
+        isinstance(every, bool)
+        or not isinstance(every, (int, float))
+        or not (math.isfinite(every) and every >= 0)
+    ):
+        raise bad("has a checkpoint_every that is not a number of seconds >= 0")
+    if not isinstance(extra.get("skip_bad_frames", False), bool):
+        raise bad("has a skip_bad_frames that is not true or false")
+    if "fingerprint" in extra and not isinstance(extra["fingerprint"], dict):
+        raise bad("has a fingerprint that is not a record")
+    return extra
+
+
 def source_fingerprint(src: dict) -> dict:
     """What a resumed run must find unchanged: each AMC file's size and SHA-256, and the source settings."""
     files = []
@@ -279,7 +325,7 @@ def run(args: argparse.Namespace) -> int:
         if not ckpt.is_file():
             raise JobError(f"--resume {args.resume}: no {CHECKPOINT} there to resume")
         learner = IncrementalHHMMLearner.load(ckpt)
-        extra = IncrementalHHMMLearner.read_extra(ckpt)
+        extra = resume_extra(ckpt, IncrementalHHMMLearner.read_extra(ckpt))
         src = extra["source_args"]
         fingerprint = source_fingerprint(src)
         if "fingerprint" in extra and fingerprint != extra["fingerprint"]:

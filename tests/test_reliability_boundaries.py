@@ -94,12 +94,23 @@ def test_out_below_a_file_or_where_no_folder_can_be_made_is_one_line(tmp_path, c
             factory(tmp_path / "afile" / "run")
     assert main(["generate", str(POLICY / "learner.npz"), "--out", str(tmp_path / "afile" / "run")]) == 2
     assert "is a file" in capsys.readouterr().err
-    if os.geteuid() == 0:
-        return  # root may write anywhere: the permission case cannot be made here
     locked = tmp_path / "locked"
     locked.mkdir(mode=0o500)
+    if os.geteuid() != 0:  # root may write anywhere: there the refusal is made by the OS below
+        with pytest.raises(RunFolderError, match="permission denied"):
+            new_run_dir(locked / "run", "x")
+
+
+def test_a_folder_the_os_will_not_make_is_one_line(tmp_path, monkeypatch, capsys):
+    def refuse(self, *args, **kwargs):  # what mkdir raises in a folder the user cannot write
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(Path, "mkdir", refuse)
     with pytest.raises(RunFolderError, match="permission denied"):
-        new_run_dir(locked / "run", "x")
+        new_run_dir(tmp_path / "run", "x")
+    assert main(["generate", str(POLICY / "learner.npz"), "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert "permission denied" in err and "Traceback" not in err
 
 
 # --------------------------------------------------------------- envs and files that hung
@@ -227,3 +238,45 @@ def test_every_commands_bad_input_is_one_line_and_exit_2_in_a_new_process(tmp_pa
         assert "Traceback" not in err, (argv, err[-2000:])
         assert len([ln for ln in err.splitlines() if "error" in ln]) == 1, (argv, err)
         assert not (tmp_path / "out").exists(), argv
+
+
+@pytest.mark.parametrize(
+    "edit",
+    [
+        lambda x: x.update(source_args=None),
+        lambda x: x.pop("source_args"),
+        lambda x: x.update(skipped_frames=5),
+        lambda x: x.update(source_frame="12"),
+        lambda x: x.update(checkpoint_every=float("nan")),
+    ],
+    ids=["source-null", "source-missing", "skipped-int", "frame-text", "every-nan"],
+)
+def test_resume_refuses_run_metadata_it_could_not_have_written(edit, tmp_path, capsys):
+    import zipfile
+
+    run = tmp_path / "run"
+    assert (
+        main(
+            ["learn", "--markov", "4", "--seed", "1", "--no-video", "-q", "--stop-at", "4", "--out", str(run)]
+        )
+        == 0
+    )
+    capsys.readouterr()  # the first run's own output
+    ckpt = run / "learner.npz"
+    with zipfile.ZipFile(ckpt) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    meta = json.loads(np.load(ckpt)["__meta__"].tobytes().decode())
+    edit(meta["extra"])
+    import io
+
+    buf = io.BytesIO()
+    np.save(buf, np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
+    members["__meta__.npy"] = buf.getvalue()
+    with zipfile.ZipFile(ckpt, "w") as z:
+        for n, data in members.items():
+            z.writestr(n, data)
+    before = (run / "report.json").read_bytes()
+    assert main(["learn", "--resume", str(run), "--no-video"]) == 2
+    err = capsys.readouterr().err
+    assert "run metadata" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert (run / "report.json").read_bytes() == before

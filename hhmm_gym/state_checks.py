@@ -591,11 +591,15 @@ def _live_paths(v: Any, fs: Any) -> None:
     known = {v._root}
     for x in set(v._tau.tolist()):
         path = []
-        while x not in known and x > v._root:
+        while x not in known and x > v._root:  # a walk back to the root or past it (pruned history)
             path.append(x)
-            x = v._parent[x]
-        if x not in known:
-            fail(f"{what}._tau", f"holds a switch time that does not descend from the root {v._root}")
+            try:
+                parent = v._parent[x]
+            except (KeyError, IndexError, TypeError):
+                fail(f"{what}._parent", f"has no parent for switch time {x}")
+            if not parent < x:  # a parent is an earlier switch: anything else would walk forever
+                fail(f"{what}._parent", f"gives switch time {x} the parent {parent}, not an earlier one")
+            x = parent
         known.update(path)
 
 

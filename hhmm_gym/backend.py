@@ -85,11 +85,12 @@ def warm_up() -> float:
         return 0.0
     import time
 
-    from .hmm import kernels
+    from .hmm import fit_kernels, kernels
     from .segmentation import kernels as segmentation_kernels
 
     t0 = time.perf_counter()
     kernels.warm_up()
+    fit_kernels.warm_up()
     segmentation_kernels.warm_up()
     return time.perf_counter() - t0
 

@@ -112,6 +112,8 @@ def check_finite(
     Example message: ``sequences[1] contains NaN or inf (first at frame 7, feature 2; 3 in all):
     drop or interpolate those frames first``.
     """
+    if np.isfinite(a).all():  # the common case, without building the index of bad values
+        return
     bad = np.argwhere(~np.isfinite(a))
     if len(bad):
         names = axes[-a.ndim :] if a.ndim <= len(axes) else tuple(f"axis {k}" for k in range(a.ndim))

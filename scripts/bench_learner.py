@@ -13,7 +13,8 @@ Cases:
   library  a primitive library grown to 20, 50 and 200 primitives (one per
            distinct random movement, 7 repetitions each): the cost of
            recognising a segment and of a whole ``observe`` (recognise, encode,
-           place in the tree, cluster), against the number of primitives
+           place in the tree, cluster; mean and median over 20), against the
+           number of primitives
   compile  numba's first-use compile time (an empty cache) against a warm cache,
            each in a fresh interpreter
 
@@ -175,17 +176,24 @@ def library_case(sizes: list[int], backends: list[str], K: int = 62, reps: int =
                 t0 = time.perf_counter()
                 hits = sum(lib.recognise(p)[0] is not None for p in probes)
                 rec = (time.perf_counter() - t0) / len(probes)
-                # a whole observe of 5 new repetitions of known movements (this grows the library's nodes)
+                # a whole observe of 20 new repetitions of known movements (this grows the library's
+                # nodes; a few of them retrain a primitive, so the mean is over enough to include those)
                 obs = []
-                for _ in range(5):
+                for _ in range(20):
                     x = _repetition(movements[int(probe_rng.integers(len(movements)))], probe_rng)
                     t0 = time.perf_counter()
                     lib.observe(x)
                     obs.append(time.perf_counter() - t0)
-            row[b] = {"recognise_ms": 1e3 * rec, "observe_ms": 1e3 * float(np.mean(obs)), "recognised": hits}
+            row[b] = {
+                "recognise_ms": 1e3 * rec,
+                "observe_ms": 1e3 * float(np.mean(obs)),
+                "observe_median_ms": 1e3 * float(np.median(obs)),
+                "recognised": hits,
+            }
             print(
                 f"  library M={lib.n_primitives:4d} {b:6s} recognise {1e3 * rec:7.2f} ms  "
-                f"observe {1e3 * np.mean(obs):7.2f} ms  ({hits}/{len(probes)} recognised)"
+                f"observe {1e3 * np.mean(obs):7.2f} ms (median {1e3 * np.median(obs):6.2f})  "
+                f"({hits}/{len(probes)} recognised)"
             )
         out["sizes"][str(size)] = row
     small, large = str(min(sizes)), str(max(sizes))

@@ -22,6 +22,7 @@ suite checks it against hmmlearn). What it does differently:
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from collections.abc import Sequence
@@ -42,6 +43,24 @@ _VISIT_EPS = 1e-10
 # Upper bound on padded (sequence x frame x max(state, feature)) entries per
 # batch, to bound the memory of one E-step batch (~32 MB per array).
 _BATCH_BUDGET = 4_000_000
+_LEARNED = ("startprob_", "transmat_", "means_", "covars_")
+
+
+@functools.lru_cache(maxsize=64)
+def _transition_mask(N: int, topology: str, max_jump: int) -> np.ndarray:
+    if topology == "ergodic":
+        mask = np.ones((N, N), dtype=bool)
+    else:
+        i, j = np.indices((N, N))
+        mask = (j >= i) & (j <= i + max_jump)
+    mask.flags.writeable = False
+    return mask
+
+
+def _fit_kernels():
+    from . import fit_kernels
+
+    return fit_kernels
 
 
 def kmeans_plusplus(X: np.ndarray, k: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -283,12 +302,8 @@ class GaussianHMM:
     # ------------------------------------------------------------------ setup
     @property
     def transition_mask(self) -> np.ndarray:
-        """Allowed transitions, shape (N, N), bool."""
-        N = self.n_states
-        if self.topology == "ergodic":
-            return np.ones((N, N), dtype=bool)
-        i, j = np.indices((N, N))
-        return (j >= i) & (j <= i + self.max_jump)
+        """Allowed transitions, shape (N, N), bool (read-only, shared by models of one shape)."""
+        return _transition_mask(self.n_states, self.topology, self.max_jump)
 
     @property
     def min_length(self) -> int:
@@ -306,28 +321,37 @@ class GaussianHMM:
     def _rng(self) -> np.random.Generator:
         return np.random.default_rng(self.random_state)
 
+    def _even_split_sums(self, seqs: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per-state sums of frames, of their squares (outer products if full) and frame counts.
+
+        Even split in time: frame t of a length-T sequence goes to state
+        floor(t N / T); a state left without frames takes its nearest one.
+        """
+        N, K = self.n_states, seqs[0].shape[1]
+        if self._fused():
+            return _fit_kernels().diag_lr_init(*stacked(seqs), N)
+        sums = np.zeros((N, K))
+        sq = np.zeros((N, K, K)) if self.covariance_type == "full" else np.zeros((N, K))
+        counts = np.zeros(N)
+        for s in seqs:
+            T = len(s)
+            st = np.minimum((np.arange(T) * N) // T, N - 1)
+            for k in range(N):
+                idx = np.flatnonzero(st == k)
+                if idx.size == 0:
+                    idx = np.array([min(T - 1, int((k + 0.5) * T / N))])
+                xs = s[idx]
+                sums[k] += xs.sum(0)
+                sq[k] += xs.T @ xs if self.covariance_type == "full" else (xs * xs).sum(0)
+                counts[k] += len(idx)
+        return sums, sq, counts
+
     def _init_params(self, seqs: list[np.ndarray]) -> None:
         N = self.n_states
         K = seqs[0].shape[1]
-        X = np.concatenate(seqs)
         mask = self.transition_mask
         if self.topology == "left-right":
-            # Even split in time: frame t of a length-T sequence goes to state
-            # floor(t N / T); a state left without frames takes its nearest one.
-            sums = np.zeros((N, K))
-            sq = np.zeros((N, K, K)) if self.covariance_type == "full" else np.zeros((N, K))
-            counts = np.zeros(N)
-            for s in seqs:
-                T = len(s)
-                st = np.minimum((np.arange(T) * N) // T, N - 1)
-                for k in range(N):
-                    idx = np.flatnonzero(st == k)
-                    if idx.size == 0:
-                        idx = np.array([min(T - 1, int((k + 0.5) * T / N))])
-                    xs = s[idx]
-                    sums[k] += xs.sum(0)
-                    sq[k] += xs.T @ xs if self.covariance_type == "full" else (xs * xs).sum(0)
-                    counts[k] += len(idx)
+            sums, sq, counts = self._even_split_sums(seqs)
             means = sums / counts[:, None]
             mean_len = float(np.mean([len(s) for s in seqs]))
             stay = float(np.clip(1.0 - N / mean_len, 0.1, 0.99)) if mean_len > N else 0.5
@@ -346,6 +370,7 @@ class GaussianHMM:
             else:
                 covs = sq / counts[:, None] - means**2
         else:
+            X = np.concatenate(seqs)
             rng = self._rng()
             means, labels = kmeans(X, N, rng)
             covs_list = []
@@ -404,9 +429,9 @@ class GaussianHMM:
                 raise ValueError(f"{name} has shape {arr.shape}, expected {shape}")
             if not np.all(np.isfinite(arr)):
                 raise ValueError(f"{name} contains NaN or inf")
-        if not np.allclose(np.sum(self.startprob_), 1.0) or not np.allclose(
-            np.sum(self.transmat_, axis=1), 1.0
-        ):
+        # np.allclose(sums, 1.0) written out: it is the slow part of a check every fit triggers
+        sums = np.append(np.sum(self.transmat_, axis=1), np.sum(self.startprob_))
+        if not np.all(np.abs(sums - 1.0) <= 1e-08 + 1e-05):
             raise ValueError("startprob_ and every row of transmat_ must sum to 1")
 
     # --------------------------------------------------------------- emission
@@ -676,6 +701,8 @@ class GaussianHMM:
                     )
         if self.init_params:
             self._init_params(seqs)
+        if self.init_params == "stmc" and self.topology == "left-right":
+            self._mark_valid()  # every parameter set from the data: the even split, floored
         self._check_fitted()
         if self.n_features_ != seqs[0].shape[1]:
             raise ValueError(
@@ -685,6 +712,10 @@ class GaussianHMM:
         self.history_ = []
         self.converged_ = False
         self.n_iter_ = 0
+        if self._fused():
+            self._fit_compiled(seqs)
+            logger.debug("fit: %d iterations, log-likelihood %s", self.n_iter_, self.history_[-1:])
+            return self
         for it in range(self.n_iter):
             stats = self._accumulate(seqs)
             self.history_.append(stats["ll"])
@@ -695,6 +726,81 @@ class GaussianHMM:
             self._maximise(stats)
         logger.debug("fit: %d iterations, log-likelihood %s", self.n_iter_, self.history_[-1:])
         return self
+
+    def _fit_compiled(self, seqs: list[np.ndarray]) -> None:
+        """``fit``'s iterations in one compiled call (:func:`~hhmm_gym.hmm.fit_kernels.diag_fit`)."""
+        X, offsets = stacked(seqs)
+        update = np.array([p in self.params for p in "stmc"], dtype=np.bool_)
+        out = _fit_kernels().diag_fit(
+            X, offsets, *(np.ascontiguousarray(getattr(self, a), dtype=np.float64) for a in _LEARNED),
+            self.transition_mask, self.min_covar, self.n_iter, self.tol, _VISIT_EPS, update,
+        )  # fmt: skip
+        *learned, history, n_iter, converged, bad = out
+        for name, value, flag in zip(_LEARNED, learned, "stmc", strict=True):
+            if flag in self.params:
+                setattr(self, name, value)
+        self.history_ = [float(v) for v in history]
+        self.n_iter_ = int(n_iter)
+        self.converged_ = bool(converged)
+        if bad >= 0:
+            raise ValueError(f"sequence {int(bad)} has zero probability under the current model")
+        self._mark_valid()  # rows renormalised, variances floored
+
+    def _mark_valid(self) -> None:
+        """Record parameters this class just computed as checked (they are valid by construction,
+        if finite: huge frames can overflow), so the next call does not check them again."""
+        if np.isfinite(self.means_).all() and np.isfinite(self.covars_).all():
+            self._checked = tuple(getattr(self, a) for a in _LEARNED)
+
+    def held_out_log_likelihood(
+        self, sequences: Sequence[np.ndarray] | np.ndarray, folds: np.ndarray
+    ) -> np.ndarray:
+        """Each sequence's log-likelihood under this model re-estimated without its fold.
+
+        One M-step from this model's posteriors with the fold's expected
+        statistics taken out of the total (downdating): the one-step
+        approximation of training a model per fold, at the cost of one E-step
+        and one scoring pass instead of a whole Baum-Welch per fold. Each
+        sequence is scored by a model whose means, variances and transitions
+        never saw it, which is what a held-out score is for (a model rates its
+        own training sequences far above new ones). States only the fold
+        visited keep this model's parameters.
+
+        Parameters
+        ----------
+        sequences : list of ndarray, each shape (T_i, K)
+            Usually the model's own training sequences.
+        folds : ndarray of int, shape (S,)
+            The fold of each sequence.
+
+        Returns
+        -------
+        ndarray, shape (S,)
+        """
+        self._check_fitted()
+        seqs = self._sequences(sequences)
+        folds = np.asarray(folds)
+        if folds.shape != (len(seqs),):
+            raise ValueError(f"folds must have one entry per sequence ({len(seqs)}), got shape {folds.shape}")
+        groups = [np.flatnonzero(folds == f) for f in np.unique(folds)]
+        stats = [self._accumulate([seqs[i] for i in idx]) for idx in groups]
+        total = {k: sum(st[k] for st in stats) for k in stats[0]}
+        out = np.empty(len(seqs))
+        for idx, st in zip(groups, stats, strict=True):
+            m = self._copy()
+            m._maximise({k: total[k] - st[k] for k in total})
+            out[idx] = m.log_likelihood([seqs[i] for i in idx])
+        return out
+
+    def _copy(self) -> GaussianHMM:
+        """A model with the same settings and (shared, never changed in place) learned arrays."""
+        m = GaussianHMM(
+            self.n_states, self.topology, self.max_jump, self.covariance_type, self.min_covar,
+            self.n_iter, self.tol, self.params, self.init_params, self.random_state,
+        )  # fmt: skip
+        for a in _LEARNED:
+            setattr(m, a, getattr(self, a))
+        return m
 
     # ------------------------------------------------------------- generation
     def sample(

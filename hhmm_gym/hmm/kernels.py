@@ -33,6 +33,12 @@ from numba import njit
 
 LOG_2PI = math.log(2.0 * math.pi)
 NEG_INF = -np.inf
+# In a log-sum-exp, a term this far (in log) below the largest adds less than 1e-16 of it: skipped,
+# its exp and, where only the largest is left, the log too. Motion emissions over 60-120 features
+# are so peaked that most terms are (the result moves by less than N x 1e-16).
+_LSE_CUT = -36.9
+# exp of anything below this is 0.0 in float64 (the smallest subnormal is exp(-745.13)).
+_EXP_ZERO = -745.2
 
 
 @njit(cache=True, nogil=True)
@@ -80,8 +86,10 @@ def _forward_one(
                 a = lA[i, j]
                 if a == NEG_INF:
                     continue
-                acc += math.exp(la[t - 1, i] + a - m)
-            la[t, j] = m + math.log(acc) + log_obs[t, j]
+                d = la[t - 1, i] + a - m
+                if d > _LSE_CUT:
+                    acc += math.exp(d)
+            la[t, j] = (m if acc == 1.0 else m + math.log(acc)) + log_obs[t, j]
 
 
 @njit(cache=True, nogil=True)
@@ -111,8 +119,10 @@ def _backward_one(log_obs: np.ndarray, lA: np.ndarray, lb: np.ndarray) -> None: 
                 a = lA[i, j]
                 if a == NEG_INF:
                     continue
-                acc += math.exp(a + nxt[j] - m)
-            lb[t, i] = m + math.log(acc)
+                d = a + nxt[j] - m
+                if d > _LSE_CUT:
+                    acc += math.exp(d)
+            lb[t, i] = m if acc == 1.0 else m + math.log(acc)
 
 
 @njit(cache=True, nogil=True)
@@ -353,7 +363,11 @@ def diag_estep(
         _backward_one(lo[:T], lA, lb[:T])
         for t in range(T):
             for i in range(N):
-                g[i] = math.exp(la[t, i] + lb[t, i] - L)
+                lg = la[t, i] + lb[t, i] - L
+                if lg < _EXP_ZERO:  # a state this frame cannot be in (most of a left-right band): adds 0
+                    g[i] = 0.0
+                    continue
+                g[i] = math.exp(lg)
                 post[i] += g[i]
                 for k in range(K):
                     v = x[t, k]
@@ -371,7 +385,9 @@ def diag_estep(
                         aij = lA[i, j]
                         if aij == NEG_INF:
                             continue
-                        trans[i, j] += math.exp(src + aij + lo[t + 1, j] + lb[t + 1, j])
+                        lx = src + aij + lo[t + 1, j] + lb[t + 1, j]
+                        if lx >= _EXP_ZERO:
+                            trans[i, j] += math.exp(lx)
     return ll, start, trans, post, obs, obs2
 
 

@@ -51,6 +51,21 @@ def finite_durations(durations: np.ndarray) -> np.ndarray:
     return dur
 
 
+def _interp_columns(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    """``np.interp(x, xp, fp[:, k])`` for every column k at once (the same arithmetic), shape (len(x), K).
+
+    ``xp`` increasing; outside it the end values, as np.interp.
+    """
+    if len(xp) == 1:
+        return np.repeat(fp[:1], len(x), axis=0)
+    j = np.clip(np.searchsorted(xp, x, side="right") - 1, 0, len(xp) - 2)
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])[:, None]
+    out = slope * (x - xp[j])[:, None] + fp[j]
+    out[x <= xp[0]] = fp[0]
+    out[x >= xp[-1]] = fp[-1]
+    return out
+
+
 def mean_path(means: np.ndarray, durations: np.ndarray, n_frames: int | None = None) -> np.ndarray:
     """A smooth path through state means visited in the given order.
 
@@ -84,7 +99,7 @@ def mean_path(means: np.ndarray, durations: np.ndarray, n_frames: int | None = N
     edges = np.concatenate([[0.0], np.cumsum(dur)]) / dur.sum() * n_frames
     centres = 0.5 * (edges[:-1] + edges[1:])
     t = np.arange(n_frames) + 0.5
-    traj = np.stack([np.interp(t, centres, means[:, k]) for k in range(means.shape[1])], axis=1)
+    traj = _interp_columns(t, centres, means)
     sigma = 0.25 * float(np.min(np.diff(edges)))
     if sigma > 0.3:
         traj = gaussian_filter1d(traj, sigma, axis=0, mode="nearest")

@@ -97,6 +97,14 @@ class LibraryConfig:
         The mean and spread are those of held-out scores: each exemplar
         scored by a model trained without it (this many folds of
         cross-validation, from 3 exemplars on). 0 or 1: in-sample scores.
+    held_out : {"refit", "downdate"}
+        How a fold's model is made: ``"refit"`` trains one per fold
+        (``held_out_folds`` Baum-Welch runs per retraining, from the even
+        split); ``"downdate"`` re-estimates the primitive's model without the
+        fold in one M-step (one E-step in all; Gaussian primitives, the others
+        refit): about 4x less training, but its held-out scores sit nearer the
+        in-sample ones, so acceptance is stricter and more primitives form
+        (measured over the 36-setting CMU grid in ``docs/benchmarks.md``).
     retrain_every : int
         Retrain a primitive after this many new exemplars.
     min_frames : int
@@ -166,6 +174,7 @@ class LibraryConfig:
     accept_sigmas: float = 3.0
     accept_floor: float = 2.0
     held_out_folds: int = 5
+    held_out: str = "refit"
     retrain_every: int = 5
     min_frames: int = 10
     still_range: float = 0.02
@@ -179,7 +188,9 @@ class LibraryConfig:
     n_chains: int = 2
 
     def __post_init__(self) -> None:
-        check_fields(self, flags=("merge", "rerecognise", "merge_existing"), texts=("recognition", "model"))
+        check_fields(
+            self, flags=("merge", "rerecognise", "merge_existing"), texts=("recognition", "model", "held_out")
+        )
         for name in ("held_out_folds", "min_frames"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 0:
@@ -214,6 +225,8 @@ class LibraryConfig:
             raise ValueError(
                 f"LibraryConfig.recognition must be 'distance' or 'likelihood', got {self.recognition!r}"
             )
+        if self.held_out not in ("downdate", "refit"):
+            raise ValueError(f"LibraryConfig.held_out must be 'downdate' or 'refit', got {self.held_out!r}")
         if self.model not in ("hmm", "gmm-hmm", "fhmm"):
             raise ValueError(f"LibraryConfig.model must be 'hmm', 'gmm-hmm' or 'fhmm', got {self.model!r}")
         if self.model == "fhmm" and self.primitive_states ** min(self.n_chains, 13) > 4096:

@@ -26,7 +26,10 @@ from __future__ import annotations
 
 import functools
 import logging
+import os
+from collections import OrderedDict
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -58,6 +61,19 @@ def _extremity_weights(n_columns: int, weight: float) -> np.ndarray:
 
 log = logging.getLogger(__name__)
 ROOT = -1
+
+
+@functools.lru_cache(maxsize=1)
+def _fold_pool() -> ThreadPoolExecutor:
+    """Threads for the held-out folds' training, one per core (made on first use, kept)."""
+    return ThreadPoolExecutor(max_workers=max(1, os.cpu_count() or 1), thread_name_prefix="hhmm-fold")
+
+
+def _whole(x: np.ndarray) -> np.ndarray:
+    """The offsets of one sequence (``log_likelihood_stacked``'s), shape (2,)."""
+    return np.array([0, len(x)], dtype=np.int64)
+
+
 PrimitiveModel = GaussianHMM | GMMHMM | FactorialHMM
 
 
@@ -384,7 +400,7 @@ class PrimitiveLibrary:
     def _encode(self, x: np.ndarray, index: int, label: str | None) -> Exemplar:
         cfg = self.config
         m = GaussianHMM(cfg.segment_states, min_covar=cfg.min_covar, n_iter=cfg.n_iter).fit(x)
-        return Exemplar(x, m, float(m.log_likelihood([x])[0]) / len(x), index, label)
+        return Exemplar(x, m, float(m.log_likelihood_stacked(x, _whole(x))[0]) / len(x), index, label)
 
     def _under(self, model: GaussianHMM, exemplars: list[Exemplar]) -> np.ndarray:
         """Per-frame log-likelihood of each exemplar under ``model``."""
@@ -394,15 +410,22 @@ class PrimitiveLibrary:
         return model.log_likelihood_stacked(X, offsets) / np.diff(offsets)
 
     def _stacked(self, exemplars: list[Exemplar]) -> tuple[np.ndarray, np.ndarray]:
-        """The exemplars' frames one after another, and where each starts; cached per list of exemplars."""
-        cache = self.__dict__.setdefault("_stack_cache", {})
+        """The exemplars' frames one after another, and where each starts; cached per list of exemplars.
+
+        The cache keeps the lists used most recently, two per node (a node's
+        contents before and after a change): what the nodes hold now comes back
+        at once, and a long stream's old contents do not pile up in memory.
+        """
+        cache = self.__dict__.setdefault("_stack_cache", OrderedDict())
         key = tuple(map(id, exemplars))
         hit = cache.get(key)
         if hit is None or any(a is not b for a, b in zip(hit[0], exemplars, strict=True)):
-            if len(cache) > 512:  # old node contents: drop them all, the live ones come back at once
-                cache.clear()
             X, offsets = stacked([e.frames for e in exemplars])
             hit = cache[key] = (tuple(exemplars), X, offsets)
+            while len(cache) > 2 * len(self.nodes_) + 8:
+                cache.popitem(last=False)
+        else:
+            cache.move_to_end(key)
         return hit[1], hit[2]
 
     def _distance(self, ex: Exemplar, node: Node, ll_node: float) -> float:
@@ -424,6 +447,15 @@ class PrimitiveLibrary:
         subtrees (not only at the children) finds a movement that a child
         split off from its parent: the parent, retrained on what it kept,
         no longer covers it.
+
+        The search skips the distance of a primitive whose radius cannot hold
+        the exemplar: the distance is half the sum of the exemplar's loss under
+        the primitive's model (known from recognition) and the primitive's
+        exemplars' loss under the exemplar's model, and that second loss is
+        positive (a one-segment model is far narrower than a primitive's; its
+        smallest over every search of the CMU trials was +32 nats per frame,
+        +0.9 on the paper protocol), so a first half above the radius rules it
+        out without scoring the primitive's exemplars.
         """
         node = self.nodes_[ROOT]
         pos = {pid: k for k, pid in enumerate(self.primitives)}
@@ -434,6 +466,13 @@ class PrimitiveLibrary:
                 dist[u] = self._distance(ex, self.nodes_[u], per_frame[pos[u]])
             return dist[u]
 
+        def within(u: int) -> float | None:
+            """u's distance if u may have the exemplar within its radius, else None."""
+            if u not in dist and 0.5 * (ex.self_ll - per_frame[pos[u]]) > self.nodes_[u].radius:
+                return None
+            d = near(u)
+            return d if d <= self.nodes_[u].radius else None
+
         while node.children:
             best: tuple[float, int] | None = None
             for c in node.children:
@@ -441,8 +480,8 @@ class PrimitiveLibrary:
                 while stack:
                     u = stack.pop()
                     stack.extend(self.nodes_[u].children)
-                    d = near(u)
-                    if d <= self.nodes_[u].radius and (best is None or d < best[0]):
+                    d = within(u)
+                    if d is not None and (best is None or d < best[0]):
                         best = (d, c)
             if best is None or (not node.is_root and near(node.id) <= best[0]):
                 break  # no child's subtree has it, or this primitive is nearer
@@ -452,9 +491,9 @@ class PrimitiveLibrary:
     @staticmethod
     def _under_members(ex: Exemplar, node: Node) -> np.ndarray:
         """Per-frame log-likelihood of ``ex`` under each of the node's exemplar models, shape (n,)."""
-        return np.array(
-            [float(e.model.log_likelihood([ex.frames])[0]) / len(ex.frames) for e in node.exemplars]
-        )
+        x = ex.frames  # checked when it came in
+        whole = _whole(x)
+        return np.array([float(e.model.log_likelihood_stacked(x, whole)[0]) / len(x) for e in node.exemplars])
 
     def _place(self, node: Node, ex: Exemplar, per_frame: np.ndarray) -> None:
         under_members = self._under_members(ex, node)
@@ -478,7 +517,9 @@ class PrimitiveLibrary:
         seqs = [e.frames for e in node.exemplars]
         node.model = self._primitive_hmm(seqs).fit(seqs)
         node.member_ll = self._under(node.model, node.exemplars)
-        spread = self._held_out(seqs) if cfg.held_out_folds >= 2 and len(seqs) >= 3 else node.member_ll
+        spread = (
+            self._held_out(seqs, node.model) if cfg.held_out_folds >= 2 and len(seqs) >= 3 else node.member_ll
+        )
         sd = float(np.std(spread, ddof=1)) if len(spread) > 1 else 0.0
         node.accept = float(np.mean(spread)) - cfg.accept_sigmas * max(sd, cfg.accept_floor)
         s = np.array([e.self_ll for e in node.exemplars])
@@ -506,13 +547,17 @@ class PrimitiveLibrary:
             return FactorialHMM(cfg.n_chains, n, min_covar=cfg.min_covar, n_iter=cfg.n_iter, left_right=True)
         return GaussianHMM(n, min_covar=cfg.min_covar, n_iter=cfg.n_iter)
 
-    def _held_out(self, seqs: list[np.ndarray]) -> np.ndarray:
+    def _held_out(self, seqs: list[np.ndarray], model: PrimitiveModel | None = None) -> np.ndarray:
         """Per-frame log-likelihood of each training segment under a model trained without it.
 
         ``held_out_folds``-fold cross-validation (every segment held out once):
         a model scores its own training segments far higher than new
         repetitions of the same movement, so an acceptance rule set on
-        in-sample scores rejects nearly everything new.
+        in-sample scores rejects nearly everything new. With ``held_out =
+        "downdate"`` and a Gaussian primitive ``model`` trained on all of
+        ``seqs``, each fold's model is ``model`` re-estimated without the fold
+        (:meth:`~hhmm_gym.hmm.GaussianHMM.held_out_log_likelihood`, one E-step
+        in all); otherwise (``"refit"``) one is trained per fold.
 
         Returns
         -------
@@ -521,12 +566,20 @@ class PrimitiveLibrary:
         cfg = self.config
         n = len(seqs)
         folds = np.arange(n) % min(cfg.held_out_folds, n)
-        out = np.empty(n)
-        for f in np.unique(folds):
+        lengths = np.array([len(x) for x in seqs])
+        if cfg.held_out == "downdate" and isinstance(model, GaussianHMM):
+            return model.held_out_log_likelihood(seqs, folds) / lengths
+
+        def fold(f: int) -> tuple[np.ndarray, np.ndarray]:
             train = [x for x, k in zip(seqs, folds, strict=True) if k != f]
             m = self._primitive_hmm(seqs).fit(train)
             idx = np.flatnonzero(folds == f)
-            out[idx] = m.log_likelihood([seqs[i] for i in idx]) / np.array([len(seqs[i]) for i in idx])
+            return idx, m.log_likelihood([seqs[i] for i in idx]) / lengths[idx]
+
+        out = np.empty(n)
+        # the folds are independent and the compiled Baum-Welch releases the GIL: one thread per core
+        for idx, scores in _fold_pool().map(fold, np.unique(folds)):
+            out[idx] = scores
         return out
 
     def _child_distance(self, ex: Exemplar, cid: int) -> float:
@@ -535,17 +588,19 @@ class PrimitiveLibrary:
         Like with like: a primitive's model, trained on many segments, is
         broader than any one segment's, so distances to it are not
         comparable with the distances between exemplars a cluster is judged by.
-        Cached on the exemplar until the child changes.
+        Cached on the exemplar until the child changes (one entry per child: the
+        child as it is now).
         """
         c = self.nodes_[cid]
         key = (cid, c.version, tuple(e.index for e in c.exemplars))
         cache = ex.__dict__.setdefault("_child_cache", {})
-        if key not in cache:
+        hit = cache.get(cid)
+        if hit is None or hit[0] != key:
             mine = self._under(ex.model, c.exemplars)  # theirs under ex's model
             theirs = self._exemplar_bank(cid, key).log_likelihood(ex.frames) / len(ex.frames)
             selfs = np.array([e.self_ll for e in c.exemplars])
-            cache[key] = float(np.mean(0.5 * ((ex.self_ll - theirs) + (selfs - mine))))
-        return cache[key]
+            hit = cache[cid] = (key, float(np.mean(0.5 * ((ex.self_ll - theirs) + (selfs - mine)))))
+        return hit[1]
 
     def _exemplar_bank(self, cid: int, key: tuple) -> ModelBank:
         """The models of child ``cid``'s exemplars as one bank (one call scores a segment under all)."""

@@ -19,6 +19,7 @@ from .hmm.validation import stacked
 from .persistence import load_state, read_meta, save_state
 from .primitives import LibraryConfig, PrimitiveLibrary
 from .segmentation import OnlineSegmenter, SegmenterConfig
+from .segmentation.compiled import kernels as _compiled  # the per-frame kernels, on first use
 from .upper import PartialSequences, UpperHMM
 from .validation import as_float_array, check_finite
 
@@ -30,6 +31,90 @@ MAX_KEPT = 10**9  # most frames matched or segments kept (a deque's length must 
 
 def _mean_square(d: np.ndarray) -> float:
     return float(d @ d) / len(d)
+
+
+def _hmm_kernels():
+    """:mod:`hhmm_gym.hmm.kernels`, imported on first use (it imports numba)."""
+    global _HMM_KERNELS
+    if _HMM_KERNELS is None:
+        from .hmm import kernels
+
+        _HMM_KERNELS = kernels
+    return _HMM_KERNELS
+
+
+_HMM_KERNELS = None
+_NO_PATH = np.zeros((1, 1))  # act()'s kernel takes a path even where there is none to follow
+_F8 = np.dtype(np.float64)  # `a.dtype is _F8`: the quick test of the fast paths (else the full checks)
+
+
+class _RecentRows:
+    """The learner's last ``match_frames`` frames stacked, oldest first: what :meth:`act` matches.
+
+    ``rows[-count:]`` equals ``np.stack(list(learner._recent)[-match_frames:])``,
+    kept up to date by ``observe`` instead of stacked again for every frame.
+    A cache: not saved (``_rows_cache`` is in :data:`hhmm_gym.persistence.SKIP`),
+    and stacked afresh when missing or out of step with ``_recent``.
+
+    Attributes
+    ----------
+    rows : ndarray, shape (match_frames, D)
+    count : int
+        Rows filled (the last ``count``).
+    last : ndarray
+        The newest frame, as held in ``_recent`` (identity marks the cache as current).
+    serial : int
+        Frames added since it was stacked (what :class:`_MatchErrors` follows).
+    """
+
+    def __init__(self, recent: deque, keep: int) -> None:
+        frames = list(recent)[-keep:]
+        self.rows = np.zeros((keep, len(frames[-1])))
+        self.rows[keep - len(frames) :] = frames
+        self.count, self.last = len(frames), frames[-1]
+        self.serial = 0
+
+    def add(self, x: np.ndarray) -> None:
+        """``x`` was appended to ``_recent``."""
+        self.rows[:-1] = self.rows[1:]
+        self.rows[-1] = x
+        self.count = min(self.count + 1, len(self.rows))
+        self.last = x
+        self.serial += 1
+
+
+class _MatchErrors:
+    """Squared errors between the recent frames and every frame of the primitives' paths.
+
+    Kept with the gathered paths (``_match``, rebuilt whenever the library
+    changes), row for row with a :class:`_RecentRows`: each new frame adds
+    one row (:func:`~hhmm_gym.segmentation.kernels.window_match`).
+
+    Attributes
+    ----------
+    errors : ndarray, shape (match_frames, N)
+    rows : _RecentRows or None
+        The rows the errors were worked out for, and ``serial``, their count of frames then.
+    serial : int
+    """
+
+    def __init__(self, keep: int, n_path_frames: int) -> None:
+        self.errors = np.zeros((keep, n_path_frames))
+        self.rows: _RecentRows | None = None
+        self.serial = 0
+
+    def plan(self, rows: _RecentRows) -> tuple[bool, int]:
+        """``(shift, fill_from)`` for :func:`~hhmm_gym.segmentation.kernels.window_match` to bring the
+        errors up to ``rows``; the errors are then taken as theirs."""
+        w = len(self.errors)
+        if self.rows is rows and self.serial == rows.serial:
+            plan = False, w
+        elif self.rows is rows and self.serial == rows.serial - 1:
+            plan = True, w - 1
+        else:
+            plan = False, w - rows.count
+        self.rows, self.serial = rows, rows.serial
+        return plan
 
 
 @dataclass(frozen=True)
@@ -212,13 +297,20 @@ class IncrementalHHMMLearner:
                 f"label must be a str or None, got {type(label).__name__}; nothing was stored"
             )
         segs = self.segmenter.push(frame)  # validates first: a bad frame changes nothing
-        x = np.array(frame, dtype=np.float64)  # a copy: the caller may read the next frame into its buffer
+        # the segmenter's checked copy: the caller may read the next frame into its buffer
+        x = self.segmenter.last_frame
         if self._pending_prediction is not None:
-            self.prediction["n"] += 1
-            self.prediction["sse"] += _mean_square(self._pending_prediction - x)
-            self.prediction["copy_sse"] += _mean_square(self._recent[-1] - x)
-            self.prediction["velocity_sse"] += _mean_square(self._velocity_prediction - x)
-            self._pending_prediction = None
+            self._score_prediction(x)
+        rows = self.__dict__.get("_rows_cache")
+        if (
+            rows is not None
+            and self._recent
+            and rows.last is self._recent[-1]
+            and rows.rows.shape[1] == len(x)
+        ):
+            rows.add(x)
+        else:
+            self._rows_cache = None  # stacked afresh when act() asks
         self._recent.append(x)
         self._labels.append(label)
         self.n_frames += 1
@@ -226,6 +318,28 @@ class IncrementalHHMMLearner:
         for s in segs:
             events += self._segment(s)
         return events
+
+    def _score_prediction(self, x: np.ndarray) -> None:
+        """Add the squared errors of the pending predictions of frame ``x`` to :attr:`prediction`."""
+        pred, copy, vel = self._pending_prediction, self._recent[-1], self._velocity_prediction
+        scores = self.prediction
+        scores["n"] += 1
+        if (
+            backend.compiled()
+            and type(pred) is np.ndarray
+            and type(copy) is np.ndarray
+            and type(vel) is np.ndarray
+            and pred.dtype is copy.dtype is vel.dtype is x.dtype is _F8
+            and pred.shape == copy.shape == vel.shape == x.shape
+        ):
+            sse, copy_sse, velocity_sse = _compiled().mean_squares(x, pred, copy, vel)
+        else:
+            sse, copy_sse = _mean_square(pred - x), _mean_square(copy - x)
+            velocity_sse = _mean_square(vel - x)
+        scores["sse"] += sse
+        scores["copy_sse"] += copy_sse
+        scores["velocity_sse"] += velocity_sse
+        self._pending_prediction = None
 
     def flush(self) -> list[Event]:
         """End of stream: the last segments and the last partial sequence."""
@@ -353,16 +467,16 @@ class IncrementalHHMMLearner:
         x = self._check_obs(obs)
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
             raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
-        w = self.config.match_frames
-        recent = list(self._recent)[-w:]
-        # the recent step, smoothed over two frames: what the body is doing now
-        vel = (x - self._recent[-3]) / 2 * horizon if len(self._recent) >= 3 else np.zeros_like(x)
-        pred = x + vel
-        if self.library.n_primitives and len(recent) >= 2:
-            pid, k = self._best_match(np.stack(recent))
+        recent = self._recent
+        n_recent = min(len(recent), self.config.match_frames)
+        # the primitive's step to come, as (mode, path, to, at, successor, then, start): none (0),
+        # path[to] - path[at] (1), or that plus successor[then] - successor[start] (2)
+        step = (0, None, 0, 0, None, 0, 0)
+        if self.library.n_primitives and n_recent >= 2:
+            pid, k = self._best_match(self._recent_rows(), self.__dict__.get("_rows_cache"))
             tr = self._trajectory(pid)
             if k + horizon < len(tr):
-                step = tr[k + horizon] - tr[k]
+                step = (1, tr, k + horizon, k, tr, 0, 0)
             else:
                 row = (
                     self.upper.transmat_[pid]
@@ -372,19 +486,62 @@ class IncrementalHHMMLearner:
                 nxt = int(np.argmax(row)) if row is not None else pid
                 tn = self._trajectory(nxt)
                 rest = k + horizon - (len(tr) - 1)
-                step = (tr[-1] - tr[k]) + (tn[min(rest, len(tn) - 1)] - tn[0])
-            pred = x + 0.5 * (step + vel)  # the primitive's next step, steadied by the observed one
-        self._velocity_prediction = x + vel
+                step = (2, tr, len(tr) - 1, k, tn, min(rest, len(tn) - 1), 0)
+        mode, path, to, at, successor, then, start = step
+        steady = len(recent) >= 3  # the recent step, smoothed over two frames: what the body does now
+        D = len(x)
+        if backend.compiled() and (mode == 0 or path.shape[1] == successor.shape[1] == D):
+            pred, velocity = np.empty(D), np.empty(D)
+            if mode == 0:
+                path = successor = _NO_PATH  # not read
+            _compiled().predict_pose(
+                x, recent[-3] if steady else x, steady, float(horizon), path, to, at, successor, then,
+                start, mode, pred, velocity,
+            )  # fmt: skip
+        else:
+            vel = (x - recent[-3]) / 2 * horizon if steady else np.zeros_like(x)
+            velocity = pred = x + vel
+            if mode:
+                move = path[to] - path[at]
+                if mode == 2:
+                    move = move + (successor[then] - successor[start])
+                pred = x + 0.5 * (move + vel)  # the primitive's next step, steadied by the observed one
+            else:
+                velocity = pred.copy()  # pred goes to the caller: the score keeps its own
+        self._velocity_prediction = velocity
         self._pending_prediction = pred if horizon == 1 and self._recent else None
         return pred
+
+    def _recent_rows(self) -> np.ndarray:
+        """The last ``match_frames`` observed frames, oldest first, shape (n, D): ``_recent``'s tail
+        stacked (kept by ``observe``; a view, valid until the next frame)."""
+        rows = self.__dict__.get("_rows_cache")
+        w = self.config.match_frames
+        if rows is None or rows.last is not self._recent[-1] or rows.count != min(len(self._recent), w):
+            rows = self._rows_cache = _RecentRows(self._recent, w)
+        return rows.rows[len(rows.rows) - rows.count :]
 
     def drop_prediction(self) -> None:
         """Forget the pending prediction (its frame will not come: the caller skipped it)."""
         self._pending_prediction = None
 
     def _check_obs(self, obs) -> np.ndarray:
-        """``act``'s frame (normally the one just observed): the same checks as ``observe``'s."""
+        """``act``'s frame (normally the one just observed): the same checks as ``observe``'s.
+
+        A plain 1-D float64 array of the observed width is checked in one pass over its values;
+        anything else, or a frame that fails, goes through the detailed checks and their messages.
+        """
         D = len(self._recent[-1]) if self._recent else None
+        if (
+            D is not None
+            and type(obs) is np.ndarray
+            and obs.dtype is _F8
+            and obs.shape == (D,)
+            and obs.strides == (8,)
+        ):
+            limit = self.config.segmenter.max_abs_value
+            if _compiled().within(obs, limit) if backend.compiled() else np.abs(obs).max() <= limit:
+                return obs
         x = as_float_array(
             obs, "obs", ndim=1, expect=f"one frame of shape ({D or 'D'},)", width=D,
             hint="act() on the frame given to observe()", copy=False,
@@ -397,22 +554,31 @@ class IncrementalHHMMLearner:
             raise ValueError(f"obs has a feature outside +-{limit:g}, not a pose")
         return x
 
-    def _best_match(self, R: np.ndarray) -> tuple[int, int]:
-        """The primitive and phase whose mean trajectory best matches ``R``, the recent frames (n, D)."""
+    def _best_match(self, R: np.ndarray, rows: _RecentRows | None = None) -> tuple[int, int]:
+        """The primitive and phase whose mean trajectory best matches ``R``, the recent frames (n, D).
+
+        ``rows``, where given, is the :class:`_RecentRows` whose last rows ``R`` is: the compiled
+        match then keeps the frames' errors against the paths from one frame to the next.
+        """
         if backend.compiled():
             if getattr(self, "_match", None) is None:
                 pids = self.library.primitives
                 paths = [self._trajectory(p) for p in pids]
                 cat, offsets = stacked(paths)
-                self._match = (pids, cat, offsets, dict(zip(pids, paths, strict=True)))
-            pids, paths, offsets, _ = self._match
-            from .hmm import kernels
-
+                errors = _MatchErrors(self.config.match_frames, len(cat))
+                self._match = (pids, cat, offsets, dict(zip(pids, paths, strict=True)), errors)
+            pids, paths, offsets, _, errors = self._match
             if paths.shape[1] != R.shape[1]:  # compiled code does not check bounds
                 raise ValueError(
                     f"the primitives' paths have {paths.shape[1]} features, the frames {R.shape[1]}"
                 )
-            p, k, _ = kernels.best_window_match(R, paths, offsets)
+            if rows is not None and rows.rows.shape == (len(errors.errors), R.shape[1]):
+                shift, fill_from = errors.plan(rows)
+                p, k = _compiled().window_match(
+                    errors.errors, rows.rows, rows.count, shift, fill_from, paths, offsets
+                )
+                return pids[p], k
+            p, k, _ = _hmm_kernels().best_window_match(R, paths, offsets)
             return pids[p], int(k)
         best = (np.inf, None, 0)
         for pid in self.library.primitives:

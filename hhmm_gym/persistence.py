@@ -76,7 +76,10 @@ ATTR_RENAMED = {"hhmm_gym.primitives.library:PrimitiveLibrary": {"nodes": "nodes
 DROPPED = {"hhmm_gym.primitives.config:LibraryConfig": {"seed"}}
 # Attributes that are caches, rebuilt on demand, never written.
 # caches, and the learner's monitor (derived from the learner, started again after loading)
-SKIP = {"_bank", "_child_cache", "_checked", "_match", "_exemplar_banks", "_stack_cache", "monitor"}
+SKIP = {
+    "_bank", "_child_cache", "_checked", "_match", "_exemplar_banks", "_stack_cache", "monitor",
+    "_signal_ring", "_link_array", "_rows_cache", "_buffers_seen", "_pair_ll", "_pair_ll_limit",
+}  # fmt: skip
 # The attributes each class may have in a file; anything else is refused on save and on load.
 # Fields added after files were first written, and the value that keeps an older file's behaviour
 # (the class default would switch a saved learner to the new rules as it goes on learning).

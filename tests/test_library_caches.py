@@ -69,8 +69,8 @@ def test_the_same_stream_gives_the_same_library_with_caches_dropped_midway() -> 
         out = []
         for k, x in enumerate(stream):
             if drop and k == len(stream) // 2:
-                lib.__dict__.pop("_stack_cache", None)
-                lib.__dict__.pop("_exemplar_banks", None)
+                for cache in ("_stack_cache", "_exemplar_banks", "_pair_ll"):
+                    lib.__dict__.pop(cache, None)
                 for n in lib.nodes_.values():
                     for e in n.exemplars:
                         e.__dict__.pop("_child_cache", None)
@@ -79,3 +79,23 @@ def test_the_same_stream_gives_the_same_library_with_caches_dropped_midway() -> 
         runs.append((out, lib.n_primitives))
     assert runs[0] == runs[1]
     assert runs[0][1] >= 2
+
+
+def test_exemplar_pair_scores_are_the_uncached_scores_and_dead_pairs_are_dropped() -> None:
+    lib = _grown(4, 12)
+    nodes = [n for n in lib.nodes_.values() if len(n.exemplars) >= 2]
+    for node in nodes:
+        for ex in node.exemplars[:3]:
+            cached = lib._exemplar_scores(ex, node.exemplars)
+            np.testing.assert_array_equal(cached, lib._under(ex.model, node.exemplars))
+            assert all((ex.index, e.index) in lib.__dict__["_pair_ll"] for e in node.exemplars)
+    # a long stream: exemplars leave the nodes (max_exemplars), their pairs leave the cache
+    lib._pair_ll_limit = 10
+    ex = nodes[0].exemplars[0]
+    cache = lib.__dict__["_pair_ll"]
+    new = [e for n in nodes for e in n.exemplars if (ex.index, e.index) not in cache][:1]
+    assert new, "a pair not scored yet"
+    lib._exemplar_scores(ex, new)  # a miss: the cache is over its limit and prunes
+    live = {e.index for n in lib.nodes_.values() for e in n.exemplars}
+    assert all(i in live and j in live for i, j in lib.__dict__["_pair_ll"])
+    assert lib.n_observed > len(live)  # some exemplars had left: their pairs were there to drop

@@ -409,6 +409,37 @@ class PrimitiveLibrary:
         X, offsets = self._stacked(exemplars)
         return model.log_likelihood_stacked(X, offsets) / np.diff(offsets)
 
+    def _exemplar_scores(self, scorer: Exemplar, scored: list[Exemplar]) -> np.ndarray:
+        """Per-frame log-likelihood of each of ``scored`` under ``scorer``'s own model, shape (n,).
+
+        Cached by pair of observation indices: an exemplar's frames and model never
+        change, and the same pairs are scored again and again (a cluster that
+        forms from a node and merges back, a node's members against its
+        children). The numbers are those of :meth:`_under` (each sequence is
+        scored on its own, however many are stacked). The cache drops the pairs
+        of exemplars no node keeps whenever it has doubled.
+        """
+        if scorer.index < 0:  # a segment's model made only to recognise it: not kept
+            return self._under(scorer.model, scored)
+        cache = self.__dict__.setdefault("_pair_ll", {})
+        i = scorer.index
+        out = np.array([cache.get((i, e.index), np.nan) for e in scored])
+        miss = np.flatnonzero(np.isnan(out))
+        if len(miss) == len(scored) > 1:
+            out[:] = self._under(scorer.model, scored)  # a node's whole list: its stacked frames are cached
+        elif len(miss):  # a few new ones: stacked here, not kept (they would push a node's list out)
+            X, offsets = stacked([scored[k].frames for k in miss])
+            out[miss] = scorer.model.log_likelihood_stacked(X, offsets) / np.diff(offsets)
+        if len(miss):
+            for k, v in zip(miss, out[miss], strict=True):
+                cache[(i, scored[k].index)] = float(v)
+            if len(cache) > self.__dict__.get("_pair_ll_limit", 20_000):
+                live = {e.index for n in self.nodes_.values() for e in n.exemplars}
+                for key in [k for k in cache if k[0] not in live or k[1] not in live]:
+                    del cache[key]
+                self._pair_ll_limit = max(20_000, 2 * len(cache))
+        return out
+
     def _stacked(self, exemplars: list[Exemplar]) -> tuple[np.ndarray, np.ndarray]:
         """The exemplars' frames one after another, and where each starts; cached per list of exemplars.
 
@@ -434,7 +465,7 @@ class PrimitiveLibrary:
         Every primitive keeps at least ``min_exemplars`` segments of its own
         (:meth:`_splits`), so both directions can be measured.
         """
-        members = self._under(ex.model, node.exemplars)
+        members = self._exemplar_scores(ex, node.exemplars)
         return 0.5 * ((ex.self_ll - ll_node) + float(np.mean(node.member_ll - members)))
 
     def _descend(self, ex: Exemplar, per_frame: np.ndarray) -> Node:
@@ -488,16 +519,13 @@ class PrimitiveLibrary:
             node = self.nodes_[best[1]]
         return node
 
-    @staticmethod
-    def _under_members(ex: Exemplar, node: Node) -> np.ndarray:
+    def _under_members(self, ex: Exemplar, node: Node) -> np.ndarray:
         """Per-frame log-likelihood of ``ex`` under each of the node's exemplar models, shape (n,)."""
-        x = ex.frames  # checked when it came in
-        whole = _whole(x)
-        return np.array([float(e.model.log_likelihood_stacked(x, whole)[0]) / len(x) for e in node.exemplars])
+        return np.array([self._exemplar_scores(e, [ex])[0] for e in node.exemplars])
 
     def _place(self, node: Node, ex: Exemplar, per_frame: np.ndarray) -> None:
         under_members = self._under_members(ex, node)
-        members_under = self._under(ex.model, node.exemplars)
+        members_under = self._exemplar_scores(ex, node.exemplars)
         ll_node = 0.0
         if not node.is_root:
             ll_node = float(per_frame[self.primitives.index(node.id)])
@@ -596,7 +624,7 @@ class PrimitiveLibrary:
         cache = ex.__dict__.setdefault("_child_cache", {})
         hit = cache.get(cid)
         if hit is None or hit[0] != key:
-            mine = self._under(ex.model, c.exemplars)  # theirs under ex's model
+            mine = self._exemplar_scores(ex, c.exemplars)  # theirs under ex's model
             theirs = self._exemplar_bank(cid, key).log_likelihood(ex.frames) / len(ex.frames)
             selfs = np.array([e.self_ll for e in c.exemplars])
             hit = cache[cid] = (key, float(np.mean(0.5 * ((ex.self_ll - theirs) + (selfs - mine)))))
@@ -877,7 +905,7 @@ class PrimitiveLibrary:
     def _adopt(self, node: Node, exemplars: list[Exemplar]) -> None:
         """Add ``exemplars`` to ``node`` (cross likelihoods filled in), keep the newest, retrain."""
         for ex in exemplars:
-            node.add(ex, self._under_members(ex, node), self._under(ex.model, node.exemplars), 0.0)
+            node.add(ex, self._under_members(ex, node), self._exemplar_scores(ex, node.exemplars), 0.0)
             if ex.label is not None:
                 node.labels[ex.label] += 1
         order = np.argsort([e.index for e in node.exemplars], kind="stable")

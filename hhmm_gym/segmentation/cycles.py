@@ -18,6 +18,8 @@ knee flexion; the same point of an arm circle).
 
 from __future__ import annotations
 
+from contextlib import AbstractContextManager, nullcontext
+
 import numpy as np
 
 from .config import FrameSettings
@@ -76,11 +78,42 @@ def phase_signal(x: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (T,)
     """
-    _, _, vt = np.linalg.svd(x, full_matrices=False)
-    v = vt[0]
-    if v[np.argmax(np.abs(v))] < 0:
-        v = -v
-    return x @ v
+    with _one_blas_thread():
+        _, _, vt = np.linalg.svd(x, full_matrices=False)
+        v = vt[0]
+        if v[np.argmax(np.abs(v))] < 0:
+            v = -v
+        return x @ v
+
+
+def _one_blas_thread() -> AbstractContextManager:
+    """BLAS on one thread for the block (where threadpoolctl is installed; else as it is).
+
+    A segment's SVD is far too small to gain from threads, and where the
+    cores are busy (another process, or the learner's own work) OpenBLAS's
+    threads wait on one another: the same SVD then takes a hundred times
+    longer. On one thread OpenBLAS gives the same result, bit for bit (each
+    product is summed the same way whatever the split between threads).
+    """
+    blas = blas_libraries()
+    return blas.limit(limits=1) if blas else nullcontext()
+
+
+def blas_libraries():
+    """numpy's BLAS as threadpoolctl controls it, looked up once (tens of milliseconds: every loaded
+    library is examined); None without threadpoolctl. :func:`hhmm_gym.backend.warm_up` looks it up."""
+    global _BLAS
+    if _BLAS is None:
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:  # pragma: no cover - an optional speed-up
+            _BLAS = False
+        else:
+            _BLAS = ThreadpoolController().select(user_api="blas")
+    return _BLAS or None
+
+
+_BLAS = None  # numpy's BLAS, as threadpoolctl controls it (False: not installed)
 
 
 def cycle_cuts(frames: np.ndarray, fs: FrameSettings) -> list[int]:

@@ -32,8 +32,10 @@ from collections import deque
 
 import numpy as np
 
+from .. import backend
 from ..errors import BadFrameError
 from ..validation import as_float_array, check_finite
+from .compiled import kernels
 from .config import FrameSettings, SegmenterConfig
 from .signal import compress, delay_embed, segmenter_signal, snap_to_minimum, speed, speed_between
 from .stages import Assembler, IdleRuns, Segment, calibrate
@@ -41,6 +43,7 @@ from .viterbi import SwitchViterbi, switch_viterbi_offline
 from .windows import WindowDistanceStream, window_distance_band
 
 log = logging.getLogger(__name__)
+_F8 = np.dtype(np.float64)  # `a.dtype is _F8`: the quick test of the fast path (else the full checks)
 
 
 class _Series:
@@ -68,6 +71,52 @@ class _Series:
         if a < self.start:
             raise IndexError(f"frame {a} was dropped (kept from {self.start})")
         return self.data[a - self.start : b - self.start]
+
+
+class _SignalRing:
+    """The segmented signal of the last frames as one array, for the compiled per-frame step.
+
+    Row ``g % len(z)`` holds frame g's signal, the twin of the segmenter's
+    ``_zhist`` deque; with it the settings the step takes, worked out once.
+    A cache: not saved with the segmenter (``_signal_ring`` is in
+    :data:`hhmm_gym.persistence.SKIP`), and built again from the deque when
+    missing or out of step with it.
+
+    Attributes
+    ----------
+    width : int
+        Z, the length of a frame's signal.
+    z : ndarray, shape ((m - 1) lag + 1, Z)
+    y : ndarray, shape (m Z,)
+        The embedded vector of the newest frame, once the window stream takes it (it copies it);
+        before calibration each one is held, in an array of its own.
+    n : int
+        Frames written.
+    last : ndarray or None
+        The signal of frame ``n - 1``, as appended to the deque.
+    scales, lags : ndarray
+        The settings :func:`~hhmm_gym.segmentation.kernels.frame_signal` takes.
+    first_embedded, shift : int
+        ``fs.first_embedded`` and ``fs.shift``.
+    """
+
+    def __init__(self, seg: OnlineSegmenter, n_features: int, n: int) -> None:
+        fs, cfg = seg.fs, seg.config
+        hist = seg._zhist
+        width = n_features * (2 if cfg.position_weight > 0 else 1)
+        self.width = width
+        self.z = np.zeros((hist.maxlen, width))
+        self.y = np.zeros(fs.embed_dim * width)
+        self.n = n
+        for i, z in enumerate(reversed(hist)):  # the newest is frame n - 1
+            self.z[(n - 1 - i) % len(self.z)] = z
+        self.last = hist[-1] if hist else None
+        s0 = cfg.direction_speed
+        self.scales = np.array(
+            [seg.rate / fs.velocity_lag, 0.0 if s0 is None else s0, cfg.position_weight, seg.rate]
+        )
+        self.lags = np.array([fs.velocity_lag, fs.embed_lag, fs.embed_dim, fs.smooth_half], dtype=np.int64)
+        self.first_embedded, self.shift = fs.first_embedded, fs.shift
 
 
 class OnlineSegmenter:
@@ -154,6 +203,14 @@ class OnlineSegmenter:
         return list(self._viterbi.settle_delays) if self._viterbi else []
 
     @property
+    def last_frame(self) -> np.ndarray | None:
+        """The last frame pushed as the segmenter holds it (a checked float64 copy); None before any.
+
+        Read it, do not write to it: the segmenter's history shares it.
+        """
+        return self._xhist[-1] if self._xhist else None
+
+    @property
     def forced(self) -> int:
         """Boundaries decided by the fixed-lag rule instead of settling (should be 0)."""
         return self._viterbi.forced if self._viterbi else 0
@@ -185,19 +242,37 @@ class OnlineSegmenter:
         self.n_frames += 1
         self._frames.append(x)
         self._xhist.append(x)
+        self._xspan.append(x)
         fs = self.fs
+        g = f - fs.smooth_half
+        if backend.compiled():
+            ring = self.__dict__.get("_signal_ring")
+            if ring is None or ring.n != f or (f > 0 and ring.last is not self._zhist[-1]):
+                ring = self._signal_ring = _SignalRing(self, len(x), f)
+            z = np.empty(ring.width)
+            embedded = f >= ring.first_embedded
+            y = np.empty(len(ring.y)) if embedded and self._windows is None else ring.y
+            s = kernels().frame_signal(
+                x, self._xhist[0], self._xspan[0], ring.z, ring.scales, ring.lags, f, z, y
+            )
+            self._zhist.append(z)
+            ring.n, ring.last = f + 1, z
+            if embedded:
+                self._new_embedded(f, y)
+            if g >= 0:
+                self._new_smooth(g, s)
+            return self._emit(ring.shift)
         if f >= fs.velocity_lag:
             v = (x - self._xhist[0]) * (self.rate / fs.velocity_lag)
         else:
             v = np.zeros_like(x)
-        self._xspan.append(x)
         vz = compress(v, self.config.direction_speed)
-        z = np.concatenate([self.config.position_weight * x, vz]) if self.config.position_weight > 0 else vz
+        pw = self.config.position_weight
+        z = np.concatenate([pw * x, vz]) if pw > 0 else vz
         self._zhist.append(z)
         if f >= fs.first_embedded:
             y = np.concatenate([self._zhist[-1 - j * fs.embed_lag] for j in range(fs.embed_dim)])
             self._new_embedded(f, y)
-        g = f - fs.smooth_half
         if g >= 0:
             lo = max(0, g - fs.smooth_half)
             self._new_smooth(g, speed_between(x, self._xspan[0], f - lo, self.rate))
@@ -230,8 +305,24 @@ class OnlineSegmenter:
 
     # -- stages -----------------------------------------------------------------------
     def _check(self, frame: np.ndarray) -> np.ndarray:
+        """A float64 copy of ``frame``, checked; the detailed checks (and their messages) only for
+        a frame that is not a plain 1-D float64 array of the right length and plausible values."""
         if self._finished:
             raise RuntimeError("this segmenter was flushed; make a new OnlineSegmenter for a new stream")
+        D = self.n_features
+        if (
+            type(frame) is np.ndarray
+            and frame.dtype is _F8
+            and frame.ndim == 1
+            and (frame.shape[0] == D if D is not None else frame.shape[0] > 0)
+        ):
+            x = frame.copy()
+            limit = self.config.max_abs_value
+            if kernels().within(x, limit) if backend.compiled() else np.abs(x).max() <= limit:
+                return x
+        return self._check_detailed(frame)
+
+    def _check_detailed(self, frame: np.ndarray) -> np.ndarray:
         what = f"frame {self.n_frames}"
         x = as_float_array(
             frame, what, ndim=1, expect="1-D (one feature vector)", width=self.n_features,
@@ -294,9 +385,37 @@ class OnlineSegmenter:
             self._kl_push(y)
 
     def _kl_push(self, y: np.ndarray) -> None:
-        first, d = self._windows.push(y)
-        if first >= 0:
-            self._add_raw(self._viterbi.step(first, d))
+        new = self._kl_step_compiled(y) if backend.compiled() else None
+        if new is None:
+            first, d = self._windows.push(y)
+            if first < 0:
+                return
+            new = self._viterbi.step(first, d)
+        if new:
+            self._add_raw(new)
+
+    def _kl_step_compiled(self, y: np.ndarray) -> list[int] | None:
+        """The window distances and the Viterbi step in one compiled call; None (nothing done) where
+        either is not in the state that call takes (the first steps), for them to go one by one."""
+        w, v = self._windows, self._viterbi
+        t = w.t + 1
+        n = w.n_live(t)
+        if n == 0:
+            return None
+        first = t - n + 1
+        ready = v._compiled_inputs(first, n, t)
+        if ready is None:
+            return None
+        y = w._compiled_input(y)
+        drop, links, c_new, t_new = ready
+        d = links.scratch if len(links.scratch) == n else np.empty(n)
+        links.scratch = d
+        first, parent, lca, earliest = kernels().window_viterbi_step(
+            y, w._y, w._k, w._r, w._self, t, w.window, w.horizon, w._inv, d,
+            v._cost, v._tau, drop, v.switch_cost, links.links, links.base, v._root, c_new, t_new,
+        )  # fmt: skip
+        w.t = t
+        return v._compiled_result(first, t, links, c_new, t_new, parent, lca, earliest)
 
     def _add_raw(self, starts: list[int]) -> None:
         # window-end time (relative to the KL start) at which a new state begins -> frame
@@ -310,15 +429,19 @@ class OnlineSegmenter:
         s = self._smooth.view(lo, self._smooth.n)
         return snap_to_minimum(b - lo, s, self._reach) + lo
 
-    def _emit(self) -> list[Segment]:
-        known = self._smooth.n
-        while self._pending and self._pending[0] + self._reach < known:
-            self._asm.add("boundary", self._snap(self._pending.pop(0)))
+    def _emit(self, shift: int | None = None) -> list[Segment]:
+        """The segments that nothing later can change; ``shift`` is ``fs.shift``, if known."""
+        pending = self._pending
+        if pending:
+            known = self._smooth.n
+            while pending and pending[0] + self._reach < known:
+                self._asm.add("boundary", self._snap(pending.pop(0)))
         fs = self.fs
+        shift = fs.shift if shift is None else shift
         if self._viterbi is not None:
-            nxt = self._kl_start + self._viterbi.earliest_open() + 1 - fs.shift
+            nxt = self._kl_start + self._viterbi.earliest_open() + 1 - shift
         else:
-            nxt = max(fs.first_embedded, self.n_frames - fs.smooth_half - self._cap) + fs.window - fs.shift
+            nxt = max(fs.first_embedded, self.n_frames - fs.smooth_half - self._cap) + fs.window - shift
         if self._pending:
             nxt = min(nxt, self._pending[0])
         if self._asm.idle_open and self._idle.confirmed:

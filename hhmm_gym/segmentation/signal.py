@@ -95,10 +95,14 @@ def speed(x: np.ndarray, half: int, rate: float) -> np.ndarray:
     ndarray, shape (T,)
     """
     T = len(x)
-    out = np.empty(T)
-    for g in range(T):
-        lo, hi = max(0, g - half), min(T - 1, g + half)
-        out[g] = speed_between(x[hi], x[lo], hi - lo, rate)
+    g = np.arange(T)
+    lo, hi = np.maximum(0, g - half), np.minimum(T - 1, g + half)
+    span = hi - lo
+    out = np.zeros(T)
+    ok = span > 0
+    # speed_between for every frame at once: the same operations, row by row (bitwise, tested)
+    v = (x[hi[ok]] - x[lo[ok]]) * (rate / span[ok])[:, None]
+    out[ok] = np.sqrt(np.mean(v * v, axis=1))
     return out
 
 

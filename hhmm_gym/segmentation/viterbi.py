@@ -26,7 +26,67 @@ import logging
 
 import numpy as np
 
+from .. import backend
+from .compiled import kernels
+
 log = logging.getLogger(__name__)
+_I8 = np.dtype(np.int64)  # `a.dtype is _I8`: the quick test of the compiled path (else the reference)
+
+
+class _Links:
+    """The parent links of a :class:`SwitchViterbi` as an array, for its compiled walks.
+
+    ``links[k - base]`` is ``parent[k]`` for the nodes ``root < k <= t``; the
+    array is the dict's twin, written by the same steps. A cache: it is not
+    saved with the learner (``_link_array`` is in
+    :data:`hhmm_gym.persistence.SKIP`) and is built again from the dict when
+    it is missing or out of step with it.
+
+    Attributes
+    ----------
+    parent : dict
+        The dict it mirrors (a step that starts a new dict makes the cache stale).
+    links : ndarray of int64, shape (capacity,)
+    base, t : int
+        The node held at ``links[0]``; the newest node written.
+    earliest : int or None
+        ``earliest_open()`` at ``t`` for the costs ``cost`` and the root ``root``, if known.
+    cost : ndarray or None
+    root : int
+    scratch : ndarray
+        Room for the distances of a step the segmenter takes in one call with the window
+        distances (:func:`~hhmm_gym.segmentation.kernels.window_viterbi_step`).
+    """
+
+    def __init__(self, parent: dict[int, int], links: np.ndarray, base: int, t: int) -> None:
+        self.parent, self.links, self.base, self.t = parent, links, base, t
+        self.earliest: int | None = None
+        self.cost: np.ndarray | None = None
+        self.root = 0
+        self.scratch = np.empty(0)  # the distances of a step taken with the window step, never read
+
+    @classmethod
+    def of(cls, parent: dict[int, int], root: int, t: int) -> _Links | None:
+        """The links of the nodes ``root < k <= t``, or None if ``parent`` does not hold exactly those,
+        each with an earlier parent (the compiled walks rely on both; the reference handles the rest).
+        """
+        if len(parent) != t - root:
+            return None
+        links = np.empty(max(64, 2 * (t - root + 1)), dtype=np.int64)
+        for k in range(root + 1, t + 1):
+            p = parent.get(k)
+            if type(p) is not int or not -1 <= p < k:
+                return None
+            links[k - root - 1] = p
+        return cls(parent, links, root + 1, t)
+
+    def make_room(self, node: int, root: int) -> None:
+        """Room for ``node``: the nodes up to the root are dropped, and the array grows if need be."""
+        keep = self.links[root + 1 - self.base : self.t + 1 - self.base]
+        size = max(len(self.links), 2 * (node - root + 1))
+        self.links = np.empty(size, dtype=np.int64)
+        self.links[: len(keep)] = keep
+        self.base = root + 1
 
 
 class SwitchViterbi:
@@ -72,6 +132,14 @@ class SwitchViterbi:
             Newly settled state starts (window-end times), in increasing order.
         """
         t = first + len(d) - 1
+        if self.t >= 0 and backend.compiled():
+            new = self._step_compiled(first, d, t)
+            if new is not None:
+                return new
+        return self._step_reference(first, d, t)
+
+    def _step_reference(self, first: int, d: np.ndarray, t: int) -> list[int]:
+        """:meth:`step` in numpy and Python: the reference of :func:`~.kernels.viterbi_step`."""
         if self.t < 0:
             self._root = t - 1
             self._first = t
@@ -94,6 +162,78 @@ class SwitchViterbi:
         self._cost -= self._cost[b]
         self._parent[t] = int(self._tau[b])
         return self._settle()
+
+    def _step_compiled(self, first: int, d: np.ndarray, t: int) -> list[int] | None:
+        """:meth:`step` by :func:`~.kernels.viterbi_step`; None (nothing changed) where the inputs
+        are not what it handles, for the reference to handle (or refuse) as it always has."""
+        if type(d) is not np.ndarray:
+            return None
+        ready = self._compiled_inputs(first, len(d), t)
+        if ready is None:
+            return None
+        drop, links, c_new, t_new = ready
+        parent, lca, earliest = kernels().viterbi_step(
+            self._cost,
+            self._tau,
+            drop,
+            d,
+            self.switch_cost,
+            t,
+            links.links,
+            links.base,
+            self._root,
+            c_new,
+            t_new,
+        )
+        return self._compiled_result(first, t, links, c_new, t_new, parent, lca, earliest)
+
+    def _compiled_inputs(
+        self, first: int, n: int, t: int
+    ) -> tuple[int, _Links, np.ndarray, np.ndarray] | None:
+        """What the compiled step to time ``t`` over ``n`` live states from ``first`` takes besides the
+        state: ``(drop, links, cost, tau)``, the last two to be written; None where the reference
+        must take the step (the first one, or a state the kernel's unchecked indexing cannot take)."""
+        drop = first - self._first
+        cost, tau = self._cost, self._tau
+        if (
+            self.t < 0
+            or t != self.t + 1
+            or drop < 0
+            or len(tau) != len(cost)
+            or len(cost) - drop + 1 != n
+            or tau.dtype is not _I8
+        ):
+            return None
+        links = self.__dict__.get("_link_array")  # the parent links as an array (a cache)
+        if links is None or links.parent is not self._parent or links.t != self.t:
+            links = self._link_array = _Links.of(self._parent, self._root, self.t)
+            if links is None:
+                return None
+        if t - links.base >= len(links.links):
+            links.make_room(t, self._root)
+        return drop, links, np.empty(n), np.empty(n, _I8)
+
+    def _compiled_result(
+        self,
+        first: int,
+        t: int,
+        links: _Links,
+        c_new: np.ndarray,
+        t_new: np.ndarray,
+        parent: int,
+        lca: int,
+        earliest: int,
+    ) -> list[int]:
+        """Take the compiled step's results into the state; the boundaries it settles."""
+        self._cost, self._tau, self._first, self.t = c_new, t_new, first, t
+        self._parent[t] = parent
+        links.t, links.earliest = t, None
+        if lca == -2:  # a path that leaves the nodes kept: the reference walk says what happens
+            return self._settle()
+        if lca == self._root and t - lca <= self.max_pending:  # nothing settles: the common case
+            links.earliest, links.cost, links.root = earliest, c_new, lca
+            return []
+        return self._settle_at(lca)
 
     def _chain(self, node: int) -> list[int]:
         out = []
@@ -142,7 +282,10 @@ class SwitchViterbi:
             if p not in members:
                 members.add(p)
                 heapq.heappush(heap, -p)
-        lca = members.pop()
+        return self._settle_at(members.pop())
+
+    def _settle_at(self, lca: int) -> list[int]:
+        """Commit the paths' common prefix up to ``lca``, then force a boundary pending too long."""
         new = self._commit(lca, forced=False) if lca != self._root else []
         oldest = self._root
         if self.t - oldest > self.max_pending:
@@ -164,6 +307,16 @@ class SwitchViterbi:
         """
         if self.t < 0:
             return 0
+        links = self.__dict__.get("_link_array")
+        if links is not None and links.parent is self._parent and links.t == self.t:
+            if links.earliest is not None and links.cost is self._cost and links.root == self._root:
+                return links.earliest  # found by the step's own walk
+            if backend.compiled() and self._tau.dtype is _I8 and len(self._tau) == len(self._cost):
+                out = kernels().viterbi_earliest(
+                    self._cost, self._tau, self.switch_cost, links.links, links.base, self._root, self.t
+                )
+                if out != -2:
+                    return out
         out = self.t - 1
         root, parent = self._root, self._parent
         seen: set[int] = set()  # chains merge: walk each node once

@@ -23,6 +23,9 @@ from __future__ import annotations
 import numpy as np
 
 from .. import backend
+from .compiled import kernels
+
+_F8 = np.dtype(np.float64)  # `a.dtype is _F8`: the quick test of the fast path
 
 
 class WindowDistanceStream:
@@ -52,6 +55,44 @@ class WindowDistanceStream:
         self._inv = 1.0 / (4.0 * self.sigma**2)
         self.t = -1  # index of the newest vector
 
+    def _buffers_checked(self) -> bool:
+        """Whether the ring buffers have the sizes the compiled step writes to.
+
+        Checked once per set of buffers: ``_buffers_seen`` (a cache, not saved:
+        :data:`hhmm_gym.persistence.SKIP`) holds the buffers last found right, and the sizes
+        they were checked against.
+        """
+        y, k, r, s, B, D = self._y, self._k, self._r, self._self, self.size, self.n_dims
+        seen = self.__dict__.get("_buffers_seen")
+        if seen is not None and seen[0] is y and seen[1] is k and seen[2] is r and seen[3] is s:
+            if seen[4] == (B, D):
+                return True
+        ok = y.shape == (B, D) and k.shape == (B, B) and r.shape == (B,) and s.shape == (B,)
+        self._buffers_seen = (y, k, r, s, (B, D)) if ok else None
+        return ok
+
+    def n_live(self, t: int) -> int:
+        """How many states are live at step ``t``: ``t - first + 1`` (0 until a window is full)."""
+        W = self.window
+        return t - max(W - 1, t - self.horizon) + 1 if t >= W - 1 else 0
+
+    def _compiled_input(self, y: np.ndarray) -> np.ndarray:
+        """``y`` as the compiled step takes it (C-contiguous float64), once the sizes are checked.
+
+        Raises
+        ------
+        ValueError
+            For a ``y`` or a buffer of another size: compiled code does not check bounds, so
+            what would write past a buffer is refused.
+        """
+        if type(y) is not np.ndarray or y.dtype is not _F8 or y.strides != (8,):
+            y = np.ascontiguousarray(y, dtype=np.float64)
+        if y.shape != (self.n_dims,) or not self._buffers_checked():
+            raise ValueError(
+                f"window buffers of the wrong size for {self.size} states of {self.n_dims} values"
+            )
+        return y
+
     def push(self, y: np.ndarray) -> tuple[int, np.ndarray]:
         """Add the newest embedded vector.
 
@@ -68,22 +109,14 @@ class WindowDistanceStream:
             ``d[j] = d(first + j, t)``; the last entry (the state t itself) is 0.
         """
         if backend.compiled():
-            from . import kernels
-
-            y = np.ascontiguousarray(y, dtype=np.float64)
-            B = self.size
-            if (
-                y.shape != (self.n_dims,)
-                or self._y.shape != (B, self.n_dims)
-                or self._k.shape != (B, B)
-                or self._r.shape != (B,)
-                or self._self.shape != (B,)
-            ):  # compiled code does not check bounds: refuse what would write past a buffer
-                raise ValueError(f"window buffers of the wrong size for {B} states of {self.n_dims} values")
-            self.t += 1
-            return kernels.window_push(
-                y, self._y, self._k, self._r, self._self, self.t, self.window, self.horizon, self._inv
+            y = self._compiled_input(y)
+            t = self.t + 1
+            d = np.empty(self.n_live(t))
+            first = kernels().window_push(
+                y, self._y, self._k, self._r, self._self, t, self.window, self.horizon, self._inv, d
             )
+            self.t = t
+            return first, d
         W, B = self.window, self.size
         t = self.t = self.t + 1
         slot = t % B

@@ -156,3 +156,36 @@ def test_mean_path_interpolates_every_column_as_np_interp(n_states: int) -> None
         M = rng.normal(size=(n_states, 7))
         want = np.stack([np.interp(t, centres, M[:, k]) for k in range(7)], axis=1)
         np.testing.assert_array_equal(_interp_columns(t, centres, M), want)
+
+
+def test_warm_up_compiles_every_kernel_the_learner_calls() -> None:
+    """After ``backend.warm_up`` nothing compiles while the learner watches (a compile stalls the
+    stream for seconds): every signature a whole paper-protocol run uses was made beforehand."""
+    from envs.sources import load_source
+    from hhmm_gym import IncrementalHHMMLearner
+    from hhmm_gym.hmm import kernels as hmm_kernels
+    from hhmm_gym.motion import pose_features
+    from hhmm_gym.segmentation import kernels as segmentation_kernels
+
+    def signatures() -> dict[str, set[str]]:
+        out = {}
+        for mod in (hmm_kernels, fit_kernels, segmentation_kernels):
+            for name in dir(mod):
+                f = getattr(mod, name)
+                if hasattr(f, "signatures"):
+                    out[f"{mod.__name__}.{name}"] = set(map(str, f.signatures))
+        return out
+
+    F = pose_features(load_source("synthetic", "paper", seed=0)).values
+    with backend.use_backend("numba"):
+        backend.warm_up()
+        before = signatures()
+        lr = IncrementalHHMMLearner()
+        for f in F:
+            lr.observe(f)
+            lr.act(f)
+        lr.flush()
+        after = signatures()
+    assert lr.library.n_primitives >= 6
+    new = {k: v - before.get(k, set()) for k, v in after.items() if v - before.get(k, set())}
+    assert not new, f"compiled during the run: {sorted(new)}"

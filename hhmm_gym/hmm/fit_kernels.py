@@ -233,6 +233,7 @@ def warm_up() -> None:
     offsets = np.array([0, 3, 6], dtype=np.int64)
     sums, sq, counts = diag_lr_init(X, offsets, 2)
     mask = np.array([[True, True], [False, True]])
+    mask.flags.writeable = False  # as GaussianHMM.transition_mask hands it over (another compiled type)
     diag_fit(
         X, offsets, np.array([1.0, 0.0]), np.array([[0.5, 0.5], [0.0, 1.0]]), sums / counts[:, None],
         np.ones((2, 4)), mask, 1e-3, 3, 1e-3, 1e-10, np.ones(4, dtype=np.bool_),

@@ -18,10 +18,13 @@ Examples
 
 from __future__ import annotations
 
+import functools
+import importlib
 import logging
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
+from types import ModuleType
 
 log = logging.getLogger(__name__)
 
@@ -93,6 +96,14 @@ def warm_up() -> float:
     fit_kernels.warm_up()
     segmentation_kernels.warm_up()
     return time.perf_counter() - t0
+
+
+@functools.cache
+def compiled_module(name: str) -> ModuleType:
+    """A module of compiled kernels (``"hhmm_gym.hmm.kernels"``, ...), imported the first time it is
+    asked for: they import numba, which the numpy backend never needs. Cached, so a hot path pays a
+    dictionary lookup, not an ``import`` statement, per call."""
+    return importlib.import_module(name)
 
 
 @contextmanager

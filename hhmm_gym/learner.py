@@ -33,17 +33,6 @@ def _mean_square(d: np.ndarray) -> float:
     return float(d @ d) / len(d)
 
 
-def _hmm_kernels():
-    """:mod:`hhmm_gym.hmm.kernels`, imported on first use (it imports numba)."""
-    global _HMM_KERNELS
-    if _HMM_KERNELS is None:
-        from .hmm import kernels
-
-        _HMM_KERNELS = kernels
-    return _HMM_KERNELS
-
-
-_HMM_KERNELS = None
 _NO_PATH = np.zeros((1, 1))  # act()'s kernel takes a path even where there is none to follow
 _F8 = np.dtype(np.float64)  # `a.dtype is _F8`: the quick test of the fast paths (else the full checks)
 
@@ -578,7 +567,7 @@ class IncrementalHHMMLearner:
                     errors.errors, rows.rows, rows.count, shift, fill_from, paths, offsets
                 )
                 return pids[p], k
-            p, k, _ = _hmm_kernels().best_window_match(R, paths, offsets)
+            p, k, _ = backend.compiled_module("hhmm_gym.hmm.kernels").best_window_match(R, paths, offsets)
             return pids[p], int(k)
         best = (np.inf, None, 0)
         for pid in self.library.primitives:

@@ -58,9 +58,7 @@ def _transition_mask(N: int, topology: str, max_jump: int) -> np.ndarray:
 
 
 def _fit_kernels():
-    from . import fit_kernels
-
-    return fit_kernels
+    return backend.compiled_module("hhmm_gym.hmm.fit_kernels")
 
 
 def kmeans_plusplus(X: np.ndarray, k: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:

@@ -174,9 +174,7 @@ def _finish(la: np.ndarray) -> np.ndarray:
 
 
 def _kernels():
-    from . import kernels
-
-    return kernels
+    return backend.compiled_module("hhmm_gym.hmm.kernels")
 
 
 def _as_batch_params(log_startprob: np.ndarray, log_transmat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

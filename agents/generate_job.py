@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hhmm_gym.generation import MOTIONS
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.runs import JobError, command_settings, dumps_json, new_run_dir, output_header
 
@@ -17,21 +18,46 @@ def add_generate_parser(sub) -> None:
     """Add ``generate`` to the ``hhmm-gym`` subcommands."""
     p = sub.add_parser(
         "generate",
-        help="new motion from a saved learner: a primitive sequence from its upper HMM, joined smoothly",
+        help="new motion from a saved learner: a primitive sequence or a whole routine, joined smoothly",
         description=(
-            "Loads a learner saved by 'hhmm-gym learn', samples a sequence of primitives from its upper "
-            "HMM (or takes --sequence), generates each primitive's trajectory from its HMM and joins "
-            "them without a jump in pose or velocity (a cubic Hermite correction at each join). "
-            "Writes generated.npz (a Motion with per-frame primitive labels), sequence.json and "
-            "generated.mp4 to the run folder. Seeded: the same --seed gives the same motion."
+            "Loads a learner saved by 'hhmm-gym learn' and generates new motion. The order: a walk of "
+            "the upper HMM (--primitives), a whole routine with bouts of one exercise and changes "
+            "between exercises as the demonstrator did them (--routine, --seconds), or the sequence "
+            "given (--sequence). Before walking, the upper HMM's rows that no partial sequence trained "
+            "are trained on the stored segments (--keep-untrained: walks stop at them instead). The "
+            "motion: each primitive a new repetition drawn from its HMM (state durations from its "
+            "self-transitions, poses from the variation of its repetitions; --motion sampled) or its "
+            "mean path (--motion mean), joined without a jump in pose or velocity. Writes "
+            "generated.npz (a Motion with per-frame primitive labels), sequence.json and generated.mp4 "
+            "to the run folder. Seeded: the same --seed gives the same motion."
         ),
     )
     p.add_argument("learner", help="a learner.npz (or the run folder holding one)")
-    p.add_argument("--primitives", type=int, default=10, help="primitives to sample")
+    p.add_argument("--primitives", type=int, default=10, help="primitives to sample (default 10)")
     p.add_argument(
         "--sequence", help='primitive names or ids instead of sampling, e.g. "AR AL BL BR" or "0 1 2"'
     )
-    p.add_argument("--start", help="the first primitive (name or id) of a sampled sequence")
+    p.add_argument(
+        "--routine",
+        action="store_true",
+        help="a whole routine: bouts of one exercise with the watched bout lengths, and exercise changes",
+    )
+    p.add_argument(
+        "--seconds", type=float, help="generate at least this long (implies --routine unless --sequence)"
+    )
+    p.add_argument("--start", help="the first primitive (name or id) of a sampled sequence or routine")
+    p.add_argument("--exercise", help="the first exercise of a routine, by a label it holds (e.g. JumpJack)")
+    p.add_argument(
+        "--motion",
+        choices=MOTIONS,
+        default="sampled",
+        help="sampled: a new repetition of each primitive (default); mean: its HMM's mean path",
+    )
+    p.add_argument(
+        "--keep-untrained",
+        action="store_true",
+        help="walk the upper HMM as saved: a walk stops at a row no partial sequence trained",
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--blend", type=int, default=10, help="frames over which each join is smoothed")
     p.add_argument("--no-video", action="store_true", help="skip the MP4")
@@ -50,25 +76,62 @@ def _primitive_id(learner: IncrementalHHMMLearner, token: str) -> int:
     raise JobError(f"no primitive {token!r}; known: {known}")
 
 
+def _exercise_id(model, token: str) -> int:
+    for k, name in enumerate(model.names):
+        if token == name or token in name.split("+") or token == f"E{k}":
+            return k
+    raise JobError(f"no exercise {token!r}; known: {', '.join(model.names)}")
+
+
 def run_generate(args: argparse.Namespace) -> int:
-    from hhmm_gym.generation import sample_sequence, sequence_motion
+    from hhmm_gym.generation import (
+        generation_upper,
+        primitive_frames,
+        routine,
+        sample_sequence,
+        sequence_motion,
+    )
 
     at_least("--primitives", args.primitives, 1, "primitives")
     at_least("--blend", args.blend, 0, "frames")
     check_seed("--seed", args.seed)
+    if args.seconds is not None and not (np.isfinite(args.seconds) and 0 < args.seconds <= 3600):
+        raise JobError(f"--seconds must be a number of seconds in (0, 3600], got {args.seconds}")
+    if args.sequence and (args.routine or args.start or args.exercise or args.seconds is not None):
+        raise JobError("--sequence gives the order itself: drop --routine, --seconds, --start and --exercise")
+    if args.exercise and not (args.routine or args.seconds):
+        raise JobError("--exercise starts a routine: add --routine (or --seconds)")
     path = Path(args.learner)
     learner = IncrementalHHMMLearner.load(path)
     if learner.library.n_primitives == 0:
         raise JobError("the learner has no primitives yet")
-    out = new_run_dir(args.out, "generate")
+    rng = np.random.default_rng(args.seed)
+    rate = learner.config.rate
+    extra: dict = {}
     if args.sequence:
         ids = [_primitive_id(learner, t) for t in args.sequence.replace(",", " ").split()]
     else:
-        if not learner.upper.trained_.any():
+        upper, trained = (learner.upper, []) if args.keep_untrained else generation_upper(learner)
+        extra["rows_trained_for_generation"] = [int(i) for i in trained]
+        if not upper.trained_.any():
             raise JobError("the upper HMM has no trained row yet; give --sequence")
         start = _primitive_id(learner, args.start) if args.start else None
-        ids = sample_sequence(learner.upper, args.primitives, np.random.default_rng(args.seed), start=start)
-    m = sequence_motion(learner.library, ids, learner.config.rate, blend=args.blend)
+        if args.routine or args.seconds is not None:
+            model = routine(learner, upper)
+            ex = _exercise_id(model, args.exercise) if args.exercise else None
+            frames = primitive_frames(learner.library)
+            n_frames = None if args.seconds is None else args.seconds * rate
+            ids = model.sample(
+                args.primitives, rng, start=start, exercise=ex, frames=frames.get, n_frames=n_frames
+            )
+            extra["exercises"] = {
+                name: [learner.library.name(p) for p in g]
+                for name, g in zip(model.names, model.groups, strict=True)
+            }
+        else:
+            ids = sample_sequence(upper, args.primitives, rng, start=start)
+    out = new_run_dir(args.out, "generate")
+    m = sequence_motion(learner.library, ids, rate, blend=args.blend, motion=args.motion, rng=rng)
     m.save(out / "generated.npz")
     names = [learner.library.name(i) for i in ids]
     (out / "sequence.json").write_text(
@@ -80,6 +143,8 @@ def run_generate(args: argparse.Namespace) -> int:
                 "frames": m.n_frames,
                 "starts": m.boundaries.tolist(),
                 "seed": args.seed,
+                "motion": args.motion,
+                **extra,
             },
             indent=2,
         )

@@ -161,19 +161,20 @@ def summary_lines(report: dict) -> list[str]:
         f"observed: {seq['observed']['runs']} runs, {seq['observed']['primitives']} primitives "
         f"(mean run {seq['observed']['mean_run_length']:.1f}); sampling floor: unigram TV "
         f"{fl['unigram_tv']:.3f}, bigram TV {fl['bigram_tv']:.3f}",
-        f"{'order':14s} {'unigram TV':>10s} {'bigram TV':>9s} {'loglik/prim':>11s} {'stops early':>11s}"
+        f"{'order':17s} {'unigram TV':>10s} {'bigram TV':>9s} {'loglik/prim':>11s} {'stops early':>11s}"
         + ("  true-chain TV" if "true_chain" in seq else ""),
     ]
     for g, e in seq["generators"].items():
+        ll = e["log_likelihood"]["per_symbol"]
         line = (
-            f"{g:14s} {e['unigram_tv']:10.3f} {e['bigram_tv']:9.3f} "
-            f"{e['log_likelihood']['per_symbol']:11.3f} {e['lengths']['stopped_early']:11.2f}"
+            f"{g:17s} {e['unigram_tv']:10.3f} {e['bigram_tv']:9.3f} "
+            f"{'-' if ll is None else format(ll, '.3f'):>11s} {e['lengths']['stopped_early']:11.2f}"
         )
         if "true_chain" in e:
             line += f"  {e['true_chain']['weighted_row_tv']:13.3f}"
         lines.append(line)
     if "true_chain" in seq:
-        lines.append(f"{'observed':14s} true-chain TV {seq['true_chain']['observed']['weighted_row_tv']:.3f}")
+        lines.append(f"{'observed':17s} true-chain TV {seq['true_chain']['observed']['weighted_row_tv']:.3f}")
     if "held_out" in seq:
         h = seq["held_out"]
         lines.append(
@@ -186,7 +187,8 @@ def summary_lines(report: dict) -> list[str]:
         lines.append(
             f"motion ({mot['real_executions_from']}, {d['primitives_scored']} primitives), DTW rad: "
             + ", ".join(
-                f"{g} {d[g]:.3f}" for g in ("hmm_mean", "replay_medoid", "key_poses", "time_reversed")
+                f"{g} {d[g]:.3f}"
+                for g in ("hmm_mean", "sampled", "replay_medoid", "key_poses", "time_reversed")
             )
             + f"; floor {d['floor']:.3f}, ceiling {d['ceiling']:.3f}"
         )
@@ -196,7 +198,14 @@ def summary_lines(report: dict) -> list[str]:
     if rr["hmm_mean"] is not None:
         lines.append(
             "range of motion kept (generated / real): "
-            + ", ".join(f"{g} {rr[g]:.2f}" for g in ("hmm_mean", "replay_medoid", "key_poses"))
+            + ", ".join(f"{g} {rr[g]:.2f}" for g in ("hmm_mean", "sampled", "replay_medoid", "key_poses"))
+        )
+    v = mot["summary"].get("variability", {})
+    if v.get("generated") is not None:
+        lines.append(
+            f"variability (DTW between two repetitions, {v['primitives']} primitives): "
+            f"sampled {v['generated']:.3f}, real {v['real']:.3f} (ratio {v['ratio']:.2f}; "
+            f"within the real 10-90% spread for {v['within_spread']:.0%} of them)"
         )
     w = mot["whole"]
     lines.append(

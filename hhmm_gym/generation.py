@@ -13,14 +13,35 @@ ended, moving as it moved, and is back on its own course at u = 1.
 Pose features carry no position on the floor, so the joined poses get the
 root moved in the floor plane wherever that keeps the feet on the floor from
 sliding (:func:`~hhmm_gym.motion.humanoid.plant_feet`).
+
+``motion="sampled"`` plays a new repetition of each primitive instead of its
+mean path: durations drawn from its HMM's self-transitions, poses from the
+variation of the repetitions it was trained on
+(:mod:`hhmm_gym.primitives.sampling`), so no two repetitions are the same.
+
+For generation the upper HMM's rows that no partial sequence trained (a
+primitive formed late in the stream) are trained on the stored segments
+re-scored by the final primitives (:func:`generation_upper`), and
+:func:`routine` draws whole routines, bouts of one exercise and changes
+between exercises, as the demonstrator did them (:class:`~hhmm_gym.upper.RoutineModel`).
 """
 
 from __future__ import annotations
+
+import copy
+import logging
 
 import numpy as np
 
 from .motion import Motion, features_to_qpos
 from .motion.humanoid import plant_feet
+from .primitives.sampling import repetition_model, sample_repetition
+from .upper import RoutineModel, UpperHMM
+
+logger = logging.getLogger(__name__)
+
+#: What ``sequence_motion`` plays for each primitive.
+MOTIONS = ("mean", "sampled")
 
 
 def join(trajectories: list[np.ndarray], blend: int = 10) -> np.ndarray:
@@ -62,15 +83,74 @@ def join(trajectories: list[np.ndarray], blend: int = 10) -> np.ndarray:
     return np.concatenate(out)
 
 
-def sequence_motion(library, names: list[int], rate: float, blend: int = 10) -> Motion:
+class PrimitiveSampler:
+    """New repetitions of a library's primitives, seeded (see :mod:`hhmm_gym.primitives.sampling`).
+
+    Parameters
+    ----------
+    library : PrimitiveLibrary
+    rng : numpy.random.Generator
+    scale : float
+        Spread of the poses relative to the repetitions' (0: timing varies, poses are the HMM's).
+    restore : bool
+        Stretch each feature to the repetitions' mean range.
+    """
+
+    def __init__(self, library, rng: np.random.Generator, scale: float = 1.0, restore: bool = True) -> None:
+        if not np.isfinite(scale) or scale < 0:
+            raise ValueError(f"scale must be a finite number >= 0, got {scale}")
+        self.library, self.rng, self.scale, self.restore = library, rng, float(scale), bool(restore)
+        self._models: dict[int, object] = {}
+
+    def __call__(self, pid: int) -> np.ndarray:
+        """One repetition of primitive ``pid``: pose features, shape (T, K), T >= 2."""
+        lib = self.library
+        if pid not in self._models:
+            ex = [e.frames for e in lib.nodes_[pid].exemplars]
+            self._models[pid] = repetition_model(lib.model(pid), ex)
+        z = sample_repetition(self._models[pid], self.rng, self.scale, self.restore)
+        return lib.pose_frames(z)
+
+
+def primitive_paths(
+    library, names: list[int], motion: str = "mean", rng: np.random.Generator | None = None
+) -> list[np.ndarray]:
+    """Each primitive's pose-feature path (T_i, K): the mean path, or a new sampled repetition."""
+    if motion not in MOTIONS:
+        raise ValueError(f"motion must be one of {MOTIONS}, got {motion!r}")
+    if motion == "mean":
+        return [library.trajectory(pid) for pid in names]
+    if rng is None:
+        raise ValueError("sampled motion needs a seeded numpy Generator (rng=np.random.default_rng(seed))")
+    sampler = PrimitiveSampler(library, rng)
+    return [sampler(pid) for pid in names]
+
+
+def sequence_motion(
+    library,
+    names: list[int],
+    rate: float,
+    blend: int = 10,
+    motion: str = "mean",
+    rng: np.random.Generator | None = None,
+) -> Motion:
     """A Motion performing primitives ``names`` (ids) one after another, joined smoothly.
+
+    Parameters
+    ----------
+    library : PrimitiveLibrary
+    names : list of int
+    rate : float
+    blend : int
+    motion : {"mean", "sampled"}
+        Each primitive's mean path, or a new repetition drawn from its HMM and repetitions.
+    rng : numpy.random.Generator, optional
+        Required for ``"sampled"``.
 
     Labels: one per frame, the index of the primitive in ``library.primitives`` order.
     """
-    trajs, labels = [], []
-    for pid in names:
-        trajs.append(library.trajectory(pid))
-        labels.append(np.full(len(trajs[-1]), pid))
+    trajs = primitive_paths(library, names, motion, rng)
+    labels = [np.full(len(t), pid) for pid, t in zip(names, trajs, strict=True)]
     feats = join(trajs, blend)
     starts = np.cumsum([0] + [len(t) for t in trajs[:-1]])
     label_names = [library.name(p) for p in library.primitives]
@@ -87,3 +167,75 @@ def sequence_motion(library, names: list[int], rate: float, blend: int = 10) -> 
 def sample_sequence(upper, n: int, rng: np.random.Generator, start: int | None = None) -> list[int]:
     """Primitive ids drawn from the upper HMM (walks stop at untrained rows; see :meth:`UpperHMM.sample`)."""
     return upper.sample(n, random_state=rng, start=start)
+
+
+def watched_stream(learner) -> tuple[list[int | None], list[np.ndarray]]:
+    """Each watched segment re-recognised by the final library, and the score runs for the upper HMM.
+
+    Returns
+    -------
+    ids : list of int or None
+        One per segment (None: idle, skipped, unknown, or its frames no longer kept).
+    runs : list of ndarray, each shape (T_r, M), T_r >= 2
+        Log-likelihoods under every primitive of each run of consecutive recognised segments.
+    """
+    from .evaluation.recognition import recognise_watched  # evaluation imports this module
+
+    ids = recognise_watched(learner)
+    segs = learner.segments
+    kept = list(learner.history)[-len(segs) :] if learner.history and segs else []
+    frames = [None] * (len(segs) - len(kept)) + kept
+    runs, cur = [], []
+    for i, f in zip(ids, frames, strict=True):
+        if i is None or f is None:
+            if len(cur) >= 2:
+                runs.append(np.stack(cur))
+            cur = []
+        else:
+            cur.append(learner.library.score(f))
+    if len(cur) >= 2:
+        runs.append(np.stack(cur))
+    return ids, runs
+
+
+def generation_upper(learner) -> tuple[UpperHMM, np.ndarray]:
+    """A copy of the learner's upper HMM with its untrained rows trained on the stored segments.
+
+    Returns
+    -------
+    upper : UpperHMM
+        The learner's own is unchanged.
+    trained : ndarray of int
+        The rows trained here (:meth:`UpperHMM.train_untrained`); rows still
+        untrained have no stored segment after which to learn them.
+    """
+    upper = copy.deepcopy(learner.upper)
+    n = learner.library.n_primitives
+    while upper.n_states < n:
+        upper.add_state()
+    if upper.trained_.all():
+        return upper, np.zeros(0, dtype=int)
+    _, runs = watched_stream(learner)
+    rows = upper.train_untrained(runs) if runs else np.zeros(0, dtype=int)
+    left = np.flatnonzero(~upper.trained_)
+    if len(left):
+        logger.info("upper HMM rows %s stay untrained: no stored segment follows them", left.tolist())
+    return upper, rows
+
+
+def routine(learner, upper: UpperHMM | None = None) -> RoutineModel:
+    """The routine structure of what ``learner`` watched (:class:`~hhmm_gym.upper.RoutineModel`).
+
+    ``upper`` defaults to :func:`generation_upper`'s; its transitions drive each bout.
+    """
+    ids, _ = watched_stream(learner)
+    upper = upper if upper is not None else generation_upper(learner)[0]
+    labels = [learner.library.nodes_[p].majority_label() for p in learner.library.primitives]
+    return RoutineModel.fit(ids, upper.transmat_, labels)
+
+
+def primitive_frames(library) -> dict[int, float]:
+    """Each primitive's mean exemplar length (frames), the length of its generated path."""
+    return {
+        p: float(np.mean([len(e.frames) for e in library.nodes_[p].exemplars])) for p in library.primitives
+    }

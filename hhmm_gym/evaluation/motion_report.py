@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..generation import join, sequence_motion
+from ..generation import PrimitiveSampler, join, sequence_motion
+from ..generation import primitive_paths as generated_paths
 from ..motion import Motion, features_to_qpos, pose_features
 from ..motion.humanoid import N_HINGES, plant_feet
 from . import motion as mm
@@ -44,8 +45,33 @@ def primitive_paths(library, pid: int) -> dict[str, np.ndarray]:
     }
 
 
-def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSettings):
-    """Per-primitive distances of every motion generator to real executions, floor and ceiling."""
+def _pairwise(f, paths: list[np.ndarray]) -> list[float]:
+    return [f(a, b) for k, a in enumerate(paths) for b in paths[k + 1 :]]
+
+
+def _variability(f, samples: list[np.ndarray], execs: list[np.ndarray], exemplars: list[np.ndarray]) -> dict:
+    """DTW between two generated repetitions against DTW between two real ones (held out, and watched)."""
+    gen = _pairwise(f, samples)
+    real = _pairwise(f, execs)
+    watched = _pairwise(f, exemplars)
+    out = {"generated": float(np.mean(gen)) if gen else None}
+    for name, d in (("real", real), ("watched", watched)):
+        out[name] = float(np.mean(d)) if d else None
+        out[f"{name}_p10"] = float(np.percentile(d, 10)) if d else None
+        out[f"{name}_p90"] = float(np.percentile(d, 90)) if d else None
+    if real and gen:
+        out["ratio"] = out["generated"] / max(out["real"], 1e-12)
+        out["within_spread"] = bool(out["real_p10"] <= out["generated"] <= out["real_p90"])
+    return out
+
+
+def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSettings, rng=None):
+    """Per-primitive distances of every motion generator to real executions, floor and ceiling.
+
+    ``sampled`` (new repetitions, :class:`~hhmm_gym.generation.PrimitiveSampler`) is scored
+    by the mean over ``s.samples`` repetitions, drawn with ``rng``.
+    """
+    sampler = PrimitiveSampler(library, rng if rng is not None else np.random.default_rng(s.seed))
     metrics = {
         "normalised_rms": lambda a, b: mm.normalised_distance(a[:, ANGLES], b[:, ANGLES], s.frames),
         "dtw": lambda a, b: mm.dtw_distance(a[:, ANGLES], b[:, ANGLES], s.frames),
@@ -53,7 +79,8 @@ def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSett
     per, paths_out = {}, {}
     for pid in library.primitives:
         paths = primitive_paths(library, pid)
-        paths_out[pid] = {**paths, "real": real.get(pid, [])}
+        samples = [sampler(pid) for _ in range(s.samples)]
+        paths_out[pid] = {**paths, "sampled": samples[0], "real": real.get(pid, [])}
         execs = real.get(pid, [])
         others = [e for q, es in real.items() if q != pid for e in es]
         entry: dict = {"name": library.name(pid), "real_executions": len(execs)}
@@ -62,6 +89,7 @@ def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSett
             continue
         for mname, f in metrics.items():
             m = {g: _mean_distance(f, p, execs) for g, p in paths.items()}
+            m["sampled"] = float(np.mean([_mean_distance(f, p, execs) for p in samples]))
             m["floor"] = _floor(f, execs)
             m["ceiling"] = _mean_distance(f, paths["hmm_mean"], others) if others else None
             entry[mname] = m
@@ -72,16 +100,32 @@ def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSett
             for g, p in paths.items()
             if g != "time_reversed"
         }
+        entry["range_ratio"]["sampled"] = float(
+            np.mean([mm.range_of_motion(p[:, ANGLES]) for p in samples]) / max(real_range, 1e-12)
+        )
+        exemplars = [library.pose_frames(e.frames) for e in library.nodes_[pid].exemplars]
+        entry["variability"] = _variability(metrics["dtw"], samples, execs, exemplars)
         per[pid] = entry
     summary = {}
     ranged = [e["range_ratio"] for e in per.values() if "range_ratio" in e]
     summary["range_ratio"] = {
         g: float(np.mean([r[g] for r in ranged])) if ranged else None
-        for g in ("hmm_mean", "replay_medoid", "key_poses")
+        for g in ("hmm_mean", "sampled", "replay_medoid", "key_poses")
+    }
+    summary["range_ratio_min"] = {
+        g: float(np.min([r[g] for r in ranged])) if ranged else None for g in ("hmm_mean", "sampled")
+    }
+    var = [e["variability"] for e in per.values() if e.get("variability", {}).get("ratio") is not None]
+    summary["variability"] = {
+        "primitives": len(var),
+        "generated": float(np.mean([v["generated"] for v in var])) if var else None,
+        "real": float(np.mean([v["real"] for v in var])) if var else None,
+        "ratio": float(np.mean([v["ratio"] for v in var])) if var else None,
+        "within_spread": float(np.mean([v["within_spread"] for v in var])) if var else None,
     }
     for mname in metrics:
         rows = [e[mname] for e in per.values() if mname in e]
-        gens = ["hmm_mean", "replay_medoid", "key_poses", "time_reversed"]
+        gens = ["hmm_mean", "sampled", "replay_medoid", "key_poses", "time_reversed"]
         # scored: a floor (two executions) and a ceiling farther than it; every mean is over these
         full = [
             r
@@ -130,6 +174,11 @@ def sequence_motions(library, upper, s: GenerationSettings, rng, rate: float):
         m = sequence_motion(library, ids, rate, blend=s.blend)
         motions.append(m)
         played = {"hmm_mean": (m.qpos, join(trajs, s.blend), pose_features(m).values)}
+        drawn = generated_paths(library, ids, "sampled", rng)
+        f = join(drawn, s.blend)
+        q = plant_feet(features_to_qpos(f))
+        played["sampled"] = (q, f, pose_features(Motion(q, rate)).values)
+        sampled_starts = np.cumsum([0] + [len(t) for t in drawn[:-1]])
         for g, f in (
             ("hard_cut", np.concatenate(trajs)),
             ("replay_medoid", join([paths[p]["replay_medoid"] for p in ids], s.blend)),
@@ -138,7 +187,10 @@ def sequence_motions(library, upper, s: GenerationSettings, rng, rate: float):
             q = plant_feet(features_to_qpos(f))
             played[g] = (q, f, pose_features(Motion(q, rate)).values)
         for g, (q, f, feats) in played.items():
-            js = starts[1:] if g in ("hmm_mean", "hard_cut") else _starts(ids, paths, g)[1:]
+            if g == "sampled":
+                js = sampled_starts[1:]
+            else:
+                js = starts[1:] if g in ("hmm_mean", "hard_cut") else _starts(ids, paths, g)[1:]
             out.setdefault(g, []).append(_whole_motion(q, f[:, :N_HINGES], feats, js, rate))
     return {
         "sequences": [list(map(int, q)) for q in seqs],

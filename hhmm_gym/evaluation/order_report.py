@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..generation import generation_upper, routine
 from ..segmentation import OnlineSegmenter
-from ..upper import TransitionGraph
+from ..upper import RoutineModel, TransitionGraph
+from ..upper.routines import bouts_of
 from . import sequences as sq
 from .settings import GenerationSettings
 
@@ -50,6 +52,10 @@ def _graph(learner, n: int) -> TransitionGraph:
 def _order_models(learner, runs: list[list[int]], n: int) -> tuple[dict, dict]:
     models: dict[str, sq.Generator] = {"upper_hmm": learner.upper}
     notes = {}
+    trained, rows = generation_upper(learner)
+    models["upper_hmm_trained"] = trained  # what `hhmm-gym generate` walks: every row it can train trained
+    notes["upper_hmm_trained"] = f"rows trained on the stored segments: {rows.tolist()}"
+    models["routine"] = routine(learner, trained)
     try:
         models["offline_hmm"] = learner.offline_upper()
     except ValueError as exc:
@@ -99,6 +105,19 @@ def _true_chain(true_chain, library, n: int) -> tuple[np.ndarray, np.ndarray, li
     return rows, w, names, labels
 
 
+def _exercise_summary(model: RoutineModel, runs: list[list[int]]) -> dict:
+    """Bouts (stretches of one exercise) in runs: mean length, and how often a transition changes exercise."""
+    g = model.group_of
+    trans = [(a, b) for r in runs for a, b in zip(r[:-1], r[1:], strict=False)]
+    lens = [len(b) for r in runs for _, b in bouts_of(r, g)]
+    return {
+        "exercises": [list(map(int, x)) for x in model.groups],
+        "names": model.names,
+        "mean_bout_length": float(np.mean(lens)) if lens else None,
+        "cross_exercise": float(np.mean([g[a] != g[b] for a, b in trans])) if trans else None,
+    }
+
+
 def _runs_summary(runs: list[list[int]], n: int) -> dict:
     lens = np.array([len(r) for r in runs])
     return {
@@ -144,12 +163,19 @@ def sequence_section(
             "states": names,
             "observed": sq.row_distance_to_chain(sq.transitions_by_label(runs, labels, names), rows, w),
         }
+    exercises = models["routine"]
+    section["observed"]["exercises"] = _exercise_summary(exercises, runs)
     for name, model in models.items():
         walks = sq.matched_walks(model, runs, rng, s.repeats)
+        first_order = hasattr(model, "transmat_") and hasattr(model, "startprob_")
         entry = {
             **sq.ngram_distances(walks, runs, n),
-            "log_likelihood": sq.log_likelihood_per_symbol(model.startprob_, model.transmat_, runs),
+            "log_likelihood": sq.log_likelihood_per_symbol(model.startprob_, model.transmat_, runs)
+            if first_order
+            else {"per_symbol": None, "per_transition": None, "impossible": None},
             "lengths": sq.walk_lengths(model, s.walk_length, s.walks, rng),
+            # routines: bouts and exercise changes, in the exercises found from the observed runs
+            "exercises": _exercise_summary(exercises, walks),
         }
         if chain is not None:
             entry["true_chain"] = sq.row_distance_to_chain(

@@ -144,7 +144,7 @@ def generation_report(
         real = _executions(lib, held_segments, Fh)
     else:
         real = _executions(lib, learner.segments, F)
-    mot, paths = motion_section(lib, real, s)
+    mot, paths = motion_section(lib, real, s, rng)
     mot["real_executions_from"] = "held_out" if held_out is not None else "watched (in_sample)"
     whole, motions = sequence_motions(lib, learner.upper, s, rng, rate)
     demo_joins = [int(r["start"]) for r in learner.segments[1:]]

@@ -30,6 +30,8 @@ class GenerationSettings:
         Frames over which each join is smoothed.
     frames : int
         Frames executions are resampled to before a distance.
+    samples : int
+        Sampled repetitions of each primitive scored (their mean distance, their spread).
     seed : int
     """
 
@@ -40,10 +42,11 @@ class GenerationSettings:
     sequence_length: int = 10
     blend: int = 10
     frames: int = 64
+    samples: int = 4
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for k in ("repeats", "walks", "walk_length", "sequences", "sequence_length"):
+        for k in ("repeats", "walks", "walk_length", "sequences", "sequence_length", "samples"):
             if int(getattr(self, k)) < 1:
                 raise ValueError(f"GenerationSettings.{k} must be >= 1, got {getattr(self, k)}")
         if self.blend < 2 or self.frames < 4:

@@ -104,3 +104,83 @@ def mean_path(means: np.ndarray, durations: np.ndarray, n_frames: int | None = N
     if sigma > 0.3:
         traj = gaussian_filter1d(traj, sigma, axis=0, mode="nearest")
     return traj
+
+
+def sample_durations(transmat: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Frames spent in each state on one pass of a left-right chain, drawn from its self-transitions.
+
+    A state left with probability ``1 - a_ii`` per frame stays a geometric
+    number of frames, ``P(d) = a_ii^(d - 1) (1 - a_ii)``, d >= 1 (mean ``1 / (1 - a_ii)``);
+    an absorbing state (the last of a left-right chain) gets the mean of the
+    others' expected durations (:func:`finite_durations`), as the mean path gives it.
+
+    Parameters
+    ----------
+    transmat : ndarray, shape (N, N)
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    ndarray, shape (N,), float, each >= 1
+    """
+    stay = np.clip(np.diag(np.asarray(transmat, dtype=float)), 0.0, 1.0 - 1e-6)
+    expected = finite_durations(1.0 / (1.0 - stay))
+    drawn = rng.geometric(1.0 - stay).astype(float)
+    absorbing = stay >= 1.0 - 1e-5
+    drawn[absorbing] = expected[absorbing]
+    return drawn
+
+
+def path_through(means: np.ndarray, durations: np.ndarray, sigma: float) -> np.ndarray:
+    """Piecewise-linear path through state means held for the given frames, Gaussian-smoothed.
+
+    As :func:`mean_path`, with the frame counts given (rounded, at least one
+    frame in all per state on average) and the smoothing width chosen by the
+    caller, so a drawn duration that is short does not make the path jerky.
+
+    Parameters
+    ----------
+    means : ndarray, shape (N, K)
+    durations : ndarray, shape (N,)
+        Frames in each state (floats; their sum, rounded, is the length).
+    sigma : float
+        Standard deviation of the smoothing Gaussian, frames (<= 0.3: none).
+
+    Returns
+    -------
+    ndarray, shape (max(N, round(sum durations)), K)
+    """
+    means = np.asarray(means, dtype=float)
+    dur = np.asarray(durations, dtype=float)
+    n = max(len(dur), int(round(dur.sum())))
+    edges = np.concatenate([[0.0], np.cumsum(dur)]) / dur.sum() * n
+    traj = _interp_columns(np.arange(n) + 0.5, 0.5 * (edges[:-1] + edges[1:]), means)
+    if sigma > 0.3:
+        traj = gaussian_filter1d(traj, sigma, axis=0, mode="nearest")
+    return traj
+
+
+def restore_range(path: np.ndarray, target: np.ndarray, max_gain: float = 3.0) -> np.ndarray:
+    """Stretch each column of a path about its mean so its range (max - min) reaches ``target``.
+
+    Averaging repetitions into state means and smoothing shrinks a movement;
+    HMM speech synthesis restores the lost "global variance" of each feature
+    the same way (Toda and Tokuda, 2007). Columns already as wide are left
+    alone (the gain is never below 1) and the gain is capped at ``max_gain``.
+
+    Parameters
+    ----------
+    path : ndarray, shape (T, K)
+    target : ndarray, shape (K,)
+        The range each column should have (e.g. the mean range of the repetitions).
+    max_gain : float
+
+    Returns
+    -------
+    ndarray, shape (T, K)
+    """
+    p = np.array(path, dtype=float)
+    have = np.ptp(p, axis=0)
+    gain = np.clip(np.asarray(target, dtype=float) / np.maximum(have, 1e-12), 1.0, max_gain)
+    mu = p.mean(axis=0)
+    return mu + (p - mu) * gain

@@ -347,6 +347,42 @@ class UpperHMM:
         self.n_sequences_ = len(obs)
         return self
 
+    def train_untrained(self, seg_loglik: np.ndarray | list[np.ndarray]) -> np.ndarray:
+        """Train the rows no sequence has trained (NT) on sequences seen again; the others stay as they are.
+
+        A primitive formed late in a stream has had few partial sequences, or
+        none, that the upper HMM could see it in (its state did not exist
+        while earlier ones were learned). Given the stored segments re-scored
+        by the final primitives, this runs the E-step (eq. 5-8) of the current
+        model over them and sets each NT row with ``D_i > min_visits`` to its
+        re-estimate ``abar_ij = N_ij / D_i`` (floored), as the first sequence
+        to train a row would; trained rows and the start distribution keep
+        what the incremental rule learned.
+
+        Parameters
+        ----------
+        seg_loglik : ndarray (T, N_h), or a list of them
+            Segment log-likelihoods under every primitive, each sequence T >= 2.
+
+        Returns
+        -------
+        ndarray of int
+            The rows it trained.
+        """
+        seqs = [seg_loglik] if isinstance(seg_loglik, np.ndarray) else list(seg_loglik)
+        obs = [check_loglik(s, self.n_states, min_len=2) for s in seqs]
+        xi_sum = np.zeros((self.n_states, self.n_states))
+        for o in obs:
+            xi, _, _ = scaled_estep(o - o.max(axis=1, keepdims=True), self.startprob_, self.transmat_)
+            xi_sum += xi
+        visits = xi_sum.sum(axis=1)
+        rows = np.flatnonzero(~self.trained_ & (visits > self.min_visits))
+        for i in rows:
+            self.transmat_[i] = self._floor(xi_sum[i] / visits[i])
+            self.trained_[i] = True
+            self.row_counts_[i] = 1
+        return rows
+
     # -------------------------------------------------------------------- use
     def sample(
         self, n: int, random_state: int | np.random.Generator | None = None, start: int | None = None

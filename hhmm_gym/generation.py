@@ -34,7 +34,7 @@ import logging
 import numpy as np
 
 from .motion import Motion, features_to_qpos
-from .motion.humanoid import plant_feet
+from .motion.humanoid import N_HINGES, hinge_ranges, plant_feet
 from .primitives.sampling import repetition_model, sample_repetition
 from .upper import RoutineModel, UpperHMM
 
@@ -126,6 +126,19 @@ def primitive_paths(
     return [sampler(pid) for pid in names]
 
 
+def within_limits(features: np.ndarray) -> np.ndarray:
+    """Pose features (T, K) with the hinge angles (the first 56 columns) clipped to the humanoid's ranges.
+
+    Sampled repetitions add their repetitions' spread and detail to paths that
+    already run near the limits (the retargeted recordings themselves break
+    them in 6% of values), so they are kept inside, as a robot's joints would be.
+    """
+    f = np.array(features, dtype=float)
+    lo, hi = hinge_ranges().T
+    f[:, :N_HINGES] = np.clip(f[:, :N_HINGES], lo, hi)
+    return f
+
+
 def sequence_motion(
     library,
     names: list[int],
@@ -143,7 +156,8 @@ def sequence_motion(
     rate : float
     blend : int
     motion : {"mean", "sampled"}
-        Each primitive's mean path, or a new repetition drawn from its HMM and repetitions.
+        Each primitive's mean path, or a new repetition drawn from its HMM and
+        repetitions (its hinge angles kept within the joint ranges, :func:`within_limits`).
     rng : numpy.random.Generator, optional
         Required for ``"sampled"``.
 
@@ -152,6 +166,8 @@ def sequence_motion(
     trajs = primitive_paths(library, names, motion, rng)
     labels = [np.full(len(t), pid) for pid, t in zip(names, trajs, strict=True)]
     feats = join(trajs, blend)
+    if motion == "sampled":
+        feats = within_limits(feats)
     starts = np.cumsum([0] + [len(t) for t in trajs[:-1]])
     label_names = [library.name(p) for p in library.primitives]
     return Motion(

@@ -41,9 +41,9 @@ from hhmm_gym.motion.synthetic import default_markov_chain  # noqa: E402
 
 CASES = ("paper", "markov", "cmu", "cmu_all")
 TRIALS = ("13_29", "13_30", "14_14")
-ORDER = ("upper_hmm", "offline_hmm", "graph", "unigram", "uniform")
-MOTION = ("hmm_mean", "replay_medoid", "key_poses", "time_reversed")
-WHOLE = ("hmm_mean", "hard_cut", "replay_medoid", "key_poses", "demonstrator")
+ORDER = ("upper_hmm", "upper_hmm_trained", "routine", "offline_hmm", "graph", "unigram", "uniform")
+MOTION = ("hmm_mean", "sampled", "replay_medoid", "key_poses", "time_reversed")
+WHOLE = ("hmm_mean", "sampled", "hard_cut", "replay_medoid", "key_poses", "demonstrator")
 
 
 def cmu(name: str, data: Path):
@@ -94,6 +94,30 @@ def squat_arm_circle(learner, folder: Path, video: bool) -> dict:
     return {"ids": ids, "names": [lib.name(i) for i in ids], "frames": m.n_frames}
 
 
+def cmu_routine(learner, folder: Path, video: bool, seconds: float = 40.0, seed: int = 0) -> dict:
+    """A sampled routine of ``seconds`` from the learner's routine structure, as a strip and an MP4."""
+    from hhmm_gym.generation import primitive_frames, routine, sequence_motion
+    from hhmm_gym.motion.render import save_strip, save_video
+
+    lib, rng = learner.library, np.random.default_rng(seed)
+    model = routine(learner)
+    frames = primitive_frames(lib)
+    ids = model.sample(0, rng, frames=frames.get, n_frames=seconds * learner.config.rate)
+    m = sequence_motion(lib, ids, learner.config.rate, motion="sampled", rng=rng)
+    starts = np.append(m.boundaries, m.n_frames)
+    picks = [int(x + 0.8 * (y - x)) for x, y in zip(starts[:-1], starts[1:], strict=True)]
+    save_strip(m, folder / "routine.png", frames=picks[:: max(1, len(picks) // 10)][:10], size=160)
+    if video:
+        save_video(m, folder / "routine.mp4", size=240)
+    return {
+        "ids": ids,
+        "names": [lib.name(i) for i in ids],
+        "frames": m.n_frames,
+        "exercises": model.names,
+        "bouts": model.bout_summary(ids),
+    }
+
+
 def table_rows(case: str, label: str, r: dict) -> dict:
     seq, mot = r["sequences"], r["motion"]
     row = {"case": case, "run": label, "primitives": len(r["primitives"]), "floor": seq["floor"]}
@@ -103,6 +127,8 @@ def table_rows(case: str, label: str, r: dict) -> dict:
             "bigram_tv": e["bigram_tv"],
             "loglik": e["log_likelihood"]["per_symbol"],
             "stopped_early": e["lengths"]["stopped_early"],
+            "bout": e["exercises"]["mean_bout_length"],
+            "cross": e["exercises"]["cross_exercise"],
             **({"true_chain_tv": e["true_chain"]["weighted_row_tv"]} if "true_chain" in e else {}),
         }
         for g, e in seq["generators"].items()
@@ -112,10 +138,17 @@ def table_rows(case: str, label: str, r: dict) -> dict:
     row["held_out"] = {g: e["held_out"]["bigram_tv"] for g, e in seq["generators"].items() if "held_out" in e}
     if "held_out" in seq:
         row["held_out"]["floor"] = seq["held_out"]["floor"]["bigram_tv"]
+    row["observed_bouts"] = seq["observed"]["exercises"]
     row["per_primitive"] = {
-        p["name"]: (p["real_executions"], p.get("range_ratio", {}).get("hmm_mean"))
+        p["name"]: (
+            p["real_executions"],
+            p.get("range_ratio", {}).get("hmm_mean"),
+            p.get("range_ratio", {}).get("sampled"),
+        )
         for p in mot["per_primitive"].values()
     }
+    row["range_ratio_min"] = mot["summary"]["range_ratio_min"]
+    row["variability"] = mot["summary"]["variability"]
     row["dtw"] = mot["summary"]["dtw"]
     row["range_ratio"] = mot["summary"]["range_ratio"]
     row["whole"] = {**mot["whole"]["generators"], "demonstrator": mot["whole"]["demonstrator"]}
@@ -163,8 +196,8 @@ def markdown(rows: list[dict], meta: dict) -> str:
             "to score)",
             "",
             "| generator | unigram TV | bigram TV | bigram TV to held-out runs | log-lik / primitive "
-            "| stops early |" + (" true-chain TV |" if markov else ""),
-            "| --- | --- | --- | --- | --- | --- |" + (" --- |" if markov else ""),
+            "| stops early | mean bout | exercise changes |" + (" true-chain TV |" if markov else ""),
+            "| --- | --- | --- | --- | --- | --- | --- | --- |" + (" --- |" if markov else ""),
         ]
         for g in ORDER:
             have = [r for r in rs if g in r["order"]]
@@ -175,7 +208,9 @@ def markdown(rows: list[dict], meta: dict) -> str:
                 f"{_spread([r['order'][g]['bigram_tv'] for r in have])} | "
                 f"{_spread([r['held_out'].get(g) for r in have])} | "
                 f"{_spread([r['order'][g]['loglik'] for r in have])} | "
-                f"{_spread([r['order'][g]['stopped_early'] for r in have])} |"
+                f"{_spread([r['order'][g]['stopped_early'] for r in have])} | "
+                f"{_spread([r['order'][g]['bout'] for r in have], '.1f')} | "
+                f"{_spread([r['order'][g]['cross'] for r in have])} |"
             )
             if markov:
                 line += f" {_spread([r['order'][g]['true_chain_tv'] for r in have])} |"
@@ -184,9 +219,20 @@ def markdown(rows: list[dict], meta: dict) -> str:
             "| floor (runs drawn from the observed runs' chain) | "
             f"{_spread([r['floor']['unigram_tv'] for r in rs])} | "
             f"{_spread([r['floor']['bigram_tv'] for r in rs])} | "
-            f"{_spread([r['held_out'].get('floor') for r in rs])} | | |"
+            f"{_spread([r['held_out'].get('floor') for r in rs])} | | | | |"
             + (f" observed: {_spread([r['observed_true_chain_tv'] for r in rs])} |" if markov else "")
         )
+        out.append(
+            "| observed | | | | | | "
+            f"{_spread([r['observed_bouts']['mean_bout_length'] for r in rs], '.1f')} | "
+            f"{_spread([r['observed_bouts']['cross_exercise'] for r in rs])} |" + (" |" if markov else "")
+        )
+        out += [
+            "",
+            "Bouts and exercise changes are counted in the exercises found from the observed runs "
+            "(`hhmm_gym.upper.exercise_groups`): mean primitives per bout, and the fraction of "
+            "transitions that change exercise.",
+        ]
         out += [
             "",
             "Motion, per primitive: DTW distance (rad, per frame) to held-out real executions "
@@ -195,21 +241,37 @@ def markdown(rows: list[dict], meta: dict) -> str:
             "range of motion kept = the path's range (norm over joints of max - min) over the real "
             "executions' mean range.",
             "",
-            "| generator | DTW (rad) | normalised | range of motion kept |",
-            "| --- | --- | --- | --- |",
+            "| generator | DTW (rad) | normalised | range of motion kept | lowest range kept |",
+            "| --- | --- | --- | --- | --- |",
         ]
         for g in MOTION:
             rng_kept = (
                 _spread([r["range_ratio"].get(g) for r in rs]) if g != "time_reversed" else "as hmm_mean"
             )
+            lowest = (
+                _spread([r["range_ratio_min"].get(g) for r in rs]) if g in ("hmm_mean", "sampled") else ""
+            )
             out.append(
                 f"| {g} | {_spread([r['dtw'][g] for r in rs])} | "
-                f"{_spread([r['dtw']['normalised'][g] for r in rs])} | {rng_kept} |"
+                f"{_spread([r['dtw']['normalised'][g] for r in rs])} | {rng_kept} | {lowest} |"
             )
         out.append(
             f"| floor / ceiling | {_spread([r['dtw']['floor'] for r in rs])} / "
-            f"{_spread([r['dtw']['ceiling'] for r in rs])} | | |"
+            f"{_spread([r['dtw']['ceiling'] for r in rs])} | | | |"
         )
+        v = [r["variability"] for r in rs]
+        out += [
+            "",
+            "Variability: DTW (rad) between two sampled repetitions of a primitive against DTW between "
+            "two real executions of it (the held-out ones), over the primitives with both; within = "
+            "the share of them whose generated mean lies in the real pairs' 10-90% range.",
+            "",
+            "| primitives | sampled | real | ratio | within the real spread |",
+            "| --- | --- | --- | --- | --- |",
+            f"| {_spread([x['primitives'] for x in v], '.1f')} | {_spread([x['generated'] for x in v])} | "
+            f"{_spread([x['real'] for x in v])} | {_spread([x['ratio'] for x in v], '.2f')} | "
+            f"{_spread([x['within_spread'] for x in v], '.2f')} |",
+        ]
         out += [
             "",
             "Whole generated sequences (sampled from the upper HMM), beside the watched demonstration:",
@@ -233,10 +295,13 @@ def markdown(rows: list[dict], meta: dict) -> str:
                 "Per primitive (in sample): real executions and the range of motion the generated "
                 "path keeps:",
                 "",
-                "| primitive | executions | range kept |",
-                "| --- | --- | --- |",
+                "| primitive | executions | range kept (mean path) | range kept (sampled) |",
+                "| --- | --- | --- | --- |",
             ]
-            out += [f"| {nm} | {k} | {_f(v, '.2f')} |" for nm, (k, v) in rs[0]["per_primitive"].items()]
+            out += [
+                f"| {nm} | {k} | {_f(v, '.2f')} | {_f(w, '.2f')} |"
+                for nm, (k, v, w) in rs[0]["per_primitive"].items()
+            ]
         out.append("")
     return "\n".join(out)
 
@@ -272,6 +337,7 @@ def main(argv: list[str] | None = None) -> int:
                 (folder / "generation.json").unlink()  # the report is in eval_generation.json
                 if case == "cmu_all":
                     result.report["squat_arm_circle"] = squat_arm_circle(learner, folder, args.video)
+                    result.report["routine"] = cmu_routine(learner, folder, args.video)
             rows.append(table_rows(case, label, result.report))
             full.append({"case": case, "run": label, "report": result.report})
     meta = {

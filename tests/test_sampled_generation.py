@@ -11,7 +11,7 @@ from agents.cli import main
 from hhmm_gym.generation import PrimitiveSampler, generation_upper, sequence_motion
 from hhmm_gym.hmm import GaussianHMM
 from hhmm_gym.hmm.trajectory import path_through, restore_range, sample_durations
-from hhmm_gym.primitives.sampling import repetition_model, sample_repetition
+from hhmm_gym.primitives.sampling import repetition_model, sample_repetition, smooth_noise
 from hhmm_gym.upper import RoutineModel, UpperHMM, exercise_groups
 from hhmm_gym.upper.routines import bouts_of
 from tests.conftest import watched
@@ -79,12 +79,35 @@ def test_a_sampled_repetition_varies_in_length_as_its_hmm_says(toy):
 def test_sampled_poses_vary_like_the_repetitions_and_zero_scale_keeps_the_hmm_means(toy):
     model, reps = toy
     rep = repetition_model(model, reps)
-    peaks = [sample_repetition(rep, np.random.default_rng(s), restore=False)[:, 0].max() for s in range(400)]
+    peaks = [
+        sample_repetition(rep, np.random.default_rng(s), restore=False, detail=False)[:, 0].max()
+        for s in range(400)
+    ]
     real = [x[:, 0].max() for x in reps]
     # the amplitudes spread about as the repetitions' do (not zero, not twice)
     assert 0.5 * np.std(real) < np.std(peaks) < 2.0 * np.std(real)
-    flat = [sample_repetition(rep, np.random.default_rng(s), scale=0.0, restore=False) for s in range(20)]
+    flat = [
+        sample_repetition(rep, np.random.default_rng(s), scale=0.0, restore=False, detail=False)
+        for s in range(20)
+    ]
     assert np.std([f[:, 0].max() for f in flat]) < 0.02  # only the timing varies
+
+
+def test_detail_has_the_repetitions_spread_and_smoothness(toy):
+    model, reps = toy
+    rep = repetition_model(model, reps)
+    # what the 3-state key-pose path misses of each repetition (0.01 of noise, its own corners): some,
+    # but far less than the movement itself
+    spread = np.concatenate(reps).std(axis=0)
+    assert np.all((rep.detail_sd > 0.008) & (rep.detail_sd < 0.5 * spread)), (rep.detail_sd, spread)
+    r = np.random.default_rng(0)
+    sd, width = np.array([0.5, 2.0]), np.array([1.5, 3.0])
+    z = smooth_noise(100000, sd, width, r)
+    np.testing.assert_allclose(z.std(axis=0), sd, rtol=0.03)
+    rho = [(z[1:, k] * z[:-1, k]).mean() / z[:, k].var() for k in range(2)]
+    np.testing.assert_allclose(
+        rho, np.exp(-1 / (4 * width**2)), atol=0.01
+    )  # the lag-one correlation asked for
 
 
 def test_two_seeds_give_different_repetitions_the_library_still_recognises():

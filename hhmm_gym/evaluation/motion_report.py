@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..generation import PrimitiveSampler, join, sequence_motion
+from ..generation import PrimitiveSampler, join, sequence_motion, within_limits
 from ..generation import primitive_paths as generated_paths
 from ..motion import Motion, features_to_qpos, pose_features
 from ..motion.humanoid import N_HINGES, plant_feet
@@ -175,7 +175,7 @@ def sequence_motions(library, upper, s: GenerationSettings, rng, rate: float):
         motions.append(m)
         played = {"hmm_mean": (m.qpos, join(trajs, s.blend), pose_features(m).values)}
         drawn = generated_paths(library, ids, "sampled", rng)
-        f = join(drawn, s.blend)
+        f = within_limits(join(drawn, s.blend))
         q = plant_feet(features_to_qpos(f))
         played["sampled"] = (q, f, pose_features(Motion(q, rate)).values)
         sampled_starts = np.cumsum([0] + [len(t) for t in drawn[:-1]])

@@ -21,8 +21,18 @@ time. A sampled repetition varies as real repetitions do:
    per feature to the repetitions' mean range (the "global variance"
    restoration of HMM speech synthesis, :func:`~hhmm_gym.hmm.trajectory.restore_range`):
    state means average a movement's extremes away.
+4. **Detail**: what a key-pose path leaves out of a real repetition (each
+   exemplar minus the path through its own aligned state means, held for
+   its own state durations) is, per feature, a zero-mean signal with a
+   standard deviation and a lag-one autocorrelation rho. A sampled
+   repetition adds smooth Gaussian noise with both: white noise filtered by
+   a Gaussian of ``s = sqrt(-1 / (4 ln rho))`` frames (whose autocorrelation
+   at lag one is rho), rescaled to the standard deviation. Smoothed noise,
+   not an AR(1) process of the same rho, which would be as rough as raw
+   sensor noise.
 
-``scale=0`` keeps only the sampled timing; ``restore=False`` leaves the range as drawn.
+``scale=0`` keeps only the sampled timing and detail; ``restore=False`` leaves
+the range as drawn; ``detail=False`` leaves the detail out.
 """
 
 from __future__ import annotations
@@ -30,9 +40,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
 
 from ..hmm.recursions import viterbi
-from ..hmm.trajectory import finite_durations, path_through, restore_range, sample_durations
+from ..hmm.trajectory import _interp_columns, finite_durations, path_through, restore_range, sample_durations
 
 
 @dataclass(frozen=True)
@@ -53,6 +64,10 @@ class RepetitionModel:
         Mean exemplar length, the repetition's expected length.
     target_range : ndarray, shape (K,)
         Mean range (max - min) of each column over the exemplars.
+    detail_sd : ndarray, shape (K,)
+        Standard deviation of the exemplars about their own key-pose paths.
+    detail_width : ndarray, shape (K,)
+        Width (frames) of the Gaussian that gives noise their lag-one autocorrelation.
     """
 
     means: np.ndarray
@@ -61,6 +76,8 @@ class RepetitionModel:
     expected: np.ndarray
     frames: int
     target_range: np.ndarray
+    detail_sd: np.ndarray
+    detail_width: np.ndarray
 
 
 def state_means(model) -> np.ndarray:
@@ -97,32 +114,71 @@ def repetition_model(model, exemplars: list[np.ndarray]) -> RepetitionModel:
     RepetitionModel
     """
     mu = state_means(model)
-    N = len(mu)
-    aligned = []
+    N, K = mu.shape
+    stay = np.clip(np.diag(model.transmat_), 0.0, 1.0 - 1e-6)
+    expected = finite_durations(1.0 / (1.0 - stay))
+    frames = int(round(np.mean([len(x) for x in exemplars]))) if exemplars else N
+    sigma = _smoothing(expected, max(2, frames))
+    aligned, residuals = [], []
     for x in exemplars:
         _, st = viterbi(model.log_emission(x), model.startprob_, model.transmat_)
         m = mu.copy()
+        held = np.bincount(st, minlength=N).astype(float)
         for i in range(N):
             hit = st == i
             if hit.any():
                 m[i] = x[hit].mean(axis=0)
         aligned.append(m)
-    A = np.stack(aligned) if aligned else np.zeros((0, N, mu.shape[1]))
-    stay = np.clip(np.diag(model.transmat_), 0.0, 1.0 - 1e-6)
-    frames = int(round(np.mean([len(x) for x in exemplars]))) if exemplars else N
+        visited = held > 0  # the path through the states it visits, for as long as it held each
+        own = path_through(m[visited], held[visited], sigma)
+        residuals.append(x - own[: len(x)])
+    A = np.stack(aligned) if aligned else np.zeros((0, N, K))
+    sd, width = _detail(residuals, K)
     target = np.mean([np.ptp(x, axis=0) for x in exemplars], axis=0) if exemplars else np.zeros(mu.shape[1])
     return RepetitionModel(
         means=mu,
         deviations=A - A.mean(axis=0) if len(A) else A,
         transmat=np.asarray(model.transmat_, dtype=float),
-        expected=finite_durations(1.0 / (1.0 - stay)),
+        expected=expected,
         frames=max(2, frames),
         target_range=target,
+        detail_sd=sd,
+        detail_width=width,
     )
 
 
+def _smoothing(expected: np.ndarray, frames: int) -> float:
+    """The path's smoothing width (frames): a quarter of the shortest expected state, at ``frames`` long."""
+    return 0.25 * float(expected.min()) * frames / float(expected.sum())
+
+
+def _detail(residuals: list[np.ndarray], K: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-feature standard deviation and smoothing width (frames) of the residuals, shapes (K,), (K,).
+
+    What every repetition shares (a key-pose path misses the same corners of
+    each) is not variation: the residuals are brought to a common length and
+    their mean is taken out first (the spread rescaled by ``E / (E - 1)``).
+    """
+    rs = [r for r in residuals if len(r) >= 3]
+    if len(rs) < 2:
+        return np.zeros(K), np.ones(K)
+    n = int(round(np.mean([len(r) for r in rs])))
+    t = np.linspace(0.0, 1.0, n)
+    common = np.stack([_interp_columns(t, np.linspace(0.0, 1.0, len(r)), r) for r in rs])
+    rs = list((common - common.mean(axis=0)) * np.sqrt(len(rs) / (len(rs) - 1)))
+    sd = np.concatenate(rs).std(axis=0)
+    lag = sum((r[1:] * r[:-1]).sum(axis=0) for r in rs)
+    var = sum((r[:-1] ** 2).sum(axis=0) for r in rs)
+    rho = np.clip(lag / np.maximum(var, 1e-300), 0.05, 0.995)
+    return sd, np.sqrt(-1.0 / (4.0 * np.log(rho)))
+
+
 def sample_repetition(
-    rep: RepetitionModel, rng: np.random.Generator, scale: float = 1.0, restore: bool = True
+    rep: RepetitionModel,
+    rng: np.random.Generator,
+    scale: float = 1.0,
+    restore: bool = True,
+    detail: bool = True,
 ) -> np.ndarray:
     """One sampled repetition, model space, shape (T, K) with T drawn (at least 2).
 
@@ -134,6 +190,8 @@ def sample_repetition(
         Spread of the poses relative to the repetitions' (0: the HMM's state means).
     restore : bool
         Stretch each column to the repetitions' mean range.
+    detail : bool
+        Add the repetitions' smooth detail about their key-pose paths.
     """
     E = len(rep.deviations)
     means = rep.means
@@ -142,8 +200,30 @@ def sample_repetition(
         means = means + np.tensordot(w, rep.deviations, axes=1)
     dur = sample_durations(rep.transmat, rng)
     dur *= rep.frames / rep.expected.sum()  # the HMM's time scale, as the mean path has it
-    sigma = 0.25 * float(rep.expected.min()) * rep.frames / float(rep.expected.sum())
-    path = path_through(means, np.maximum(dur, 1e-3), sigma)
+    path = path_through(means, np.maximum(dur, 1e-3), _smoothing(rep.expected, rep.frames))
     if len(path) < 2:
         path = np.repeat(path, 2, axis=0)
-    return restore_range(path, rep.target_range) if restore else path
+    if restore:
+        path = restore_range(path, rep.target_range)
+    if detail and rep.detail_sd.any():
+        path = path + smooth_noise(len(path), rep.detail_sd, rep.detail_width, rng)
+    return path
+
+
+def smooth_noise(n: int, sd: np.ndarray, width: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Gaussian noise, shape (n, K): column k filtered by a Gaussian of ``width[k]`` frames, std ``sd[k]``."""
+    pad = int(np.ceil(4 * float(np.max(width)))) + 1
+    z = rng.standard_normal((n + 2 * pad, len(sd)))
+    out = np.empty((n, len(sd)))
+    for k, w in enumerate(width):
+        col = gaussian_filter1d(z[:, k], float(w), mode="wrap")[pad : pad + n]
+        out[:, k] = col * (sd[k] / max(float(np.sqrt(np.sum(_kernel(w) ** 2))), 1e-12))
+    return out
+
+
+def _kernel(width: float) -> np.ndarray:
+    """The normalised kernel ``gaussian_filter1d`` applies (truncated at 4 sd): its gain on white noise."""
+    r = int(4.0 * float(width) + 0.5)
+    x = np.arange(-r, r + 1)
+    k = np.exp(-0.5 * (x / float(width)) ** 2)
+    return k / k.sum()

@@ -39,7 +39,7 @@ def references(
     deterministic, so different seeds often draw the same sequence: held-out sequences must be
     drawn this way to be held out.
     """
-    from hhmm_gym.generation import sample_sequence, sequence_motion
+    from hhmm_gym.generation import generation_upper, sample_sequence, sequence_motion
     from hhmm_gym.motion import markov_script
 
     rng = np.random.default_rng(seed)
@@ -48,6 +48,7 @@ def references(
         return [markov_script(length, seed=seed * 1000 + i) for i in range(n)], None
     path = Path(learner_dir)
     lr = IncrementalHHMMLearner.load(path)
+    upper = generation_upper(lr)[0]  # untrained rows trained on the stored segments; else the learner's own
     seen = None if avoid is None else {tuple(primitive_ids(a)) for a in avoid}
     out, tries = [], 0
     while len(out) < n:
@@ -57,15 +58,16 @@ def references(
                 f"the learner's upper HMM gives fewer than {n} sequences of {length} primitives that differ "
                 f"from the {len(avoid or [])} to avoid; ask for fewer or shorter sequences"
             )
-        ids = sample_sequence(lr.upper, length, rng)
-        if len(ids) < 2:  # a walk that ends at an untrained row: pad with random known primitives
+        ids = sample_sequence(upper, length, rng)
+        if len(ids) < 2:  # a walk that ends at a row still untrained: pad with random known primitives
             ids = ids + list(rng.choice(lr.library.primitives, length - len(ids)))
         ids = [int(i) for i in ids]
         if seen is not None:
             if tuple(ids) in seen:
                 continue
             seen.add(tuple(ids))
-        out.append(sequence_motion(lr.library, ids, lr.config.rate))
+        # the mean paths with the root over the feet: what the committed policies were trained on
+        out.append(sequence_motion(lr.library, ids, lr.config.rate, feet="plant"))
     return out, lr
 
 

@@ -10,9 +10,11 @@ bent by a cubic Hermite correction over its first ``blend`` frames,
 where p is the gap in pose and v the gap in velocity at the join (T the
 blend length in frames), so the joined path starts where the previous one
 ended, moving as it moved, and is back on its own course at u = 1.
-Pose features carry no position on the floor, so the joined poses get the
-root moved in the floor plane wherever that keeps the feet on the floor from
-sliding (:func:`~hhmm_gym.motion.humanoid.plant_feet`).
+Pose features carry no position on the floor, so the feet on the floor are
+held where they are: the root moves in the floor plane and the legs bend by
+damped least squares IK (:func:`~hhmm_gym.motion.contacts.pin_feet`,
+``feet="pin"``), or only the root moves (:func:`~hhmm_gym.motion.humanoid.plant_feet`,
+``feet="plant"``, which holds one foot but not two that move apart).
 
 ``motion="sampled"`` plays a new repetition of each primitive instead of its
 mean path: durations drawn from its HMM's self-transitions, poses from the
@@ -34,6 +36,7 @@ import logging
 import numpy as np
 
 from .motion import Motion, features_to_qpos
+from .motion.contacts import pin_feet
 from .motion.humanoid import N_HINGES, hinge_ranges, plant_feet
 from .primitives.sampling import repetition_model, sample_repetition
 from .upper import RoutineModel, UpperHMM
@@ -42,6 +45,16 @@ logger = logging.getLogger(__name__)
 
 #: What ``sequence_motion`` plays for each primitive.
 MOTIONS = ("mean", "sampled")
+#: How it keeps the feet on the floor from sliding.
+FEET = ("pin", "plant")
+
+
+def place_feet(qpos: np.ndarray, rate: float, feet: str = "pin") -> np.ndarray:
+    """Poses (T, 63) rebuilt from features, with the feet on the floor held (``"pin"``) or the root
+    moved over them (``"plant"``)."""
+    if feet not in FEET:
+        raise ValueError(f"feet must be one of {FEET}, got {feet!r}")
+    return pin_feet(qpos, rate) if feet == "pin" else plant_feet(qpos)
 
 
 def join(trajectories: list[np.ndarray], blend: int = 10) -> np.ndarray:
@@ -146,6 +159,7 @@ def sequence_motion(
     blend: int = 10,
     motion: str = "mean",
     rng: np.random.Generator | None = None,
+    feet: str = "pin",
 ) -> Motion:
     """A Motion performing primitives ``names`` (ids) one after another, joined smoothly.
 
@@ -160,6 +174,8 @@ def sequence_motion(
         repetitions (its hinge angles kept within the joint ranges, :func:`within_limits`).
     rng : numpy.random.Generator, optional
         Required for ``"sampled"``.
+    feet : {"pin", "plant"}
+        See :func:`place_feet`.
 
     Labels: one per frame, the index of the primitive in ``library.primitives`` order.
     """
@@ -170,8 +186,10 @@ def sequence_motion(
         feats = within_limits(feats)
     starts = np.cumsum([0] + [len(t) for t in trajs[:-1]])
     label_names = [library.name(p) for p in library.primitives]
+    if feet not in FEET:
+        raise ValueError(f"feet must be one of {FEET}, got {feet!r}")
     return Motion(
-        plant_feet(features_to_qpos(feats)),  # the root moves over the feet, not the feet under it
+        place_feet(features_to_qpos(feats), rate, feet),
         rate,
         "generated:" + " ".join(label_names[i] for i in names),
         np.concatenate(labels),

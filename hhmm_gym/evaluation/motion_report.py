@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..generation import PrimitiveSampler, join, sequence_motion, within_limits
+from ..generation import PrimitiveSampler, join, place_feet, sequence_motion, within_limits
 from ..generation import primitive_paths as generated_paths
 from ..motion import Motion, features_to_qpos, pose_features
-from ..motion.humanoid import N_HINGES, plant_feet
+from ..motion.humanoid import N_HINGES
 from . import motion as mm
 from .recognition import recognise_segments
 from .settings import ANGLES, JERK_SMOOTH, GenerationSettings
@@ -176,7 +176,7 @@ def sequence_motions(library, upper, s: GenerationSettings, rng, rate: float):
         played = {"hmm_mean": (m.qpos, join(trajs, s.blend), pose_features(m).values)}
         drawn = generated_paths(library, ids, "sampled", rng)
         f = within_limits(join(drawn, s.blend))
-        q = plant_feet(features_to_qpos(f))
+        q = place_feet(features_to_qpos(f), rate)
         played["sampled"] = (q, f, pose_features(Motion(q, rate)).values)
         sampled_starts = np.cumsum([0] + [len(t) for t in drawn[:-1]])
         for g, f in (
@@ -184,7 +184,7 @@ def sequence_motions(library, upper, s: GenerationSettings, rng, rate: float):
             ("replay_medoid", join([paths[p]["replay_medoid"] for p in ids], s.blend)),
             ("key_poses", join([paths[p]["key_poses"] for p in ids], s.blend)),
         ):
-            q = plant_feet(features_to_qpos(f))
+            q = place_feet(features_to_qpos(f), rate)  # every generator's feet held the same way
             played[g] = (q, f, pose_features(Motion(q, rate)).values)
         for g, (q, f, feats) in played.items():
             if g == "sampled":

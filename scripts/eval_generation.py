@@ -138,6 +138,7 @@ def table_rows(case: str, label: str, r: dict) -> dict:
     row["held_out"] = {g: e["held_out"]["bigram_tv"] for g, e in seq["generators"].items() if "held_out" in e}
     if "held_out" in seq:
         row["held_out"]["floor"] = seq["held_out"]["floor"]["bigram_tv"]
+        row["held_out"]["watched_chain"] = seq["held_out"]["watched_chain"]["bigram_tv"]
     row["observed_bouts"] = seq["observed"]["exercises"]
     row["per_primitive"] = {
         p["name"]: (
@@ -222,6 +223,12 @@ def markdown(rows: list[dict], meta: dict) -> str:
             f"{_spread([r['held_out'].get('floor') for r in rs])} | | | | |"
             + (f" observed: {_spread([r['observed_true_chain_tv'] for r in rs])} |" if markov else "")
         )
+        if any(r["held_out"].get("watched_chain") is not None for r in rs):
+            out.append(
+                "| the watched runs' own chain (a perfect copy of what was watched) | | | "
+                f"{_spread([r['held_out'].get('watched_chain') for r in rs])} | | | | |"
+                + (" |" if markov else "")
+            )
         out.append(
             "| observed | | | | | | "
             f"{_spread([r['observed_bouts']['mean_bout_length'] for r in rs], '.1f')} | "
@@ -254,6 +261,12 @@ def markdown(rows: list[dict], meta: dict) -> str:
             out.append(
                 f"| {g} | {_spread([r['dtw'][g] for r in rs])} | "
                 f"{_spread([r['dtw']['normalised'][g] for r in rs])} | {rng_kept} | {lowest} |"
+            )
+        flat = [r["dtw"]["flattened_real"]["normalised"] for r in rs]
+        if any(x is not None for x in flat):
+            out.append(
+                "| a real execution flattened to 0.3 of its range, against the others | | "
+                f"{_spread(flat)} | 0.3 | |"
             )
         out.append(
             f"| floor / ceiling | {_spread([r['dtw']['floor'] for r in rs])} / "

@@ -65,6 +65,15 @@ def _variability(f, samples: list[np.ndarray], execs: list[np.ndarray], exemplar
     return out
 
 
+#: How far ``flattened_real`` shrinks a real execution towards its mean pose (its range kept).
+FLAT = 0.3
+
+
+def _shrunk(x: np.ndarray, keep: float) -> np.ndarray:
+    mu = x.mean(axis=0)
+    return mu + keep * (x - mu)
+
+
 def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSettings, rng=None):
     """Per-primitive distances of every motion generator to real executions, floor and ceiling.
 
@@ -103,6 +112,12 @@ def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSett
         entry["range_ratio"]["sampled"] = float(
             np.mean([mm.range_of_motion(p[:, ANGLES]) for p in samples]) / max(real_range, 1e-12)
         )
+        if len(execs) >= 3:  # does the distance reward a flat path? a real execution, flattened
+            flat = [_shrunk(e, FLAT) for e in execs]
+            for mname, f in metrics.items():
+                entry[mname]["flattened_real"] = float(
+                    np.mean([_mean_distance(f, x, execs[:k] + execs[k + 1 :]) for k, x in enumerate(flat)])
+                )
         exemplars = [library.pose_frames(e.frames) for e in library.nodes_[pid].exemplars]
         entry["variability"] = _variability(metrics["dtw"], samples, execs, exemplars)
         per[pid] = entry
@@ -144,6 +159,15 @@ def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSett
             if full
             else None
             for g in gens
+        }
+        flat = [r for r in full if "flattened_real" in r]
+        summary[mname]["flattened_real"] = {
+            "primitives": len(flat),
+            "normalised": float(
+                np.mean([(r["flattened_real"] - r["floor"]) / (r["ceiling"] - r["floor"]) for r in flat])
+            )
+            if flat
+            else None,
         }
         summary[mname]["primitives_scored"] = len(full)
         summary[mname]["primitives_with_executions"] = len(rows)

@@ -155,6 +155,15 @@ def sequence_section(
     }
     if held_runs:
         section["held_out"] = {**_runs_summary(held_runs, n), "floor": sq.bootstrap_floor(held_runs, n, rng)}
+        # the watched runs' own chain against the held-out runs: what a perfect model of what was
+        # watched scores out of sample (above the floor when the held-out recording is another routine)
+        section["held_out"]["watched_chain"] = sq.ngram_distances(
+            sq.matched_walks(
+                sq.empirical_chain(runs, n), held_runs, np.random.default_rng([s.seed, 1]), s.repeats
+            ),
+            held_runs,
+            n,
+        )  # its own generator: adding it shifts no other figure's draws
     bigrams = {"observed": obs_bi}
     chain = _true_chain(true_chain, learner.library, n) if true_chain is not None else None
     if chain is not None:

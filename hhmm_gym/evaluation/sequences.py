@@ -155,19 +155,31 @@ def bootstrap_floor(
     obs = check_runs(observed, n_states)
     if not obs:
         raise ValueError("no observed run: the floor needs at least one")
-    _, bi = ngram_counts(obs, n_states)
-    first = np.bincount([r[0] for r in obs], minlength=n_states).astype(float)
-    rows = bi.sum(1, keepdims=True)
-    chain = UpperHMM(n_states)  # the fitted chain, every row trained: its walks never stop early
-    chain.startprob_ = first / first.sum()
-    chain.transmat_ = np.where(rows > 0, bi / np.maximum(rows, 1), 1.0 / n_states)
-    chain.trained_ = np.ones(n_states, dtype=bool)
+    chain = empirical_chain(obs, n_states)
     out = {"unigram_tv": [], "bigram_tv": []}
     for _ in range(draws):
         d = ngram_distances(matched_walks(chain, obs, rng, repeats=1), obs, n_states)
         for k in out:
             out[k].append(d[k])
     return {k: float(np.mean(v)) for k, v in out.items()}
+
+
+def empirical_chain(runs: Sequence[Sequence[int]], n_states: int) -> UpperHMM:
+    """The first-order chain runs define: their first primitives and transition counts, every row trained.
+
+    A row never left in the runs is uniform, so its walks never stop early.
+    """
+    obs = check_runs(runs, n_states)
+    if not obs:
+        raise ValueError("no run to count a chain from")
+    _, bi = ngram_counts(obs, n_states)
+    first = np.bincount([r[0] for r in obs], minlength=n_states).astype(float)
+    rows = bi.sum(1, keepdims=True)
+    chain = UpperHMM(n_states)
+    chain.startprob_ = first / first.sum()
+    chain.transmat_ = np.where(rows > 0, bi / np.maximum(rows, 1), 1.0 / n_states)
+    chain.trained_ = np.ones(n_states, dtype=bool)
+    return chain
 
 
 def log_likelihood_per_symbol(

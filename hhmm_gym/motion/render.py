@@ -99,7 +99,9 @@ def save_strip(
         ax.set_axis_off()
         label = motion.label_name(i)
         ax.set_title(f"{i / motion.rate:.1f} s" + (f"\n{label}" if label else ""), fontsize=9)
-    fig.suptitle(motion.source, fontsize=10)
+    width = int(2.2 * len(idx) * 11)  # about the characters the figure's width holds at 10 pt
+    title = motion.source if len(motion.source) <= width else motion.source[: width - 3] + "..."
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=100)

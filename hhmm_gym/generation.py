@@ -35,9 +35,9 @@ import logging
 
 import numpy as np
 
-from .motion import Motion, features_to_qpos
+from .motion import Motion, feature_names, features_to_qpos
 from .motion.contacts import pin_feet
-from .motion.humanoid import N_HINGES, hinge_ranges, plant_feet
+from .motion.humanoid import N_HINGES, foot_tracks, hinge_ranges, plant_feet
 from .primitives.sampling import repetition_model, sample_repetition
 from .upper import RoutineModel, UpperHMM
 
@@ -99,6 +99,13 @@ def join(trajectories: list[np.ndarray], blend: int = 10) -> np.ndarray:
 class PrimitiveSampler:
     """New repetitions of a library's primitives, seeded (see :mod:`hhmm_gym.primitives.sampling`).
 
+    For the CMU humanoid's pose features each repetition also carries the
+    feet's height above the floor, drawn with the poses from the
+    repetitions' own (the lower sole's clearance, per aligned state), so
+    that a sampled repetition can be put on the floor as its repetitions were
+    (:func:`ground`): stretching angles and adding their detail would
+    otherwise lift or sink the feet.
+
     Parameters
     ----------
     library : PrimitiveLibrary
@@ -113,30 +120,75 @@ class PrimitiveSampler:
         if not np.isfinite(scale) or scale < 0:
             raise ValueError(f"scale must be a finite number >= 0, got {scale}")
         self.library, self.rng, self.scale, self.restore = library, rng, float(scale), bool(restore)
-        self._models: dict[int, object] = {}
+        self._models: dict[int, tuple[object, int]] = {}
+
+    def _model(self, pid: int):
+        if pid not in self._models:
+            lib = self.library
+            ex = [e.frames for e in lib.nodes_[pid].exemplars]
+            poses = [lib.pose_frames(x) for x in ex]
+            carried = None
+            if poses and poses[0].shape[1] == len(feature_names()):  # the humanoid's pose features
+                carried = [_clearance(features_to_qpos(p))[:, None] for p in poses]
+            self._models[pid] = (repetition_model(lib.model(pid), ex, carried), ex[0].shape[1])
+        return self._models[pid]
+
+    def draw(self, pid: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """One repetition of primitive ``pid``: pose features (T, K), T >= 2, and the feet's
+        clearance above the floor (T,) (None for features other than the humanoid's)."""
+        rep, width = self._model(pid)
+        z = sample_repetition(rep, self.rng, self.scale, self.restore)
+        clear = z[:, width] if z.shape[1] > width else None
+        return self.library.pose_frames(z[:, :width]), clear
 
     def __call__(self, pid: int) -> np.ndarray:
         """One repetition of primitive ``pid``: pose features, shape (T, K), T >= 2."""
-        lib = self.library
-        if pid not in self._models:
-            ex = [e.frames for e in lib.nodes_[pid].exemplars]
-            self._models[pid] = repetition_model(lib.model(pid), ex)
-        z = sample_repetition(self._models[pid], self.rng, self.scale, self.restore)
-        return lib.pose_frames(z)
+        return self.draw(pid)[0]
 
 
-def primitive_paths(
-    library, names: list[int], motion: str = "mean", rng: np.random.Generator | None = None
-) -> list[np.ndarray]:
-    """Each primitive's pose-feature path (T_i, K): the mean path, or a new sampled repetition."""
-    if motion not in MOTIONS:
-        raise ValueError(f"motion must be one of {MOTIONS}, got {motion!r}")
-    if motion == "mean":
-        return [library.trajectory(pid) for pid in names]
-    if rng is None:
-        raise ValueError("sampled motion needs a seeded numpy Generator (rng=np.random.default_rng(seed))")
+def _clearance(qpos: np.ndarray) -> np.ndarray:
+    """Height (m) of the lower sole above the lowest it reaches in the motion, shape (T,)."""
+    _, low = foot_tracks(qpos)
+    lowest = low.min(axis=1)
+    return lowest - lowest.min()
+
+
+def ground(qpos: np.ndarray, clearance: np.ndarray) -> np.ndarray:
+    """Poses (T, 63) with the root raised or lowered so the lower sole is ``clearance`` (T,) above the floor.
+
+    The floor is the model's (z = 0); ``clearance`` is clipped at 0 (no foot below it).
+    """
+    q = np.array(qpos, dtype=float)
+    c = np.maximum(np.asarray(clearance, dtype=float), 0.0)
+    if c.shape != (len(q),):
+        raise ValueError(f"clearance must have one value per frame ({len(q)}), got shape {c.shape}")
+    _, low = foot_tracks(q)
+    q[:, 2] += c - low.min(axis=1)
+    return q
+
+
+def sampled_qpos(
+    library, names: list[int], rate: float, rng: np.random.Generator, blend: int = 10, feet: str = "pin"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A sampled repetition of each primitive, joined, within the joint limits, on the floor, feet held.
+
+    Returns
+    -------
+    qpos : ndarray, shape (T, 63)
+    features : ndarray, shape (T, K)
+        The joined pose features before they became poses (hinges within their ranges).
+    starts : ndarray of int, shape (len(names),)
+        The first frame of each primitive.
+    """
     sampler = PrimitiveSampler(library, rng)
-    return [sampler(pid) for pid in names]
+    drawn = [sampler.draw(pid) for pid in names]
+    trajs = [f for f, _ in drawn]
+    feats = within_limits(join(trajs, blend))
+    q = features_to_qpos(feats)
+    if all(c is not None for _, c in drawn):
+        q = ground(q, join([c[:, None] for _, c in drawn], blend)[:, 0])
+    starts = np.cumsum([0] + [len(t) for t in trajs[:-1]])
+    return place_feet(q, rate, feet), feats, starts
 
 
 def within_limits(features: np.ndarray) -> np.ndarray:
@@ -179,17 +231,25 @@ def sequence_motion(
 
     Labels: one per frame, the index of the primitive in ``library.primitives`` order.
     """
-    trajs = primitive_paths(library, names, motion, rng)
-    labels = [np.full(len(t), pid) for pid, t in zip(names, trajs, strict=True)]
-    feats = join(trajs, blend)
-    if motion == "sampled":
-        feats = within_limits(feats)
-    starts = np.cumsum([0] + [len(t) for t in trajs[:-1]])
-    label_names = [library.name(p) for p in library.primitives]
+    if motion not in MOTIONS:
+        raise ValueError(f"motion must be one of {MOTIONS}, got {motion!r}")
     if feet not in FEET:
         raise ValueError(f"feet must be one of {FEET}, got {feet!r}")
+    if motion == "sampled":
+        if rng is None:
+            raise ValueError(
+                "sampled motion needs a seeded numpy Generator (rng=np.random.default_rng(seed))"
+            )
+        qpos, _, starts = sampled_qpos(library, names, rate, rng, blend, feet)
+    else:
+        trajs = [library.trajectory(pid) for pid in names]
+        starts = np.cumsum([0] + [len(t) for t in trajs[:-1]])
+        qpos = place_feet(features_to_qpos(join(trajs, blend)), rate, feet)
+    ends = np.append(starts[1:], len(qpos))
+    labels = [np.full(b - a, pid) for pid, a, b in zip(names, starts, ends, strict=True)]
+    label_names = [library.name(p) for p in library.primitives]
     return Motion(
-        place_feet(features_to_qpos(feats), rate, feet),
+        qpos,
         rate,
         "generated:" + " ".join(label_names[i] for i in names),
         np.concatenate(labels),

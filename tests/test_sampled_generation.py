@@ -76,7 +76,7 @@ def test_a_sampled_repetition_varies_in_length_as_its_hmm_says(toy):
     np.testing.assert_allclose(lens.std(), scale * np.sqrt(np.sum(stay / (1 - stay) ** 2)), rtol=0.12)
 
 
-def test_sampled_poses_vary_like_the_repetitions_and_zero_scale_keeps_the_hmm_means(toy):
+def test_sampled_poses_vary_like_the_repetitions_and_zero_scale_keeps_the_mean_key_poses(toy):
     model, reps = toy
     rep = repetition_model(model, reps)
     peaks = [
@@ -90,7 +90,7 @@ def test_sampled_poses_vary_like_the_repetitions_and_zero_scale_keeps_the_hmm_me
         sample_repetition(rep, np.random.default_rng(s), scale=0.0, restore=False, detail=False)
         for s in range(20)
     ]
-    assert np.std([f[:, 0].max() for f in flat]) < 0.02  # only the timing varies
+    assert np.std([f[:, 0].max() for f in flat]) < 0.2 * np.std(real)  # only the timing varies
 
 
 def test_detail_has_the_repetitions_spread_and_smoothness(toy):
@@ -237,3 +237,37 @@ def test_generate_cli_routines_seconds_and_exercises(tmp_path, capsys):
     assert "--sequence gives the order" in capsys.readouterr().err
     mean = tmp_path / "m"
     assert main(["generate", str(path), "--motion", "mean", "--no-video", "--out", str(mean)]) == 0
+
+
+def test_carried_columns_are_drawn_with_the_poses(toy):
+    model, reps = toy
+    carried = [2.0 * x[:, :1] for x in reps]  # a column the model does not hold: twice the first feature
+    rep = repetition_model(model, reps, carried)
+    z = sample_repetition(rep, np.random.default_rng(0), restore=False, detail=False)
+    assert z.shape[1] == 3
+    # drawn together, as they were (up to the HMM's state means against the exemplars' own)
+    assert np.corrcoef(z[:, 2], z[:, 0])[0, 1] > 0.99
+    np.testing.assert_allclose(z[:, 2], 2.0 * z[:, 0], atol=0.1)
+    assert rep.detail_sd[2] == 0 and rep.target_range[2] == 0  # carried: no detail, no stretching
+    with pytest.raises(ValueError, match="one row per exemplar frame"):
+        repetition_model(model, reps, [c[:-1] for c in carried])
+
+
+def test_sampled_motion_stands_on_the_floor():
+    from hhmm_gym.generation import ground
+    from hhmm_gym.motion.humanoid import foot_tracks, sole_height
+
+    lr = watched(2)
+    m = sequence_motion(
+        lr.library, lr.library.primitives * 2, 30.0, motion="sampled", rng=np.random.default_rng(0)
+    )
+    low = foot_tracks(m.qpos)[1].min(axis=1)
+    # the paper's movements keep a foot down: the lower sole stays within a few mm of the floor and
+    # never sinks (the leg IK that holds the feet moves a sole by under a millimetre)
+    assert low.min() > -1e-3 and np.percentile(low, 95) < 0.01
+    q = m.qpos[:5].copy()
+    q[:, 2] += 0.3
+    np.testing.assert_allclose(foot_tracks(ground(q, np.zeros(5)))[1].min(axis=1), 0.0, atol=1e-9)
+    assert abs(sole_height(ground(q, np.full(5, 0.05))) - 0.05) < 1e-9
+    with pytest.raises(ValueError, match="one value per frame"):
+        ground(q, np.zeros(4))

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..generation import PrimitiveSampler, join, place_feet, sequence_motion, within_limits
-from ..generation import primitive_paths as generated_paths
+from ..generation import PrimitiveSampler, join, place_feet, sampled_qpos, sequence_motion
 from ..motion import Motion, features_to_qpos, pose_features
 from ..motion.humanoid import N_HINGES
 from . import motion as mm
@@ -198,11 +197,8 @@ def sequence_motions(library, upper, s: GenerationSettings, rng, rate: float):
         m = sequence_motion(library, ids, rate, blend=s.blend)
         motions.append(m)
         played = {"hmm_mean": (m.qpos, join(trajs, s.blend), pose_features(m).values)}
-        drawn = generated_paths(library, ids, "sampled", rng)
-        f = within_limits(join(drawn, s.blend))
-        q = place_feet(features_to_qpos(f), rate)
+        q, f, sampled_starts = sampled_qpos(library, ids, rate, rng, s.blend)
         played["sampled"] = (q, f, pose_features(Motion(q, rate)).values)
-        sampled_starts = np.cumsum([0] + [len(t) for t in drawn[:-1]])
         for g, f in (
             ("hard_cut", np.concatenate(trajs)),
             ("replay_medoid", join([paths[p]["replay_medoid"] for p in ids], s.blend)),

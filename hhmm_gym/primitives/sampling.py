@@ -10,7 +10,7 @@ time. A sampled repetition varies as real repetitions do:
    aligned to the primitive's states (Viterbi), giving its own state means,
    an (N, K) "key-pose sequence". A new repetition's state means are drawn
    from the Gaussian those sequences define, in the span of their deviations
-   from the HMM's state means: ``mu + scale * sum_e w_e (m_e - mean_e m_e) / sqrt(E - 1)``,
+   from their mean: ``mean_e m_e + scale * sum_e w_e (m_e - mean_e m_e) / sqrt(E - 1)``,
    ``w ~ N(0, I_E)`` (probabilistic PCA of the repetitions, with every
    component kept). One draw for the whole repetition: joints that move
    together in the repetitions move together in the sample, and the offsets
@@ -52,9 +52,10 @@ class RepetitionModel:
 
     Attributes
     ----------
-    means : ndarray, shape (N, K)
-        The HMM's state means (of the pose columns and any others the model holds).
-    deviations : ndarray, shape (E, N, K)
+    means : ndarray, shape (N, K + C)
+        The exemplars' mean aligned state means (of the columns the model
+        holds, then of any carried ones; the HMM's means for a state none visits).
+    deviations : ndarray, shape (E, N, K + C)
         Each exemplar's aligned state means minus their mean over exemplars
         (zero for a state an exemplar does not visit).
     transmat : ndarray, shape (N, N)
@@ -99,7 +100,9 @@ def state_means(model) -> np.ndarray:
     return np.asarray(means, dtype=float)
 
 
-def repetition_model(model, exemplars: list[np.ndarray]) -> RepetitionModel:
+def repetition_model(
+    model, exemplars: list[np.ndarray], carried: list[np.ndarray] | None = None
+) -> RepetitionModel:
     """Align each exemplar to ``model``'s states and gather what sampling needs.
 
     Parameters
@@ -108,6 +111,10 @@ def repetition_model(model, exemplars: list[np.ndarray]) -> RepetitionModel:
         The primitive's (left-right) HMM.
     exemplars : list of ndarray, each shape (T_e, K)
         Its repetitions, in model space.
+    carried : list of ndarray, each shape (T_e, C), optional
+        Columns the model does not hold but a sample should carry along
+        (the feet's height above the floor, say): aligned and drawn with the
+        others, neither stretched nor given detail. A sample then has K + C columns.
 
     Returns
     -------
@@ -115,35 +122,48 @@ def repetition_model(model, exemplars: list[np.ndarray]) -> RepetitionModel:
     """
     mu = state_means(model)
     N, K = mu.shape
+    C = 0 if carried is None else carried[0].shape[1]
+    if carried is not None and [len(c) for c in carried] != [len(x) for x in exemplars]:
+        raise ValueError("carried columns need one row per exemplar frame")
     stay = np.clip(np.diag(model.transmat_), 0.0, 1.0 - 1e-6)
     expected = finite_durations(1.0 / (1.0 - stay))
     frames = int(round(np.mean([len(x) for x in exemplars]))) if exemplars else N
     sigma = _smoothing(expected, max(2, frames))
     aligned, residuals = [], []
-    for x in exemplars:
+    for e, x in enumerate(exemplars):
         _, st = viterbi(model.log_emission(x), model.startprob_, model.transmat_)
-        m = mu.copy()
+        xc = x if carried is None else np.hstack([x, carried[e]])
+        m = np.hstack([mu, np.full((N, C), np.nan)])
         held = np.bincount(st, minlength=N).astype(float)
         for i in range(N):
             hit = st == i
             if hit.any():
-                m[i] = x[hit].mean(axis=0)
+                m[i] = xc[hit].mean(axis=0)
         aligned.append(m)
         visited = held > 0  # the path through the states it visits, for as long as it held each
-        own = path_through(m[visited], held[visited], sigma)
+        own = path_through(m[visited, :K], held[visited], sigma)
         residuals.append(x - own[: len(x)])
-    A = np.stack(aligned) if aligned else np.zeros((0, N, K))
+    A = np.stack(aligned) if aligned else np.zeros((0, N, K + C))
+    # the Gaussian of repetitions is centred on their mean aligned key poses (a state no exemplar
+    # visits keeps the HMM's mean, and the carried columns' overall mean)
+    fallback = (
+        np.hstack([mu, np.broadcast_to(np.nanmean(np.concatenate(carried), axis=0), (N, C))]) if C else mu
+    )
+    with np.errstate(invalid="ignore"):
+        base = np.nanmean(A, axis=0) if len(A) else fallback
+    base = np.where(np.isnan(base), fallback, base)
+    A = np.where(np.isnan(A), base[None], A)
     sd, width = _detail(residuals, K)
-    target = np.mean([np.ptp(x, axis=0) for x in exemplars], axis=0) if exemplars else np.zeros(mu.shape[1])
+    target = np.mean([np.ptp(x, axis=0) for x in exemplars], axis=0) if exemplars else np.zeros(K)
     return RepetitionModel(
-        means=mu,
+        means=base,
         deviations=A - A.mean(axis=0) if len(A) else A,
         transmat=np.asarray(model.transmat_, dtype=float),
         expected=expected,
         frames=max(2, frames),
-        target_range=target,
-        detail_sd=sd,
-        detail_width=width,
+        target_range=np.concatenate([target, np.zeros(C)]),
+        detail_sd=np.concatenate([sd, np.zeros(C)]),
+        detail_width=np.concatenate([width, np.ones(C)]),
     )
 
 

@@ -210,12 +210,13 @@ def summary_lines(report: dict) -> list[str]:
     w = mot["whole"]
     lines.append(
         f"{'whole motion':14s} {'jerk':>8s} {'smoothed':>8s} {'limits':>7s} "
-        f"{'slide cm/s':>10s} {'join ratio':>10s}"
+        f"{'slide cm/s':>10s} {'off floor':>9s} {'join ratio':>10s}"
     )
     for g, e in {**w["generators"], "demonstrator": w["demonstrator"]}.items():
         lines.append(
             f"{g:14s} {e['jerk_rad_s3']:8.1f} {e['jerk_smoothed_rad_s3']:8.1f} "
             f"{e['joint_limits']['fraction']:7.4f} {e['foot_sliding']['cm_per_s']:10.2f} "
+            f"{e['foot_sliding']['airborne_fraction']:9.2f} "
             f"{e['joins']['ratio']:10.2f}"
         )
     return lines

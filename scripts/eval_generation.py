@@ -290,8 +290,9 @@ def markdown(rows: list[dict], meta: dict) -> str:
             "Whole generated sequences (sampled from the upper HMM), beside the watched demonstration:",
             "",
             "| motion | jerk (rad/s^3) | jerk, smoothed 2 frames | joint-limit violations "
-            "| foot sliding (cm/s) | join acceleration ratio |",
-            "| --- | --- | --- | --- | --- | --- |",
+            "| foot sliding (cm/s) | off the floor (frames) | lower sole above the floor, p95 (cm) "
+            "| join acceleration ratio |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |",
         ]
         for g in WHOLE:
             w = [r["whole"][g] for r in rs]
@@ -300,6 +301,8 @@ def markdown(rows: list[dict], meta: dict) -> str:
                 f"{_spread([x['jerk_smoothed_rad_s3'] for x in w])} | "
                 f"{_spread([x['joint_limits']['fraction'] for x in w])} | "
                 f"{_spread([x['foot_sliding']['cm_per_s'] for x in w])} | "
+                f"{_spread([x['foot_sliding']['airborne_fraction'] for x in w])} | "
+                f"{_spread([x['foot_sliding']['p95_clearance_cm'] for x in w], '.1f')} | "
                 f"{_spread([x['joins']['ratio'] for x in w])} |"
             )
         if case == "cmu_all":

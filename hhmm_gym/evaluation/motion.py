@@ -18,7 +18,8 @@ Properties of a whole motion (qpos arrays of shape (T, 63), or features):
 
 - :func:`jerk`: RMS third derivative of the hinge angles (rad/s^3), raw and smoothed;
 - :func:`limit_violations`: how far hinge angles go outside the humanoid's joint limits;
-- :func:`foot_sliding`: horizontal speed of a foot while it is on the floor (cm/s);
+- :func:`foot_sliding`: horizontal speed of a foot while it is on the floor (cm/s), and how
+  often and how high the body is off it;
 - :func:`join_continuity`: the size of the acceleration at primitive joins
   against its typical size elsewhere (1: a join cannot be seen in the motion).
 """
@@ -145,7 +146,10 @@ def foot_sliding(
     -------
     dict
         ``cm_per_s`` (mean sliding speed over stance frames), ``cm_per_frame``,
-        ``stance_fraction`` (of foot-frames on the floor) and ``p95_cm_per_s``.
+        ``stance_fraction`` (of foot-frames on the floor), ``p95_cm_per_s``,
+        ``airborne_fraction`` (frames with neither foot on the floor: a jump,
+        or a body floating above its floor) and ``p95_clearance_cm`` (the
+        lower sole's height above the local floor).
     """
     q = _check(qpos, "qpos")
     if q.shape[1] != 63:
@@ -162,6 +166,8 @@ def foot_sliding(
         "cm_per_frame": float(s.mean()) if len(s) else 0.0,
         "stance_fraction": float(down.mean()),
         "p95_cm_per_s": float(np.percentile(s, 95) * rate) if len(s) else 0.0,
+        "airborne_fraction": float((~down.any(axis=1)).mean()),
+        "p95_clearance_cm": float(np.percentile(low.min(axis=1) - floor, 95) * 100.0),
     }
 
 

@@ -12,7 +12,7 @@ over 2 frames (rad/s^3); then the time ``pin_feet`` takes for a 1000-frame
 sequence.
 
 Usage:
-    python scripts/bench_contacts.py [--sequences 6] [--learner-dir /tmp/contacts] [--json out.json]
+    python scripts/bench_contacts.py [--sequences 6] [--learner-dir DIR] [--json out.json]
 """
 
 from __future__ import annotations

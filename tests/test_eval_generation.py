@@ -193,6 +193,31 @@ def test_report_motion_measures(paper_report):
     json.dumps(res.report)  # JSON-able as it is
 
 
+def test_report_scores_sampled_motion_routines_and_the_measures_themselves(paper_report):
+    _, _, res = paper_report
+    rep = res.report
+    gens = rep["sequences"]["generators"]
+    for g in ("upper_hmm_trained", "routine"):  # every row trained: no walk stops early
+        assert gens[g]["lengths"]["stopped_early"] == 0.0
+    assert gens["routine"]["log_likelihood"]["per_symbol"] is None  # not a first-order chain
+    # routines change exercise about as often as the demonstrator; unigram order at most steps
+    obs = rep["sequences"]["observed"]["exercises"]
+    assert gens["routine"]["exercises"]["cross_exercise"] < 3 * obs["cross_exercise"]
+    assert gens["unigram"]["exercises"]["cross_exercise"] > 10 * obs["cross_exercise"]
+    held = rep["sequences"]["held_out"]
+    assert 0.0 <= held["watched_chain"]["bigram_tv"] <= 1.0
+    mot = rep["motion"]["summary"]
+    assert mot["range_ratio"]["sampled"] > mot["range_ratio"]["hmm_mean"]
+    v = mot["variability"]
+    assert v["primitives"] >= 4 and 0.5 < v["ratio"] < 2.0  # sampled repetitions differ as real ones do
+    # on synthetic motion the distance does not reward flattening a real execution
+    assert mot["dtw"]["flattened_real"]["normalised"] > 0.05
+    assert mot["dtw"]["normalised"]["sampled"] < 0.2
+    whole = rep["motion"]["whole"]["generators"]["sampled"]
+    assert whole["foot_sliding"]["cm_per_s"] < 0.5 and whole["joint_limits"]["fraction"] == 0.0
+    assert whole["foot_sliding"]["p95_clearance_cm"] < 2.0  # on the floor, not floating above it
+
+
 def test_report_refuses_what_it_cannot_evaluate():
     from agents import IncrementalHHMMLearner
 

@@ -46,7 +46,11 @@ def add_generate_parser(sub) -> None:
         "--seconds", type=float, help="generate at least this long (implies --routine unless --sequence)"
     )
     p.add_argument("--start", help="the first primitive (name or id) of a sampled sequence or routine")
-    p.add_argument("--exercise", help="the first exercise of a routine, by a label it holds (e.g. JumpJack)")
+    p.add_argument(
+        "--exercise",
+        help="the first exercise of a routine: a label (e.g. JumpJack; started with a primitive of it) "
+        "or an exercise's name as sequence.json lists them",
+    )
     p.add_argument(
         "--motion",
         choices=MOTIONS,
@@ -76,11 +80,25 @@ def _primitive_id(learner: IncrementalHHMMLearner, token: str) -> int:
     raise JobError(f"no primitive {token!r}; known: {known}")
 
 
-def _exercise_id(model, token: str) -> int:
+def _exercise_start(learner: IncrementalHHMMLearner, model, token: str) -> tuple[int, int | None]:
+    """The exercise ``--exercise`` names, and the primitive to start it with (None: its usual first).
+
+    An exercise's full name ("AR+AL") or ``E<k>`` names it; a label names the exercise in which
+    that label is most common, started with a primitive of that label (its most usual first one).
+    """
     for k, name in enumerate(model.names):
-        if token == name or token in name.split("+") or token == f"E{k}":
-            return k
-    raise JobError(f"no exercise {token!r}; known: {', '.join(model.names)}")
+        if token in (name, f"E{k}"):
+            return k, None
+    lib = learner.library
+    labels = {p: lib.nodes_[p].majority_label() for p in lib.primitives}
+    best = None
+    for k, members in enumerate(model.groups):
+        hits = [p for p in members if labels.get(p) == token]
+        if hits and (best is None or len(hits) / len(members) > best[0]):
+            best = (len(hits) / len(members), k, max(hits, key=lambda p: model.first[k, p]))
+    if best is None:
+        raise JobError(f"no exercise {token!r}; known: {', '.join(model.names)}")
+    return best[1], best[2]
 
 
 def run_generate(args: argparse.Namespace) -> int:
@@ -118,7 +136,10 @@ def run_generate(args: argparse.Namespace) -> int:
         start = _primitive_id(learner, args.start) if args.start else None
         if args.routine or args.seconds is not None:
             model = routine(learner, upper)
-            ex = _exercise_id(model, args.exercise) if args.exercise else None
+            ex = None
+            if args.exercise:
+                ex, first = _exercise_start(learner, model, args.exercise)
+                start = start if start is not None else first
             frames = primitive_frames(learner.library)
             n_frames = None if args.seconds is None else args.seconds * rate
             ids = model.sample(

@@ -226,7 +226,7 @@ def test_generate_cli_routines_seconds_and_exercises(tmp_path, capsys):
     assert code == 0
     seq = json.loads((out / "sequence.json").read_text())
     assert seq["frames"] >= 20 * 30 and seq["motion"] == "sampled"
-    assert seq["names"][0].split(":")[-1] in ("BL", "BR")
+    assert seq["names"][0].split(":")[-1] == "BL"  # the exercise BL is in, started with BL itself
     assert any("BL" in name for name in seq["exercises"])
     assert main(["generate", str(path), "--routine", "--exercise", "XX", "--out", str(tmp_path / "x")]) == 2
     assert "no exercise 'XX'" in capsys.readouterr().err

@@ -60,7 +60,8 @@ def add_generate_parser(sub) -> None:
     p.add_argument(
         "--keep-untrained",
         action="store_true",
-        help="walk the upper HMM as saved: a walk stops at a row no partial sequence trained",
+        help="walk the upper HMM as saved: a walk stops at a row no partial sequence trained "
+        "(not with --routine or --seconds)",
     )
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--blend", type=int, default=10, help="frames over which each join is smoothed")
@@ -103,6 +104,7 @@ def _exercise_start(learner: IncrementalHHMMLearner, model, token: str) -> tuple
 
 def run_generate(args: argparse.Namespace) -> int:
     from hhmm_gym.generation import (
+        can_sample,
         generation_upper,
         primitive_frames,
         routine,
@@ -115,19 +117,33 @@ def run_generate(args: argparse.Namespace) -> int:
     check_seed("--seed", args.seed)
     if args.seconds is not None and not (np.isfinite(args.seconds) and 0 < args.seconds <= 3600):
         raise JobError(f"--seconds must be a number of seconds in (0, 3600], got {args.seconds}")
-    if args.sequence and (args.routine or args.start or args.exercise or args.seconds is not None):
+    given = args.sequence is not None
+    if given and (args.routine or args.start or args.exercise or args.seconds is not None):
         raise JobError("--sequence gives the order itself: drop --routine, --seconds, --start and --exercise")
+    tokens = args.sequence.replace(",", " ").split() if given else []
+    if given and not tokens:
+        raise JobError('--sequence names no primitive; give names or ids, e.g. --sequence "AR AL"')
+    if args.keep_untrained and (args.routine or args.seconds is not None):
+        raise JobError(
+            "--keep-untrained walks the saved upper HMM, which a routine cannot (its bouts go on through "
+            "untrained rows): drop one of them"
+        )
     if args.exercise and not (args.routine or args.seconds):
         raise JobError("--exercise starts a routine: add --routine (or --seconds)")
     path = Path(args.learner)
     learner = IncrementalHHMMLearner.load(path)
     if learner.library.n_primitives == 0:
         raise JobError("the learner has no primitives yet")
+    if args.motion == "sampled" and not can_sample(learner.library):
+        raise JobError(
+            "sampled motion needs single-chain primitives (model 'hmm' or 'gmm-hmm'); "
+            "this learner's are factorial: add --motion mean"
+        )
     rng = np.random.default_rng(args.seed)
     rate = learner.config.rate
     extra: dict = {}
-    if args.sequence:
-        ids = [_primitive_id(learner, t) for t in args.sequence.replace(",", " ").split()]
+    if given:
+        ids = [_primitive_id(learner, t) for t in tokens]
     else:
         upper, trained = (learner.upper, []) if args.keep_untrained else generation_upper(learner)
         extra["rows_trained_for_generation"] = [int(i) for i in trained]
@@ -135,10 +151,18 @@ def run_generate(args: argparse.Namespace) -> int:
             raise JobError("the upper HMM has no trained row yet; give --sequence")
         start = _primitive_id(learner, args.start) if args.start else None
         if args.routine or args.seconds is not None:
-            model = routine(learner, upper)
+            try:
+                model = routine(learner, upper)
+            except ValueError as exc:
+                raise JobError(f"{exc}; walk the upper HMM instead (drop --routine and --seconds)") from None
             ex = None
             if args.exercise:
                 ex, first = _exercise_start(learner, model, args.exercise)
+                if start is not None and int(model.group_of[start]) != ex:
+                    raise JobError(
+                        f"--start {args.start} is not in the exercise {model.names[ex]!r} that --exercise "
+                        f"{args.exercise} names: drop one of them"
+                    )
                 start = start if start is not None else first
             frames = primitive_frames(learner.library)
             n_frames = None if args.seconds is None else args.seconds * rate

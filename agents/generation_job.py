@@ -189,6 +189,7 @@ def summary_lines(report: dict) -> list[str]:
             + ", ".join(
                 f"{g} {d[g]:.3f}"
                 for g in ("hmm_mean", "sampled", "replay_medoid", "key_poses", "time_reversed")
+                if d[g] is not None
             )
             + f"; floor {d['floor']:.3f}, ceiling {d['ceiling']:.3f}"
         )
@@ -198,7 +199,11 @@ def summary_lines(report: dict) -> list[str]:
     if rr["hmm_mean"] is not None:
         lines.append(
             "range of motion kept (generated / real): "
-            + ", ".join(f"{g} {rr[g]:.2f}" for g in ("hmm_mean", "sampled", "replay_medoid", "key_poses"))
+            + ", ".join(
+                f"{g} {rr[g]:.2f}"
+                for g in ("hmm_mean", "sampled", "replay_medoid", "key_poses")
+                if rr[g] is not None
+            )
         )
     v = mot["summary"].get("variability", {})
     if v.get("generated") is not None:

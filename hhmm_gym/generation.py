@@ -38,7 +38,7 @@ import numpy as np
 from .motion import Motion, feature_names, features_to_qpos
 from .motion.contacts import pin_feet
 from .motion.humanoid import N_HINGES, foot_tracks, hinge_ranges, plant_feet
-from .primitives.sampling import repetition_model, sample_repetition
+from .primitives.sampling import repetition_model, sample_repetition, state_means
 from .upper import RoutineModel, UpperHMM
 
 logger = logging.getLogger(__name__)
@@ -144,6 +144,16 @@ class PrimitiveSampler:
     def __call__(self, pid: int) -> np.ndarray:
         """One repetition of primitive ``pid``: pose features, shape (T, K), T >= 2."""
         return self.draw(pid)[0]
+
+
+def can_sample(library) -> bool:
+    """Whether every primitive is a single-chain HMM, which sampled motion needs (not a factorial one)."""
+    try:
+        for p in library.primitives:
+            state_means(library.model(p))
+    except ValueError:
+        return False
+    return True
 
 
 def _clearance(qpos: np.ndarray) -> np.ndarray:

@@ -215,7 +215,8 @@ def test_report_scores_sampled_motion_routines_and_the_measures_themselves(paper
     assert mot["dtw"]["normalised"]["sampled"] < 0.2
     whole = rep["motion"]["whole"]["generators"]["sampled"]
     assert whole["foot_sliding"]["cm_per_s"] < 0.5 and whole["joint_limits"]["fraction"] == 0.0
-    assert whole["foot_sliding"]["p95_clearance_cm"] < 2.0  # on the floor, not floating above it
+    # the lower sole does not bob off the local floor (a constant height is the next test's, on z = 0)
+    assert whole["foot_sliding"]["p95_clearance_cm"] < 2.0
 
 
 def test_report_refuses_what_it_cannot_evaluate():

@@ -11,6 +11,7 @@ from agents.cli import main
 from hhmm_gym.generation import PrimitiveSampler, generation_upper, sequence_motion
 from hhmm_gym.hmm import GaussianHMM
 from hhmm_gym.hmm.trajectory import path_through, restore_range, sample_durations
+from hhmm_gym.motion import Motion
 from hhmm_gym.primitives.sampling import repetition_model, sample_repetition, smooth_noise
 from hhmm_gym.upper import RoutineModel, UpperHMM, exercise_groups
 from hhmm_gym.upper.routines import bouts_of
@@ -124,7 +125,11 @@ def test_two_seeds_give_different_repetitions_the_library_still_recognises():
         hits = [lib.recognise(PrimitiveSampler(lib, np.random.default_rng(s))(pid))[0] for s in range(5)]
         assert hits.count(pid) >= 4, (pid, hits)  # valid: still the primitive it was drawn from
     m = sequence_motion(lib, lib.primitives, 30.0, motion="sampled", rng=np.random.default_rng(0))
-    assert list(m.labels[m.boundaries]) == list(lib.primitives)
+    replay = PrimitiveSampler(lib, np.random.default_rng(0))  # the same draws, in the same order
+    lens = [len(replay(pid)) for pid in lib.primitives]
+    assert m.boundaries.tolist() == np.cumsum([0] + lens[:-1]).tolist() and m.n_frames == sum(lens)
+    assert [int(m.labels[a]) for a in m.boundaries] == list(lib.primitives)
+    assert [int(m.labels[a - 1]) for a in m.boundaries[1:]] == list(lib.primitives[:-1])
     with pytest.raises(ValueError, match="seeded"):
         sequence_motion(lib, lib.primitives, 30.0, motion="sampled")
     with pytest.raises(ValueError, match="motion must be"):
@@ -237,6 +242,18 @@ def test_generate_cli_routines_seconds_and_exercises(tmp_path, capsys):
     assert "--sequence gives the order" in capsys.readouterr().err
     mean = tmp_path / "m"
     assert main(["generate", str(path), "--motion", "mean", "--no-video", "--out", str(mean)]) == 0
+    assert json.loads((mean / "sequence.json").read_text())["motion"] == "mean"
+    m = Motion.load(mean / "generated.npz")
+    np.testing.assert_allclose(m.qpos[: m.boundaries[1], 7:], m.qpos[: m.boundaries[1], 7:])
+    bad = {
+        "--start": (["--routine", "--start", "AR", "--exercise", "BL"], "is not in the exercise"),
+        "empty": (["--sequence", " , "], "names no primitive"),
+        "keep": (["--routine", "--keep-untrained"], "--keep-untrained"),
+    }
+    for k, (extra, msg) in bad.items():
+        assert main(["generate", str(path), *extra, "--out", str(tmp_path / k)]) == 2, k
+        assert msg in capsys.readouterr().err, k
+        assert not (tmp_path / k).exists()
 
 
 def test_carried_columns_are_drawn_with_the_poses(toy):
@@ -271,3 +288,64 @@ def test_sampled_motion_stands_on_the_floor():
     assert abs(sole_height(ground(q, np.full(5, 0.05))) - 0.05) < 1e-9
     with pytest.raises(ValueError, match="one value per frame"):
         ground(q, np.zeros(4))
+
+
+def test_restored_samples_keep_their_spread_of_amplitude(toy):
+    model, reps = toy
+    rep = repetition_model(model, reps)
+    ranges = [
+        np.ptp(sample_repetition(rep, np.random.default_rng(k), detail=False)[:, 0]) for k in range(300)
+    ]
+    real = [np.ptp(x[:, 0]) for x in reps]
+    # on average the repetitions' own key-pose range (the 3-state path's, below the raw one) ...
+    assert 0.85 * rep.target_range[0] < np.mean(ranges) < 1.15 * rep.target_range[0]
+    # ... and one gain for every draw, so a narrow draw stays narrower than a wide one: the relative
+    # spread of the repetitions' amplitudes is kept (one gain per draw made every range the mean)
+    cv, real_cv = np.std(ranges) / np.mean(ranges), np.std(real) / np.mean(real)
+    assert 0.5 * real_cv < cv < 2.0 * real_cv
+
+
+def test_a_state_an_exemplar_skips_takes_no_part_in_its_mean():
+    r = np.random.default_rng(0)
+    reps = [np.linspace(0, 3, 30)[:, None] + 0.01 * r.standard_normal((30, 1)) for _ in range(6)]
+    model = GaussianHMM(3, random_state=0).fit(reps)
+    short = [np.linspace(0, 1.2, 12)[:, None]]  # never reaches the last state
+    rep = repetition_model(model, reps + short)
+    from hhmm_gym.hmm.recursions import viterbi
+
+    visits = [set(viterbi(model.log_emission(x), model.startprob_, model.transmat_)[1]) for x in reps + short]
+    last = model.n_states - 1
+    assert last not in visits[-1] and all(last in v for v in visits[:-1])
+    np.testing.assert_allclose(rep.deviations[-1, last], 0.0)  # no deviation where it was not
+    np.testing.assert_allclose(rep.deviations[:-1, last].sum(axis=0), 0.0, atol=1e-9)  # centred on visitors
+
+
+def test_routines_with_one_exercise_walk_on_and_unwatched_exercises_are_not_drawn():
+    A = np.array([[0.02, 0.98, 0.0], [0.98, 0.02, 0.0], [0.5, 0.5, 0.0]])
+    A[0, 2] = A[1, 2] = 0.0
+    one = RoutineModel.fit([0, 1, 0, 1, 0, None, 0, 1, 0, 1], A[:2, :2] / A[:2, :2].sum(1, keepdims=True))
+    ids = one.sample(200, np.random.default_rng(0))
+    repeats = sum(a == b for a, b in zip(ids[:-1], ids[1:], strict=True))
+    assert repeats < 15  # ~2% of 199 steps, not one at every bout boundary (40 bouts of 5)
+    three = RoutineModel.fit([0, 1, 0, 1], np.full((3, 3), 1 / 3))  # primitive 2 never recognised
+    assert three.groups == [[0, 1], [2]] and three.start.tolist() == [1.0, 0.0]
+    assert 2 not in three.sample(100, np.random.default_rng(0))
+    assert three.sample(5, np.random.default_rng(0), exercise=1)[0] == 2  # asked for, it is given
+
+
+def test_a_factorial_library_is_reported_without_sampled_motion():
+    from agents import watch
+    from hhmm_gym.evaluation import GenerationSettings
+    from hhmm_gym.evaluation.motion_report import motion_section
+    from hhmm_gym.generation import can_sample
+    from hhmm_gym.learner import LearnerConfig
+    from hhmm_gym.motion import paper_protocol
+    from hhmm_gym.primitives import LibraryConfig
+
+    lr = watch(paper_protocol(0).slice(0, 900), LearnerConfig(library=LibraryConfig(model="fhmm")))
+    assert lr.library.n_primitives >= 1 and not can_sample(lr.library)
+    mot, paths = motion_section(lr.library, {}, GenerationSettings())
+    assert mot["summary"]["range_ratio"]["sampled"] is None
+    assert all(p["sampled"] is None for p in paths.values())
+    with pytest.raises(ValueError, match="--motion mean"):
+        PrimitiveSampler(lr.library, np.random.default_rng(0))(lr.library.primitives[0])

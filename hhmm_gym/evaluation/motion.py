@@ -147,9 +147,10 @@ def foot_sliding(
     dict
         ``cm_per_s`` (mean sliding speed over stance frames), ``cm_per_frame``,
         ``stance_fraction`` (of foot-frames on the floor), ``p95_cm_per_s``,
-        ``airborne_fraction`` (frames with neither foot on the floor: a jump,
-        or a body floating above its floor) and ``p95_clearance_cm`` (the
-        lower sole's height above the local floor).
+        ``airborne_fraction`` (frames with neither foot on the local floor: a
+        jump, or a body bobbing above it) and ``p95_clearance_cm`` (the lower
+        sole's height above the local floor). Both are against the local
+        floor, so a body held at one height above z = 0 reads 0 on them.
     """
     q = _check(qpos, "qpos")
     if q.shape[1] != 63:

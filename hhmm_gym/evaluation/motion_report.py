@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..generation import PrimitiveSampler, join, place_feet, sampled_qpos, sequence_motion
+from ..generation import PrimitiveSampler, can_sample, join, place_feet, sampled_qpos, sequence_motion
 from ..motion import Motion, features_to_qpos, pose_features
 from ..motion.humanoid import N_HINGES
 from . import motion as mm
@@ -44,6 +44,12 @@ def primitive_paths(library, pid: int) -> dict[str, np.ndarray]:
     }
 
 
+def _avg(values: list, reduce=np.mean) -> float | None:
+    """``reduce`` of the values that are not None (None when there are none: a generator not run)."""
+    v = [x for x in values if x is not None]
+    return float(reduce(v)) if v else None
+
+
 def _pairwise(f, paths: list[np.ndarray]) -> list[float]:
     return [f(a, b) for k, a in enumerate(paths) for b in paths[k + 1 :]]
 
@@ -79,7 +85,9 @@ def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSett
     ``sampled`` (new repetitions, :class:`~hhmm_gym.generation.PrimitiveSampler`) is scored
     by the mean over ``s.samples`` repetitions, drawn with ``rng``.
     """
+    # sampled repetitions need single-chain primitives: a factorial library is scored without them
     sampler = PrimitiveSampler(library, rng if rng is not None else np.random.default_rng(s.seed))
+    sampling = can_sample(library)
     metrics = {
         "normalised_rms": lambda a, b: mm.normalised_distance(a[:, ANGLES], b[:, ANGLES], s.frames),
         "dtw": lambda a, b: mm.dtw_distance(a[:, ANGLES], b[:, ANGLES], s.frames),
@@ -87,8 +95,8 @@ def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSett
     per, paths_out = {}, {}
     for pid in library.primitives:
         paths = primitive_paths(library, pid)
-        samples = [sampler(pid) for _ in range(s.samples)]
-        paths_out[pid] = {**paths, "sampled": samples[0], "real": real.get(pid, [])}
+        samples = [sampler(pid) for _ in range(s.samples)] if sampling else []
+        paths_out[pid] = {**paths, "sampled": samples[0] if samples else None, "real": real.get(pid, [])}
         execs = real.get(pid, [])
         others = [e for q, es in real.items() if q != pid for e in es]
         entry: dict = {"name": library.name(pid), "real_executions": len(execs)}
@@ -97,7 +105,7 @@ def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSett
             continue
         for mname, f in metrics.items():
             m = {g: _mean_distance(f, p, execs) for g, p in paths.items()}
-            m["sampled"] = float(np.mean([_mean_distance(f, p, execs) for p in samples]))
+            m["sampled"] = float(np.mean([_mean_distance(f, p, execs) for p in samples])) if samples else None
             m["floor"] = _floor(f, execs)
             m["ceiling"] = _mean_distance(f, paths["hmm_mean"], others) if others else None
             entry[mname] = m
@@ -108,8 +116,10 @@ def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSett
             for g, p in paths.items()
             if g != "time_reversed"
         }
-        entry["range_ratio"]["sampled"] = float(
-            np.mean([mm.range_of_motion(p[:, ANGLES]) for p in samples]) / max(real_range, 1e-12)
+        entry["range_ratio"]["sampled"] = (
+            float(np.mean([mm.range_of_motion(p[:, ANGLES]) for p in samples]) / max(real_range, 1e-12))
+            if samples
+            else None
         )
         if len(execs) >= 3:  # does the distance reward a flat path? a real execution, flattened
             flat = [_shrunk(e, FLAT) for e in execs]
@@ -118,17 +128,15 @@ def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSett
                     np.mean([_mean_distance(f, x, execs[:k] + execs[k + 1 :]) for k, x in enumerate(flat)])
                 )
         exemplars = [library.pose_frames(e.frames) for e in library.nodes_[pid].exemplars]
-        entry["variability"] = _variability(metrics["dtw"], samples, execs, exemplars)
+        if samples:
+            entry["variability"] = _variability(metrics["dtw"], samples, execs, exemplars)
         per[pid] = entry
     summary = {}
     ranged = [e["range_ratio"] for e in per.values() if "range_ratio" in e]
     summary["range_ratio"] = {
-        g: float(np.mean([r[g] for r in ranged])) if ranged else None
-        for g in ("hmm_mean", "sampled", "replay_medoid", "key_poses")
+        g: _avg([r[g] for r in ranged]) for g in ("hmm_mean", "sampled", "replay_medoid", "key_poses")
     }
-    summary["range_ratio_min"] = {
-        g: float(np.min([r[g] for r in ranged])) if ranged else None for g in ("hmm_mean", "sampled")
-    }
+    summary["range_ratio_min"] = {g: _avg([r[g] for r in ranged], np.min) for g in ("hmm_mean", "sampled")}
     var = [e["variability"] for e in per.values() if e.get("variability", {}).get("ratio") is not None]
     summary["variability"] = {
         "primitives": len(var),
@@ -146,17 +154,15 @@ def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSett
             for r in rows
             if r["floor"] is not None and r["ceiling"] is not None and r["ceiling"] > r["floor"]
         ]
-        summary[mname] = {g: float(np.mean([r[g] for r in full])) if full else None for g in gens}
-        summary[mname]["all_primitives"] = {
-            g: float(np.mean([r[g] for r in rows])) if rows else None for g in gens
-        }
+        summary[mname] = {g: _avg([r[g] for r in full]) for g in gens}
+        summary[mname]["all_primitives"] = {g: _avg([r[g] for r in rows]) for g in gens}
         summary[mname]["floor"] = float(np.mean([r["floor"] for r in full])) if full else None
         summary[mname]["ceiling"] = float(np.mean([r["ceiling"] for r in full])) if full else None
         # 0 at the floor (as close as two real executions), 1 at the ceiling (as far as another primitive)
         summary[mname]["normalised"] = {
-            g: float(np.mean([(r[g] - r["floor"]) / (r["ceiling"] - r["floor"]) for r in full]))
-            if full
-            else None
+            g: _avg(
+                [None if r[g] is None else (r[g] - r["floor"]) / (r["ceiling"] - r["floor"]) for r in full]
+            )
             for g in gens
         }
         flat = [r for r in full if "flattened_real" in r]
@@ -197,8 +203,10 @@ def sequence_motions(library, upper, s: GenerationSettings, rng, rate: float):
         m = sequence_motion(library, ids, rate, blend=s.blend)
         motions.append(m)
         played = {"hmm_mean": (m.qpos, join(trajs, s.blend), pose_features(m).values)}
-        q, f, sampled_starts = sampled_qpos(library, ids, rate, rng, s.blend)
-        played["sampled"] = (q, f, pose_features(Motion(q, rate)).values)
+        sampled_starts = None
+        if can_sample(library):
+            q, f, sampled_starts = sampled_qpos(library, ids, rate, rng, s.blend)
+            played["sampled"] = (q, f, pose_features(Motion(q, rate)).values)
         for g, f in (
             ("hard_cut", np.concatenate(trajs)),
             ("replay_medoid", join([paths[p]["replay_medoid"] for p in ids], s.blend)),

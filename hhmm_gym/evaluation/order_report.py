@@ -55,7 +55,10 @@ def _order_models(learner, runs: list[list[int]], n: int) -> tuple[dict, dict]:
     trained, rows = generation_upper(learner)
     models["upper_hmm_trained"] = trained  # what `hhmm-gym generate` walks: every row it can train trained
     notes["upper_hmm_trained"] = f"rows trained on the stored segments: {rows.tolist()}"
-    models["routine"] = routine(learner, trained)
+    try:
+        models["routine"] = routine(learner, trained)
+    except ValueError as exc:  # no stored frames to find bouts in
+        notes["routine"] = str(exc)
     try:
         models["offline_hmm"] = learner.offline_upper()
     except ValueError as exc:
@@ -172,7 +175,10 @@ def sequence_section(
             "states": names,
             "observed": sq.row_distance_to_chain(sq.transitions_by_label(runs, labels, names), rows, w),
         }
-    exercises = models["routine"]
+    # exercises from the routine model, or from the observed runs alone when it could not be fitted
+    exercises = models.get("routine") or RoutineModel.fit(
+        [i for r in runs for i in [*r, None]], np.eye(n) if n else np.ones((1, 1))
+    )
     section["observed"]["exercises"] = _exercise_summary(exercises, runs)
     for name, model in models.items():
         walks = sq.matched_walks(model, runs, rng, s.repeats)

@@ -180,7 +180,17 @@ def restore_range(path: np.ndarray, target: np.ndarray, max_gain: float = 3.0) -
     ndarray, shape (T, K)
     """
     p = np.array(path, dtype=float)
-    have = np.ptp(p, axis=0)
-    gain = np.clip(np.asarray(target, dtype=float) / np.maximum(have, 1e-12), 1.0, max_gain)
+    return stretch(p, range_gain(p, target, max_gain))
+
+
+def range_gain(path: np.ndarray, target: np.ndarray, max_gain: float = 3.0) -> np.ndarray:
+    """Per-column gain (K,) taking the range of ``path`` (T, K) to ``target`` (K,), within [1, max_gain]."""
+    have = np.ptp(np.asarray(path, dtype=float), axis=0)
+    return np.clip(np.asarray(target, dtype=float) / np.maximum(have, 1e-12), 1.0, max_gain)
+
+
+def stretch(path: np.ndarray, gain: np.ndarray) -> np.ndarray:
+    """Each column of ``path`` (T, K) scaled about its mean by ``gain`` (K,)."""
+    p = np.asarray(path, dtype=float)
     mu = p.mean(axis=0)
     return mu + (p - mu) * gain

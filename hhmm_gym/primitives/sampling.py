@@ -18,9 +18,12 @@ time. A sampled repetition varies as real repetitions do:
 3. The path through the drawn state means, linearly interpolated between
    state centres and smoothed by a Gaussian of a quarter of the *expected*
    shortest state (so a short draw does not make a corner), then stretched
-   per feature to the repetitions' mean range (the "global variance"
-   restoration of HMM speech synthesis, :func:`~hhmm_gym.hmm.trajectory.restore_range`):
-   state means average a movement's extremes away.
+   per feature about its mean by one gain per primitive: the one that takes
+   the mean range of its draws (measured on 32 draws of a generator of its
+   own) to the mean range of the repetitions' own key-pose paths, in [1, 3]
+   (the "global variance" restoration of HMM speech synthesis: interpolating
+   and smoothing key poses takes a movement's extremes away). The same gain
+   for every draw, so a sample narrower or wider than the average stays so.
 4. **Detail**: what a key-pose path leaves out of a real repetition (each
    exemplar minus the path through its own aligned state means, held for
    its own state durations) is, per feature, a zero-mean signal with a
@@ -32,18 +35,29 @@ time. A sampled repetition varies as real repetitions do:
    sensor noise.
 
 ``scale=0`` keeps only the sampled timing and detail; ``restore=False`` leaves
-the range as drawn; ``detail=False`` leaves the detail out.
+the range as drawn; ``detail=False`` leaves the detail out. A primitive with
+one exemplar has no spread to draw from: its samples vary in timing only.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from ..hmm.recursions import viterbi
-from ..hmm.trajectory import _interp_columns, finite_durations, path_through, restore_range, sample_durations
+from ..hmm.trajectory import (
+    _interp_columns,
+    finite_durations,
+    path_through,
+    sample_durations,
+    stretch,
+)
+
+#: Draws that the range gain of a primitive is measured on, and the largest gain.
+GAIN_DRAWS = 32
+MAX_GAIN = 3.0
 
 
 @dataclass(frozen=True)
@@ -56,18 +70,22 @@ class RepetitionModel:
         The exemplars' mean aligned state means (of the columns the model
         holds, then of any carried ones; the HMM's means for a state none visits).
     deviations : ndarray, shape (E, N, K + C)
-        Each exemplar's aligned state means minus their mean over exemplars
-        (zero for a state an exemplar does not visit).
+        Each exemplar's aligned state means minus their mean over the exemplars that
+        visit the state (zero for a state an exemplar does not visit).
     transmat : ndarray, shape (N, N)
     expected : ndarray, shape (N,)
         Expected frames per state (the absorbing last state: the mean of the others).
     frames : int
         Mean exemplar length, the repetition's expected length.
-    target_range : ndarray, shape (K,)
-        Mean range (max - min) of each column over the exemplars.
-    detail_sd : ndarray, shape (K,)
-        Standard deviation of the exemplars about their own key-pose paths.
-    detail_width : ndarray, shape (K,)
+    target_range : ndarray, shape (K + C,)
+        Mean range (max - min) of each column over the exemplars' own key-pose paths
+        (their detail left out; 0 for carried columns).
+    range_gain : ndarray, shape (K + C,)
+        The gain, in [1, 3], that takes the mean range of unstretched draws to
+        ``target_range`` (1 for carried columns).
+    detail_sd : ndarray, shape (K + C,)
+        Standard deviation of the exemplars about their own key-pose paths (0 for carried columns).
+    detail_width : ndarray, shape (K + C,)
         Width (frames) of the Gaussian that gives noise their lag-one autocorrelation.
     """
 
@@ -77,6 +95,7 @@ class RepetitionModel:
     expected: np.ndarray
     frames: int
     target_range: np.ndarray
+    range_gain: np.ndarray
     detail_sd: np.ndarray
     detail_width: np.ndarray
 
@@ -93,7 +112,7 @@ def state_means(model) -> np.ndarray:
     if means is None or not hasattr(model, "log_emission") or getattr(model, "n_chains", 1) != 1:
         raise ValueError(
             f"sampled motion needs single-chain primitives (model 'hmm' or 'gmm-hmm'), "
-            f"not {type(model).__name__}; generate the mean path instead (motion='mean')"
+            f"not {type(model).__name__}; generate the mean path instead (motion='mean'; --motion mean)"
         )
     if means.ndim == 3:  # GMMHMM: (N, M, K) components weighted by (N, M)
         return np.einsum("nm,nmk->nk", model.weights_, means)
@@ -129,11 +148,11 @@ def repetition_model(
     expected = finite_durations(1.0 / (1.0 - stay))
     frames = int(round(np.mean([len(x) for x in exemplars]))) if exemplars else N
     sigma = _smoothing(expected, max(2, frames))
-    aligned, residuals = [], []
+    aligned, residuals, own_ranges = [], [], []
     for e, x in enumerate(exemplars):
         _, st = viterbi(model.log_emission(x), model.startprob_, model.transmat_)
         xc = x if carried is None else np.hstack([x, carried[e]])
-        m = np.hstack([mu, np.full((N, C), np.nan)])
+        m = np.full((N, K + C), np.nan)  # a state it does not visit: no key pose of its own
         held = np.bincount(st, minlength=N).astype(float)
         for i in range(N):
             hit = st == i
@@ -143,28 +162,39 @@ def repetition_model(
         visited = held > 0  # the path through the states it visits, for as long as it held each
         own = path_through(m[visited, :K], held[visited], sigma)
         residuals.append(x - own[: len(x)])
+        own_ranges.append(np.ptp(own, axis=0))
     A = np.stack(aligned) if aligned else np.zeros((0, N, K + C))
     # the Gaussian of repetitions is centred on their mean aligned key poses (a state no exemplar
     # visits keeps the HMM's mean, and the carried columns' overall mean)
     fallback = (
         np.hstack([mu, np.broadcast_to(np.nanmean(np.concatenate(carried), axis=0), (N, C))]) if C else mu
     )
-    with np.errstate(invalid="ignore"):
-        base = np.nanmean(A, axis=0) if len(A) else fallback
-    base = np.where(np.isnan(base), fallback, base)
-    A = np.where(np.isnan(A), base[None], A)
+    visits = (~np.isnan(A)).sum(axis=0) if len(A) else np.zeros((N, K + C))
+    base = np.where(visits > 0, np.nansum(A, axis=0) / np.maximum(visits, 1), fallback)
+    A = np.where(np.isnan(A), base[None], A)  # a state it does not visit: no deviation
     sd, width = _detail(residuals, K)
-    target = np.mean([np.ptp(x, axis=0) for x in exemplars], axis=0) if exemplars else np.zeros(K)
-    return RepetitionModel(
+    # the range of each repetition's own key-pose path (its detail comes on top, drawn separately)
+    target = np.mean(own_ranges, axis=0) if own_ranges else np.zeros(K)
+    rep = RepetitionModel(
         means=base,
-        deviations=A - A.mean(axis=0) if len(A) else A,
+        deviations=A - base[None],
         transmat=np.asarray(model.transmat_, dtype=float),
         expected=expected,
         frames=max(2, frames),
         target_range=np.concatenate([target, np.zeros(C)]),
+        range_gain=np.ones(K + C),
         detail_sd=np.concatenate([sd, np.zeros(C)]),
         detail_width=np.concatenate([width, np.ones(C)]),
     )
+    # the gain that takes an average draw's range to the repetitions' average range: measured on
+    # draws of a fixed generator of its own (the caller's is not touched), so every draw shares it
+    own = np.random.default_rng(0)
+    drawn = np.mean(
+        [np.ptp(sample_repetition(rep, own, restore=False, detail=False), axis=0) for _ in range(GAIN_DRAWS)],
+        axis=0,
+    )
+    gain = np.concatenate([np.clip(target / np.maximum(drawn[:K], 1e-12), 1.0, MAX_GAIN), np.ones(C)])
+    return replace(rep, range_gain=gain)
 
 
 def _smoothing(expected: np.ndarray, frames: int) -> float:
@@ -209,7 +239,7 @@ def sample_repetition(
     scale : float
         Spread of the poses relative to the repetitions' (0: the HMM's state means).
     restore : bool
-        Stretch each column to the repetitions' mean range.
+        Stretch each column by the primitive's range gain (``rep.range_gain``).
     detail : bool
         Add the repetitions' smooth detail about their key-pose paths.
     """
@@ -224,7 +254,7 @@ def sample_repetition(
     if len(path) < 2:
         path = np.repeat(path, 2, axis=0)
     if restore:
-        path = restore_range(path, rep.target_range)
+        path = stretch(path, rep.range_gain)
     if detail and rep.detail_sd.any():
         path = path + smooth_noise(len(path), rep.detail_sd, rep.detail_width, rng)
     return path

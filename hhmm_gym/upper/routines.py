@@ -121,9 +121,10 @@ class RoutineModel:
     first : ndarray, shape (G, N)
         Each exercise's distribution of first primitives.
     start : ndarray, shape (G,)
-        The first exercise's distribution.
+        The first exercise's distribution (zero for an exercise never watched as a bout).
     changes : ndarray, shape (G, G)
-        Exercise-to-exercise change probabilities (zero diagonal where another exercise exists).
+        Exercise-to-exercise change probabilities, add-half smoothed over the other exercises
+        watched as a bout (zero diagonal where another exists).
     names : list of str
         Each exercise's name: its primitives' labels, most common first, joined by "+"
         (``"AR+AL"``), or ``"E<k>"`` when they have none.
@@ -163,7 +164,7 @@ class RoutineModel:
         stream : list of int or None
             Each watched segment's primitive, in order (None: idle, skipped or unknown).
         transmat : ndarray, shape (N, N)
-            Primitive transitions (the upper HMM's, every row trained).
+            Primitive transitions (the upper HMM's; a row it never trained is walked as it stands).
         labels : list of str or None, optional
             Each primitive's label, to name the exercises (they play no part in the grouping).
         link : float
@@ -202,11 +203,14 @@ class RoutineModel:
             if first[g].sum() == 0:
                 first[g, members] = 1.0
         first /= first.sum(axis=1, keepdims=True)
-        start = np.bincount([g for g, _ in bouts], minlength=G).astype(float) + 0.5
+        seen = np.array([len(x) > 0 for x in lengths])  # exercises watched as a bout
+        start = np.bincount([g for g, _ in bouts], minlength=G).astype(float) + 0.5 * seen
         change = np.zeros((G, G))
         for (g, _), (h, _) in zip(bouts[:-1], bouts[1:], strict=False):
             change[g, h] += 1
-        change += 0.5 * (1 - np.eye(G)) if G > 1 else 0.5
+        change += 0.5 * (seen[None, :] & ~np.eye(G, dtype=bool))  # add-half over the other watched ones
+        for g in np.flatnonzero(change.sum(axis=1) == 0):  # nowhere else to go: the watched exercises
+            change[g] = seen if seen.sum() > 1 or not seen[g] else np.eye(G)[g]
         names = []
         for k, members in enumerate(groups):
             labs = [labels[m] for m in members if labels is not None and labels[m]]
@@ -217,15 +221,26 @@ class RoutineModel:
         )
 
     # -------------------------------------------------------------------- use
-    def _bout(self, g: int, rng: np.random.Generator, first: int | None) -> list[int]:
+    def _bout(self, g: int, rng: np.random.Generator, first: int | None, prev: int | None) -> list[int]:
+        """One bout of exercise ``g``: its first primitive given, drawn from its first ones, or, when
+        the exercise goes on from ``prev`` (an exercise with nowhere else to go), the walk's next."""
         lens = self.bout_lengths[g]
         n = int(rng.choice(lens)) if lens else max(1, len(self.groups[g]))
         members = np.array(self.groups[g])
-        s = int(rng.choice(self.n_states, p=self.first[g])) if first is None else int(first)
+
+        def step(s: int) -> int:
+            row = self.transmat[s, members]
+            return int(members[rng.choice(len(members), p=row / row.sum())]) if row.sum() > 0 else s
+
+        if first is not None:
+            s = int(first)
+        elif prev is not None and self.group_of[prev] == g:
+            s = step(prev)
+        else:
+            s = int(rng.choice(self.n_states, p=self.first[g]))
         out = [s]
         while len(out) < n:
-            row = self.transmat[s, members]
-            s = int(members[rng.choice(len(members), p=row / row.sum())]) if row.sum() > 0 else s
+            s = step(s)
             out.append(s)
         return out
 
@@ -280,7 +295,7 @@ class RoutineModel:
             return total >= n_frames if n_frames is not None else len(out) >= n
 
         while not enough():
-            bout = self._bout(g, rng, start if not out else None)
+            bout = self._bout(g, rng, start if not out else None, out[-1] if out else None)
             for p in bout:
                 if enough():
                     break

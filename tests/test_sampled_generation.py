@@ -293,11 +293,9 @@ def test_sampled_motion_stands_on_the_floor():
 def test_restored_samples_keep_their_spread_of_amplitude(toy):
     model, reps = toy
     rep = repetition_model(model, reps)
-    ranges = [
-        np.ptp(sample_repetition(rep, np.random.default_rng(k), detail=False)[:, 0]) for k in range(300)
-    ]
+    ranges = [np.ptp(sample_repetition(rep, np.random.default_rng(k))[:, 0]) for k in range(300)]
     real = [np.ptp(x[:, 0]) for x in reps]
-    # on average the repetitions' own key-pose range (the 3-state path's, below the raw one) ...
+    # on average the repetitions' range ...
     assert 0.85 * rep.target_range[0] < np.mean(ranges) < 1.15 * rep.target_range[0]
     # ... and one gain for every draw, so a narrow draw stays narrower than a wide one: the relative
     # spread of the repetitions' amplitudes is kept (one gain per draw made every range the mean)

@@ -17,13 +17,7 @@ time. A sampled repetition varies as real repetitions do:
    are correlated in time as a real repetition's are.
 3. The path through the drawn state means, linearly interpolated between
    state centres and smoothed by a Gaussian of a quarter of the *expected*
-   shortest state (so a short draw does not make a corner), then stretched
-   per feature about its mean by one gain per primitive: the one that takes
-   the mean range of its draws (measured on 32 draws of a generator of its
-   own) to the mean range of the repetitions' own key-pose paths, in [1, 3]
-   (the "global variance" restoration of HMM speech synthesis: interpolating
-   and smoothing key poses takes a movement's extremes away). The same gain
-   for every draw, so a sample narrower or wider than the average stays so.
+   shortest state (so a short draw does not make a corner).
 4. **Detail**: what a key-pose path leaves out of a real repetition (each
    exemplar minus the path through its own aligned state means, held for
    its own state durations) is, per feature, a zero-mean signal with a
@@ -33,6 +27,14 @@ time. A sampled repetition varies as real repetitions do:
    at lag one is rho), rescaled to the standard deviation. Smoothed noise,
    not an AR(1) process of the same rho, which would be as rough as raw
    sensor noise.
+
+5. **Range**: the whole is stretched per feature about its mean by one gain
+   per primitive, the one that takes the mean range of its draws (measured
+   on 32 draws of a generator of its own) to the repetitions' mean range,
+   in [1, 3] (the "global variance" restoration of HMM speech synthesis:
+   averaging and smoothing key poses takes a movement's extremes away). The
+   same gain for every draw, so a sample narrower or wider than the average
+   stays so.
 
 ``scale=0`` keeps only the sampled timing and detail; ``restore=False`` leaves
 the range as drawn; ``detail=False`` leaves the detail out. A primitive with
@@ -78,11 +80,10 @@ class RepetitionModel:
     frames : int
         Mean exemplar length, the repetition's expected length.
     target_range : ndarray, shape (K + C,)
-        Mean range (max - min) of each column over the exemplars' own key-pose paths
-        (their detail left out; 0 for carried columns).
+        Mean range (max - min) of each column over the exemplars (0 for carried columns).
     range_gain : ndarray, shape (K + C,)
-        The gain, in [1, 3], that takes the mean range of unstretched draws to
-        ``target_range`` (1 for carried columns).
+        The gain, in [1, 3], that takes the mean range of unstretched draws (detail
+        included) to ``target_range`` (1 for carried columns).
     detail_sd : ndarray, shape (K + C,)
         Standard deviation of the exemplars about their own key-pose paths (0 for carried columns).
     detail_width : ndarray, shape (K + C,)
@@ -148,7 +149,7 @@ def repetition_model(
     expected = finite_durations(1.0 / (1.0 - stay))
     frames = int(round(np.mean([len(x) for x in exemplars]))) if exemplars else N
     sigma = _smoothing(expected, max(2, frames))
-    aligned, residuals, own_ranges = [], [], []
+    aligned, residuals = [], []
     for e, x in enumerate(exemplars):
         _, st = viterbi(model.log_emission(x), model.startprob_, model.transmat_)
         xc = x if carried is None else np.hstack([x, carried[e]])
@@ -162,7 +163,6 @@ def repetition_model(
         visited = held > 0  # the path through the states it visits, for as long as it held each
         own = path_through(m[visited, :K], held[visited], sigma)
         residuals.append(x - own[: len(x)])
-        own_ranges.append(np.ptp(own, axis=0))
     A = np.stack(aligned) if aligned else np.zeros((0, N, K + C))
     # the Gaussian of repetitions is centred on their mean aligned key poses (a state no exemplar
     # visits keeps the HMM's mean, and the carried columns' overall mean)
@@ -173,8 +173,8 @@ def repetition_model(
     base = np.where(visits > 0, np.nansum(A, axis=0) / np.maximum(visits, 1), fallback)
     A = np.where(np.isnan(A), base[None], A)  # a state it does not visit: no deviation
     sd, width = _detail(residuals, K)
-    # the range of each repetition's own key-pose path (its detail comes on top, drawn separately)
-    target = np.mean(own_ranges, axis=0) if own_ranges else np.zeros(K)
+    # the repetitions' own range, detail and all (a draw's is measured with its detail too)
+    target = np.mean([np.ptp(x, axis=0) for x in exemplars], axis=0) if exemplars else np.zeros(K)
     rep = RepetitionModel(
         means=base,
         deviations=A - base[None],
@@ -190,7 +190,7 @@ def repetition_model(
     # draws of a fixed generator of its own (the caller's is not touched), so every draw shares it
     own = np.random.default_rng(0)
     drawn = np.mean(
-        [np.ptp(sample_repetition(rep, own, restore=False, detail=False), axis=0) for _ in range(GAIN_DRAWS)],
+        [np.ptp(sample_repetition(rep, own, restore=False), axis=0) for _ in range(GAIN_DRAWS)],
         axis=0,
     )
     gain = np.concatenate([np.clip(target / np.maximum(drawn[:K], 1e-12), 1.0, MAX_GAIN), np.ones(C)])
@@ -253,11 +253,9 @@ def sample_repetition(
     path = path_through(means, np.maximum(dur, 1e-3), _smoothing(rep.expected, rep.frames))
     if len(path) < 2:
         path = np.repeat(path, 2, axis=0)
-    if restore:
-        path = stretch(path, rep.range_gain)
     if detail and rep.detail_sd.any():
         path = path + smooth_noise(len(path), rep.detail_sd, rep.detail_width, rng)
-    return path
+    return stretch(path, rep.range_gain) if restore else path
 
 
 def smooth_noise(n: int, sd: np.ndarray, width: np.ndarray, rng: np.random.Generator) -> np.ndarray:

@@ -12,21 +12,6 @@ from . import sequences as sq
 from .settings import GenerationSettings
 
 
-def runs_of(ids: list[int | None]) -> list[list[int]]:
-    """Runs of consecutive recognised ids (None ends a run)."""
-    runs, cur = [], []
-    for i in ids:
-        if i is None:
-            if cur:
-                runs.append(cur)
-            cur = []
-        else:
-            cur.append(int(i))
-    if cur:
-        runs.append(cur)
-    return runs
-
-
 def segment_motion(learner, features: np.ndarray) -> list:
     """A fresh segmenter with the learner's settings, run over ``features`` (T, K): its segments.
 

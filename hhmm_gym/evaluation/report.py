@@ -37,9 +37,9 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from ..motion import Motion, pose_features
+from ..upper.routines import runs_of
 from .motion_report import _executions, _whole_motion, motion_section, primitive_paths, sequence_motions
 from .order_report import (
-    runs_of,
     segment_motion,
     sequence_section,
     true_chain_rows,

@@ -92,6 +92,22 @@ def exercise_groups(
     return sorted(groups.values(), key=lambda g: g[0])
 
 
+def runs_of(ids: Sequence[int | None]) -> list[list[int]]:
+    """Runs of consecutive recognised ids (None ends a run)."""
+    runs: list[list[int]] = []
+    cur: list[int] = []
+    for i in ids:
+        if i is None:
+            if cur:
+                runs.append(cur)
+            cur = []
+        else:
+            cur.append(int(i))
+    if cur:
+        runs.append(cur)
+    return runs
+
+
 def bouts_of(ids: Sequence[int | None], group_of: np.ndarray) -> list[tuple[int, list[int]]]:
     """(exercise, its primitives) for each bout of a stream of recognised segments (None: idle or unknown)."""
     bouts: list[tuple[int, list[int]]] = []
@@ -174,18 +190,10 @@ class RoutineModel:
         N = A.shape[0]
         if A.ndim != 2 or A.shape != (N, N) or N == 0:
             raise ValueError(f"transmat must be a square (N, N) matrix with N >= 1, got {A.shape}")
-        runs, cur = [], []
         for i in stream:
-            if i is None:
-                if cur:
-                    runs.append(cur)
-                cur = []
-            else:
-                if not 0 <= int(i) < N:
-                    raise ValueError(f"primitive {i} is not one of the {N} states")
-                cur.append(int(i))
-        if cur:
-            runs.append(cur)
+            if i is not None and not 0 <= int(i) < N:
+                raise ValueError(f"primitive {i} is not one of the {N} states")
+        runs = runs_of(stream)
         if not runs:
             raise ValueError("no recognised segment: a routine needs at least one bout to learn from")
         groups = exercise_groups(runs, N, link)

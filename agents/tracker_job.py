@@ -22,6 +22,7 @@ from .tracker import (
     config_from_saved,
     env_settings,
     evaluate,
+    frozen_pose,
     sequence_accuracy,
     train,
 )
@@ -212,9 +213,11 @@ def add_parsers(sub) -> None:
         "evaluate",
         help="run a tracking policy on held-out generated sequences and report how well it follows them",
         description=(
-            "Runs a trained policy (a train-tracker run folder) and the PD-only baseline on N generated "
-            "sequences it was not trained on, from their first frame, with Tracking-v1's termination (the "
-            "pose error of body positions and joints past 0.05 ends an episode), and reports the mean "
+            "Runs a trained policy (a train-tracker run folder), the PD-only baseline and the do-nothing "
+            "baseline (the first pose held) on N generated sequences it was not trained on, from their first "
+            "frame, with Tracking-v1's termination (the pose error of body positions and joints past 0.05 "
+            "ends an episode; --whole: only a fall does) and Tracking-v3's fall rule (--fall), and reports "
+            "the fraction of each sequence reached and, over the frames reached, the mean "
             "per-body position error (cm, root-relative and global), root position and orientation error, "
             "joint error (rad), the share of frames with every body within 10 cm of the reference (looks "
             "right), normalised episode length and return, and falls; then streams the executed motion back "
@@ -231,6 +234,19 @@ def add_parsers(sub) -> None:
     e.add_argument("--sequences", type=int, default=4, help="held-out sequences")
     e.add_argument("--length", type=int, default=8, help="primitives per sequence")
     e.add_argument("--seed", type=int, default=1000, help="seed of the held-out sequences")
+    e.add_argument(
+        "--fall",
+        choices=["contact", "height"],
+        default="contact",
+        help="what a fall is with the root free: contact (Tracking-v3: a body other than the feet on the "
+        "floor, or the torso tilted past 0.7 rad from the reference's; the default) or height (v0-v2: the "
+        "pelvis below half its reference height, which a humanoid folded at the waist passes)",
+    )
+    e.add_argument(
+        "--whole",
+        action="store_true",
+        help="run whole sequences: only a fall ends an episode (default: also the pose error past 0.05)",
+    )
     e.add_argument("--video", action="store_true", help="write evaluation.mp4")
     e.add_argument("--out", help="run folder (default runs/eval-<time>; the policy folder is never written)")
     e.set_defaults(func=run_evaluate)
@@ -435,11 +451,13 @@ def run_evaluate(args: argparse.Namespace) -> int:
     refs, lr = references(learner_dir, args.sequences, args.length, args.seed, avoid=avoid)
     out = new_run_dir(args.out, "eval")
     env = env_settings(policy.meta)
+    rules = {"fall": args.fall, "termination": "fall" if args.whole else "pose"}
     report = {
         **output_header("hhmm-gym/tracking-evaluation", 1, command_settings(args)),
         "root": root,
         "sequences": args.sequences,
         **env,
+        **rules,
     }
     runs = [
         ("policy", policy, env),
@@ -448,7 +466,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     if env["balance"]:
         runs.append(("reflex_only", ZeroPolicy(), env))
     for name, pol, settings in runs:
-        res = evaluate(pol, refs, root, record=True, **settings, progress=name)
+        res = evaluate(pol, refs, root, record=True, **settings, **rules, progress=name)
         executed, tracked = res.pop("executed"), res.pop("tracked_references")
         step_errors = [e["body_error_cm"] for e in res.pop("step_errors")]
         if lr is not None:
@@ -457,21 +475,32 @@ def run_evaluate(args: argparse.Namespace) -> int:
         print(f"{name:11s} root={root}: {summary_line(res)}")
         if name == "policy" and args.video:
             _video(refs, executed, step_errors, out / "evaluation.mp4", tracked=tracked)
+    # the do-nothing baseline: the first pose held, under the same rules (much of a sequence is standing)
+    report["frozen_pose"] = frozen_pose(refs, root, **rules)
+    print(f"{'frozen_pose':11s} root={root}: {summary_line(report['frozen_pose'])}")
     (out / "evaluation.json").write_text(dumps_json(report, indent=2))
     print(f"wrote {out}/evaluation.json" + (" and evaluation.mp4" if args.video else ""))
     return 0
 
 
 def summary_line(res: dict) -> str:
-    """One line of an :func:`~agents.tracking.evaluation.evaluate` result's figures."""
-    return (
+    """One line of an :func:`~agents.tracking.evaluation.evaluate` (or ``frozen_pose``) result's figures.
+
+    The fraction of the sequence reached comes first: the errors after it are over the frames reached.
+    """
+    line = (
+        f"reached {res['normalised_episode_length']:.3f}; over the frames reached: "
         f"body error {res['body_error_cm']:.1f} cm (global {res['body_error_global_cm']:.1f}), "
         f"root {res['root_position_error_cm']:.1f} cm / {res['root_orientation_error_deg']:.1f} deg, "
-        f"joints {res['mean_joint_error']:.3f} rad, looks right {res['looks_right']:.2f}, "
-        f"episode length {res['normalised_episode_length']:.3f}, return {res['normalised_return']:.3f}, "
-        f"falls {res['falls']}/{res['episodes']}"
-        + (f", sequence accuracy {res['sequence_accuracy']:.3f}" if "sequence_accuracy" in res else "")
+        f"joints {res['mean_joint_error']:.3f} rad, looks right {res['looks_right']:.2f}; "
+        f"looks right of the whole sequence {res.get('looks_right_of_sequence', float('nan')):.2f}, "
     )
+    if "normalised_return" in res:
+        line += f"return {res['normalised_return']:.3f}, "
+    line += f"falls {res['falls']}/{res['episodes']}"
+    if "sequence_accuracy" in res:
+        line += f", sequence accuracy {res['sequence_accuracy']:.3f}"
+    return line
 
 
 def _video(

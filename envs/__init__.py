@@ -7,6 +7,9 @@
   (body positions and joints). ``hhmm_gym/Tracking-v2``: v1 with the
   motors' feedforward on (``feedforward=True``: they damp towards the
   reference's joint speed and hold against the joint springs).
+  ``hhmm_gym/Tracking-v3``: v2 with the fall rule of :mod:`envs.falls`
+  (``fall="contact"``: with the root free, a body other than the feet on
+  the floor, or the torso tilted 0.7 rad from the reference's, is a fall).
   ``hhmm_gym/Tracking-v0``: the first version, ending on the mean joint
   error alone.
 
@@ -42,10 +45,23 @@ def register() -> None:
             "envs.tracking:TrackingEnv",
             {"root": "fixed", "termination": "pose", "reachable": True, "feedforward": True},
         ),
+        (
+            "Tracking-v3",
+            "envs.tracking:TrackingEnv",
+            {
+                "root": "fixed",
+                "termination": "pose",
+                "reachable": True,
+                "feedforward": True,
+                "fall": "contact",
+            },
+        ),
     ):
         env_id = f"hhmm_gym/{name}"
         if env_id not in gym.registry:
-            steps = 300 if name in ("Tracking-v1", "Tracking-v2") else None  # 10 s at 30 Hz per episode
+            steps = (
+                300 if name in ("Tracking-v1", "Tracking-v2", "Tracking-v3") else None
+            )  # 10 s at 30 Hz per episode
             gym.register(id=env_id, entry_point=entry, kwargs=kwargs, max_episode_steps=steps)
 
 

@@ -1,4 +1,4 @@
-"""``hhmm_gym/Tracking-v2`` (v1, v0): a simulated CMU humanoid with PD actuators follows a reference motion.
+"""``hhmm_gym/Tracking-v3`` (v2, v1, v0): a simulated CMU humanoid with PD actuators follows a reference.
 
 One module, one environment (as Gymnasium's MuJoCo environments are), above the usual 400 lines
 because of its documentation and the balance reflex.
@@ -16,6 +16,7 @@ from gymnasium import spaces
 from hhmm_gym.motion import Motion, pose_features
 from hhmm_gym.motion.humanoid import sole_height
 
+from .falls import DEFAULT_MAX_TORSO_TILT, FALL_RULES, FallRule
 from .sources import check_options, load_source
 from .tracking_errors import body_positions, tracking_errors
 
@@ -81,6 +82,7 @@ def position_controlled_model(
 # frames of the reference the observation looks ahead (each adds 59 numbers).
 MIN_RATE, MAX_RATE = 1.0, 1000.0
 MAX_LOOKAHEAD = 300
+TERMINATIONS = ("joint", "pose", "fall")
 
 
 class TrackingEnv(gym.Env):
@@ -150,6 +152,15 @@ class TrackingEnv(gym.Env):
       reflex, they pass 0.05 within 1-2 s).
     * ``terminated`` (``termination="joint"``, v0): the mean absolute
       joint-angle error exceeds ``max_joint_error`` (0.6 rad), or the fall.
+    * ``terminated`` (``termination="fall"``): a fall only, so that an
+      episode runs the whole sequence unless the humanoid falls (what
+      "whole sequences" are measured under).
+    * What a fall is (``root="free"`` only), :mod:`envs.falls`: with
+      ``fall="height"`` (v0-v2) the pelvis below half its reference height;
+      with ``fall="contact"`` (v3) also a body other than the feet touching
+      the floor, or the torso (thorax) tilted more than ``max_torso_tilt``
+      (0.7 rad) from the reference's torso. ``info["fall_reason"]`` says
+      which (``""``, ``"height"``, ``"torso"``, ``"contact:<body>"``).
       (The folded humanoid above has a mean joint error of 0.02 rad: v0 lets it go on.)
     * ``truncated``: the reference runs out (K frames must remain ahead).
 
@@ -161,7 +172,8 @@ class TrackingEnv(gym.Env):
     the errors of :func:`~envs.tracking_errors.tracking_errors`:
     ``joint_error``, ``body_error`` (root-relative, m), ``body_error_global``,
     ``max_body_error``, ``root_position_error``, ``root_orientation_error``,
-    ``termination_error`` and ``looks_right`` (every body within 10 cm, root-relative).
+    ``termination_error`` and ``looks_right`` (every body within 10 cm, root-relative);
+    ``fall_reason`` and ``torso_tilt`` (rad, the thorax's up axis against the reference's).
 
     ## Arguments
 
@@ -178,6 +190,8 @@ class TrackingEnv(gym.Env):
     | ``termination`` | str | ``"joint"`` (v1: ``"pose"``) | what ends an episode (above) |
     | ``max_pose_error`` | float | ``0.05`` | pose error that ends an episode (``"pose"``) |
     | ``max_joint_error`` | float | ``0.6`` | mean joint error (rad) that ends an episode (``"joint"``) |
+    | ``fall`` | str | ``"height"`` (v3: ``"contact"``) | what a fall is (below) |
+    | ``max_torso_tilt`` | float | ``0.7`` | rad of torso tilt that is a fall (``fall="contact"``) |
     | ``reachable`` | bool | ``False`` (v1: ``True``) | clip the reference's hinges to the joint ranges |
     | ``balance`` | tuple of float | ``None`` | balance reflex gains, 2 or 4 (below) |
     | ``action_filter`` | float | ``0.0`` | low-pass on the action offsets (below) |
@@ -224,6 +238,10 @@ class TrackingEnv(gym.Env):
 
     ## Version history
 
+    * v3: v2 with ``fall="contact"``: with the root free, a body other than
+      the feet on the floor or the torso tilted past 0.7 rad from the
+      reference's is a fall (v2 let a humanoid folded 46 degrees at the
+      waist go on).
     * v2: v1 with ``feedforward=True`` (the motors damp towards the
       reference's joint speed and hold against the joint springs); the
       CLI's ``train-tracker`` trains on it by default.
@@ -262,6 +280,8 @@ class TrackingEnv(gym.Env):
         max_joint_error: float = 0.6,
         termination: str = "joint",
         max_pose_error: float = 0.05,
+        fall: str = "height",
+        max_torso_tilt: float = DEFAULT_MAX_TORSO_TILT,
         reachable: bool = False,
         balance: tuple[float, float] | None = None,
         action_filter: float = 0.0,
@@ -274,8 +294,13 @@ class TrackingEnv(gym.Env):
             raise ValueError(f"root must be 'free' or 'fixed', got {root!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if termination not in ("joint", "pose"):
-            raise ValueError(f"termination must be 'joint' (v0) or 'pose' (v1), got {termination!r}")
+        if termination not in TERMINATIONS:
+            raise ValueError(
+                f"termination must be 'joint' (v0), 'pose' (v1) or 'fall' (whole sequences), "
+                f"got {termination!r}"
+            )
+        if fall not in FALL_RULES:
+            raise ValueError(f"fall must be 'height' (v0-v2) or 'contact' (v3), got {fall!r}")
         for name, v in (
             ("lookahead", lookahead),
             ("rate", rate),
@@ -330,6 +355,7 @@ class TrackingEnv(gym.Env):
         self.model = position_controlled_model(float(kp_scale), 1.0, self.model_timestep, self.feedforward)
         self.data = mujoco.MjData(self.model)
         self._scratch = mujoco.MjData(self.model)
+        self.fall_rule = FallRule(self.model, fall, max_torso_tilt)
         self._lo, self._hi = self.model.jnt_range[1:].T.copy()
         # actuator i drives hinge _hinge[i] (the XML lists actuators in another order than joints)
         self._hinge = self.model.jnt_qposadr[self.model.actuator_trnid[:, 0]] - 7
@@ -397,6 +423,7 @@ class TrackingEnv(gym.Env):
         # the balance reflex's reference: the CoM's offset from the ankles, forward and to the side
         lean, rate = np.zeros((T, 2)), np.zeros((T, 2))
         world = np.zeros((T, self.model.nbody - 1, 3))
+        torso_up = np.zeros((T, 3))
         local = np.zeros_like(world)
         for t in range(T):
             d.qpos[:] = q[t]
@@ -405,6 +432,7 @@ class TrackingEnv(gym.Env):
             world[t], local[t] = body_positions(self.model, d)
             ee[t] = d.xpos[self._ee] - d.xpos[1]
             com[t] = d.subtree_com[1]
+            torso_up[t] = self.fall_rule.torso_up(d)
             heading = _heading(d.xmat[1])
             axes = np.stack([heading, [-heading[1], heading[0], 0.0]])
             lean[t] = axes @ (com[t] - d.xpos[self._ankles].mean(0))
@@ -413,7 +441,7 @@ class TrackingEnv(gym.Env):
         rate[-1] = rate[-2]
         return {
             "motion": m, "q": q, "qvel": qvel, "ee": ee, "com": com, "feat": pose_features(m).values,
-            "lean": lean, "lean_rate": rate, "world": world, "local": local,
+            "lean": lean, "lean_rate": rate, "world": world, "local": local, "torso_up": torso_up,
         }  # fmt: skip
 
     def _use(self, i: int) -> None:
@@ -423,6 +451,7 @@ class TrackingEnv(gym.Env):
         self._ref_feat = pk["feat"]
         self._ref_lean, self._ref_lean_rate = pk["lean"], pk["lean_rate"]
         self._ref_world, self._ref_local = pk["world"], pk["local"]
+        self._ref_torso_up = pk["torso_up"]
         self._last = self.reference.n_frames - 1 - self.lookahead
         self.reference_index = i
 
@@ -509,11 +538,16 @@ class TrackingEnv(gym.Env):
         terms, err = self._reward_terms()
         reward = float(sum(REWARD_WEIGHTS[k] * v for k, v in terms.items()))
         errors = self.tracking_errors()
-        fell = self.root == "free" and self.data.qpos[2] < 0.5 * self._ref_q[t1, 2]
+        reason, tilt = self.fall_rule.check(self.data, self._ref_q[t1, 2], self._ref_torso_up[t1])
+        if self.root != "free":
+            reason = ""  # a pinned pelvis cannot fall (a hand may touch the floor in a squat)
+        fell = bool(reason)
         if self.termination == "pose":
             off = errors["termination_error"] > self.max_pose_error
-        else:
+        elif self.termination == "joint":
             off = err > self.max_joint_error
+        else:
+            off = False
         terminated = bool(off or fell)
         truncated = bool(not terminated and self._t >= self._last)
         self._done = terminated or truncated
@@ -524,7 +558,9 @@ class TrackingEnv(gym.Env):
             **{f"reward_{k}": v for k, v in terms.items()},
             "mean_joint_error": err,
             **errors,
-            "fell": bool(fell),
+            "fell": fell,
+            "fall_reason": reason,
+            "torso_tilt": tilt,
         }
         return self._obs(), reward, terminated, truncated, info
 
@@ -534,14 +570,37 @@ class TrackingEnv(gym.Env):
         :func:`~envs.tracking_errors.tracking_errors` (joint, body positions
         root-relative and global, root, dm_control's termination error, looks right).
         """
-        d = self._scratch  # a copy: measuring the errors changes nothing in the simulation
-        d.qpos[:] = self.data.qpos
+        return self.pose_errors(self.data.qpos, self._t)  # on a copy: the simulation is untouched
+
+    def pose_errors(self, qpos: np.ndarray, t: int) -> dict[str, float]:
+        """The errors of any pose against the reference's frame ``t``; the simulation is untouched.
+
+        Parameters
+        ----------
+        qpos : ndarray, shape (63,)
+        t : int
+            A frame of the reference as this episode tracks it.
+
+        Returns
+        -------
+        dict
+            As :meth:`tracking_errors`.
+        """
+        d = self._scratch
+        d.qpos[:] = qpos
         mujoco.mj_kinematics(self.model, d)
         world, local = body_positions(self.model, d)
-        t = self._t
-        return tracking_errors(
-            self.data.qpos, world, local, self._ref_q[t], self._ref_world[t], self._ref_local[t]
-        )
+        return tracking_errors(qpos, world, local, self._ref_q[t], self._ref_world[t], self._ref_local[t])
+
+    def pose_fall(self, qpos: np.ndarray, t: int) -> str:
+        """The fall rule's kinematic part on a pose set by hand: ``""``, ``"height"`` or ``"torso"``.
+
+        Contacts need a physics step, so they are not read.
+        """
+        d = self._scratch
+        d.qpos[:] = qpos
+        mujoco.mj_kinematics(self.model, d)
+        return self.fall_rule.check(d, self._ref_q[t, 2], self._ref_torso_up[t], contacts=False)[0]
 
     def _reflex(self) -> tuple[float, float]:
         """The balance reflex's actions: for the ankle pitches and for the hip rolls.

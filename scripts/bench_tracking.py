@@ -4,8 +4,11 @@ Held-out references: ``--sequences`` sequences of ``--length`` primitives
 sampled from the learner's upper HMM with a seed not used in training
 (each at least 5 s). For each policy folder given (and the PD-only
 baselines, zero offsets, with and without the motors' feedforward and the
-policies' reflex) and its root, under Tracking-v1's termination (the
-pose error, ``--max-pose-error``; ``--termination joint`` for v0's): mean
+policies' reflex, and the do-nothing baseline, the first pose held) and its
+root, under Tracking-v1's termination (the pose error, ``--max-pose-error``;
+``--termination joint`` for v0's, ``fall`` for whole sequences) and
+Tracking-v3's fall rule (``--fall height`` for v0-v2's): the fraction of
+each sequence reached and, over the frames reached, the mean
 per-body position error (cm, root-relative and global), root position (cm)
 and orientation (deg) error, joint error (rad), the share of frames with
 every body within 10 cm of the reference ("looks right"), normalised
@@ -26,7 +29,7 @@ import sys
 import time
 from pathlib import Path
 
-from agents.tracker import NumpyPolicy, ZeroPolicy, env_settings, evaluate, sequence_accuracy
+from agents.tracker import NumpyPolicy, ZeroPolicy, env_settings, evaluate, frozen_pose, sequence_accuracy
 from agents.tracker_job import references, seen_in_training, summary_line
 from hhmm_gym.runs import dumps_json
 
@@ -39,7 +42,16 @@ def main() -> None:
     ap.add_argument("--length", type=int, default=8)
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument(
-        "--termination", choices=["pose", "joint"], default="pose", help="v1 (pose) or v0 (joint)"
+        "--termination",
+        choices=["pose", "joint", "fall"],
+        default="pose",
+        help="v1 (pose), v0 (joint) or whole sequences (fall: only a fall ends an episode)",
+    )
+    ap.add_argument(
+        "--fall",
+        choices=["contact", "height"],
+        default="contact",
+        help="what a fall is, root free: contact (Tracking-v3, the default) or height (v0-v2)",
     )
     ap.add_argument("--max-pose-error", type=float, default=0.05, help="v1's termination threshold")
     ap.add_argument("--json")
@@ -75,7 +87,7 @@ def main() -> None:
         cands += [pd(kp, ff, b) for kp, b in reflexes for ff in (False, True)]
         for name, steps, pol, env in cands + mine:
             t0 = time.perf_counter()
-            ends = {"termination": args.termination, "max_pose_error": args.max_pose_error}
+            ends = {"termination": args.termination, "max_pose_error": args.max_pose_error, "fall": args.fall}
             res = evaluate(pol, refs, root, record=True, **env, **ends)
             executed = res.pop("executed")
             res.pop("step_errors"), res.pop("tracked_references")
@@ -86,6 +98,10 @@ def main() -> None:
                 res["training_steps"] = steps
             out["results"][f"{root}:{name}"] = res
             print(f"root={root:5s} {name:32s} {summary_line(res)}")
+        ends = {"termination": args.termination, "max_pose_error": args.max_pose_error, "fall": args.fall}
+        res = frozen_pose(refs, root, **ends)  # the do-nothing baseline, under the same rules
+        out["results"][f"{root}:frozen_pose"] = res
+        print(f"root={root:5s} {'frozen_pose':32s} {summary_line(res)}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(dumps_json(out, indent=2))

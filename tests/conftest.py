@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
+import os
 
-from hhmm_gym.hmm import GaussianHMM
+# Headless rendering (as ``import envs`` sets it), before any test module imports mujoco: MuJoCo
+# picks its GL backend on first import, so a test file importing mujoco before envs broke rendering.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from hhmm_gym.hmm import GaussianHMM  # noqa: E402
 
 
 def random_model(

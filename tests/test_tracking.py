@@ -429,7 +429,9 @@ def test_a_run_saved_before_tracking_v1_resumes_and_exports_with_v0_rules():
     assert cfg.feedforward is False and config_from_saved({**old, "termination": "pose"}).feedforward is False
     assert TrackerConfig().feedforward is True
     ff = make_env(refs, "fixed", 0, feedforward=True)()
-    assert ff.spec.id == "hhmm_gym/Tracking-v2" and ff.unwrapped.feedforward
+    # Tracking-v3 with v2's fall rule: v2 step for step (without the outdated-version warning)
+    assert ff.spec.id == "hhmm_gym/Tracking-v3" and ff.unwrapped.feedforward
+    assert ff.unwrapped.fall_rule.rule == "height"
 
 
 def test_training_sequences_differ_from_each_other_and_from_validation(learner, tmp_path):

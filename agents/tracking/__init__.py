@@ -4,12 +4,12 @@
 * :mod:`.policy`: :class:`NumpyPolicy` (pickle-free export), :class:`ZeroPolicy`, :func:`export`,
   :func:`export_checkpoint`, :func:`save_sb3`, :func:`load_sb3`, :func:`load_vecnormalize`, :func:`to_sb3`;
 * :mod:`.training`: :func:`train`, :func:`plot_curve` (callbacks in :mod:`.callbacks`);
-* :mod:`.evaluation`: :func:`evaluate`;
+* :mod:`.evaluation`: :func:`evaluate`, :func:`frozen_pose` (the do-nothing baseline);
 * :mod:`.metrics`: :func:`recognised_sequence`, :func:`sequence_accuracy`, :func:`edit_distance`.
 """
 
 from .config import TrackerConfig, config_from_saved, env_settings, make_env
-from .evaluation import evaluate
+from .evaluation import evaluate, frozen_pose
 from .metrics import edit_distance, recognised_sequence, sequence_accuracy
 from .policy import (
     POLICY_FORMAT,
@@ -37,6 +37,7 @@ __all__ = [
     "evaluate",
     "export",
     "export_checkpoint",
+    "frozen_pose",
     "load_sb3",
     "load_vecnormalize",
     "make_env",

@@ -34,7 +34,11 @@ class TrackerConfig:
     error, clipped, 300-step episodes) by default, on Tracking-v2 with
     ``feedforward`` (the default) and v1 without, Tracking-v0 (episodes
     end on the mean joint error or a fall, to the end of the reference)
-    with ``termination="joint"``. :func:`config_from_saved` gives runs saved
+    with ``termination="joint"``. ``fall``: what a fall is with the root
+    free (:mod:`envs.falls`): ``"height"`` (Tracking-v2's, the default, what the
+    committed policies trained under) or ``"contact"`` (Tracking-v3's: a body
+    other than the feet on the floor, or the torso tilted past 0.7 rad from
+    the reference's). :func:`config_from_saved` gives runs saved
     before these existed the v0 settings they trained with. ``ent_coef``: the
     entropy bonus (None: the algorithm's default, 0 for PPO and "auto" for
     SAC). ``tensorboard_log``: a folder for SB3's TensorBoard logs (needs
@@ -65,6 +69,7 @@ class TrackerConfig:
     termination: str = "pose"
     max_pose_error: float = 0.05
     reachable: bool = True
+    fall: str = "height"
     ent_coef: float | None = None
     tensorboard_log: str | None = None
 
@@ -75,6 +80,8 @@ class TrackerConfig:
             raise ValueError(f"algo must be 'ppo' or 'sac', got {self.algo!r}")
         if self.termination not in ("pose", "joint"):
             raise ValueError(f"termination must be 'pose' (v1) or 'joint' (v0), got {self.termination!r}")
+        if self.fall not in ("height", "contact"):
+            raise ValueError(f"fall must be 'height' (v2) or 'contact' (v3), got {self.fall!r}")
         if not self.net or any(int(n) < 1 for n in self.net):
             raise ValueError(f"net must be a list of layer widths >= 1, got {self.net!r}")
 
@@ -93,6 +100,7 @@ class TrackerConfig:
             "termination": self.termination,
             "max_pose_error": self.max_pose_error,
             "reachable": self.reachable,
+            "fall": self.fall,
         }
 
     def check_tensorboard(self) -> None:
@@ -145,8 +153,11 @@ def make_env(
     max_pose_error: float = 0.05,
     reachable: bool = True,
     feedforward: bool = False,
+    fall: str = "height",
 ):
-    """A picklable factory of ``Tracking-v2`` (``Tracking-v1`` without feedforward) over ``references``.
+    """A picklable factory of ``Tracking-v3`` (``Tracking-v1`` without feedforward) over ``references``.
+
+    Tracking-v3 with ``fall="height"`` is Tracking-v2, step for step.
 
     For SubprocVecEnv. ``Tracking-v0`` (no step limit) when ``termination="joint"``, as a run
     trained on v0's rule had.
@@ -159,7 +170,7 @@ def make_env(
         import envs  # noqa: F401
 
         env = gym.make(
-            ("hhmm_gym/Tracking-v2" if feedforward else "hhmm_gym/Tracking-v1")
+            ("hhmm_gym/Tracking-v3" if feedforward else "hhmm_gym/Tracking-v1")
             if termination == "pose"
             else "hhmm_gym/Tracking-v0",
             references=references,
@@ -171,6 +182,7 @@ def make_env(
             termination=termination,
             max_pose_error=max_pose_error,
             reachable=reachable,
+            fall=fall,
         )
         env = RecordEpisodeStatistics(env)
         env.reset(seed=seed)

@@ -45,7 +45,14 @@ def evaluate(
         root-relative), ``body_error_global_cm``, ``root_position_error_cm``,
         ``root_orientation_error_deg``, ``looks_right`` (fraction of frames
         with every body within 10 cm of the reference, root-relative); and
-        ``normalised_episode_length`` (steps survived / steps possible),
+        ``normalised_episode_length`` (steps survived / steps possible: the
+        fraction of the sequence reached, to read beside every average, which
+        is over the frames reached), ``looks_right_of_sequence`` (frames that
+        look right / frames of the sequence: frames not reached count as
+        wrong), ``fall_reasons`` (per episode, ``""`` when it did not fall,
+        :mod:`envs.falls`), ``applied_force_max`` (the largest
+        ``qfrc_applied`` or ``xfrc_applied`` entry of any step: 0, no force
+        acts but the motors'),
         ``normalised_return`` (return / steps possible; 1 is perfect
         tracking), ``falls``, ``terminated`` (episodes ended early: a fall or
         the pose error past the limit), per-episode lists, and with
@@ -61,6 +68,7 @@ def evaluate(
     env = TrackingEnv(references=references, root=root, **rules)
     sums = {k: [] for _, k, _ in ERRORS}
     lengths, returns, falls, ended, executed, step_errors, tracked = [], [], 0, 0, [], [], []
+    whole, reasons, applied = [], [], 0.0
     n = len(references) if episodes is None else min(episodes, len(references))
     bar = None
     if progress:
@@ -70,11 +78,17 @@ def evaluate(
     for i in range(n):
         obs, _ = env.reset(seed=i, options={"reference": i, "start": start})
         possible = env.last_frame - start
-        ret, steps, qs = 0.0, 0, [env.data.qpos.copy()]
+        ret, steps, qs, right = 0.0, 0, [env.data.qpos.copy()], 0.0
         while True:
             obs, r, term, trunc, info = env.step(policy(obs))
             ret += r
             steps += 1
+            right += info["looks_right"]
+            applied = max(
+                applied,
+                float(np.abs(env.data.qfrc_applied).max()),
+                float(np.abs(env.data.xfrc_applied).max()),
+            )
             for key, name, scale in ERRORS:
                 sums[name].append(info[key] * scale)
             if record:
@@ -82,8 +96,10 @@ def evaluate(
             if term or trunc:
                 falls += int(info["fell"])
                 ended += int(term)
+                reasons.append(info["fall_reason"])
                 break
         lengths.append(steps / possible)
+        whole.append(right / possible)
         returns.append(ret / possible)
         if record:
             executed.append(np.array(qs))
@@ -96,12 +112,16 @@ def evaluate(
     res = {
         **{name: float(np.mean(v)) for name, v in sums.items()},
         "normalised_episode_length": float(np.mean(lengths)),
+        "looks_right_of_sequence": float(np.mean(whole)),
         "normalised_return": float(np.mean(returns)),
         "falls": falls,
         "terminated": ended,
         "episodes": n,
         "termination": env.termination,
         "max_pose_error": env.max_pose_error,
+        "fall": env.fall_rule.rule,
+        "fall_reasons": reasons,
+        "applied_force_max": applied,
         "episode_lengths": lengths,
         "episode_returns": returns,
     }
@@ -110,3 +130,66 @@ def evaluate(
         res["tracked_references"] = tracked
         res["step_errors"] = step_errors
     return res
+
+
+def frozen_pose(references: list[Motion], root: str, start: int = 0, **env) -> dict:
+    """The do-nothing baseline: the reference's first pose held still, scored by :func:`evaluate`'s rules.
+
+    No physics: the pose of frame ``start`` is compared with every later
+    frame as the env tracks the reference (on the floor, clipped to the joint
+    ranges), and an "episode" ends where the env's rule would end it on that
+    pose: ``termination="pose"``, the pose error past ``max_pose_error``;
+    ``"joint"``, the mean joint error past ``max_joint_error``; and, with the
+    root free, the kinematic part of the fall rule (the pelvis's height and,
+    with ``fall="contact"``, the torso's tilt from the reference's). Much of a
+    generated sequence is standing, so this lasts a good part of it: a
+    tracker must beat it to be tracking.
+
+    Returns
+    -------
+    dict
+        The keys of :func:`evaluate` that a pose without physics has
+        (the errors, ``looks_right``, ``normalised_episode_length``,
+        ``looks_right_of_sequence``, ``falls``, ``terminated``, ``episodes``,
+        ``episode_lengths``).
+    """
+    from envs import TrackingEnv
+
+    rules = {"termination": "pose", "max_pose_error": 0.05, "reachable": True, **env}
+    env = TrackingEnv(references=references, root=root, **rules)
+    sums = {k: [] for _, k, _ in ERRORS}
+    lengths, whole, falls, ended = [], [], 0, 0
+    for i in range(len(references)):
+        env.reset(seed=i, options={"reference": i, "start": start})
+        held = env.reference_qpos[start]
+        possible = env.last_frame - start
+        steps, right = 0, 0.0
+        for t in range(start + 1, env.last_frame + 1):
+            info = env.pose_errors(held, t)
+            steps += 1
+            right += info["looks_right"]
+            for key, name, scale in ERRORS:
+                sums[name].append(info[key] * scale)
+            fell = root == "free" and bool(env.pose_fall(held, t))
+            if env.termination == "pose":
+                off = info["termination_error"] > env.max_pose_error
+            elif env.termination == "joint":
+                off = info["joint_error"] > env.max_joint_error
+            else:
+                off = False
+            if fell or off:
+                falls += int(fell)
+                ended += 1
+                break
+        lengths.append(steps / possible)
+        whole.append(right / possible)
+    return {
+        **{name: float(np.mean(v)) for name, v in sums.items()},
+        "normalised_episode_length": float(np.mean(lengths)),
+        "looks_right_of_sequence": float(np.mean(whole)),
+        "falls": falls,
+        "terminated": ended,
+        "episodes": len(references),
+        "termination": env.termination,
+        "episode_lengths": lengths,
+    }

@@ -1,7 +1,7 @@
 """The ``hhmm-gym`` command line.
 
 Subcommands: ``learn`` (the main job), ``generate``, ``evaluate-generation``,
-``monitor``, ``train-tracker``, ``evaluate`` and ``sweep``; each says what it does and
+``monitor``, ``train-tracker``, ``distill-tracker``, ``evaluate`` and ``sweep``; each says what it does and
 what it writes in its ``--help``. This module sits above everything else
 (``agents`` -> ``envs`` -> ``hhmm_gym``) and only wires the subcommands
 together: each lives with the code it runs.
@@ -20,6 +20,7 @@ import sys
 import hhmm_gym
 from hhmm_gym.runs import RunFolderError, drop_empty_run_dirs
 
+from .distill_job import add_parser as add_distill
 from .generate_job import add_generate_parser
 from .generation_job import add_parser as add_generation
 from .job import add_parser as add_learn
@@ -84,6 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_generation(sub)
     add_monitor(sub)
     add_tracking(sub)
+    add_distill(sub)
     add_sweep(sub)
     return parser
 

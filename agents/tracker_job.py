@@ -16,7 +16,9 @@ from hhmm_gym.runs import JobError, command_settings, dumps_json, new_run_dir, o
 
 from .options import at_least, check_seed, existing_file
 from .tracker import (
+    MPCConfig,
     NumpyPolicy,
+    SamplingMPC,
     TrackerConfig,
     ZeroPolicy,
     config_from_saved,
@@ -247,6 +249,12 @@ def add_parsers(sub) -> None:
         action="store_true",
         help="run whole sequences: only a fall ends an episode (default: also the pose error past 0.05)",
     )
+    e.add_argument(
+        "--mpc",
+        action="store_true",
+        help="also run the model-predictive tracker (SamplingMPC, the teacher of distill-tracker; with the "
+        "root free only, on Tracking-v3's physics; slow: about a quarter of real time)",
+    )
     e.add_argument("--video", action="store_true", help="write evaluation.mp4")
     e.add_argument("--out", help="run folder (default runs/eval-<time>; the policy folder is never written)")
     e.set_defaults(func=run_evaluate)
@@ -465,6 +473,12 @@ def run_evaluate(args: argparse.Namespace) -> int:
     ]
     if env["balance"]:
         runs.append(("reflex_only", ZeroPolicy(), env))
+    if args.mpc:
+        if root != "free":
+            raise JobError("--mpc plans for the free root (--root free)")
+        teacher = MPCConfig(**{k: v for k, v in policy.meta.get("teacher", {}).items() if k != "kind"})
+        v3 = {**env, "balance": teacher.reflex, "feedforward": True, "integrator": "implicitfast"}
+        runs.append(("mpc", SamplingMPC(teacher), v3))
     for name, pol, settings in runs:
         res = evaluate(pol, refs, root, record=True, **settings, **rules, progress=name)
         executed, tracked = res.pop("executed"), res.pop("tracked_references")

@@ -9,7 +9,9 @@
   reference's joint speed and hold against the joint springs).
   ``hhmm_gym/Tracking-v3``: v2 with the fall rule of :mod:`envs.falls`
   (``fall="contact"``: with the root free, a body other than the feet on
-  the floor, or the torso tilted 0.7 rad from the reference's, is a fall).
+  the floor, or the torso tilted 0.7 rad from the reference's, is a fall) and
+  MuJoCo's implicit-fast integrator (under v2's Euler steps the spine's motors
+  chatter between their torque limits).
   ``hhmm_gym/Tracking-v0``: the first version, ending on the mean joint
   error alone.
 
@@ -54,14 +56,14 @@ def register() -> None:
                 "reachable": True,
                 "feedforward": True,
                 "fall": "contact",
+                "integrator": "implicitfast",
             },
         ),
     ):
         env_id = f"hhmm_gym/{name}"
         if env_id not in gym.registry:
-            steps = (
-                300 if name in ("Tracking-v1", "Tracking-v2", "Tracking-v3") else None
-            )  # 10 s at 30 Hz per episode
+            limited = ("Tracking-v1", "Tracking-v2", "Tracking-v3")
+            steps = 300 if name in limited else None  # 10 s at 30 Hz per episode
             gym.register(id=env_id, entry_point=entry, kwargs=kwargs, max_episode_steps=steps)
 
 

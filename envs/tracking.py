@@ -23,11 +23,19 @@ from .tracking_errors import body_positions, tracking_errors
 END_EFFECTORS = ("lhand", "rhand", "lfoot", "rfoot", "head")
 REWARD_WEIGHTS = {"pose": 0.65, "velocity": 0.1, "end_effector": 0.15, "com": 0.1}
 REWARD_SCALES = {"pose": 2.0, "velocity": 0.1, "end_effector": 40.0, "com": 10.0}
+INTEGRATORS = {
+    "euler": mujoco.mjtIntegrator.mjINT_EULER,
+    "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+}
 
 
 @functools.lru_cache(maxsize=8)
 def position_controlled_model(
-    kp_scale: float = 1.0, damping_ratio: float = 1.0, timestep: float | None = None, wide_ctrl: bool = False
+    kp_scale: float = 1.0,
+    damping_ratio: float = 1.0,
+    timestep: float | None = None,
+    wide_ctrl: bool = False,
+    integrator: str = "euler",
 ) -> mujoco.MjModel:
     """dm_control's CMU humanoid with its 56 torque motors turned into PD position actuators.
 
@@ -45,7 +53,18 @@ def position_controlled_model(
     * force limited to ``+/- g_j``; target range = joint range (with
       ``wide_ctrl``, the joint range widened by its width on each side, for
       targets shifted by a feedforward torque: the force limit still holds);
-    * ``timestep`` (s) replaces the model's own (0.002 s) when given.
+    * ``timestep`` (s) replaces the model's own (0.002 s) when given;
+    * ``integrator``: ``"euler"`` (the model's own, Tracking-v0 to v2) or
+      ``"implicitfast"`` (v3). MuJoCo's Euler integrates the actuators'
+      damping ``kv`` explicitly; at the spine, three light bodies in series,
+      ``kv dt`` exceeds what their inertia can take and the motors chatter
+      between their torque limits: holding a still standing pose with the
+      root fixed, every spine motor is saturated in every step, the spine's
+      joint speeds swing with a standard deviation of 2.2 rad/s, and with
+      the root free the torso folds. ``implicitfast`` integrates that
+      damping implicitly (MuJoCo's advice for position actuators with
+      ``kv``): no motor saturates on the still pose, and the fixed-root
+      humanoid holds it to 0.0 cm.
 
     Cached per process (do not modify the returned model).
     """
@@ -75,7 +94,16 @@ def position_controlled_model(
         act.forcerange = [-gear, gear]
     if timestep is not None:
         spec.option.timestep = float(timestep)
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator must be one of {tuple(INTEGRATORS)}, got {integrator!r}")
+    spec.option.integrator = INTEGRATORS[integrator]
     return spec.compile()
+
+
+INTEGRATORS = {
+    "euler": mujoco.mjtIntegrator.mjINT_EULER,
+    "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+}
 
 
 # Bounds that keep one step() short: frames per second the physics runs whole substeps of, and
@@ -191,6 +219,7 @@ class TrackingEnv(gym.Env):
     | ``max_pose_error`` | float | ``0.05`` | pose error that ends an episode (``"pose"``) |
     | ``max_joint_error`` | float | ``0.6`` | mean joint error (rad) that ends an episode (``"joint"``) |
     | ``fall`` | str | ``"height"`` (v3: ``"contact"``) | what a fall is (below) |
+    | ``integrator`` | str | ``"euler"`` (v3: ``"implicitfast"``) | MuJoCo's integrator (below) |
     | ``max_torso_tilt`` | float | ``0.7`` | rad of torso tilt that is a fall (``fall="contact"``) |
     | ``reachable`` | bool | ``False`` (v1: ``True``) | clip the reference's hinges to the joint ranges |
     | ``balance`` | tuple of float | ``None`` | balance reflex gains, 2 or 4 (below) |
@@ -241,7 +270,9 @@ class TrackingEnv(gym.Env):
     * v3: v2 with ``fall="contact"``: with the root free, a body other than
       the feet on the floor or the torso tilted past 0.7 rad from the
       reference's is a fall (v2 let a humanoid folded 46 degrees at the
-      waist go on).
+      waist go on); and ``integrator="implicitfast"``: under v2's Euler
+      steps the spine's motors chatter between their torque limits
+      (:func:`position_controlled_model`).
     * v2: v1 with ``feedforward=True`` (the motors damp towards the
       reference's joint speed and hold against the joint springs); the
       CLI's ``train-tracker`` trains on it by default.
@@ -282,6 +313,7 @@ class TrackingEnv(gym.Env):
         max_pose_error: float = 0.05,
         fall: str = "height",
         max_torso_tilt: float = DEFAULT_MAX_TORSO_TILT,
+        integrator: str = "euler",
         reachable: bool = False,
         balance: tuple[float, float] | None = None,
         action_filter: float = 0.0,
@@ -352,7 +384,12 @@ class TrackingEnv(gym.Env):
         self.substeps = max(1, int(round(1.0 / (self.rate * base))))
         self.model_timestep = 1.0 / (self.rate * self.substeps)
         self.feedforward = bool(feedforward)
-        self.model = position_controlled_model(float(kp_scale), 1.0, self.model_timestep, self.feedforward)
+        if integrator not in INTEGRATORS:
+            raise ValueError(f"integrator must be 'euler' (v0-v2) or 'implicitfast' (v3), got {integrator!r}")
+        self.integrator = integrator
+        self.model = position_controlled_model(
+            float(kp_scale), 1.0, self.model_timestep, self.feedforward, integrator
+        )
         self.data = mujoco.MjData(self.model)
         self._scratch = mujoco.MjData(self.model)
         self.fall_rule = FallRule(self.model, fall, max_torso_tilt)
@@ -433,7 +470,7 @@ class TrackingEnv(gym.Env):
             ee[t] = d.xpos[self._ee] - d.xpos[1]
             com[t] = d.subtree_com[1]
             torso_up[t] = self.fall_rule.torso_up(d)
-            heading = _heading(d.xmat[1])
+            heading = pelvis_heading(d.xmat[1])
             axes = np.stack([heading, [-heading[1], heading[0], 0.0]])
             lean[t] = axes @ (com[t] - d.xpos[self._ankles].mean(0))
             if t > 0:
@@ -614,7 +651,7 @@ class TrackingEnv(gym.Env):
         """
         m, d = self.model, self.data
         mujoco.mj_subtreeVel(m, d)
-        heading = _heading(d.xmat[1])
+        heading = pelvis_heading(d.xmat[1])
         side = np.array([-heading[1], heading[0], 0.0])
         offset = d.subtree_com[1] - d.xpos[self._ankles].mean(0)
         t = self._t
@@ -677,7 +714,7 @@ class TrackingEnv(gym.Env):
             self._renderer = None
 
 
-def _heading(xmat: np.ndarray) -> np.ndarray:
+def pelvis_heading(xmat: np.ndarray) -> np.ndarray:
     """The pelvis's forward axis (z in the CMU model) in the floor plane, unit length, shape (3,)."""
     h = np.asarray(xmat).reshape(3, 3)[:, 2].copy()
     h[2] = 0.0

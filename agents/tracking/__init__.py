@@ -5,12 +5,14 @@
   :func:`export_checkpoint`, :func:`save_sb3`, :func:`load_sb3`, :func:`load_vecnormalize`, :func:`to_sb3`;
 * :mod:`.training`: :func:`train`, :func:`plot_curve` (callbacks in :mod:`.callbacks`);
 * :mod:`.evaluation`: :func:`evaluate`, :func:`frozen_pose` (the do-nothing baseline);
+* :mod:`.mpc`: :class:`SamplingMPC`, :class:`MPCConfig` (model-predictive tracking, no learning);
 * :mod:`.metrics`: :func:`recognised_sequence`, :func:`sequence_accuracy`, :func:`edit_distance`.
 """
 
 from .config import TrackerConfig, config_from_saved, env_settings, make_env
 from .evaluation import evaluate, frozen_pose
 from .metrics import edit_distance, recognised_sequence, sequence_accuracy
+from .mpc import MPCConfig, SamplingMPC
 from .policy import (
     POLICY_FORMAT,
     POLICY_VERSION,
@@ -28,7 +30,9 @@ from .training import plot_curve, train
 __all__ = [
     "POLICY_FORMAT",
     "POLICY_VERSION",
+    "MPCConfig",
     "NumpyPolicy",
+    "SamplingMPC",
     "TrackerConfig",
     "ZeroPolicy",
     "config_from_saved",

@@ -38,7 +38,9 @@ class TrackerConfig:
     free (:mod:`envs.falls`): ``"height"`` (Tracking-v2's, the default, what the
     committed policies trained under) or ``"contact"`` (Tracking-v3's: a body
     other than the feet on the floor, or the torso tilted past 0.7 rad from
-    the reference's). :func:`config_from_saved` gives runs saved
+    the reference's). ``integrator``: MuJoCo's, ``"euler"`` (v2's, what the
+    committed PPO policies trained under) or ``"implicitfast"`` (v3's: under
+    Euler steps the spine's motors chatter). :func:`config_from_saved` gives runs saved
     before these existed the v0 settings they trained with. ``ent_coef``: the
     entropy bonus (None: the algorithm's default, 0 for PPO and "auto" for
     SAC). ``tensorboard_log``: a folder for SB3's TensorBoard logs (needs
@@ -70,6 +72,7 @@ class TrackerConfig:
     max_pose_error: float = 0.05
     reachable: bool = True
     fall: str = "height"
+    integrator: str = "euler"
     ent_coef: float | None = None
     tensorboard_log: str | None = None
 
@@ -80,6 +83,10 @@ class TrackerConfig:
             raise ValueError(f"algo must be 'ppo' or 'sac', got {self.algo!r}")
         if self.termination not in ("pose", "joint"):
             raise ValueError(f"termination must be 'pose' (v1) or 'joint' (v0), got {self.termination!r}")
+        if self.integrator not in ("euler", "implicitfast"):
+            raise ValueError(
+                f"integrator must be 'euler' (v2) or 'implicitfast' (v3), got {self.integrator!r}"
+            )
         if self.fall not in ("height", "contact"):
             raise ValueError(f"fall must be 'height' (v2) or 'contact' (v3), got {self.fall!r}")
         if not self.net or any(int(n) < 1 for n in self.net):
@@ -90,7 +97,7 @@ class TrackerConfig:
 
     def env(self) -> dict:
         """The physics settings of this run's env (``balance``, ``kp_scale``, ``action_filter``,
-        ``feedforward``)."""
+        ``feedforward``, ``integrator``)."""
         return env_settings({"config": self.to_dict()})
 
     def rules(self) -> dict:
@@ -131,7 +138,8 @@ def config_from_saved(saved: dict) -> TrackerConfig:
 def env_settings(meta: dict) -> dict:
     """The env's physics settings a policy was trained with, from its ``policy.json`` (or a run's config).
 
-    Policies from before these were recorded ran with ``kp_scale`` 1, no reflex and no feedforward.
+    Policies from before these were recorded ran with ``kp_scale`` 1, no reflex, no feedforward and
+    MuJoCo's Euler integrator.
     """
     cfg = meta.get("config", {})
     return {
@@ -139,6 +147,7 @@ def env_settings(meta: dict) -> dict:
         "kp_scale": float(cfg.get("kp_scale", 1.0)),
         "action_filter": float(cfg.get("action_filter", 0.0)),
         "feedforward": bool(cfg.get("feedforward", False)),
+        "integrator": str(cfg.get("integrator", "euler")),
     }
 
 
@@ -154,6 +163,7 @@ def make_env(
     reachable: bool = True,
     feedforward: bool = False,
     fall: str = "height",
+    integrator: str = "euler",
 ):
     """A picklable factory of ``Tracking-v3`` (``Tracking-v1`` without feedforward) over ``references``.
 
@@ -183,6 +193,7 @@ def make_env(
             max_pose_error=max_pose_error,
             reachable=reachable,
             fall=fall,
+            integrator=integrator,
         )
         env = RecordEpisodeStatistics(env)
         env.reset(seed=seed)

@@ -29,6 +29,11 @@ def evaluate(
 ) -> dict:
     """Run a policy from the first frame of each reference; its tracking figures.
 
+    ``policy``: a callable from an observation to an action; one with
+    ``bind(env)`` and ``reset()`` (a model-based controller,
+    :class:`~agents.tracking.mpc.SamplingMPC`) is bound to the env and reset
+    after each ``env.reset``.
+
     ``env``: :class:`~envs.TrackingEnv` arguments, with Tracking-v1's rules
     by default (``termination="pose"``, ``max_pose_error=0.05``,
     ``reachable=True``: every figure here is measured under them;
@@ -66,6 +71,8 @@ def evaluate(
 
     rules = {"termination": "pose", "max_pose_error": 0.05, "reachable": True, **env}
     env = TrackingEnv(references=references, root=root, **rules)
+    if hasattr(policy, "bind"):  # a model-based controller (SamplingMPC) plans in this env
+        policy.bind(env)
     sums = {k: [] for _, k, _ in ERRORS}
     lengths, returns, falls, ended, executed, step_errors, tracked = [], [], 0, 0, [], [], []
     whole, reasons, applied = [], [], 0.0
@@ -77,6 +84,8 @@ def evaluate(
         bar = tqdm(total=n, desc=progress, unit="sequence", leave=False)
     for i in range(n):
         obs, _ = env.reset(seed=i, options={"reference": i, "start": start})
+        if hasattr(policy, "bind"):
+            policy.reset()
         possible = env.last_frame - start
         ret, steps, qs, right = 0.0, 0, [env.data.qpos.copy()], 0.0
         while True:

@@ -1,4 +1,4 @@
-"""The fall rule of Tracking-v3 (``envs.falls``), whole-sequence episodes and the do-nothing baseline."""
+"""Tracking-v3: its integrator, its fall rule (``envs.falls``), whole sequences, the do-nothing baseline."""
 
 from __future__ import annotations
 
@@ -43,6 +43,9 @@ def test_v3_is_v2_with_the_contact_fall_rule_and_passes_both_checkers(short_moti
     env = gym.make("hhmm_gym/Tracking-v3", source="motion", motion=short_motion, root="free")
     u = env.unwrapped
     assert u.fall_rule.rule == "contact" and u.feedforward and u.termination == "pose"
+    assert (
+        u.integrator == "implicitfast" and u.model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    )
     assert env.spec.max_episode_steps == 300
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -153,3 +156,31 @@ def test_bad_fall_settings_are_refused(short_motion):
         TrackingEnv(source="motion", motion=short_motion, max_torso_tilt="0.5")
     with pytest.raises(ValueError, match="termination must be"):
         TrackingEnv(source="motion", motion=short_motion, termination="never")
+
+
+def test_under_euler_steps_the_spine_motors_chatter_and_implicitfast_holds_a_still_pose(still):
+    """Root fixed, PD + feedforward, a standing pose held still: under v2's Euler steps every spine
+    motor sits at its torque limit and the spine's joint speeds swing; with v3's integrator none does."""
+    out = {}
+    for integrator in ("euler", "implicitfast"):
+        env = TrackingEnv(
+            references=[still], root="fixed", feedforward=True, termination="fall", integrator=integrator
+        )
+        env.reset(seed=0, options={"start": 0})
+        m = env.model
+        spine = [
+            m.actuator(f"{j}{a}").id for j in ("lowerback", "upperback", "thorax") for a in ("rx", "ry", "rz")
+        ]
+        saturated, speeds = 0.0, []
+        for _ in range(60):
+            _, _, _, _, info = env.step(np.zeros(56, np.float32))
+            force = np.abs(env.data.actuator_force[spine])
+            saturated += np.mean(force >= 0.99 * m.actuator_forcerange[spine, 1]) / 60
+            speeds.append(env.data.qvel[6:][env._hinge[spine]].copy())
+        out[integrator] = (saturated, float(np.std(speeds, axis=0).max()), info["body_error"])
+    saturated, swing, _ = out["euler"]
+    assert saturated > 0.8 and swing > 1.0
+    saturated, swing, error = out["implicitfast"]
+    assert saturated == 0.0 and swing < 0.1 and error < 0.005
+    with pytest.raises(ValueError, match="integrator"):
+        TrackingEnv(references=[still], integrator="rk4")

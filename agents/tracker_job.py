@@ -253,7 +253,8 @@ def add_parsers(sub) -> None:
         "--mpc",
         action="store_true",
         help="also run the model-predictive tracker (SamplingMPC, the teacher of distill-tracker; with the "
-        "root free only, on Tracking-v3's physics; slow: about a quarter of real time)",
+        "root free only, on Tracking-v3's physics; slow: about a quarter of real time); with --video it "
+        "writes evaluation_mpc.mp4 too",
     )
     e.add_argument("--video", action="store_true", help="write evaluation.mp4")
     e.add_argument("--out", help="run folder (default runs/eval-<time>; the policy folder is never written)")
@@ -487,13 +488,15 @@ def run_evaluate(args: argparse.Namespace) -> int:
             res["sequence_accuracy"] = sequence_accuracy(lr.library, refs, executed)
         report[name] = res
         print(f"{name:11s} root={root}: {summary_line(res)}")
-        if name == "policy" and args.video:
-            _video(refs, executed, step_errors, out / "evaluation.mp4", tracked=tracked)
+        if name in ("policy", "mpc") and args.video:
+            video = "evaluation.mp4" if name == "policy" else "evaluation_mpc.mp4"
+            _video(refs, executed, step_errors, out / video, tracked=tracked)
     # the do-nothing baseline: the first pose held, under the same rules (much of a sequence is standing)
     report["frozen_pose"] = frozen_pose(refs, root, **rules)
     print(f"{'frozen_pose':11s} root={root}: {summary_line(report['frozen_pose'])}")
     (out / "evaluation.json").write_text(dumps_json(report, indent=2))
-    print(f"wrote {out}/evaluation.json" + (" and evaluation.mp4" if args.video else ""))
+    videos = " and evaluation.mp4" + (" and evaluation_mpc.mp4" if args.mpc else "") if args.video else ""
+    print(f"wrote {out}/evaluation.json{videos}")
     return 0
 
 

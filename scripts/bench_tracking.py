@@ -53,6 +53,12 @@ def main() -> None:
         default="contact",
         help="what a fall is, root free: contact (Tracking-v3, the default) or height (v0-v2)",
     )
+    ap.add_argument(
+        "--integrator",
+        choices=["euler", "implicitfast"],
+        default="euler",
+        help="the PD baselines' integrator (v0-v2: euler, v3: implicitfast); policies keep theirs",
+    )
     ap.add_argument("--max-pose-error", type=float, default=0.05, help="v1's termination threshold")
     ap.add_argument("--json")
     args = ap.parse_args()
@@ -77,7 +83,13 @@ def main() -> None:
         def pd(kp: float, ff: bool, balance: tuple = ()) -> tuple:
             name = "pd_and_reflex_" + "_".join(f"{g:g}" for g in balance) if balance else "pd_only"
             name += f"_kp{kp:g}" + ("_feedforward" if ff else "")
-            env = {"kp_scale": kp, "balance": list(balance) or None, "action_filter": 0.0, "feedforward": ff}
+            env = {
+                "kp_scale": kp,
+                "balance": list(balance) or None,
+                "action_filter": 0.0,
+                "feedforward": ff,
+                "integrator": args.integrator,
+            }
             return (name, None, ZeroPolicy(), env)
 
         # PD with and without the motors' feedforward, with each gain and reflex the policies used

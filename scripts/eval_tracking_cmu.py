@@ -14,9 +14,18 @@ global), joint error (rad), the share of its frames with every body within
 before the episode ended ("reached": an exercise that makes the humanoid
 fail is reached less).
 
+With ``--v3`` the controllers run on Tracking-v3's physics and fall rule
+(MuJoCo's implicit-fast integrator; a body other than the feet on the floor
+or the torso tilted 0.7 rad from the reference's is a fall): PD +
+feedforward with the root fixed and, free, with the reflex; ``--mpc
+SAMPLESxHORIZON`` adds the model-predictive tracker (free root), and the
+cells give the global body error too.
+
 Usage:
     python scripts/eval_tracking_cmu.py [--clip 2] [--policy policies/tracking_fixed ...]
         [--json results/eval_tracking_cmu.json] [--markdown results/eval_tracking_cmu.md]
+    python scripts/eval_tracking_cmu.py --v3 --mpc 32x12 --json results/eval_tracking_cmu_v3.json \
+        --markdown results/eval_tracking_cmu_v3.md
 """
 
 from __future__ import annotations
@@ -29,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.tracker import NumpyPolicy, ZeroPolicy, env_settings, evaluate
+from agents.tracker import MPCConfig, NumpyPolicy, SamplingMPC, ZeroPolicy, env_settings, evaluate
 from hhmm_gym.motion import load_amc
 from hhmm_gym.motion.amc import default_data_dir
 from hhmm_gym.runs import dumps_json
@@ -84,12 +93,14 @@ def per_exercise(refs: list, res: dict) -> dict:
 
 
 def markdown(doc: dict) -> str:
+    v3 = doc.get("v3", False)
+    unit = "root-relative / global" if v3 else "root-relative"
     lines = [
-        "# Tracking the CMU recordings (Tracking-v1)",
+        f"# Tracking the CMU recordings (Tracking-{'v3' if v3 else 'v1'})",
         "",
         f"`{doc['command']}`: {doc['clips']} clips of {doc['clip_seconds']:g} s, {doc['seconds']:.0f} s.",
         "",
-        "Per exercise: body error, cm (root-relative) / looks right (share of frames with every body",
+        f"Per exercise: body error, cm ({unit}) / looks right (share of frames with every body",
         "within 10 cm) / reached (share of the exercise's frames tracked before the episode ended).",
         "",
     ]
@@ -102,14 +113,20 @@ def markdown(doc: dict) -> str:
             d = doc["controllers"][c]["per_exercise"].get(ex)
             if d is None or d["body_error_cm"] is None:
                 cells.append("- / - / 0.00")
+            elif v3:
+                cells.append(
+                    f"{d['body_error_cm']:.1f} / {d['body_error_global_cm']:.1f} / {d['looks_right']:.2f} / "
+                    f"{d['reached']:.2f}"
+                )
             else:
                 cells.append(f"{d['body_error_cm']:.1f} / {d['looks_right']:.2f} / {d['reached']:.2f}")
         lines.append(f"| {ex} | " + " | ".join(cells) + " |")
     cells = []
     for c in ctrls:
         d = doc["controllers"][c]
+        glob = f" / {d['body_error_global_cm']:.1f}" if v3 else ""
         cells.append(
-            f"{d['body_error_cm']:.1f} / {d['looks_right']:.2f} / {d['normalised_episode_length']:.2f}"
+            f"{d['body_error_cm']:.1f}{glob} / {d['looks_right']:.2f} / {d['normalised_episode_length']:.2f}"
         )
     lines.append("| all clips | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -125,9 +142,13 @@ def main(argv: list[str] | None = None) -> None:
     )
     ap.add_argument("--policy", action="append", default=[], help="a policy folder (repeatable)")
     ap.add_argument("--max-pose-error", type=float, default=0.05, help="Tracking-v1's termination threshold")
+    ap.add_argument("--v3", action="store_true", help="Tracking-v3's physics and fall rule (above)")
+    ap.add_argument("--mpc", metavar="SAMPLESxHORIZON", help="with --v3: also the model-predictive tracker")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--markdown", type=Path)
     args = ap.parse_args(argv)
+    if args.mpc and not args.v3:
+        ap.error("--mpc runs on Tracking-v3: add --v3")
     folder = args.data or default_data_dir()
     refs = clips(folder, args.clip)
     if not refs:
@@ -144,6 +165,16 @@ def main(argv: list[str] | None = None) -> None:
             {"kp_scale": 4.0, "balance": REFLEX, "feedforward": True},
         ),
     ]
+    if args.v3:
+        v3 = {"kp_scale": 4.0, "feedforward": True, "integrator": "implicitfast", "fall": "contact"}
+        cands = [
+            ("pd_feedforward_fixed", "fixed", ZeroPolicy(), v3),
+            ("pd_feedforward_reflex_free", "free", ZeroPolicy(), {**v3, "balance": REFLEX}),
+        ]
+        if args.mpc:
+            samples, horizon = (int(v) for v in args.mpc.split("x"))
+            mpc = SamplingMPC(MPCConfig(samples=samples, horizon=horizon))
+            cands.append((f"mpc_{args.mpc}_free", "free", mpc, {**v3, "balance": REFLEX}))
     for p in args.policy:
         pol = NumpyPolicy.load(p)
         cands.append((p, pol.meta["root"], pol, env_settings(pol.meta)))
@@ -154,6 +185,7 @@ def main(argv: list[str] | None = None) -> None:
         ),
         "clip_seconds": args.clip,
         "clips": len(refs),
+        "v3": args.v3,
         "controllers": {},
     }
     for name, root, pol, env in cands:

@@ -60,15 +60,18 @@ class MPCConfig:
     units, x the env's 0.3 rad), ``substeps`` planning physics steps per
     frame, cost weights ``w_tilt`` and ``w_capture``, the balance reflex's
     gains ``reflex`` (the env must have the same), ``threads`` for
-    ``mujoco.rollout``, ``seed`` of the noise.
+    ``mujoco.rollout``, ``seed`` of the noise. The defaults reached the
+    most of 8 held-out sequences among the settings measured
+    (``docs/tracking.md``): a long horizon (0.8 s) on a coarse planning step
+    mattered more than more plans.
     """
 
-    samples: int = 32
-    horizon: int = 12
+    samples: int = 16
+    horizon: int = 24
     sigma: float = 0.3
-    substeps: int = 4
-    w_tilt: float = 20.0
-    w_capture: float = 20.0
+    substeps: int = 2
+    w_tilt: float = 5.0
+    w_capture: float = 5.0
     w_effort: float = 0.0
     reflex: list[float] = field(default_factory=lambda: [45.0, 8.0, 30.0, 3.0])
     threads: int = 2

@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     seconds = time.perf_counter() - t0
     tcfg = tracker_config(mpc, cfg.net, cfg.seed)
     meta = {
-        **_meta(tcfg, sum(h["samples"] for h in history[-1:])),
+        **_meta(tcfg, history[-1]["samples"]),
         "teacher": {"kind": "SamplingMPC", **mpc.to_dict()},
         "distill": {**vars(cfg), "net": list(cfg.net)},
         "training_sequences": [primitive_ids(m) for m in refs],

@@ -100,12 +100,6 @@ def position_controlled_model(
     return spec.compile()
 
 
-INTEGRATORS = {
-    "euler": mujoco.mjtIntegrator.mjINT_EULER,
-    "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
-}
-
-
 # Bounds that keep one step() short: frames per second the physics runs whole substeps of, and
 # frames of the reference the observation looks ahead (each adds 59 numbers).
 MIN_RATE, MAX_RATE = 1.0, 1000.0
@@ -579,13 +573,7 @@ class TrackingEnv(gym.Env):
         if self.root != "free":
             reason = ""  # a pinned pelvis cannot fall (a hand may touch the floor in a squat)
         fell = bool(reason)
-        if self.termination == "pose":
-            off = errors["termination_error"] > self.max_pose_error
-        elif self.termination == "joint":
-            off = err > self.max_joint_error
-        else:
-            off = False
-        terminated = bool(off or fell)
+        terminated = bool(self.ends_on_error(errors) or fell)
         truncated = bool(not terminated and self._t >= self._last)
         self._done = terminated or truncated
         info = {
@@ -629,6 +617,18 @@ class TrackingEnv(gym.Env):
         world, local = body_positions(self.model, d)
         return tracking_errors(qpos, world, local, self._ref_q[t], self._ref_world[t], self._ref_local[t])
 
+    def ends_on_error(self, errors: dict[str, float]) -> bool:
+        """Whether these errors (:meth:`pose_errors`) end an episode by ``termination``'s rule.
+
+        ``"pose"``: the pose error past ``max_pose_error``; ``"joint"``: the mean
+        joint error past ``max_joint_error``; ``"fall"``: never (only a fall does).
+        """
+        if self.termination == "pose":
+            return bool(errors["termination_error"] > self.max_pose_error)
+        if self.termination == "joint":
+            return bool(errors["joint_error"] > self.max_joint_error)
+        return False
+
     def pose_fall(self, qpos: np.ndarray, t: int) -> str:
         """The fall rule's kinematic part on a pose set by hand: ``""``, ``"height"`` or ``"torso"``.
 
@@ -640,23 +640,48 @@ class TrackingEnv(gym.Env):
         return self.fall_rule.check(d, self._ref_q[t, 2], self._ref_torso_up[t], contacts=False)[0]
 
     def _reflex(self) -> tuple[float, float]:
-        """The balance reflex's actions: for the ankle pitches and for the hip rolls.
+        """The balance reflex's actions at this step: for the ankle pitches and for the hip rolls."""
+        return self.reflex_actions(*self.lean_error(self.data, self._t))
 
-        Each is k_p x the CoM's offset error + k_d x its rate. Offsets: of the
-        centre of mass from the midpoint of the ankles, forward (along the
-        pelvis's forward axis, z in the CMU model, in the floor plane) and to
-        the side (perpendicular to it in the floor plane), each against the
-        reference's at this frame; rates: the CoM's velocity against the
-        reference's. Two gains: forward only.
+    def lean_error(
+        self, data: mujoco.MjData, t: int, model: mujoco.MjModel | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The centre of mass's lean against the reference's at frame ``t``: what the reflex acts on.
+
+        Offsets: of the centre of mass from the midpoint of the ankles,
+        forward (along the pelvis's forward axis, z in the CMU model, in the
+        floor plane) and to the side (perpendicular to it in the floor plane);
+        rates: the centre of mass's velocity along the same axes.
+
+        Parameters
+        ----------
+        data : mujoco.MjData
+            With positions and ``cvel`` current (after a step, or ``mj_kinematics``,
+            ``mj_comPos`` and ``mj_comVel``); ``mj_subtreeVel`` is run on it here.
+        t : int
+            A frame of the reference as this episode tracks it.
+        model : mujoco.MjModel, optional
+            ``data``'s model, if not the env's (a planner's copy).
+
+        Returns
+        -------
+        e, v : ndarray, shape (2,)
+            Offset (m) and rate (m/s) errors, forward and sideways.
         """
-        m, d = self.model, self.data
-        mujoco.mj_subtreeVel(m, d)
+        d = data
+        mujoco.mj_subtreeVel(self.model if model is None else model, d)
         heading = pelvis_heading(d.xmat[1])
         side = np.array([-heading[1], heading[0], 0.0])
         offset = d.subtree_com[1] - d.xpos[self._ankles].mean(0)
-        t = self._t
         e = np.array([offset @ heading, offset @ side]) - self._ref_lean[t]
         v = np.array([d.subtree_linvel[1] @ heading, d.subtree_linvel[1] @ side]) - self._ref_lean_rate[t]
+        return e, v
+
+    def reflex_actions(self, e: np.ndarray, v: np.ndarray) -> tuple[float, float]:
+        """The balance reflex's actions for a lean error (:meth:`lean_error`): ankle pitches, hip rolls.
+
+        Each is k_p x the offset error + k_d x its rate; two gains: forward only.
+        """
         g = self.balance
         forward = g[0] * e[0] + g[1] * v[0]
         sideways = g[2] * e[1] + g[3] * v[1] if len(g) == 4 else 0.0

@@ -72,6 +72,7 @@ def main() -> None:
     )
     out = {"command": " ".join(sys.argv), "held_out_seconds": [m.duration for m in refs], "results": {}}
     roots = sorted({p.meta["root"] for _, p in runs}) or ["fixed", "free"]
+    ends = {"termination": args.termination, "max_pose_error": args.max_pose_error, "fall": args.fall}
     for root in roots:
         # (name, training steps, policy, env settings): the policies given, PD alone with each of
         # their gains, and PD + reflex with each reflex they were trained on
@@ -99,7 +100,6 @@ def main() -> None:
         cands += [pd(kp, ff, b) for kp, b in reflexes for ff in (False, True)]
         for name, steps, pol, env in cands + mine:
             t0 = time.perf_counter()
-            ends = {"termination": args.termination, "max_pose_error": args.max_pose_error, "fall": args.fall}
             res = evaluate(pol, refs, root, record=True, **env, **ends)
             executed = res.pop("executed")
             res.pop("step_errors"), res.pop("tracked_references")
@@ -110,7 +110,6 @@ def main() -> None:
                 res["training_steps"] = steps
             out["results"][f"{root}:{name}"] = res
             print(f"root={root:5s} {name:32s} {summary_line(res)}")
-        ends = {"termination": args.termination, "max_pose_error": args.max_pose_error, "fall": args.fall}
         res = frozen_pose(refs, root, **ends)  # the do-nothing baseline, under the same rules
         out["results"][f"{root}:frozen_pose"] = res
         print(f"root={root:5s} {'frozen_pose':32s} {summary_line(res)}")

@@ -61,8 +61,7 @@ def main() -> None:
         t0 = time.perf_counter()
         res = evaluate(policy, refs, "free", balance=reflex, **rules)
         wall = time.perf_counter() - t0
-        steps = sum(n * (len(m.qpos) - 4) for n, m in zip(res["episode_lengths"], refs, strict=True))
-        res["real_time_factor"] = steps / 30.0 / wall
+        res["real_time_factor"] = sum(res["episode_steps"]) / 30.0 / wall
         if isinstance(policy, SamplingMPC):
             res["mpc"] = policy.config.to_dict()
         out["results"][name] = res

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
+from envs.falls import FALL_RULES
+from envs.tracking import INTEGRATORS
 from hhmm_gym.motion import Motion
 
 
@@ -83,11 +85,11 @@ class TrackerConfig:
             raise ValueError(f"algo must be 'ppo' or 'sac', got {self.algo!r}")
         if self.termination not in ("pose", "joint"):
             raise ValueError(f"termination must be 'pose' (v1) or 'joint' (v0), got {self.termination!r}")
-        if self.integrator not in ("euler", "implicitfast"):
+        if self.integrator not in INTEGRATORS:
             raise ValueError(
                 f"integrator must be 'euler' (v2) or 'implicitfast' (v3), got {self.integrator!r}"
             )
-        if self.fall not in ("height", "contact"):
+        if self.fall not in FALL_RULES:
             raise ValueError(f"fall must be 'height' (v2) or 'contact' (v3), got {self.fall!r}")
         if not self.net or any(int(n) < 1 for n in self.net):
             raise ValueError(f"net must be a list of layer widths >= 1, got {self.net!r}")

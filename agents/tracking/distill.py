@@ -79,8 +79,8 @@ def tracking_env(references: list[Motion], mpc: MPCConfig):
     )
 
 
-def gather(env, teacher: SamplingMPC, student, beta: float, rng: np.random.Generator) -> tuple:
-    """One pass over every reference of ``env`` from its first frame; the teacher labels every state.
+def gather(env, n: int, teacher: SamplingMPC, student, beta: float, rng: np.random.Generator) -> tuple:
+    """One pass over the ``n`` references of ``env`` from their first frame; the teacher labels every state.
 
     Returns
     -------
@@ -91,7 +91,7 @@ def gather(env, teacher: SamplingMPC, student, beta: float, rng: np.random.Gener
         The fraction of each sequence reached.
     """
     obs_all, act_all, reached = [], [], []
-    for i in range(len(env._packs)):
+    for i in range(n):
         obs, _ = env.reset(seed=i, options={"reference": i, "start": 0})
         teacher.reset()
         steps = 0
@@ -183,7 +183,7 @@ def distill(references: list[Motion], mpc: MPCConfig | None = None, cfg: Distill
         bar = tqdm(total=cfg.rounds, desc="distil", unit="round", leave=False)
     for r in range(cfg.rounds):
         beta = 1.0 if r == 0 else 0.5**r
-        obs, act, reached = gather(env, teacher, student, beta, rng)
+        obs, act, reached = gather(env, len(references), teacher, student, beta, rng)
         obs_all.append(obs)
         act_all.append(act)
         X, Y = np.concatenate(obs_all), np.concatenate(act_all)

@@ -60,7 +60,8 @@ def evaluate(
         acts but the motors'),
         ``normalised_return`` (return / steps possible; 1 is perfect
         tracking), ``falls``, ``terminated`` (episodes ended early: a fall or
-        the pose error past the limit), per-episode lists, and with
+        the pose error past the limit), per-episode lists (``episode_lengths``,
+        ``episode_steps``, ``episode_returns``), and with
         ``record`` the executed qpos of each episode (``executed``, each
         (steps + 1, 63)), the reference as the env tracked it
         (``tracked_references``, each (T, 63): on the floor, clipped to the
@@ -75,7 +76,7 @@ def evaluate(
         policy.bind(env)
     sums = {k: [] for _, k, _ in ERRORS}
     lengths, returns, falls, ended, executed, step_errors, tracked = [], [], 0, 0, [], [], []
-    whole, reasons, applied = [], [], 0.0
+    whole, reasons, applied, steps_taken = [], [], 0.0, []
     n = len(references) if episodes is None else min(episodes, len(references))
     bar = None
     if progress:
@@ -108,6 +109,7 @@ def evaluate(
                 reasons.append(info["fall_reason"])
                 break
         lengths.append(steps / possible)
+        steps_taken.append(steps)
         whole.append(right / possible)
         returns.append(ret / possible)
         if record:
@@ -132,6 +134,7 @@ def evaluate(
         "fall_reasons": reasons,
         "applied_force_max": applied,
         "episode_lengths": lengths,
+        "episode_steps": steps_taken,
         "episode_returns": returns,
     }
     if record:
@@ -180,13 +183,7 @@ def frozen_pose(references: list[Motion], root: str, start: int = 0, **env) -> d
             for key, name, scale in ERRORS:
                 sums[name].append(info[key] * scale)
             fell = root == "free" and bool(env.pose_fall(held, t))
-            if env.termination == "pose":
-                off = info["termination_error"] > env.max_pose_error
-            elif env.termination == "joint":
-                off = info["joint_error"] > env.max_joint_error
-            else:
-                off = False
-            if fell or off:
+            if fell or env.ends_on_error(info):
                 falls += int(fell)
                 ended += 1
                 break

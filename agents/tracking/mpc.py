@@ -45,8 +45,6 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
-from envs.tracking import pelvis_heading
-
 SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 PLANNED = ("femur", "tibia", "foot", "back", "thorax")  # joint names the noise moves
 FALLEN_COST = 100.0
@@ -167,17 +165,12 @@ class SamplingMPC:
 
     def _look(self, state: np.ndarray, t: int) -> tuple[float, float, float]:
         """The reflex's forward and sideways actions at ``state``; its cost against reference frame ``t``."""
-        env, m, d, g = self.env, self.model, self.scratch, self.config.reflex
+        env, m, d = self.env, self.model, self.scratch
         mujoco.mj_setState(m, d, state, SPEC)
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
         mujoco.mj_comVel(m, d)
-        mujoco.mj_subtreeVel(m, d)
-        heading = pelvis_heading(d.xmat[1])
-        side = np.array([-heading[1], heading[0], 0.0])
-        off = d.subtree_com[1] - d.xpos[env._ankles].mean(0)
-        e = np.array([off @ heading, off @ side]) - env._ref_lean[t]
-        v = np.array([d.subtree_linvel[1] @ heading, d.subtree_linvel[1] @ side]) - env._ref_lean_rate[t]
+        e, v = env.lean_error(d, t, m)
         world = d.xpos[1:]
         local = (world - world[0]) @ d.xmat[1].reshape(3, 3)
         body = np.mean(np.sum((world - env._ref_world[t]) ** 2, 1))
@@ -188,7 +181,7 @@ class SamplingMPC:
         fallen = FALLEN_COST if d.qpos[2] < 0.6 * env._ref_q[t, 2] else 0.0
         c = self.config
         cost = body + c.w_tilt * tilt + c.w_capture * float(capture @ capture) + fallen
-        return g[0] * e[0] + g[1] * v[0], g[2] * e[1] + g[3] * v[1], float(cost)
+        return (*env.reflex_actions(e, v), float(cost))
 
     def costs(self, plans: np.ndarray) -> np.ndarray:
         """The cost of each plan from the env's current state (:meth:`rollout`'s first output)."""

@@ -454,7 +454,7 @@ class TrackingEnv(gym.Env):
         # the balance reflex's reference: the CoM's offset from the ankles, forward and to the side
         lean, rate = np.zeros((T, 2)), np.zeros((T, 2))
         world = np.zeros((T, self.model.nbody - 1, 3))
-        torso_up = np.zeros((T, 3))
+        torso_up, pelvis_up = np.zeros((T, 3)), np.zeros((T, 3))
         local = np.zeros_like(world)
         for t in range(T):
             d.qpos[:] = q[t]
@@ -464,6 +464,7 @@ class TrackingEnv(gym.Env):
             ee[t] = d.xpos[self._ee] - d.xpos[1]
             com[t] = d.subtree_com[1]
             torso_up[t] = self.fall_rule.torso_up(d)
+            pelvis_up[t] = d.xmat[1].reshape(3, 3)[:, 1]
             heading = pelvis_heading(d.xmat[1])
             axes = np.stack([heading, [-heading[1], heading[0], 0.0]])
             lean[t] = axes @ (com[t] - d.xpos[self._ankles].mean(0))
@@ -473,6 +474,7 @@ class TrackingEnv(gym.Env):
         return {
             "motion": m, "q": q, "qvel": qvel, "ee": ee, "com": com, "feat": pose_features(m).values,
             "lean": lean, "lean_rate": rate, "world": world, "local": local, "torso_up": torso_up,
+            "pelvis_up": pelvis_up,
         }  # fmt: skip
 
     def _use(self, i: int) -> None:
@@ -482,7 +484,7 @@ class TrackingEnv(gym.Env):
         self._ref_feat = pk["feat"]
         self._ref_lean, self._ref_lean_rate = pk["lean"], pk["lean_rate"]
         self._ref_world, self._ref_local = pk["world"], pk["local"]
-        self._ref_torso_up = pk["torso_up"]
+        self._ref_torso_up, self._ref_pelvis_up = pk["torso_up"], pk["pelvis_up"]
         self._last = self.reference.n_frames - 1 - self.lookahead
         self.reference_index = i
 

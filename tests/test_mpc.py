@@ -51,6 +51,23 @@ def test_the_planning_model_predicts_what_the_env_does(short_motion):
     assert gaps[4][0] < 0.03 and gaps[4][1] < 0.03  # a quarter of the steps, the same integrator
 
 
+def test_the_tilt_targets_are_the_references_frame_by_frame(short_motion):
+    """The planner's pelvis and torso up axes at each frame are the reference's at that frame."""
+    import mujoco
+
+    env = TrackingEnv(references=[short_motion], termination="fall", **V3)
+    env.reset(seed=0, options={"start": 0})
+    mpc = SamplingMPC(MPCConfig(samples=2, horizon=2)).bind(env)
+    d, chest = mujoco.MjData(env.model), env.model.body("thorax").id
+    q = env.reference_qpos
+    for t in (0, len(q) // 2, len(q) - 1):
+        d.qpos[:] = q[t]
+        mujoco.mj_kinematics(env.model, d)
+        np.testing.assert_array_equal(mpc.ref_up[t, 0], d.xmat[1].reshape(3, 3)[:, 1])
+        np.testing.assert_array_equal(mpc.ref_up[t, 1], d.xmat[chest].reshape(3, 3)[:, 1])
+    assert np.ptp(mpc.ref_up[:, 1], axis=0).max() > 0.01  # the torso's axis moves with the motion
+
+
 def test_bind_refuses_an_env_it_cannot_plan_for(short_motion):
     for wrong, says in (
         ({"root": "fixed"}, "root='free'"),

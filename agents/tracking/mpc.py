@@ -154,13 +154,7 @@ class SamplingMPC:
         env = self.env
         if env is None:
             raise RuntimeError("bind the controller to its env first: SamplingMPC(config).bind(env)")
-        d = mujoco.MjData(env.model)
-        up = []
-        for q in env.reference_qpos:
-            d.qpos[:] = q
-            mujoco.mj_kinematics(env.model, d)
-            up.append([d.xmat[1].reshape(3, 3)[:, 1], d.xmat[self.thorax].reshape(3, 3)[:, 1]])
-        self.ref_up = np.array(up)
+        self.ref_up = np.stack([env._ref_pelvis_up, env._ref_torso_up], axis=1)  # (T, 2, 3)
         self.plan = np.zeros((self.config.horizon, 56))
 
     def _look(self, state: np.ndarray, t: int) -> tuple[float, float, float]:

@@ -25,7 +25,9 @@ from .validation import as_float_array, check_finite
 
 log = logging.getLogger(__name__)
 FORMAT = "hhmm-gym-learner"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
+# Older versions this code still reads (version 3: the HMMs share one vocabulary, hhmm_gym.hmm.base).
+FORMAT_READS = (2,)
 MAX_KEPT = 10**9  # most frames matched or segments kept (a deque's length must fit a C size)
 
 
@@ -620,7 +622,8 @@ class IncrementalHHMMLearner:
         path = Path(path)
         if path.is_dir():
             path = path / "learner.npz"
-        obj = load_state(path, FORMAT, FORMAT_VERSION)  # every value checked (hhmm_gym.state_checks)
+        # every value checked (hhmm_gym.state_checks)
+        obj = load_state(path, FORMAT, FORMAT_VERSION, FORMAT_READS)
         if not isinstance(obj, cls):
             raise FormatError(f"{path} does not hold an {cls.__name__}")
         obj._traj = {}
@@ -633,7 +636,7 @@ class IncrementalHHMMLearner:
     @staticmethod
     def read_extra(path: str | Path) -> dict:
         """The metadata saved beside a learner."""
-        return read_meta(path, FORMAT, FORMAT_VERSION)
+        return read_meta(path, FORMAT, FORMAT_VERSION, FORMAT_READS)
 
 
 def watch(motion, config: LearnerConfig | None = None) -> IncrementalHHMMLearner:

@@ -33,6 +33,7 @@ import tempfile
 import types
 import zipfile
 from collections import Counter, deque
+from collections.abc import Collection
 from pathlib import Path
 from typing import Any
 
@@ -117,12 +118,12 @@ ATTRIBUTES = {
         "topology", "transmat_",
     },
     "hhmm_gym.hmm.mixture:GMMHMM": {
-        "covariance_type", "covars_", "left_right", "means_", "min_covar", "n_iter", "n_iter_", "n_mix",
-        "n_states", "seed", "startprob_", "tol", "transmat_", "weights_",
+        "converged_", "covariance_type", "covars_", "history_", "means_", "min_covar", "n_iter", "n_iter_",
+        "n_mix", "n_states", "random_state", "startprob_", "tol", "topology", "transmat_", "weights_",
     },
     "hhmm_gym.hmm.factorial:FactorialHMM": {
-        "covars_", "left_right", "min_covar", "n_chains", "n_iter", "n_states", "seed", "startprob_", "tol",
-        "transmat_", "weights_",
+        "converged_", "covars_", "history_", "min_covar", "n_chains", "n_iter", "n_iter_", "n_states",
+        "random_state", "startprob_", "tol", "topology", "transmat_", "weights_",
     },
     "hhmm_gym.upper.model:UpperHMM": {
         "min_prob", "min_visits", "n_iter", "n_sequences_", "new_state_prob", "prune", "row_counts_",
@@ -243,17 +244,16 @@ class _Unpacker:
             if not isinstance(x.get("attrs"), dict) or not isinstance(x.get("ref"), int):
                 raise FormatError(f"a {name} entry without its attributes")
             renamed = ATTR_RENAMED.get(name, {})
-            x = {
-                **x,
-                "attrs": {
-                    renamed.get(k, k): v for k, v in x["attrs"].items() if k not in DROPPED.get(name, ())
-                },
-            }
+            attrs = {renamed.get(k, k): v for k, v in x["attrs"].items() if k not in DROPPED.get(name, ())}
+            module, qual = name.split(":")
+            cls = getattr(importlib.import_module(module), qual)
+            upgrade = getattr(cls, "_from_saved", None)
+            if upgrade is not None:  # the class brings an older file's entries up to today's
+                attrs = upgrade(attrs)
+            x = {**x, "attrs": attrs}
             unknown = set(x["attrs"]) - _allowed(name)
             if unknown:
                 raise FormatError(f"the file gives {name} unknown attribute(s) {sorted(unknown)[:5]}")
-            module, qual = name.split(":")
-            cls = getattr(importlib.import_module(module), qual)
             obj = cls.__new__(cls)
             self.objects[x["ref"]] = obj
             attrs = {k: self._attribute(name, k, v) for k, v in x["attrs"].items()}
@@ -464,7 +464,7 @@ def _npy_header(raw: bytes, key: str) -> tuple[np.dtype, bool, tuple[int, ...]]:
     return dtype, fortran, shape
 
 
-def _open(path: Path, kind: str, version: int) -> tuple[_Members, dict]:
+def _open(path: Path, kind: str, version: int, reads: Collection[int] | None) -> tuple[_Members, dict]:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
     try:
@@ -483,11 +483,13 @@ def _open(path: Path, kind: str, version: int) -> tuple[_Members, dict]:
         raise FormatError(
             f"{path} holds {meta.get('format') if isinstance(meta, dict) else meta!r}, not {kind!r}"
         )
-    if meta.get("version") != version:
+    readable = sorted({version, *(reads or ())})
+    if isinstance(meta.get("version"), bool) or meta.get("version") not in readable:
         z.zip.close()
+        said = f"version {readable[0]} only" if len(readable) == 1 else f"versions {readable}"
         raise FormatError(
             f"{path} is format version {meta.get('version')} (written by hhmm-gym {meta.get('hhmm_gym')}); "
-            f"this hhmm-gym reads version {version} only: re-run the learning, or use the matching release"
+            f"this hhmm-gym reads {said}: re-run the learning, or use the matching release"
         )
     if not isinstance(meta.get("extra"), dict) or "state" not in meta:
         z.zip.close()
@@ -495,17 +497,21 @@ def _open(path: Path, kind: str, version: int) -> tuple[_Members, dict]:
     return z, meta
 
 
-def read_meta(path: str | Path, kind: str, version: int) -> dict:
-    """The ``extra`` metadata of a state file, without loading the state."""
-    z, meta = _open(Path(path), kind, version)
+def read_meta(path: str | Path, kind: str, version: int, reads: Collection[int] | None = None) -> dict:
+    """The ``extra`` metadata of a state file, without loading the state (``reads`` as in load_state)."""
+    z, meta = _open(Path(path), kind, version, reads)
     z.zip.close()
     return meta["extra"]
 
 
-def load_state(path: str | Path, kind: str, version: int) -> Any:
+def load_state(path: str | Path, kind: str, version: int, reads: Collection[int] | None = None) -> Any:
     """Read an object written by :func:`save_state`.
 
     Every object is checked (:func:`hhmm_gym.state_checks.check_loaded`) before it is returned.
+    ``version`` is the format version this code writes; ``reads`` adds older versions it still
+    reads. An object of an older file is brought up to today's attributes by its class's
+    ``_from_saved(attrs)`` where it has one (a classmethod that renames the file's entries or
+    fills a field the file predates, before anything is checked).
 
     Raises
     ------
@@ -514,7 +520,7 @@ def load_state(path: str | Path, kind: str, version: int) -> Any:
         object could not have held (naming the class and the attribute).
     """
     path = Path(path)
-    z, meta = _open(path, kind, version)
+    z, meta = _open(path, kind, version, reads)
     try:
         with z:
             u = _Unpacker(z)

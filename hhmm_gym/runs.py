@@ -285,11 +285,11 @@ def is_run_folder(path: Path) -> bool:
     learner = path / "learner.npz"
     if not learner.is_file():
         return False
-    from .learner import FORMAT, FORMAT_VERSION
+    from .learner import FORMAT, FORMAT_READS, FORMAT_VERSION
     from .persistence import FormatError, read_meta
 
     try:
-        read_meta(learner, FORMAT, FORMAT_VERSION)
+        read_meta(learner, FORMAT, FORMAT_VERSION, FORMAT_READS)
     except (FormatError, OSError, ValueError):
         return False
     return True

@@ -249,6 +249,29 @@ def _fitting(f: _Fields, **settings) -> dict:
     }
 
 
+def _covariances(f: _Fields, shape: tuple, full: bool, floor: float) -> np.ndarray:
+    """``covars_``: variances at or above the floor, or (full) matrices whose eigenvalues are.
+
+    A full covariance's off-diagonal entries may be negative; ``fit`` floors its eigenvalues.
+    """
+    if not full:
+        return f.array("covars_", shape, lo=floor * (1 - 1e-9))
+    cov = f.array("covars_", shape)
+    if not np.allclose(cov, np.swapaxes(cov, -1, -2), rtol=1e-9, atol=0):
+        f.fail("covars_", "must hold symmetric matrices")
+    if not (np.linalg.eigvalsh(cov) >= floor * (1 - 1e-6)).all():
+        f.fail("covars_", f"must be positive definite with eigenvalues at or above min_covar ({floor:g})")
+    return cov
+
+
+def _history(f: _Fields) -> None:
+    """An HMM's record of its last fit: ``history_``, ``converged_``, ``n_iter_``."""
+    for i, v in enumerate(items(f("history_"), f.at("history_"))):
+        number(v, f"{f.at('history_')}[{i}]")
+    f.flag("converged_")
+    f.int("n_iter_")
+
+
 def _gaussian(f: _Fields, m: Any) -> None:
     from .hmm import GaussianHMM
 
@@ -262,11 +285,8 @@ def _gaussian(f: _Fields, m: Any) -> None:
         init_params=f.text("init_params"),
         random_state=f.int("random_state", none=True),
     )
-    _settings(f"{f.cls} settings", lambda: GaussianHMM(**kw))
-    for i, v in enumerate(items(f("history_"), f.at("history_"))):
-        number(v, f"{f.at('history_')}[{i}]")
-    f.flag("converged_")
-    f.int("n_iter_")
+    _settings(f"{f.cls} settings", lambda: GaussianHMM(**kw)._check())
+    _history(f)
     learned = ("startprob_", "transmat_", "means_", "covars_")
     present = [a for a in learned if a in f.vars]
     if not present:
@@ -275,8 +295,8 @@ def _gaussian(f: _Fields, m: Any) -> None:
         f(next(a for a in learned if a not in f.vars))  # the missing one: "has no means_"
     N = kw["n_states"]
     K = f.array("means_", (N, None)).shape[1]
-    shape = (N, K, K) if kw["covariance_type"] == "full" else (N, K)
-    cov = f.array("covars_", shape, lo=kw["min_covar"] * (1 - 1e-9))
+    full = kw["covariance_type"] == "full"
+    _covariances(f, (N, K, K) if full else (N, K), full, kw["min_covar"])
     stochastic(f("startprob_"), f.at("startprob_"), (N,))
     A = stochastic(f("transmat_"), f.at("transmat_"), (N, N))
     try:
@@ -285,8 +305,6 @@ def _gaussian(f: _Fields, m: Any) -> None:
         fail(f.cls, f"learned arrays are not valid: {exc}")
     if (A[~m.transition_mask] != 0).any():
         f.fail("transmat_", f"allows transitions its {kw['topology']} topology forbids")
-    if kw["covariance_type"] == "full" and not (np.linalg.eigvalsh(cov) > 0).all():
-        f.fail("covars_", "must be positive definite")
 
 
 def _mixture(f: _Fields, m: Any) -> None:
@@ -297,11 +315,11 @@ def _mixture(f: _Fields, m: Any) -> None:
         n_states=f.int("n_states", 1),
         n_mix=f.int("n_mix", 1),
         covariance_type=f.text("covariance_type", choices=("diag", "full")),
-        left_right=f.flag("left_right"),
-        seed=f.int("seed", -MAX_INT),
+        topology=f.text("topology", choices=("left-right", "ergodic")),
+        random_state=f.int("random_state", -MAX_INT, none=True),
     )
-    _settings(f"{f.cls} settings", lambda: GMMHMM(**kw))
-    f.int("n_iter_")
+    _settings(f"{f.cls} settings", lambda: GMMHMM(**kw)._check())
+    _history(f)
     if all(f(a) is None for a in ("startprob_", "transmat_", "weights_", "means_", "covars_")):
         return
     N, M = kw["n_states"], kw["n_mix"]
@@ -310,9 +328,7 @@ def _mixture(f: _Fields, m: Any) -> None:
     stochastic(f("transmat_"), f.at("transmat_"), (N, N))
     stochastic(f("weights_"), f.at("weights_"), (N, M))
     full = kw["covariance_type"] == "full"
-    cov = f.array("covars_", (N, M, K, K) if full else (N, M, K), lo=kw["min_covar"] * (1 - 1e-9))
-    if full and not (np.linalg.eigvalsh(cov) > 0).all():
-        f.fail("covars_", "must be positive definite")
+    _covariances(f, (N, M, K, K) if full else (N, M, K), full, kw["min_covar"])
 
 
 def _factorial(f: _Fields, m: Any) -> None:
@@ -322,10 +338,11 @@ def _factorial(f: _Fields, m: Any) -> None:
         f,
         n_chains=f.int("n_chains", 1, 12),
         n_states=f.int("n_states", 1, 4096),
-        seed=f.int("seed", -MAX_INT),
-        left_right=f.flag("left_right"),
+        random_state=f.int("random_state", -MAX_INT, none=True),
+        topology=f.text("topology", choices=("left-right", "ergodic")),
     )
-    _settings(f"{f.cls} settings", lambda: FactorialHMM(**kw))
+    _settings(f"{f.cls} settings", lambda: FactorialHMM(**kw)._check())
+    _history(f)
     if all(f(a) is None for a in ("startprob_", "transmat_", "weights_", "covars_")):
         return
     C, K = kw["n_chains"], kw["n_states"]

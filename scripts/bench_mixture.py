@@ -43,8 +43,8 @@ def make(kind: str):
     if kind == "gaussian":
         return GaussianHMM(4, min_covar=FLOOR, n_iter=15, random_state=0)
     if kind == "factorial":
-        return FactorialHMM(2, 2, min_covar=FLOOR, n_iter=15, seed=0)
-    return GMMHMM(4, 2, min_covar=FLOOR, n_iter=15, left_right=True, seed=0)
+        return FactorialHMM(2, 2, min_covar=FLOOR, n_iter=15, random_state=0)
+    return GMMHMM(4, 2, min_covar=FLOOR, n_iter=15, topology="left-right", random_state=0)
 
 
 def classify(train: dict[str, list[np.ndarray]], test: list[tuple[str, np.ndarray]], kind: str) -> dict:
@@ -70,7 +70,7 @@ def classify(train: dict[str, list[np.ndarray]], test: list[tuple[str, np.ndarra
 
 
 def markov_data():
-    m = markov_script(300, seed=0)
+    m = markov_script(300, random_state=0)
     F = pose_features(m).values
     b = list(m.boundaries) + [len(F)]
     segs = [(m.label_names[m.labels[a]], F[a:z]) for a, z in zip(b[:-1], b[1:], strict=True)]

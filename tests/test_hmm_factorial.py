@@ -72,7 +72,7 @@ def test_em_never_lowers_the_likelihood_and_finds_two_independent_causes():
             s = [rng.choice(2, p=true.transmat_[c, s[c]]) for c in range(2)]
             x.append(sum(true.weights_[c][:, s[c]] for c in range(2)) + rng.normal(0, np.sqrt(0.05), 2))
         seqs.append(np.array(x))
-    m = FactorialHMM(2, 2, seed=3)
+    m = FactorialHMM(2, 2, random_state=3)
     m._init(seqs)
     lls = [m.em_step(seqs) for _ in range(25)]
     assert all(b >= a - 1e-6 for a, b in zip(lls[:-1], lls[1:], strict=True))
@@ -82,10 +82,13 @@ def test_em_never_lowers_the_likelihood_and_finds_two_independent_causes():
 
 
 def test_bad_input_is_refused():
+    X = np.random.default_rng(0).normal(size=(40, 3))
     with pytest.raises(ValueError, match="too many"):
-        FactorialHMM(6, 5)
+        FactorialHMM(6, 5).fit(X)
     with pytest.raises(ValueError, match="n_chains"):
-        FactorialHMM(0, 2)
+        FactorialHMM(0, 2).fit(X)
+    with pytest.raises(ValueError, match="random_state"):
+        FactorialHMM(2, 2, random_state=-1).fit(X)
     with pytest.raises(RuntimeError, match="fit"):
         FactorialHMM().score(np.zeros((4, 2)))
     m = FactorialHMM(2, 2).fit(np.random.default_rng(0).normal(size=(40, 3)))

@@ -57,13 +57,31 @@ def test_unfitted_model_says_so(rng: np.random.Generator) -> None:
         GaussianHMM(3).score(rng.normal(size=(10, 2)))
 
 
-def test_bad_settings() -> None:
+def test_bad_settings(rng: np.random.Generator) -> None:
+    # the constructor only stores (hmmlearn's convention); fit says what is wrong, naming the setting
+    X = rng.normal(size=(20, 2))
+    for kwargs, name in [
+        ({"topology": "circular"}, "topology"),
+        ({"min_covar": 0}, "min_covar"),
+        ({"n_states": 0}, "n_states"),
+        ({"max_jump": 0}, "max_jump"),
+        ({"covariance_type": "tied"}, "covariance_type"),
+        ({"params": "stx"}, "params"),
+        ({"n_iter": 2.5}, "n_iter"),
+    ]:
+        settings = {"n_states": 3, **kwargs}
+        model = GaussianHMM(**settings)
+        assert model.n_states == settings["n_states"]  # stored as given
+        with pytest.raises(ValueError, match=name):
+            model.fit(X)
+
+
+def test_settings_are_checked_before_hand_set_arrays_are_used() -> None:
+    m = GaussianHMM(2, topology="circular")
+    m.startprob_, m.transmat_ = np.array([0.5, 0.5]), np.full((2, 2), 0.5)
+    m.means_, m.covars_ = np.zeros((2, 1)), np.ones((2, 1))
     with pytest.raises(ValueError, match="topology"):
-        GaussianHMM(3, topology="circular")
-    with pytest.raises(ValueError, match="min_covar"):
-        GaussianHMM(3, min_covar=0)
-    with pytest.raises(ValueError, match="n_states"):
-        GaussianHMM(0)
+        m.score(np.zeros((3, 1)))
 
 
 def test_forward_checks_shapes() -> None:

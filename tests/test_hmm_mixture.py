@@ -72,7 +72,7 @@ def test_fit_raises_the_likelihood_and_a_mixture_fits_two_clusters_better():
     two = GMMHMM(1, 2, n_iter=20).fit(X)
     assert two.score(X) > one.score(X) + 100
     assert sorted(np.round(two.means_[0, :, 0])) == [-3.0, 3.0]
-    m = GMMHMM(2, 2, n_iter=1, left_right=True)
+    m = GMMHMM(2, 2, n_iter=1, topology="left-right")
     seqs = [rng.normal(0, 1, (40, 2)) + np.linspace(0, 4, 40)[:, None] for _ in range(4)]
     m.fit(seqs)
     lls = [m.em_step(seqs) for _ in range(6)]
@@ -81,10 +81,15 @@ def test_fit_raises_the_likelihood_and_a_mixture_fits_two_clusters_better():
 
 
 def test_bad_input_is_refused():
+    X = np.random.default_rng(0).normal(size=(50, 3))
     with pytest.raises(ValueError, match="covariance_type"):
-        GMMHMM(2, 2, covariance_type="tied")
+        GMMHMM(2, 2, covariance_type="tied").fit(X)
     with pytest.raises(ValueError, match="n_states"):
-        GMMHMM(0, 2)
+        GMMHMM(0, 2).fit(X)
+    with pytest.raises(ValueError, match="n_mix"):
+        GMMHMM(2, 0).fit(X)
+    with pytest.raises(ValueError, match="topology"):
+        GMMHMM(2, 2, topology="left_right").fit(X)
     with pytest.raises(RuntimeError, match="fit"):
         GMMHMM(2, 2).score(np.zeros((5, 2)))
     m = GMMHMM(1, 2).fit(np.random.default_rng(0).normal(size=(50, 3)))

@@ -71,10 +71,10 @@ def test_one_mixture_component_or_one_chain_generates_what_the_gaussian_hmm_gene
     g = GaussianHMM(4, min_covar=1e-3)
     x = [np.cumsum(rng.normal(0, 0.1, (40, 3)), axis=0) for _ in range(3)]
     g.fit(x)
-    mix = GMMHMM(4, 1, left_right=True)
+    mix = GMMHMM(4, 1, topology="left-right")
     mix.startprob_, mix.transmat_ = g.startprob_, g.transmat_
     mix.weights_, mix.means_, mix.covars_ = np.ones((4, 1)), g.means_[:, None], g.covars_[:, None]
-    fh = FactorialHMM(1, 4, left_right=True)
+    fh = FactorialHMM(1, 4, topology="left-right")
     fh.startprob_, fh.transmat_ = g.startprob_[None], g.transmat_[None]
     fh.weights_, fh.covars_ = g.means_.T[None], g.covars_[0]
     for n in (None, 25):
@@ -92,14 +92,14 @@ def test_one_mixture_component_or_one_chain_generates_what_the_gaussian_hmm_gene
 def test_left_right_factorial_chains_keep_their_topology_through_em():
     rng = np.random.default_rng(4)
     x = [np.cumsum(rng.normal(0, 0.1, (50, 2)), axis=0) for _ in range(4)]
-    m = FactorialHMM(2, 3, left_right=True, n_iter=5).fit(x)
+    m = FactorialHMM(2, 3, topology="left-right", n_iter=5).fit(x)
     for c in range(2):
         np.testing.assert_array_equal(m.startprob_[c], [1, 0, 0])
         assert np.all(np.tril(m.transmat_[c], -1) == 0) and np.all(np.triu(m.transmat_[c], 2) == 0)
 
 
 def test_a_wrong_model_name_or_too_many_joint_states_is_refused():
-    with pytest.raises(ValueError, match="'hmm', 'gmm-hmm' or 'fhmm'"):
+    with pytest.raises(ValueError, match="one of 'fhmm', 'gmm-hmm', 'hmm'"):
         LibraryConfig(model="hmmm")
     with pytest.raises(ValueError, match="joint states"):
         LibraryConfig(model="fhmm", n_chains=5, primitive_states=8)

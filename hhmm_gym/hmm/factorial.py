@@ -23,14 +23,20 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .base import BaseHMM, check_count
 from .emissions import diag_log_density
-from .recursions import estep, forward
+from .recursions import estep
 from .trajectory import expected_durations, finite_durations, mean_path, state_order
-from .validation import as_sequences
+
+# Joint states beyond this are too many for exact inference.
+MAX_JOINT_STATES = 4096
 
 
-class FactorialHMM:
+class FactorialHMM(BaseHMM):
     """A factorial HMM: ``n_chains`` chains of ``n_states`` states, Gaussian output around their sum.
+
+    The constructor stores its arguments; ``fit`` checks them
+    (:class:`~hhmm_gym.hmm.base.BaseHMM`).
 
     Parameters
     ----------
@@ -42,12 +48,13 @@ class FactorialHMM:
         Variance floor of the output.
     n_iter, tol : int, float
         Baum-Welch iterations of :meth:`fit`, and the gain at which it stops.
-    seed : int
+    topology : {"ergodic", "left-right"}
+        ``"left-right"``: every chain starts in state 0 and moves only to the
+        same or the next state (the primitives' topology: each chain a phase
+        of the movement, advancing at its own pace); ``"ergodic"``: every
+        transition is allowed.
+    random_state : int, numpy.random.Generator or None
         Seed of the ``numpy.random.Generator`` that initialises the contributions.
-    left_right : bool
-        Every chain starts in state 0 and moves only to the same or the next
-        state (the primitives' topology: each chain a phase of the movement,
-        advancing at its own pace); else every transition is allowed.
 
     Attributes
     ----------
@@ -56,7 +63,13 @@ class FactorialHMM:
     weights_ : ndarray, shape (C, D, K)
         ``W_c``: what each state of each chain adds to the frame's mean.
     covars_ : ndarray, shape (D,)
+    history_, converged_, n_iter_
+        As :class:`~hhmm_gym.hmm.base.BaseHMM`'s.
     """
+
+    primitive_model = "fhmm"
+    _learned = ("startprob_", "transmat_", "weights_", "covars_")
+    _features_at = ("weights_", 1)
 
     def __init__(
         self,
@@ -65,40 +78,39 @@ class FactorialHMM:
         min_covar: float = 1e-3,
         n_iter: int = 20,
         tol: float = 1e-4,
-        seed: int = 0,
-        left_right: bool = False,
+        topology: str = "ergodic",
+        random_state: int | np.random.Generator | None = 0,
     ) -> None:
-        for name, v in (("n_chains", n_chains), ("n_states", n_states)):
-            if int(v) != v or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-        if n_states ** min(n_chains, 13) > 4096:  # (2^13 is above it: no need to raise to more)
-            raise ValueError(
-                f"{n_states}^{n_chains} joint states is too many for exact inference; "
-                "use fewer chains or states"
-            )
-        if not (np.isfinite(min_covar) and min_covar > 0):
-            raise ValueError(f"min_covar must be a finite number > 0, got {min_covar!r}")
-        self.n_chains, self.n_states = int(n_chains), int(n_states)
-        self.min_covar, self.n_iter, self.tol, self.seed = (
-            float(min_covar),
-            int(n_iter),
-            float(tol),
-            int(seed),
-        )
-        self.left_right = bool(left_right)
+        self.n_chains, self.n_states = n_chains, n_states
+        self.min_covar, self.n_iter, self.tol = min_covar, n_iter, tol
+        self.topology, self.random_state = topology, random_state
         self.startprob_: np.ndarray | None = None
         self.transmat_: np.ndarray | None = None
         self.weights_: np.ndarray | None = None
         self.covars_: np.ndarray | None = None
+        self.history_: list[float] = []
+        self.converged_ = False
+        self.n_iter_ = 0
+
+    @classmethod
+    def for_primitive(cls, config, n_states: int) -> FactorialHMM:
+        """``config.n_chains`` left-right chains of ``n_states`` states each."""
+        return cls(
+            config.n_chains, n_states, min_covar=config.min_covar, n_iter=config.n_iter, topology="left-right"
+        )
+
+    def _check_settings(self) -> None:
+        self.n_chains = check_count(self.n_chains, "n_chains")
+        if self.n_states ** min(self.n_chains, 13) > MAX_JOINT_STATES:  # (2^13 is above it)
+            raise ValueError(
+                f"{self.n_states}^{self.n_chains} joint states is too many for exact inference; "
+                "use fewer chains or states"
+            )
 
     @property
     def _joint(self) -> np.ndarray:
         """Each joint state's state of every chain, shape (K^C, C) (joint index = mixed radix)."""
         return np.array(list(itertools.product(range(self.n_states), repeat=self.n_chains)))
-
-    @property
-    def n_features_(self) -> int | None:
-        return None if self.weights_ is None else int(self.weights_.shape[1])
 
     # ------------------------------------------------------------------ joint model
     def joint_params(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -112,34 +124,22 @@ class FactorialHMM:
         means = sum(self.weights_[c][:, J[:, c]].T for c in range(self.n_chains))
         return pi, A, means
 
-    def log_emission(self, X: np.ndarray) -> np.ndarray:
-        """Log-density of each frame under each joint state, shape (T, K^C)."""
-        _, _, means = self.joint_params()
-        return self._emission(self._frames(X), means)
+    def _scorer(self):
+        pi, A, means = self.joint_params()
+        return pi, A, lambda x: self._emission(x, means)
 
     def _emission(self, x: np.ndarray, means: np.ndarray) -> np.ndarray:
-        """:meth:`log_emission` of checked frames ``x``, given the joint means of :meth:`joint_params`."""
+        """Log-density of checked frames ``x`` under the joint states' output means, shape (T, K^C)."""
         return diag_log_density(x, means, np.broadcast_to(self.covars_, means.shape))
 
-    def log_likelihood(self, sequences: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:
-        """Log-likelihood of each sequence, shape (n_sequences,)."""
-        return self._log_likelihood(self._seqs(sequences))
+    def _draw(self, states: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        means = self.joint_params()[2]
+        return means[states] + rng.standard_normal((len(states), len(self.covars_))) * np.sqrt(self.covars_)
 
-    def log_likelihood_stacked(self, X: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-        """Log-likelihood of sequences stored one after another, shape (S,).
-
-        ``X`` has shape (sum T_s, D); sequence s is ``X[offsets[s]:offsets[s + 1]]``
-        (the interface :class:`~hhmm_gym.hmm.GaussianHMM` offers the primitive library).
-        """
-        return self._log_likelihood([X[a:b] for a, b in zip(offsets[:-1], offsets[1:], strict=True)])
-
-    def _log_likelihood(self, seqs: list[np.ndarray]) -> np.ndarray:
-        pi, A, means = self.joint_params()  # once for all the sequences
-        return np.array([forward(self._emission(x, means), pi, A)[1] for x in seqs])
-
-    def score(self, X: np.ndarray) -> float:
-        """Log-likelihood of one sequence ``X``, shape (T, D)."""
-        return float(self.log_likelihood([X])[0])
+    def expected_durations(self) -> np.ndarray:
+        """Expected frames each chain spends in each of its states per visit, shape (C, K)."""
+        self._check_fitted()
+        return np.stack([expected_durations(a) for a in self.transmat_])
 
     def generate_mean_trajectory(self, n_frames: int | None = None) -> np.ndarray:
         """The sum of each chain's path through its contributions, shape (n_frames, D).
@@ -161,21 +161,9 @@ class FactorialHMM:
         return np.sum(paths, axis=0)
 
     # ------------------------------------------------------------------ learning
-    def fit(self, sequences: Sequence[np.ndarray] | np.ndarray) -> FactorialHMM:
-        """Exact EM from the current parameters (initialised from the data if there are none); ``self``."""
-        seqs = self._seqs(sequences)
-        if self.weights_ is None:
-            self._init(seqs)
-        prev = -np.inf
-        for _ in range(self.n_iter):
-            ll = self.em_step(seqs)
-            if ll - prev < self.tol:
-                break
-            prev = ll
-        return self
-
     def em_step(self, sequences: Sequence[np.ndarray] | np.ndarray) -> float:
         """One exact EM iteration (Ghahramani and Jordan's M-step); returns the log-likelihood before it."""
+        self._check_fitted()
         seqs = self._seqs(sequences)
         C, K = self.n_chains, self.n_states
         D = seqs[0].shape[1]
@@ -215,7 +203,7 @@ class FactorialHMM:
         return total
 
     def _init(self, seqs: list[np.ndarray]) -> None:
-        rng = np.random.default_rng(self.seed)
+        rng = self._rng()
         X = np.concatenate(seqs)
         C, K = self.n_chains, self.n_states
         D = X.shape[1]
@@ -249,14 +237,3 @@ class FactorialHMM:
         )
         if K == 1:
             self.transmat_ = np.ones((C, 1, 1))
-
-    # ------------------------------------------------------------------ checks
-    def _check_fitted(self) -> None:
-        if self.weights_ is None:
-            raise RuntimeError("the model has no parameters yet: fit it or set them first")
-
-    def _frames(self, X) -> np.ndarray:
-        return self._seqs([X], "frames")[0]
-
-    def _seqs(self, sequences, name: str = "sequences") -> list[np.ndarray]:
-        return as_sequences(sequences, None if self.weights_ is None else self.weights_.shape[1], name)

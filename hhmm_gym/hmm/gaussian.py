@@ -30,9 +30,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from .. import backend
+from .base import COVARIANCE_TYPES, BaseHMM, check_choice, check_count
 from .emissions import diag_log_density, floor_diag, floor_full, full_log_density
 from .recursions import _kernels, backward_batch, forward_batch, viterbi
-from .trajectory import expected_durations, mean_path, state_order
+from .trajectory import mean_path, state_order
 from .validation import as_sequences, stacked
 
 logger = logging.getLogger(__name__)
@@ -215,8 +216,11 @@ def _expected_transitions(
     return out
 
 
-class GaussianHMM:
+class GaussianHMM(BaseHMM):
     """Hidden Markov model with Gaussian emissions.
+
+    The constructor stores its arguments; ``fit`` (or the first use of arrays set by hand) checks
+    them, as in hmmlearn (:class:`~hhmm_gym.hmm.base.BaseHMM`).
 
     Parameters
     ----------
@@ -251,14 +255,18 @@ class GaussianHMM:
     transmat_ : ndarray, shape (N, N)
     means_ : ndarray, shape (N, K)
     covars_ : ndarray, shape (N, K) for "diag" or (N, K, K) for "full"
-    n_features_ : int
-        K, set by ``fit`` or by assigning ``means_``.
+    n_features_ : int or None
+        K, set by ``fit`` or by assigning ``means_`` (None before).
     history_ : list of float
         Total training log-likelihood before each M-step of the last ``fit``.
     converged_ : bool
     n_iter_ : int
         Iterations performed by the last ``fit``.
     """
+
+    primitive_model = "hmm"
+    _learned = _LEARNED
+    _features_at = ("means_", 1)
 
     def __init__(
         self,
@@ -273,29 +281,32 @@ class GaussianHMM:
         init_params: str = "stmc",
         random_state: int | np.random.Generator | None = None,
     ) -> None:
-        if int(n_states) < 1:
-            raise ValueError(f"n_states must be >= 1, got {n_states}")
-        if topology not in ("left-right", "ergodic"):
-            raise ValueError(f"topology must be 'left-right' or 'ergodic', got {topology!r}")
-        if covariance_type not in ("diag", "full"):
-            raise ValueError(f"covariance_type must be 'diag' or 'full', got {covariance_type!r}")
-        if int(max_jump) < 1:
-            raise ValueError(f"max_jump must be >= 1, got {max_jump}")
-        if not min_covar > 0:
-            raise ValueError(f"min_covar must be > 0, got {min_covar}")
-        self.n_states = int(n_states)
+        self.n_states = n_states
         self.topology = topology
-        self.max_jump = int(max_jump)
+        self.max_jump = max_jump
         self.covariance_type = covariance_type
-        self.min_covar = float(min_covar)
-        self.n_iter = int(n_iter)
-        self.tol = float(tol)
+        self.min_covar = min_covar
+        self.n_iter = n_iter
+        self.tol = tol
         self.params = params
         self.init_params = init_params
         self.random_state = random_state
         self.history_: list[float] = []
         self.converged_ = False
         self.n_iter_ = 0
+
+    @classmethod
+    def for_primitive(cls, config, n_states: int) -> GaussianHMM:
+        """A left-right model of ``n_states`` states with the library's variance floor and iterations."""
+        return cls(n_states, min_covar=config.min_covar, n_iter=config.n_iter)
+
+    def _check_settings(self) -> None:
+        self.max_jump = check_count(self.max_jump, "max_jump")
+        check_choice(self.covariance_type, "covariance_type", COVARIANCE_TYPES)
+        for name in ("params", "init_params"):
+            value = getattr(self, name)
+            if not isinstance(value, str) or set(value) - set("stmc"):
+                raise ValueError(f"{name} must be a string of the letters 's', 't', 'm', 'c', got {value!r}")
 
     # ------------------------------------------------------------------ setup
     @property
@@ -309,15 +320,6 @@ class GaussianHMM:
         if self.topology == "ergodic":
             return 1
         return math.ceil((self.n_states - 1) / self.max_jump) + 1
-
-    @property
-    def n_features_(self) -> int:
-        if not hasattr(self, "means_"):
-            raise AttributeError("the model has no means_ yet: call fit or set means_")
-        return int(np.shape(self.means_)[1])
-
-    def _rng(self) -> np.random.Generator:
-        return np.random.default_rng(self.random_state)
 
     def _even_split_sums(self, seqs: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per-state sums of frames, of their squares (outer products if full) and frame counts.
@@ -411,9 +413,8 @@ class GaussianHMM:
         self._checked = learned
 
     def _check_fitted_arrays(self) -> None:
-        missing = [a for a in ("startprob_", "transmat_", "means_", "covars_") if not hasattr(self, a)]
-        if missing:
-            raise AttributeError(f"the model is not fitted: {', '.join(missing)} not set; call fit first")
+        BaseHMM._check_fitted(self)  # every learned array set
+        self._check()
         N, K = self.n_states, self.n_features_
         shapes = {
             "startprob_": (N,),
@@ -489,22 +490,7 @@ class GaussianHMM:
             start = stop
 
     # ---------------------------------------------------------------- scoring
-    def _sequences(self, sequences, name: str = "sequences") -> list[np.ndarray]:
-        return as_sequences(sequences, n_features=self.n_features_, name=name)
-
-    def log_likelihood(self, sequences: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:
-        """Log-likelihood of each sequence.
-
-        Parameters
-        ----------
-        sequences : list of ndarray, each shape (T_i, K), or one (T, K) array
-
-        Returns
-        -------
-        ndarray, shape (S,)
-        """
-        self._check_fitted()
-        seqs = self._sequences(sequences)
+    def _log_likelihood(self, seqs: list[np.ndarray]) -> np.ndarray:
         lpi, lA = self._log_params()
         if self._fused():
             X, offsets = stacked(seqs)
@@ -516,37 +502,12 @@ class GaussianHMM:
         return out
 
     def log_likelihood_stacked(self, X: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-        """Log-likelihood of sequences stored one after another (no copying when compiled).
-
-        Parameters
-        ----------
-        X : ndarray, shape (sum T_s, K)
-            Finite float64 frames (checked once by the caller, not here).
-        offsets : ndarray of int64, shape (S + 1,)
-            Sequence s is ``X[offsets[s]:offsets[s + 1]]``; every one non-empty.
-
-        Returns
-        -------
-        ndarray, shape (S,)
-        """
+        """As :meth:`BaseHMM.log_likelihood_stacked`, without copying the frames when compiled."""
         self._check_fitted()
         if self._fused() and X.shape[1] == self.n_features_:
             lpi, lA = self._log_params()
             return _kernels().diag_log_likelihood(X, offsets, *self._diag_params(), lpi, lA)
         return self.log_likelihood([X[a:b] for a, b in zip(offsets[:-1], offsets[1:], strict=True)])
-
-    def score(self, X: np.ndarray) -> float:
-        """Log-likelihood of one sequence (or the sum over a list).
-
-        Parameters
-        ----------
-        X : ndarray, shape (T, K), or list of such arrays
-
-        Returns
-        -------
-        float
-        """
-        return float(np.sum(self.log_likelihood(X)))
 
     def score_samples(self, X: np.ndarray) -> tuple[float, np.ndarray]:
         """Log-likelihood and state posteriors of one sequence.
@@ -561,7 +522,7 @@ class GaussianHMM:
         posteriors : ndarray, shape (T, N)
         """
         self._check_fitted()
-        (X,) = self._sequences([X], name="X")
+        (X,) = self._seqs([X], name="X")
         lpi, lA = self._log_params()
         log_obs = self.log_emission(X)[None]
         la, ll = forward_batch(log_obs, np.array([len(X)]), lpi, lA)
@@ -587,7 +548,7 @@ class GaussianHMM:
         states : ndarray of int, shape (T,)
         """
         self._check_fitted()
-        (X,) = self._sequences([X], name="X")
+        (X,) = self._seqs([X], name="X")
         return viterbi(self.log_emission(X), self.startprob_, self.transmat_)
 
     def predict(self, X: np.ndarray) -> np.ndarray:
@@ -688,6 +649,7 @@ class GaussianHMM:
         -------
         self
         """
+        self._check()
         seqs = as_sequences(sequences, n_features=None, name="sequences")
         if self.topology == "left-right":
             for i, s in enumerate(seqs):
@@ -776,7 +738,7 @@ class GaussianHMM:
         ndarray, shape (S,)
         """
         self._check_fitted()
-        seqs = self._sequences(sequences)
+        seqs = self._seqs(sequences)
         folds = np.asarray(folds)
         if folds.shape != (len(seqs),):
             raise ValueError(f"folds must have one entry per sequence ({len(seqs)}), got shape {folds.shape}")
@@ -801,47 +763,15 @@ class GaussianHMM:
         return m
 
     # ------------------------------------------------------------- generation
-    def sample(
-        self, n_frames: int, random_state: int | np.random.Generator | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Draw a sequence from the model.
+    def _scorer(self):
+        return self.startprob_, self.transmat_, self.log_emission
 
-        Parameters
-        ----------
-        n_frames : int
-        random_state : int, Generator or None
-            Defaults to the model's own ``random_state``.
-
-        Returns
-        -------
-        X : ndarray, shape (n_frames, K)
-        states : ndarray of int, shape (n_frames,)
-        """
-        self._check_fitted()
-        if int(n_frames) < 1:
-            raise ValueError(f"n_frames must be >= 1, got {n_frames}")
-        rng = np.random.default_rng(self.random_state if random_state is None else random_state)
-        N, K = self.n_states, self.n_features_
-        cum_start = np.cumsum(self.startprob_)
-        cum_trans = np.cumsum(self.transmat_, axis=1)
-        u = rng.random(n_frames)
-        states = np.empty(n_frames, dtype=np.intp)
-        states[0] = min(int(np.searchsorted(cum_start, u[0] * cum_start[-1], side="right")), N - 1)
-        for t in range(1, n_frames):
-            row = cum_trans[states[t - 1]]
-            states[t] = min(int(np.searchsorted(row, u[t] * row[-1], side="right")), N - 1)
-        z = rng.standard_normal((n_frames, K))
+    def _draw(self, states: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        z = rng.standard_normal((len(states), self.n_features_))
         if self.covariance_type == "diag":
-            X = self.means_[states] + z * np.sqrt(self.covars_[states])
-        else:
-            chol = np.linalg.cholesky(self.covars_)
-            X = self.means_[states] + np.einsum("tkl,tl->tk", chol[states], z)
-        return X, states
-
-    def expected_durations(self) -> np.ndarray:
-        """Expected frames spent in each state per visit, ``1 / (1 - a_ii)``, shape (N,)."""
-        self._check_fitted()
-        return expected_durations(self.transmat_)
+            return self.means_[states] + z * np.sqrt(self.covars_[states])
+        chol = np.linalg.cholesky(self.covars_)
+        return self.means_[states] + np.einsum("tkl,tl->tk", chol[states], z)
 
     def generate_mean_trajectory(self, n_frames: int | None = None) -> np.ndarray:
         """A smooth, deterministic trajectory through the state means.
@@ -920,7 +850,7 @@ class GaussianHMM:
 
         def draw(model: GaussianHMM, given):
             if given is not None:
-                return model._sequences(given, name="sequences")
+                return model._seqs(given, name="sequences")
             T = model.default_sample_length() if n_frames is None else int(n_frames)
             return [model.sample(T, random_state=rng)[0] for _ in range(int(n_sequences))]
 

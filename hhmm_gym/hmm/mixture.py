@@ -18,14 +18,17 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .base import COVARIANCE_TYPES, BaseHMM, check_choice, check_count
 from .emissions import LOG_2PI, floor_diag, floor_full
-from .recursions import _lse, estep, forward
-from .trajectory import expected_durations, mean_path, state_order
-from .validation import as_sequences
+from .recursions import _lse, estep
+from .trajectory import mean_path, state_order
 
 
-class GMMHMM:
+class GMMHMM(BaseHMM):
     """An HMM with a mixture of ``n_mix`` Gaussians per state.
+
+    The constructor stores its arguments; ``fit`` checks them
+    (:class:`~hhmm_gym.hmm.base.BaseHMM`).
 
     Parameters
     ----------
@@ -39,10 +42,11 @@ class GMMHMM:
         Most Baum-Welch iterations of :meth:`fit`.
     tol : float
         :meth:`fit` stops when the log-likelihood gains less than this.
-    left_right : bool
-        Start in state 0 and move only to the same or the next state (the
-        primitives' topology); else every transition is allowed.
-    seed : int
+    topology : {"ergodic", "left-right"}
+        ``"left-right"``: start in state 0 and move only to the same or the
+        next state (the primitives' topology); ``"ergodic"``: every transition
+        is allowed.
+    random_state : int, numpy.random.Generator or None
         Seed of the ``numpy.random.Generator`` that initialises the means.
 
     Attributes
@@ -52,7 +56,13 @@ class GMMHMM:
     weights_ : ndarray, shape (N, M)
     means_ : ndarray, shape (N, M, K)
     covars_ : ndarray, shape (N, M, K) (diag) or (N, M, K, K) (full)
+    history_, converged_, n_iter_
+        As :class:`~hhmm_gym.hmm.base.BaseHMM`'s.
     """
+
+    primitive_model = "gmm-hmm"
+    _learned = ("startprob_", "transmat_", "weights_", "means_", "covars_")
+    _features_at = ("means_", 2)
 
     def __init__(
         self,
@@ -62,31 +72,40 @@ class GMMHMM:
         min_covar: float = 1e-3,
         n_iter: int = 10,
         tol: float = 1e-4,
-        left_right: bool = False,
-        seed: int = 0,
+        topology: str = "ergodic",
+        random_state: int | np.random.Generator | None = 0,
     ) -> None:
-        if int(n_states) != n_states or n_states < 1 or int(n_mix) != n_mix or n_mix < 1:
-            raise ValueError(f"n_states and n_mix must be integers >= 1, got {n_states}, {n_mix}")
-        if covariance_type not in ("diag", "full"):
-            raise ValueError(f"covariance_type must be 'diag' or 'full', got {covariance_type!r}")
-        if not (np.isfinite(min_covar) and min_covar > 0):
-            raise ValueError(f"min_covar must be a finite number > 0, got {min_covar!r}")
-        self.n_states, self.n_mix = int(n_states), int(n_mix)
+        self.n_states, self.n_mix = n_states, n_mix
         self.covariance_type = covariance_type
-        self.min_covar, self.n_iter, self.tol = float(min_covar), int(n_iter), float(tol)
-        self.left_right, self.seed = bool(left_right), int(seed)
+        self.min_covar, self.n_iter, self.tol = min_covar, n_iter, tol
+        self.topology, self.random_state = topology, random_state
         self.startprob_: np.ndarray | None = None
         self.transmat_: np.ndarray | None = None
         self.weights_: np.ndarray | None = None
         self.means_: np.ndarray | None = None
         self.covars_: np.ndarray | None = None
+        self.history_: list[float] = []
+        self.converged_ = False
         self.n_iter_ = 0
+
+    @classmethod
+    def for_primitive(cls, config, n_states: int) -> GMMHMM:
+        """A left-right model of ``n_states`` states of ``config.n_mix`` components each."""
+        return cls(
+            n_states, config.n_mix, min_covar=config.min_covar, n_iter=config.n_iter, topology="left-right"
+        )
+
+    def _check_settings(self) -> None:
+        self.n_mix = check_count(self.n_mix, "n_mix")
+        check_choice(self.covariance_type, "covariance_type", COVARIANCE_TYPES)
 
     # ------------------------------------------------------------------ densities
     def component_log_density(self, X: np.ndarray) -> np.ndarray:
         """``log c_jm + log N(x_t; mu_jm, Sigma_jm)``, shape (T, N, M)."""
         self._check_fitted()
-        X = self._frames(X)
+        return self._component_log_density(self._seqs([X], "X")[0])
+
+    def _component_log_density(self, X: np.ndarray) -> np.ndarray:
         N, M, K = self.means_.shape
         if self.covariance_type == "diag":
             # expanded square, one matrix product for every component: (T, N*M)
@@ -105,36 +124,21 @@ class GMMHMM:
             lw = np.log(self.weights_)
         return lw[None] - 0.5 * (K * LOG_2PI + log_det[None] + quad)
 
-    def log_emission(self, X: np.ndarray) -> np.ndarray:
-        """``log b_j(x_t)``, shape (T, N): the mixture's log-density per state."""
-        return _lse(self.component_log_density(X), axis=2)
+    def _scorer(self):
+        return self.startprob_, self.transmat_, self._log_emission
 
-    def log_likelihood(self, sequences: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:
-        """Log-likelihood of each sequence, shape (n_sequences,)."""
-        return np.array(
-            [forward(self.log_emission(x), self.startprob_, self.transmat_)[1] for x in self._seqs(sequences)]
-        )
+    def _log_emission(self, x: np.ndarray) -> np.ndarray:
+        """``log b_j(x_t)`` of checked frames, shape (T, N): the mixture's log-density per state."""
+        return _lse(self._component_log_density(x), axis=2)
 
-    def log_likelihood_stacked(self, X: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-        """Log-likelihood of sequences stored one after another, shape (S,).
-
-        ``X`` has shape (sum T_s, K); sequence s is ``X[offsets[s]:offsets[s + 1]]``
-        (the interface :class:`~hhmm_gym.hmm.GaussianHMM` offers the primitive library).
-        """
-        return self.log_likelihood([X[a:b] for a, b in zip(offsets[:-1], offsets[1:], strict=True)])
-
-    def score(self, X: np.ndarray) -> float:
-        """Log-likelihood of one sequence ``X``, shape (T, K)."""
-        return float(self.log_likelihood([X])[0])
-
-    @property
-    def n_features_(self) -> int | None:
-        return None if self.means_ is None else int(self.means_.shape[2])
-
-    def expected_durations(self) -> np.ndarray:
-        """Expected frames spent in each state per visit, ``1 / (1 - a_ii)``, shape (N,)."""
-        self._check_fitted()
-        return expected_durations(self.transmat_)
+    def _draw(self, states: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        cum = np.cumsum(self.weights_[states], axis=1)  # (T, M)
+        comp = np.minimum((cum < rng.random(len(states))[:, None] * cum[:, -1:]).sum(axis=1), self.n_mix - 1)
+        mu = self.means_[states, comp]
+        z = rng.standard_normal(mu.shape)
+        if self.covariance_type == "diag":
+            return mu + z * np.sqrt(self.covars_[states, comp])
+        return mu + np.einsum("tkl,tl->tk", np.linalg.cholesky(self.covars_[states, comp]), z)
 
     def generate_mean_trajectory(self, n_frames: int | None = None) -> np.ndarray:
         """A smooth path through the states' mixture means (``sum_m c_jm mu_jm``), shape (n_frames, K).
@@ -148,26 +152,6 @@ class GMMHMM:
         return mean_path(means[order], self.expected_durations()[order], n_frames)
 
     # ------------------------------------------------------------------ learning
-    def fit(self, sequences: Sequence[np.ndarray] | np.ndarray) -> GMMHMM:
-        """Baum-Welch from the current parameters (initialised from the data if there are none).
-
-        Returns
-        -------
-        GMMHMM
-            ``self``.
-        """
-        seqs = self._seqs(sequences)
-        if self.means_ is None:
-            self._init(seqs)
-        prev = -np.inf
-        for it in range(self.n_iter):
-            ll = self.em_step(seqs)
-            self.n_iter_ = it + 1
-            if ll - prev < self.tol:
-                break
-            prev = ll
-        return self
-
     def em_step(self, sequences: Sequence[np.ndarray] | np.ndarray) -> float:
         """One Baum-Welch iteration; returns the log-likelihood before it."""
         self._check_fitted()
@@ -180,7 +164,7 @@ class GMMHMM:
         s2 = np.zeros((N, M, K)) if self.covariance_type == "diag" else np.zeros((N, M, K, K))
         total = 0.0
         for x in seqs:
-            comp = self.component_log_density(x)  # (T, N, M)
+            comp = self._component_log_density(x)  # (T, N, M)
             lo = _lse(comp, axis=2)
             gamma, x_sum, ll = estep(lo, self.startprob_, self.transmat_)  # (T, N), (N, N)
             gamma0 = gamma[0]
@@ -219,7 +203,7 @@ class GMMHMM:
     def _init(self, seqs: list[np.ndarray]) -> None:
         from .gaussian import kmeans
 
-        rng = np.random.default_rng(self.seed)
+        rng = self._rng()
         X = np.concatenate(seqs)
         N, M = self.n_states, self.n_mix
         K = X.shape[1]
@@ -253,14 +237,3 @@ class GMMHMM:
                 self.means_[j] = g[rng.integers(len(g), size=M)]
             v = np.var(g, axis=0) + self.min_covar if len(g) > 1 else var
             self.covars_[j] = v if self.covariance_type == "diag" else np.diag(v)
-
-    # ------------------------------------------------------------------ checks
-    def _check_fitted(self) -> None:
-        if self.means_ is None:
-            raise RuntimeError("the model has no parameters yet: fit it or set them first")
-
-    def _frames(self, X) -> np.ndarray:
-        return self._seqs([X], "frames")[0]
-
-    def _seqs(self, sequences, name: str = "sequences") -> list[np.ndarray]:
-        return as_sequences(sequences, None if self.means_ is None else self.means_.shape[2], name)

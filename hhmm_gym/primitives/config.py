@@ -6,6 +6,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ..hmm import PRIMITIVE_MODELS
+from ..hmm.factorial import MAX_JOINT_STATES
 from ..validation import check_fields
 
 
@@ -227,12 +229,15 @@ class LibraryConfig:
             )
         if self.held_out not in ("downdate", "refit"):
             raise ValueError(f"LibraryConfig.held_out must be 'downdate' or 'refit', got {self.held_out!r}")
-        if self.model not in ("hmm", "gmm-hmm", "fhmm"):
-            raise ValueError(f"LibraryConfig.model must be 'hmm', 'gmm-hmm' or 'fhmm', got {self.model!r}")
-        if self.model == "fhmm" and self.primitive_states ** min(self.n_chains, 13) > 4096:
+        if self.model not in PRIMITIVE_MODELS:
+            raise ValueError(
+                f"LibraryConfig.model must be one of {', '.join(repr(m) for m in sorted(PRIMITIVE_MODELS))}, "
+                f"got {self.model!r}"
+            )
+        if self.model == "fhmm" and self.primitive_states ** min(self.n_chains, 13) > MAX_JOINT_STATES:
             raise ValueError(
                 f"LibraryConfig: {self.n_chains} chains of up to {self.primitive_states} states is more "
-                "than 4096 joint states, too many for exact inference; "
+                f"than {MAX_JOINT_STATES} joint states, too many for exact inference; "
                 "use fewer chains or primitive_states"
             )
         if not 0 < self.extremity_weight <= 1:

@@ -36,7 +36,8 @@ import numpy as np
 from scipy.cluster.hierarchy import linkage
 from scipy.spatial.distance import squareform
 
-from ..hmm import GMMHMM, FactorialHMM, GaussianHMM, ModelBank
+from ..hmm import GaussianHMM, ModelBank
+from ..hmm.base import PRIMITIVE_MODELS, BaseHMM
 from ..hmm.validation import stacked
 from ..motion import Motion, features_to_qpos
 from ..motion.features import feature_names
@@ -74,7 +75,7 @@ def _whole(x: np.ndarray) -> np.ndarray:
     return np.array([0, len(x)], dtype=np.int64)
 
 
-PrimitiveModel = GaussianHMM | GMMHMM | FactorialHMM
+PrimitiveModel = BaseHMM
 
 
 class _Models:
@@ -569,11 +570,7 @@ class PrimitiveLibrary:
         cfg = self.config
         frames = float(np.median([len(x) for x in seqs])) / (cfg.state_duration * self.rate)
         n = int(np.clip(round(frames), 2, cfg.primitive_states))
-        if cfg.model == "gmm-hmm":
-            return GMMHMM(n, cfg.n_mix, min_covar=cfg.min_covar, n_iter=cfg.n_iter, left_right=True)
-        if cfg.model == "fhmm":
-            return FactorialHMM(cfg.n_chains, n, min_covar=cfg.min_covar, n_iter=cfg.n_iter, left_right=True)
-        return GaussianHMM(n, min_covar=cfg.min_covar, n_iter=cfg.n_iter)
+        return PRIMITIVE_MODELS[cfg.model].for_primitive(cfg, n)
 
     def _held_out(self, seqs: list[np.ndarray], model: PrimitiveModel | None = None) -> np.ndarray:
         """Per-frame log-likelihood of each training segment under a model trained without it.

@@ -13,11 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import backend
+from . import backend, state_checks
 from .errors import BadFrameError, FormatError
 from .hmm.validation import stacked
 from .persistence import load_state, read_meta, save_state
 from .primitives import LibraryConfig, PrimitiveLibrary
+from .saving import Saved
 from .segmentation import OnlineSegmenter, SegmenterConfig
 from .segmentation.compiled import kernels as _compiled  # the per-frame kernels, on first use
 from .upper import PartialSequences, UpperHMM
@@ -44,7 +45,7 @@ class _RecentRows:
 
     ``rows[-count:]`` equals ``np.stack(list(learner._recent)[-match_frames:])``,
     kept up to date by ``observe`` instead of stacked again for every frame.
-    A cache: not saved (``_rows_cache`` is in :data:`hhmm_gym.persistence.SKIP`),
+    A cache: not saved (``_rows_cache`` is among the learner's ``_saved.caches``),
     and stacked afresh when missing or out of step with ``_recent``.
 
     Attributes
@@ -213,6 +214,17 @@ class IncrementalHHMMLearner:
     >>> learner.flush()                         # doctest: +SKIP
     >>> learner.save("learner.npz")             # doctest: +SKIP
     """
+
+    # what a learner file holds of it (hhmm_gym.saving)
+    _saved = Saved(
+        attributes={
+            "_labels", "_labels_start", "_pending_prediction", "_recent", "_traj", "_velocity_prediction",
+            "config", "finished", "history", "library", "n_frames", "prediction", "segmenter", "segments",
+            "sequences", "tables", "upper"
+        },
+        caches={"_match", "_rows_cache", "monitor"},
+        check=state_checks.learner_state,
+    )  # fmt: skip
 
     monitor = None  # an ActivityMonitor once start_monitoring() is called; never saved
 

@@ -1,15 +1,20 @@
 """Saving and loading learned state without pickle: one ``.npz`` holding arrays and a JSON tree.
 
-Above the usual 400 lines on purpose: the file format, what may be written and read (the allow-
-lists) and the reader that checks each zip member before it reads it stay in one place, so that
-nothing can be loaded that is not listed here; what every loaded value must satisfy is
-:mod:`hhmm_gym.state_checks`.
+A generic, format-versioned codec: it knows no class's attributes. Each saved class declares what
+it writes, its caches, how an older file's entries become today's and how a loaded object is
+checked, in its ``_saved`` (:class:`hhmm_gym.saving.Saved`); a file names its format and version,
+and a reader lists the older versions it still reads (``load_state(..., reads=)``). Above the
+usual 400 lines on purpose: the file format, the allow-list of classes and the reader that checks
+each zip member before it reads it stay in one place, so that nothing can be loaded that is not
+listed here; what every loaded value must satisfy is :mod:`hhmm_gym.state_checks`.
 
 Objects are written as their attributes, recursively: numbers, strings,
 lists, tuples, dicts (any keys), deques, Counters, numpy arrays (stored as
 npz members), and instances of a fixed allow-list of hhmm-gym classes
-(:data:`CLASSES`). Loading rebuilds exactly those classes and sets their
-attributes; nothing else can be instantiated, so a file cannot run code
+(:data:`CLASSES`; the list stays here, not in the classes, because a file may only name modules
+this list names: importing a module a file asked for would run its code). Loading rebuilds
+exactly those classes and sets their declared attributes; nothing else can be instantiated, so a
+file cannot run code
 (no pickle: an array is read from its npy header and bytes, and only
 numbers and booleans are read). Every zip member's sizes, and every array's
 declared shape, are checked against the file before anything is
@@ -40,9 +45,10 @@ from typing import Any
 import numpy as np
 
 from .errors import FormatError
+from .saving import Saved
 from .state_checks import check_loaded, class_name
 
-# The classes a learner file may contain, as module:qualname.
+# The classes a learner file may contain, as module:qualname (what each holds: its ``_saved``).
 CLASSES = [
     "hhmm_gym.segmentation.segmenter:OnlineSegmenter",
     "hhmm_gym.segmentation.segmenter:_Series",
@@ -71,74 +77,19 @@ RENAMED = {
     "agents.learner:IncrementalHHMMLearner": "hhmm_gym.learner:IncrementalHHMMLearner",
     "agents.learner:LearnerConfig": "hhmm_gym.learner:LearnerConfig",
 }
-# Attributes renamed since files were first written: old name -> new name, per class.
-ATTR_RENAMED = {"hhmm_gym.primitives.library:PrimitiveLibrary": {"nodes": "nodes_"}}
-# Fields a class no longer has: an older file's value is dropped on load (it was never used).
-DROPPED = {"hhmm_gym.primitives.config:LibraryConfig": {"seed"}}
-# Attributes that are caches, rebuilt on demand, never written.
-# caches, and the learner's monitor (derived from the learner, started again after loading)
-SKIP = {
-    "_bank", "_child_cache", "_checked", "_match", "_exemplar_banks", "_stack_cache", "monitor",
-    "_signal_ring", "_link_array", "_rows_cache", "_buffers_seen", "_pair_ll", "_pair_ll_limit",
-}  # fmt: skip
-# The attributes each class may have in a file; anything else is refused on save and on load.
-# Fields added after files were first written, and the value that keeps an older file's behaviour
-# (the class default would switch a saved learner to the new rules as it goes on learning).
-LEGACY: dict[str, dict[str, object]] = {
-    "hhmm_gym.primitives.config:LibraryConfig": {
-        "recognition": "likelihood",
-        "merge": False,
-        "rerecognise": False,
-        "merge_existing": False,
-        "extremity_weight": 1.0,
-    },
-}
+_NOTHING = Saved()
 
-# A dataclass's fields are its allow-list.
-ATTRIBUTES = {
-    "hhmm_gym.segmentation.segmenter:OnlineSegmenter": {
-        "_asm", "_calib_frame", "_cap", "_finished", "_frames", "_frames_start", "_held", "_idle", "_keep",
-        "_kl_start", "_moving", "_pending", "_reach", "_smooth", "_viterbi", "_windows", "_xhist", "_xspan",
-        "_zhist", "config", "fs", "n_features", "n_frames", "rate", "sigma_", "switch_cost_",
-    },
-    "hhmm_gym.segmentation.segmenter:_Series": {"data", "keep", "n", "start"},
-    "hhmm_gym.segmentation.stages:IdleRuns": {"confirmed", "min_idle", "next", "run_start", "threshold"},
-    "hhmm_gym.segmentation.stages:Assembler": {"_events", "cursor", "fs", "get_frames", "idle_open"},
-    "hhmm_gym.segmentation.windows:WindowDistanceStream": {
-        "_inv", "_k", "_r", "_self", "_y", "horizon", "n_dims", "sigma", "size", "t", "window",
-    },
-    "hhmm_gym.segmentation.viterbi:SwitchViterbi": {
-        "_cost", "_first", "_parent", "_root", "_tau", "forced", "horizon", "max_pending", "settle_delays",
-        "settled", "switch_cost", "t",
-    },
-    "hhmm_gym.primitives.library:PrimitiveLibrary": {"config", "n_features", "n_observed", "nodes_", "rate"},
-    "hhmm_gym.hmm.gaussian:GaussianHMM": {
-        "converged_", "covariance_type", "covars_", "history_", "init_params", "max_jump", "means_",
-        "min_covar", "n_iter", "n_iter_", "n_states", "params", "random_state", "startprob_", "tol",
-        "topology", "transmat_",
-    },
-    "hhmm_gym.hmm.mixture:GMMHMM": {
-        "converged_", "covariance_type", "covars_", "history_", "means_", "min_covar", "n_iter", "n_iter_",
-        "n_mix", "n_states", "random_state", "startprob_", "tol", "topology", "transmat_", "weights_",
-    },
-    "hhmm_gym.hmm.factorial:FactorialHMM": {
-        "converged_", "covars_", "history_", "min_covar", "n_chains", "n_iter", "n_iter_", "n_states",
-        "random_state", "startprob_", "tol", "topology", "transmat_", "weights_",
-    },
-    "hhmm_gym.upper.model:UpperHMM": {
-        "min_prob", "min_visits", "n_iter", "n_sequences_", "new_state_prob", "prune", "row_counts_",
-        "startprob_", "trained_", "transmat_",
-    },
-    "hhmm_gym.upper.graph:TransitionGraph": {"counts_", "start_counts_"},
-    "hhmm_gym.upper.sequences:PartialSequences": {"_ids", "_last_ids", "_rows", "finished"},
-    "hhmm_gym.learner:IncrementalHHMMLearner": {
-        "_labels", "_labels_start", "_pending_prediction", "_recent", "_traj", "_velocity_prediction",
-        "config", "finished", "history", "library", "n_frames", "prediction", "segmenter", "segments",
-        "sequences", "tables", "upper",
-    },
-}  # fmt: skip
-# Bound methods a file may refer to (a callback held by an object), as (class, method name).
-METHODS = {("hhmm_gym.segmentation.segmenter:OnlineSegmenter", "_get_frames")}
+
+def _class(name: str) -> type:
+    """The class a listed ``module:qualname`` names."""
+    module, qual = name.split(":")
+    return getattr(importlib.import_module(module), qual)
+
+
+def _declared(cls: type) -> Saved:
+    """What the class says it saves (its ``_saved``; a dataclass without one: its fields)."""
+    saved = getattr(cls, "_saved", None)
+    return saved if isinstance(saved, Saved) else _NOTHING
 
 
 class _Packer:
@@ -173,8 +124,10 @@ class _Packer:
         if isinstance(x, dict):
             return {"__dict__": [[self.pack(k), self.pack(v)] for k, v in x.items()]}
         if isinstance(x, types.MethodType):
-            if (class_name(x.__self__), x.__func__.__name__) not in METHODS:
-                raise TypeError(f"cannot save the method {x.__func__.__qualname__} (not in METHODS)")
+            if x.__func__.__name__ not in _declared(type(x.__self__)).methods:
+                raise TypeError(
+                    f"cannot save the method {x.__func__.__qualname__} (not in its class's _saved.methods)"
+                )
             return {"__method__": x.__func__.__name__, "self": self.pack(x.__self__)}
         name = class_name(x)
         if name in CLASSES:
@@ -183,20 +136,24 @@ class _Packer:
             ref = len(self.memo)
             self.memo[id(x)] = ref
             self.keep.append(x)
-            unknown = set(vars(x)) - SKIP - _allowed(name)
+            caches = _declared(type(x)).caches
+            unknown = set(vars(x)) - caches - _allowed(type(x))
             if unknown:
-                raise TypeError(f"cannot save {name} attribute(s) {sorted(unknown)} (not in ATTRIBUTES)")
-            attrs = {k: self.pack(v) for k, v in vars(x).items() if k not in SKIP}
+                raise TypeError(
+                    f"cannot save {name} attribute(s) {sorted(unknown)} "
+                    "(not in its class's _saved.attributes)"
+                )
+            attrs = {k: self.pack(v) for k, v in vars(x).items() if k not in caches}
             return {"__object__": name, "ref": ref, "attrs": attrs}
         raise TypeError(f"cannot save a {type(x).__name__} (not in hhmm_gym.persistence.CLASSES)")
 
 
-def _allowed(name: str) -> set[str]:
-    if name in ATTRIBUTES:
-        return ATTRIBUTES[name]
-    module, qual = name.split(":")
-    cls = getattr(importlib.import_module(module), qual)
-    return {f.name for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls) else set()
+def _allowed(cls: type) -> frozenset[str]:
+    """The attributes a file may hold of an object of ``cls``."""
+    saved = _declared(cls)
+    if saved.attributes or not dataclasses.is_dataclass(cls):
+        return saved.attributes
+    return frozenset(f.name for f in dataclasses.fields(cls))
 
 
 class _Unpacker:
@@ -231,7 +188,7 @@ class _Unpacker:
             return self.objects[x["__ref__"]]
         if "__method__" in x:
             owner = self.unpack(x["self"])
-            if (class_name(owner), x["__method__"]) not in METHODS:
+            if x["__method__"] not in _declared(type(owner)).methods:
                 raise FormatError(
                     f"the file refers to method {x['__method__']!r} of {class_name(owner)}, "
                     "which is not loaded"
@@ -243,21 +200,18 @@ class _Unpacker:
                 raise FormatError(f"the file asks for class {name!r}, which hhmm-gym does not load")
             if not isinstance(x.get("attrs"), dict) or not isinstance(x.get("ref"), int):
                 raise FormatError(f"a {name} entry without its attributes")
-            renamed = ATTR_RENAMED.get(name, {})
-            attrs = {renamed.get(k, k): v for k, v in x["attrs"].items() if k not in DROPPED.get(name, ())}
-            module, qual = name.split(":")
-            cls = getattr(importlib.import_module(module), qual)
-            upgrade = getattr(cls, "_from_saved", None)
-            if upgrade is not None:  # the class brings an older file's entries up to today's
-                attrs = upgrade(attrs)
-            x = {**x, "attrs": attrs}
-            unknown = set(x["attrs"]) - _allowed(name)
+            cls = _class(name)
+            saved = _declared(cls)
+            attrs = {saved.renamed.get(k, k): v for k, v in x["attrs"].items() if k not in saved.dropped}
+            if saved.upgrade is not None:  # the class brings an older file's entries up to today's
+                attrs = saved.upgrade(attrs)
+            unknown = set(attrs) - _allowed(cls)
             if unknown:
                 raise FormatError(f"the file gives {name} unknown attribute(s) {sorted(unknown)[:5]}")
             obj = cls.__new__(cls)
             self.objects[x["ref"]] = obj
-            attrs = {k: self._attribute(name, k, v) for k, v in x["attrs"].items()}
-            for k, v in LEGACY.get(name, {}).items():  # a file from before the field: its old behaviour
+            attrs = {k: self._attribute(name, k, v) for k, v in attrs.items()}
+            for k, v in saved.legacy.items():  # a file from before the field: its old behaviour
                 attrs.setdefault(k, v)
             if dataclasses.is_dataclass(cls) and cls.__dataclass_params__.frozen:
                 for k, v in attrs.items():
@@ -527,8 +481,10 @@ def load_state(path: str | Path, kind: str, version: int, reads: Collection[int]
             obj = u.unpack(meta["state"])
         for name, o in u.loaded:
             check_loaded(name, o)
-            if name.endswith(":PrimitiveLibrary"):
-                o._bank = None  # a cache, rebuilt on first use
+        for _, o in u.loaded:
+            restore = _declared(type(o)).restore
+            if restore is not None:  # caches set up again
+                restore(o)
         return obj
     except FormatError as exc:
         raise FormatError(f"{path}: {exc}") from None

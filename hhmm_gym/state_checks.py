@@ -1,15 +1,21 @@
 """What every value of a loaded learner file must be: the checks its constructors and setters make.
 
 :func:`check_loaded` runs on each object :func:`hhmm_gym.persistence.load_state` rebuilt, parts
-before their owners. A part checks its own values (types, ranges, finiteness, shapes against each
-other); an owner checks that its parts are of the right classes and agree with each other and with
-the frames they were made from. The rules reuse the classes' own validation where they have it: the
-configs' ``__post_init__``; the constructors of the HMMs, the upper HMM and the window stream, called
-again with the loaded settings; ``GaussianHMM._check_fitted_arrays``; and a segmenter and a learner
-made afresh from the loaded settings, whose derived sizes and settings the loaded ones must have.
+before their owners: a dataclass's ``__post_init__``, then the check its class names in its
+``_saved`` declaration (:class:`hhmm_gym.saving.Saved`; the ``*_state`` functions here). Classes
+without a check of their own (frame settings, the segmenter's stages, the library's nodes and
+exemplars) are checked by their owner, which knows what they must agree with.
+
+A part checks its own values (types, ranges, finiteness, shapes against each other); an owner
+checks that its parts are of the right classes and agree with each other and with the frames they
+were made from. The rules reuse the classes' own validation where they have it: the configs'
+``__post_init__``; the HMMs' ``_check`` (hhmm_gym.hmm.base) and the constructors of the upper HMM
+and the window stream, called again with the loaded settings; ``GaussianHMM._check_fitted_arrays``;
+and a segmenter and a learner made afresh from the loaded settings, whose derived sizes and
+settings the loaded ones must have.
 
 Above the usual 400 lines on purpose: a learner file holds some twenty classes' state, and what
-makes each of them safe to go on from belongs in one place beside the allow-lists of
+makes each of them safe to go on from belongs in one place beside the allow-list of
 :mod:`hhmm_gym.persistence`. ``tests/test_loader_fuzz.py`` mutates every stored field and checks
 that a file either is refused here, naming the field, or loads into a learner that goes on.
 """
@@ -272,7 +278,7 @@ def _history(f: _Fields) -> None:
     f.int("n_iter_")
 
 
-def _gaussian(f: _Fields, m: Any) -> None:
+def gaussian_state(f: _Fields, m: Any) -> None:
     from .hmm import GaussianHMM
 
     kw = _fitting(
@@ -307,7 +313,7 @@ def _gaussian(f: _Fields, m: Any) -> None:
         f.fail("transmat_", f"allows transitions its {kw['topology']} topology forbids")
 
 
-def _mixture(f: _Fields, m: Any) -> None:
+def mixture_state(f: _Fields, m: Any) -> None:
     from .hmm import GMMHMM
 
     kw = _fitting(
@@ -331,7 +337,7 @@ def _mixture(f: _Fields, m: Any) -> None:
     _covariances(f, (N, M, K, K) if full else (N, M, K), full, kw["min_covar"])
 
 
-def _factorial(f: _Fields, m: Any) -> None:
+def factorial_state(f: _Fields, m: Any) -> None:
     from .hmm import FactorialHMM
 
     kw = _fitting(  # (bounded before the constructor raises n_states to the n_chains)
@@ -357,7 +363,7 @@ def _features(model: Any) -> int | None:
 
 
 # ---------------------------------------------------------------------------- the upper HMM
-def _upper(f: _Fields, up: Any) -> None:
+def upper_state(f: _Fields, up: Any) -> None:
     from .upper import UpperHMM
 
     kw = {
@@ -379,7 +385,7 @@ def _upper(f: _Fields, up: Any) -> None:
     f.int("n_sequences_")
 
 
-def _sequences(f: _Fields, sq: Any) -> None:
+def sequences_state(f: _Fields, sq: Any) -> None:
     rows = items(f("_rows"), f.at("_rows"))
     ids = items(f("_ids"), f.at("_ids"))
     if len(ids) != len(rows):
@@ -398,7 +404,7 @@ def _sequences(f: _Fields, sq: Any) -> None:
 
 
 # ----------------------------------------------------------------------- the segmenter's parts
-def _windows(f: _Fields, w: Any) -> None:
+def windows_state(f: _Fields, w: Any) -> None:
     from .segmentation.windows import WindowDistanceStream
 
     D, W, H = f.int("n_dims", 1), f.int("window", 1), f.int("horizon", 1)
@@ -417,7 +423,7 @@ def _windows(f: _Fields, w: Any) -> None:
         f.fail("_inv", f"must be 1 / (4 sigma^2) for sigma {sigma:g}, got {inv!r}")
 
 
-def _viterbi(f: _Fields, v: Any) -> None:
+def viterbi_state(f: _Fields, v: Any) -> None:
     from .segmentation.viterbi import SwitchViterbi
 
     C, H = f.num("switch_cost", positive=True), f.int("horizon", 1)
@@ -509,7 +515,7 @@ def _frames_in(dq: Any, what: str, maxlen: int, count: int, width: int | None, l
         array(x, f"{what}[{i}]", (width,), lo=-limit, hi=limit)
 
 
-def _segmenter(f: _Fields, seg: Any) -> None:
+def segmenter_state(f: _Fields, seg: Any) -> None:
     from .segmentation import OnlineSegmenter
     from .segmentation.segmenter import _Series
 
@@ -621,7 +627,7 @@ def _live_paths(v: Any, fs: Any) -> None:
 
 
 # --------------------------------------------------------------------------------- the library
-def _library(f: _Fields, lib: Any) -> None:
+def library_state(f: _Fields, lib: Any) -> None:
     cfg = f.obj("config", LIBRARY_CONFIG)
     f.num("rate", positive=True)
     K = f.int("n_features", 1, none=True)
@@ -716,7 +722,7 @@ _SEGMENT_KEYS = {"start", "end", "idle", "primitive", "formed", "label", "skippe
 _TABLE_KEYS = {"frame", "segment", "sequence", "transmat", "trained"}
 
 
-def _learner(f: _Fields, lr: Any) -> None:
+def learner_state(f: _Fields, lr: Any) -> None:
     from .learner import IncrementalHHMMLearner
 
     c = f.obj("config", LEARNER_CONFIG)
@@ -823,22 +829,6 @@ def _table(t: Any, what: str, n: int, n_segments: int, M: int) -> None:
 
 
 # ------------------------------------------------------------------------------- entry point
-# The classes checked on their own; the others (frame settings, the segmenter's stages, the
-# library's nodes and exemplars) are checked by their owner, which knows what they must agree with.
-_CHECKS = {
-    GAUSSIAN: _gaussian,
-    GMM: _mixture,
-    FACTORIAL: _factorial,
-    UPPER: _upper,
-    SEQUENCES: _sequences,
-    WINDOWS: _windows,
-    VITERBI: _viterbi,
-    SEGMENTER: _segmenter,
-    LIBRARY: _library,
-    LEARNER: _learner,
-}
-
-
 def _check(name: str, obj: Any, check) -> None:
     f = _Fields(name, obj)
     check(f)
@@ -864,6 +854,6 @@ def check_loaded(name: str, obj: Any) -> None:
                 post()
             except (TypeError, ValueError, OverflowError) as exc:
                 fail(name.split(":")[1], f"settings are not valid: {exc}")
-    check = _CHECKS.get(name)
-    if check is not None:
-        _check(name, obj, lambda f: check(f, obj))
+    saved = getattr(cls, "_saved", None)
+    if saved is not None and saved.check is not None:  # the class names its check (hhmm_gym.saving)
+        _check(name, obj, lambda f: saved.check(f, obj))

@@ -38,6 +38,22 @@ from .validation import as_sequences
 TOPOLOGIES = ("left-right", "ergodic")
 COVARIANCE_TYPES = ("diag", "full")
 
+# What a learner file holds of every model: the shared settings and record of the last fit, the
+# chain's learned arrays (each class adds its own, hhmm_gym.saving).
+SAVED_SETTINGS = frozenset(
+    {
+        "n_states",
+        "topology",
+        "min_covar",
+        "n_iter",
+        "tol",
+        "random_state",
+        "history_",
+        "converged_",
+        "n_iter_",
+    }
+)
+
 # The primitive models a library can be built with: LibraryConfig.model -> class.
 PRIMITIVE_MODELS: dict[str, type[BaseHMM]] = {}
 
@@ -140,9 +156,9 @@ class BaseHMM:
     def _check_settings(self) -> None:
         """A subclass's own settings (beside the shared ones)."""
 
-    @classmethod
-    def _from_saved(cls, attrs: dict[str, Any]) -> dict[str, Any]:
-        """A saved model's entries as today's attributes (``hhmm_gym.persistence`` calls it on load).
+    @staticmethod
+    def _upgrade_saved(attrs: dict[str, Any]) -> dict[str, Any]:
+        """A saved model's entries as today's attributes (its class's ``_saved.upgrade``).
 
         Files written before the shared base (learner format 2) name ``GMMHMM``'s and
         ``FactorialHMM``'s seed ``seed`` and their topology ``left_right`` (a bool), and a
@@ -157,6 +173,14 @@ class BaseHMM:
         attrs.setdefault("converged_", False)
         attrs.setdefault("n_iter_", 0)
         return attrs
+
+    def _forget(self) -> None:
+        """No learned arrays and no record of a fit: the state of a new model."""
+        for name in self._learned:
+            setattr(self, name, None)
+        self.history_: list[float] = []
+        self.converged_ = False
+        self.n_iter_ = 0
 
     def _rng(self) -> np.random.Generator:
         return np.random.default_rng(self.random_state)

@@ -23,7 +23,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .base import BaseHMM, check_count
+from .. import state_checks
+from ..saving import Saved
+from .base import SAVED_SETTINGS, BaseHMM, check_count
 from .emissions import diag_log_density
 from .recursions import estep
 from .trajectory import expected_durations, finite_durations, mean_path, state_order
@@ -67,6 +69,12 @@ class FactorialHMM(BaseHMM):
         As :class:`~hhmm_gym.hmm.base.BaseHMM`'s.
     """
 
+    _saved = Saved(
+        attributes=SAVED_SETTINGS | {"startprob_", "transmat_", "weights_", "covars_", "n_chains"},
+        upgrade=BaseHMM._upgrade_saved,
+        check=state_checks.factorial_state,
+    )  # what a learner file holds of it (hhmm_gym.saving)
+
     primitive_model = "fhmm"
     _learned = ("startprob_", "transmat_", "weights_", "covars_")
     _features_at = ("weights_", 1)
@@ -84,13 +92,7 @@ class FactorialHMM(BaseHMM):
         self.n_chains, self.n_states = n_chains, n_states
         self.min_covar, self.n_iter, self.tol = min_covar, n_iter, tol
         self.topology, self.random_state = topology, random_state
-        self.startprob_: np.ndarray | None = None
-        self.transmat_: np.ndarray | None = None
-        self.weights_: np.ndarray | None = None
-        self.covars_: np.ndarray | None = None
-        self.history_: list[float] = []
-        self.converged_ = False
-        self.n_iter_ = 0
+        self._forget()
 
     @classmethod
     def for_primitive(cls, config, n_states: int) -> FactorialHMM:

@@ -29,8 +29,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .. import backend
-from .base import COVARIANCE_TYPES, BaseHMM, check_choice, check_count
+from .. import backend, state_checks
+from ..saving import Saved
+from .base import COVARIANCE_TYPES, SAVED_SETTINGS, BaseHMM, check_choice, check_count
 from .emissions import diag_log_density, floor_diag, floor_full, full_log_density
 from .recursions import _kernels, backward_batch, forward_batch, viterbi
 from .trajectory import mean_path, state_order
@@ -263,6 +264,22 @@ class GaussianHMM(BaseHMM):
     n_iter_ : int
         Iterations performed by the last ``fit``.
     """
+
+    _saved = Saved(
+        attributes=SAVED_SETTINGS
+        | {
+            "startprob_",
+            "transmat_",
+            "means_",
+            "covars_",
+            "max_jump",
+            "covariance_type",
+            "params",
+            "init_params",
+        },
+        caches={"_checked"},
+        check=state_checks.gaussian_state,
+    )  # what a learner file holds of it (hhmm_gym.saving)
 
     primitive_model = "hmm"
     _learned = _LEARNED

@@ -18,7 +18,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .base import COVARIANCE_TYPES, BaseHMM, check_choice, check_count
+from .. import state_checks
+from ..saving import Saved
+from .base import COVARIANCE_TYPES, SAVED_SETTINGS, BaseHMM, check_choice, check_count
 from .emissions import LOG_2PI, floor_diag, floor_full
 from .recursions import _lse, estep
 from .trajectory import mean_path, state_order
@@ -60,6 +62,13 @@ class GMMHMM(BaseHMM):
         As :class:`~hhmm_gym.hmm.base.BaseHMM`'s.
     """
 
+    _saved = Saved(
+        attributes=SAVED_SETTINGS
+        | {"startprob_", "transmat_", "weights_", "means_", "covars_", "n_mix", "covariance_type"},
+        upgrade=BaseHMM._upgrade_saved,
+        check=state_checks.mixture_state,
+    )  # what a learner file holds of it (hhmm_gym.saving)
+
     primitive_model = "gmm-hmm"
     _learned = ("startprob_", "transmat_", "weights_", "means_", "covars_")
     _features_at = ("means_", 2)
@@ -79,14 +88,7 @@ class GMMHMM(BaseHMM):
         self.covariance_type = covariance_type
         self.min_covar, self.n_iter, self.tol = min_covar, n_iter, tol
         self.topology, self.random_state = topology, random_state
-        self.startprob_: np.ndarray | None = None
-        self.transmat_: np.ndarray | None = None
-        self.weights_: np.ndarray | None = None
-        self.means_: np.ndarray | None = None
-        self.covars_: np.ndarray | None = None
-        self.history_: list[float] = []
-        self.converged_ = False
-        self.n_iter_ = 0
+        self._forget()
 
     @classmethod
     def for_primitive(cls, config, n_states: int) -> GMMHMM:

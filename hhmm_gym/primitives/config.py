@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from ..hmm import PRIMITIVE_MODELS
 from ..hmm.factorial import MAX_JOINT_STATES
+from ..saving import Saved
 from ..validation import check_fields
 
 
@@ -157,6 +159,18 @@ class LibraryConfig:
         Chains of an ``"fhmm"`` primitive (each with the state count a
         ``"hmm"`` primitive would have; exact inference over their joint states).
     """
+
+    _saved: ClassVar[Saved] = Saved(
+        dropped={"seed"},  # a field of older files, never used
+        # fields added since files were first written: the values that keep an older file's rules
+        legacy={
+            "recognition": "likelihood",
+            "merge": False,
+            "rerecognise": False,
+            "merge_existing": False,
+            "extremity_weight": 1.0,
+        },
+    )
 
     segment_states: int = 5
     primitive_states: int = 8

@@ -36,12 +36,14 @@ import numpy as np
 from scipy.cluster.hierarchy import linkage
 from scipy.spatial.distance import squareform
 
+from .. import state_checks
 from ..hmm import GaussianHMM, ModelBank
 from ..hmm.base import PRIMITIVE_MODELS, BaseHMM
 from ..hmm.validation import stacked
 from ..motion import Motion, features_to_qpos
 from ..motion.features import feature_names
 from ..motion.humanoid import plant_feet
+from ..saving import Saved
 from ..validation import as_float_array, check_finite
 from .config import LibraryConfig
 from .tree import Exemplar, Node
@@ -163,6 +165,15 @@ class PrimitiveLibrary:
         The root (-1) and the primitives (0, 1, ...).
     n_observed : int
     """
+
+    # what a learner file holds of it (hhmm_gym.saving)
+    _saved = Saved(
+        attributes={"config", "n_features", "n_observed", "nodes_", "rate"},
+        caches={"_bank", "_exemplar_banks", "_pair_ll", "_pair_ll_limit", "_stack_cache"},
+        renamed={"nodes": "nodes_"},  # files before the trailing underscore
+        restore=lambda lib: setattr(lib, "_bank", None),  # the model bank, rebuilt on first use
+        check=state_checks.library_state,
+    )  # fmt: skip
 
     def __init__(
         self,

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
 from ..hmm import GMMHMM, FactorialHMM, GaussianHMM
+from ..saving import Saved
 
 
 @dataclass
@@ -34,6 +36,9 @@ class Exemplar:
     label : str or None
         The true label if the caller knew it (for reports only; never used to learn).
     """
+
+    # the distances to a node's children, cached by the library (never written)
+    _saved: ClassVar[Saved] = Saved(caches={"_child_cache"})
 
     frames: np.ndarray
     model: GaussianHMM

@@ -32,8 +32,9 @@ from collections import deque
 
 import numpy as np
 
-from .. import backend
+from .. import backend, state_checks
 from ..errors import BadFrameError
+from ..saving import Saved
 from ..validation import as_float_array, check_finite
 from .compiled import kernels
 from .config import FrameSettings, SegmenterConfig
@@ -48,6 +49,11 @@ _F8 = np.dtype(np.float64)  # `a.dtype is _F8`: the quick test of the fast path 
 
 class _Series:
     """A growing float series that keeps only its last ``keep`` values."""
+
+    # what a learner file holds of it (hhmm_gym.saving)
+    _saved = Saved(
+        attributes={"data", "keep", "n", "start"},
+    )  # fmt: skip
 
     def __init__(self, keep: int) -> None:
         self.keep, self.start, self.data = keep, 0, np.zeros(self.capacity(keep))
@@ -79,7 +85,7 @@ class _SignalRing:
     Row ``g % len(z)`` holds frame g's signal, the twin of the segmenter's
     ``_zhist`` deque; with it the settings the step takes, worked out once.
     A cache: not saved with the segmenter (``_signal_ring`` is in
-    :data:`hhmm_gym.persistence.SKIP`), and built again from the deque when
+    the segmenter's ``_saved.caches``), and built again from the deque when
     missing or out of step with it.
 
     Attributes
@@ -148,6 +154,40 @@ class OnlineSegmenter:
     ...         print(s.start, s.end, s.idle)
     >>> rest = seg.flush()                   # doctest: +SKIP
     """
+
+    _saved = Saved(
+        attributes={
+            "_asm",
+            "_calib_frame",
+            "_cap",
+            "_finished",
+            "_frames",
+            "_frames_start",
+            "_held",
+            "_idle",
+            "_keep",
+            "_kl_start",
+            "_moving",
+            "_pending",
+            "_reach",
+            "_smooth",
+            "_viterbi",
+            "_windows",
+            "_xhist",
+            "_xspan",
+            "_zhist",
+            "config",
+            "fs",
+            "n_features",
+            "n_frames",
+            "rate",
+            "sigma_",
+            "switch_cost_",
+        },
+        caches={"_signal_ring"},
+        methods={"_get_frames"},  # the assembler's callback
+        check=state_checks.segmenter_state,
+    )  # what a learner file holds of it (hhmm_gym.saving)
 
     def __init__(
         self,

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..saving import Saved
 from .config import FrameSettings, SegmenterConfig
 from .cycles import cycle_cuts
 from .signal import speed
@@ -94,6 +95,11 @@ class IdleRuns:
     it is reported (``("idle_start", a)``) once it is that long and closed
     (``("idle_end", e)``) at the first moving frame.
     """
+
+    # what a learner file holds of it (hhmm_gym.saving)
+    _saved = Saved(
+        attributes={"confirmed", "min_idle", "next", "run_start", "threshold"},
+    )  # fmt: skip
 
     def __init__(self, threshold: float, min_idle: int) -> None:
         self.threshold, self.min_idle = threshold, min_idle
@@ -203,6 +209,10 @@ class Assembler:
     fs : FrameSettings
     get_frames : callable(start, end) -> ndarray, shape (end - start, D)
     """
+
+    _saved = Saved(
+        attributes={"_events", "cursor", "fs", "get_frames", "idle_open"},
+    )  # what a learner file holds of it (hhmm_gym.saving)
 
     def __init__(self, fs: FrameSettings, get_frames: Callable[[int, int], np.ndarray]) -> None:
         self.fs, self.get_frames = fs, get_frames

@@ -26,7 +26,8 @@ import logging
 
 import numpy as np
 
-from .. import backend
+from .. import backend, state_checks
+from ..saving import Saved
 from .compiled import kernels
 
 log = logging.getLogger(__name__)
@@ -101,6 +102,16 @@ class SwitchViterbi:
     max_pending : int
         Frames after which an unsettled boundary is forced (default 10 H).
     """
+
+    # what a learner file holds of it (hhmm_gym.saving)
+    _saved = Saved(
+        attributes={
+            "_cost", "_first", "_parent", "_root", "_tau", "forced", "horizon", "max_pending",
+            "settle_delays", "settled", "switch_cost", "t"
+        },
+        caches={"_link_array"},
+        check=state_checks.viterbi_state,
+    )  # fmt: skip
 
     def __init__(self, switch_cost: float, horizon: int, max_pending: int | None = None) -> None:
         self.switch_cost = float(switch_cost)

@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import backend
+from .. import backend, state_checks
+from ..saving import Saved
 from .compiled import kernels
 
 _F8 = np.dtype(np.float64)  # `a.dtype is _F8`: the quick test of the fast path
@@ -42,6 +43,13 @@ class WindowDistanceStream:
     sigma : float
         Kernel width.
     """
+
+    # what a learner file holds of it (hhmm_gym.saving)
+    _saved = Saved(
+        attributes={"_inv", "_k", "_r", "_self", "_y", "horizon", "n_dims", "sigma", "size", "t", "window"},
+        caches={"_buffers_seen"},
+        check=state_checks.windows_state,
+    )  # fmt: skip
 
     def __init__(self, n_dims: int, window: int, horizon: int, sigma: float) -> None:
         if window < 1 or horizon < 1 or not sigma > 0:

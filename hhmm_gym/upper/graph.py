@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..saving import Saved
 from .model import as_upper_sequences, chain_log_likelihood, check_loglik
 
 
@@ -21,6 +22,11 @@ class TransitionGraph:
     counts_ : ndarray, shape (N_h, N_h)
     start_counts_ : ndarray, shape (N_h,)
     """
+
+    # what a learner file holds of it (hhmm_gym.saving)
+    _saved = Saved(
+        attributes={"counts_", "start_counts_"},
+    )  # fmt: skip
 
     def __init__(self, n_states: int = 0) -> None:
         self.counts_ = np.zeros((n_states, n_states))

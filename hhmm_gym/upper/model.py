@@ -31,7 +31,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import state_checks
 from ..hmm.recursions import _lse, forward
+from ..saving import Saved
 from ..validation import as_float_array
 
 
@@ -156,6 +158,15 @@ class UpperHMM:
         Sequences that have trained each row (the paper's N_ts^i).
     n_sequences_ : int
     """
+
+    # what a learner file holds of it (hhmm_gym.saving)
+    _saved = Saved(
+        attributes={
+            "min_prob", "min_visits", "n_iter", "n_sequences_", "new_state_prob", "prune", "row_counts_",
+            "startprob_", "trained_", "transmat_"
+        },
+        check=state_checks.upper_state,
+    )  # fmt: skip
 
     def __init__(
         self,

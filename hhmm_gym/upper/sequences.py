@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import state_checks
+from ..saving import Saved
+
 
 class PartialSequences:
     """Collects recognitions and hands out finished partial sequences.
@@ -24,6 +27,12 @@ class PartialSequences:
     ...     if done is not None:
     ...         upper.update(done)          # (T_s, N_h)
     """
+
+    # what a learner file holds of it (hhmm_gym.saving)
+    _saved = Saved(
+        attributes={"_ids", "_last_ids", "_rows", "finished"},
+        check=state_checks.sequences_state,
+    )  # fmt: skip
 
     def __init__(self) -> None:
         self._rows: list[np.ndarray] = []

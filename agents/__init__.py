@@ -1,4 +1,4 @@
-"""Agents: the incremental HHMM learner, the main job, and the SB3 tracking policy (``agents.tracker``)."""
+"""Agents: the incremental HHMM learner, the main job, and the SB3 tracking policy (``agents.tracking``)."""
 
 from hhmm_gym.learner import Event, IncrementalHHMMLearner, LearnerConfig, watch
 

@@ -4,7 +4,7 @@ Subcommands: ``learn`` (the main job), ``generate``, ``evaluate-generation``,
 ``monitor``, ``train-tracker``, ``distill-tracker``, ``evaluate`` and ``sweep``; each says what it does and
 what it writes in its ``--help``. This module sits above everything else
 (``agents`` -> ``envs`` -> ``hhmm_gym``) and only wires the subcommands
-together: each lives with the code it runs.
+together: each is a module of :mod:`agents.commands`, named for its command.
 
 Every subcommand takes ``-v`` (debug log) and ``-q`` (warnings and errors
 only); a bad input or setting is one line on stderr and exit status 2, and a
@@ -20,13 +20,7 @@ import sys
 import hhmm_gym
 from hhmm_gym.runs import RunFolderError, drop_empty_run_dirs
 
-from .distill_job import add_parser as add_distill
-from .generate_job import add_generate_parser
-from .generation_job import add_parser as add_generation
-from .job import add_parser as add_learn
-from .monitor_job import add_parser as add_monitor
-from .sweep import add_parser as add_sweep
-from .tracker_job import add_parsers as add_tracking
+from .commands import COMMANDS
 
 logger = logging.getLogger("hhmm_gym")
 
@@ -80,13 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     _logging_options(common, argparse.SUPPRESS)  # given after the subcommand: overrides, never resets
     sub = _Subcommands(parser.add_subparsers(dest="command", required=True, metavar="COMMAND"), common)
-    add_learn(sub)
-    add_generate_parser(sub)
-    add_generation(sub)
-    add_monitor(sub)
-    add_tracking(sub)
-    add_distill(sub)
-    add_sweep(sub)
+    for command in COMMANDS:
+        command.add_parser(sub)
     return parser
 
 

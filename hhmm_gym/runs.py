@@ -138,6 +138,20 @@ def dumps_json(obj: Any, indent: int | None = 2) -> str:
     return json.dumps(_finite(obj), indent=indent, allow_nan=False, default=str)
 
 
+def write_results(path: str | Path | None, content: Any, indent: int | None = 2) -> Path | None:
+    """Write a script's results to ``path`` (its folder made), if a path is given.
+
+    ``content`` that is a string is written as it is (a Markdown table); anything else as strict
+    JSON (:func:`dumps_json`). Returns the path written, or None.
+    """
+    if path is None:
+        return None
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(content if isinstance(content, str) else dumps_json(content, indent=indent))
+    return path
+
+
 #: CSV outputs (format name, version), each written with :func:`csv_header` as its first line.
 CSV_FORMATS = {
     "assignments.csv": ("hhmm-gym/assignments", 1),

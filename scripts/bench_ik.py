@@ -38,7 +38,7 @@ from hhmm_gym.motion.amc import default_data_dir
 from hhmm_gym.motion.humanoid import hinge_names
 from hhmm_gym.motion.ik import IKConfig, MarkerIK
 from hhmm_gym.motion.markers import marker_model, marker_names, markers_from_motion
-from hhmm_gym.runs import dumps_json
+from hhmm_gym.runs import write_results
 
 CONDITIONS = {"clean": {}, "5 mm noise + 10% dropouts": {"noise_mm": 5.0, "dropout": 0.1}}
 
@@ -130,9 +130,7 @@ def main(argv: list[str] | None = None) -> None:
                 for d in (a, b)
             ]
             print(f"{name + ' / ' + cname:52s} {cells[0]}   {cells[1]}  {case['speed_ratio']:.1f}x")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(dumps_json(doc, indent=1))
+    write_results(args.json, doc, 1)
 
 
 if __name__ == "__main__":

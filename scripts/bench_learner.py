@@ -41,7 +41,7 @@ from envs.sources import load_source
 from hhmm_gym import backend
 from hhmm_gym.motion import pose_features
 from hhmm_gym.primitives import PrimitiveLibrary
-from hhmm_gym.runs import dumps_json
+from hhmm_gym.runs import write_results
 
 RATE = 30.0
 CMU = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu"
@@ -277,9 +277,7 @@ def main() -> None:
     if "compile" in cases:
         results["compile"] = compile_case()
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(dumps_json(results, indent=2))
-        print(f"wrote {args.json}")
+        print(f"wrote {write_results(args.json, results, 2)}")
 
 
 if __name__ == "__main__":

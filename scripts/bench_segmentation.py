@@ -30,7 +30,7 @@ import ruptures as rpt  # noqa: E402
 from hhmm_gym import backend  # noqa: E402
 from hhmm_gym.metrics import label_changes  # noqa: E402
 from hhmm_gym.motion import load_cmu_trial, pose_features  # noqa: E402
-from hhmm_gym.runs import dumps_json  # noqa: E402
+from hhmm_gym.runs import write_results  # noqa: E402
 from hhmm_gym.segmentation import OnlineSegmenter, segment_offline  # noqa: E402
 
 RATE = 30.0
@@ -101,9 +101,7 @@ def main() -> None:
             f"{n / RATE / t:5.0f}x real time, {n_seg} segments"
         )
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(dumps_json(out, indent=2))
-        print(f"wrote {args.json}")
+        print(f"wrote {write_results(args.json, out, 2)}")
 
 
 if __name__ == "__main__":

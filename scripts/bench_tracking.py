@@ -29,8 +29,9 @@ import sys
 import time
 from pathlib import Path
 
-from agents.tracker import NumpyPolicy, ZeroPolicy, env_settings, evaluate, frozen_pose, sequence_accuracy
-from agents.tracker_job import references, seen_in_training, summary_line
+from agents.commands.evaluate import summary_line
+from agents.commands.train_tracker import references, seen_in_training
+from agents.tracking import NumpyPolicy, ZeroPolicy, env_settings, evaluate, frozen_pose, sequence_accuracy
 from hhmm_gym.runs import dumps_json
 
 

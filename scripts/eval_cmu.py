@@ -42,7 +42,7 @@ import ruptures as rpt
 from sklearn.cluster import KMeans
 from tqdm import tqdm
 
-from agents.sweep import (
+from agents.commands.sweep import (
     SweepError,
     frame_labels,
     learner_config,
@@ -53,7 +53,7 @@ from agents.sweep import (
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.metrics import label_changes, strict_scores
 from hhmm_gym.motion.amc import default_data_dir
-from hhmm_gym.runs import dumps_json
+from hhmm_gym.runs import write_results
 
 
 def baselines(F: np.ndarray, true: np.ndarray, k: int, seed: int = 0) -> dict[str, dict]:
@@ -287,15 +287,10 @@ def main(argv: list[str] | None = None) -> None:
                 case[part] = {k: round(v, 4) for k, v in case[part].items()}
         res["summary"] = {k: round(v, 4) for k, v in res["summary"].items()}
     doc = {"recordings": [r["name"] for r in recordings], "results": results}
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        indent = 2 if len(results) == 1 else None  # a grid: one line, it is read by programs
-        args.json.write_text(dumps_json(doc, indent=indent))
-        print(f"\nwrote {args.json}")
-    if args.markdown:
-        args.markdown.parent.mkdir(parents=True, exist_ok=True)
-        args.markdown.write_text(markdown(doc))
-        print(f"wrote {args.markdown}")
+    indent = 2 if len(results) == 1 else None  # a grid: one line, it is read by programs
+    for path in (write_results(args.json, doc, indent), write_results(args.markdown, markdown(doc))):
+        if path is not None:
+            print(f"wrote {path}")
 
 
 if __name__ == "__main__":

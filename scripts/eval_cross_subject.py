@@ -45,12 +45,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from agents.sweep import learner_config, load_recordings, parse_setting, stream_recording
+from agents.commands.sweep import learner_config, load_recordings, parse_setting, stream_recording
 from hhmm_gym.evaluation.body_parts import PARTS, part_log_likelihood
 from hhmm_gym.evaluation.order_report import segment_motion
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.motion.amc import default_data_dir
-from hhmm_gym.runs import dumps_json
+from hhmm_gym.runs import write_results
 
 
 def segments_of(rec: dict, cfg) -> list[dict]:
@@ -281,12 +281,8 @@ def main(argv: list[str] | None = None) -> int:
     if len(results) > 1:
         md += "\nOver the settings (each alone):\n\n" + spread(results)
     print(md)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(dumps_json(doc, indent=1))
-    if args.markdown:
-        args.markdown.parent.mkdir(parents=True, exist_ok=True)
-        args.markdown.write_text(md)
+    write_results(args.json, doc, 1)
+    write_results(args.markdown, md)
     if args.plot:
         plot(results[0], args.plot)
     return 0

@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from agents import watch  # noqa: E402
-from agents.generation_job import summary_lines, write_outputs  # noqa: E402
+from agents.commands.evaluate_generation import summary_lines, write_outputs  # noqa: E402
 from hhmm_gym.evaluation import GenerationSettings, generation_report  # noqa: E402
 from hhmm_gym.motion import concatenate, load_amc, markov_script, paper_protocol  # noqa: E402
 from hhmm_gym.motion.amc import default_data_dir  # noqa: E402

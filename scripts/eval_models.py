@@ -45,13 +45,13 @@ from eval_cmu import evaluate as evaluate_cmu
 from eval_primitives import PAPER_SIX, RATE, STREAM, primitive_report, run
 from tqdm import tqdm
 
-from agents.sweep import load_recordings
+from agents.commands.sweep import load_recordings
 from hhmm_gym.evaluation.order_report import segment_motion
 from hhmm_gym.motion import paper_protocol, pose_features
 from hhmm_gym.motion.amc import default_data_dir
 from hhmm_gym.motion.synthetic import PRIMITIVES, markov_script
 from hhmm_gym.primitives import LibraryConfig, PrimitiveLibrary
-from hhmm_gym.runs import dumps_json
+from hhmm_gym.runs import write_results
 
 MODELS = ("hmm", "gmm-hmm", "fhmm")
 PAIRS = [(p.name, r.name) for p in PRIMITIVES.values() for r in PRIMITIVES.values() if p.end == r.start]
@@ -303,12 +303,8 @@ def main(argv: list[str] | None = None) -> None:
     doc["seconds"] = time.perf_counter() - t0
     text = markdown(doc)
     print("\n" + text)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(dumps_json(doc, indent=1))
-    if args.markdown:
-        args.markdown.parent.mkdir(parents=True, exist_ok=True)
-        args.markdown.write_text(text)
+    write_results(args.json, doc, 1)
+    write_results(args.markdown, text)
 
 
 if __name__ == "__main__":

@@ -87,7 +87,7 @@ def one_seed(
         **scores(reps_cal, segment_kinds(reps_cal, anomalies + ignored), anomalies),
     }
     if plot is not None:
-        from agents.monitor_job import plot_scores
+        from agents.commands.monitor import plot_scores
 
         spans = [(a.kind, a.start, a.end) for a in anomalies]
         plot_scores(mon.reports, RATE, plot, spans)

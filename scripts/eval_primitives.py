@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 from sklearn.cluster import KMeans
 
-from agents.sweep import SweepError, parse_value
+from agents.commands.sweep import SweepError, parse_value
 from hhmm_gym.evaluation.order_report import segment_motion
 from hhmm_gym.learner import LearnerConfig
 from hhmm_gym.metrics import many_to_one_accuracy
@@ -39,7 +39,7 @@ from hhmm_gym.motion.amc import default_data_dir
 from hhmm_gym.motion.synthetic import markov_script
 from hhmm_gym.primitives import LibraryConfig, PrimitiveLibrary
 from hhmm_gym.primitives.plot import plot_tree
-from hhmm_gym.runs import dumps_json
+from hhmm_gym.runs import write_results
 
 RATE = 30.0
 STREAM = LearnerConfig(rate=RATE)  # the segmenter's settings: the defaults
@@ -254,9 +254,7 @@ def main() -> None:
         if args.plot:
             plot_tree(lib, args.plot / "tree_cmu.png", title="primitive tree, CMU trials")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(dumps_json(result, indent=2))
-        print(f"\nwrote {args.json}")
+        print(f"\nwrote {write_results(args.json, result, 2)}")
 
 
 if __name__ == "__main__":

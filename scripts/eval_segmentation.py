@@ -24,7 +24,7 @@ import ruptures as rpt
 from hhmm_gym.metrics import boundary_scores, change_recall, label_changes
 from hhmm_gym.motion import load_amc, paper_protocol, pose_features
 from hhmm_gym.motion.amc import default_data_dir
-from hhmm_gym.runs import dumps_json
+from hhmm_gym.runs import write_results
 from hhmm_gym.segmentation import OnlineSegmenter
 from hhmm_gym.segmentation.plot import plot_segmentation
 from hhmm_gym.segmentation.signal import velocity
@@ -220,9 +220,7 @@ def main() -> None:
         for n, r in pooled.items():
             print(f"{'pooled':>8} {n:<22} {'':>7} {r:7.3f}")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(dumps_json(result, indent=2))
-        print(f"\nwrote {args.json}")
+        print(f"\nwrote {write_results(args.json, result, 2)}")
 
 
 if __name__ == "__main__":

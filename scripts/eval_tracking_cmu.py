@@ -38,10 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.tracker import MPCConfig, NumpyPolicy, SamplingMPC, ZeroPolicy, env_settings, evaluate
+from agents.tracking import MPCConfig, NumpyPolicy, SamplingMPC, ZeroPolicy, env_settings, evaluate
 from hhmm_gym.motion import load_amc
 from hhmm_gym.motion.amc import default_data_dir
-from hhmm_gym.runs import dumps_json
+from hhmm_gym.runs import write_results
 
 RATE = 30.0
 REFLEX = [45.0, 8.0, 30.0, 3.0]
@@ -202,12 +202,8 @@ def main(argv: list[str] | None = None) -> None:
     doc["seconds"] = time.perf_counter() - t0
     text = markdown(doc)
     print("\n" + text)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(dumps_json(doc, indent=1))
-    if args.markdown:
-        args.markdown.parent.mkdir(parents=True, exist_ok=True)
-        args.markdown.write_text(text)
+    write_results(args.json, doc, 1)
+    write_results(args.markdown, text)
 
 
 if __name__ == "__main__":

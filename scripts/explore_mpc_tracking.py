@@ -24,8 +24,9 @@ import sys
 import time
 from pathlib import Path
 
-from agents.tracker import MPCConfig, SamplingMPC, ZeroPolicy, evaluate, frozen_pose
-from agents.tracker_job import references, summary_line
+from agents.commands.evaluate import summary_line
+from agents.commands.train_tracker import references
+from agents.tracking import MPCConfig, SamplingMPC, ZeroPolicy, evaluate, frozen_pose
 from hhmm_gym.runs import dumps_json
 
 

@@ -28,7 +28,7 @@ import numpy as np
 
 from hhmm_gym.motion import paper_protocol, pose_features
 from hhmm_gym.primitives import LibraryConfig, PrimitiveLibrary
-from hhmm_gym.runs import dumps_json
+from hhmm_gym.runs import write_results
 from hhmm_gym.segmentation import OnlineSegmenter
 from hhmm_gym.upper import PartialSequences, UpperHMM, format_table, plot_table
 
@@ -137,9 +137,7 @@ def main() -> None:
     print(f"tables written to {args.out}/")
     result["offline"] = {"transmat": off.transmat_.tolist(), "trained": off.trained_.tolist()}
     result["incremental_vs_offline_mae"] = mad
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(dumps_json(result, indent=2))
+    write_results(args.json, result, 2)
 
 
 if __name__ == "__main__":

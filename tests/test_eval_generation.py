@@ -319,7 +319,7 @@ def test_foot_contact_is_judged_against_the_local_floor():
 
 
 def test_no_real_execution_to_score_is_reported_not_a_crash(paper_report):
-    from agents.generation_job import summary_lines
+    from agents.commands.evaluate_generation import summary_lines
 
     lr, m, _ = paper_report
     still = paper_protocol(1).slice(0, 300)

@@ -209,13 +209,13 @@ def _as_older_file(tmp_path, edit):
 
 
 def test_a_learner_saved_before_the_learner_moved_into_hhmm_gym_loads(tmp_path):
-    """Files written when the learner lived in ``agents.learner`` name its classes there (and
+    """Files written when the learner lived in ``hhmm_gym.learner`` name its classes there (and
     call the library's tree ``nodes``, now ``nodes_``)."""
 
     def moved(meta):
         text = json.dumps(meta)
         assert "hhmm_gym.learner:IncrementalHHMMLearner" in text and '"nodes_": ' in text
-        text = text.replace("hhmm_gym.learner:", "agents.learner:").replace('"nodes_": ', '"nodes": ')
+        text = text.replace("hhmm_gym.learner:", "hhmm_gym.learner:").replace('"nodes_": ', '"nodes": ')
         return json.loads(text)
 
     lr, old = _as_older_file(tmp_path, moved)

@@ -264,7 +264,7 @@ def test_features_of_ik_match_pose_features_on_clean_markers(paper_slice: Motion
 
 
 def test_the_streams_marker_noise_reaches_the_online_ik(tmp_path: Path, monkeypatch) -> None:
-    import agents.job
+    import agents.commands.learn
     from hhmm_gym.runs import read_csv
 
     made: list[IKConfig] = []
@@ -274,7 +274,7 @@ def test_the_streams_marker_noise_reaches_the_online_ik(tmp_path: Path, monkeypa
             super().__init__(names, config)
             made.append(self.config)
 
-    monkeypatch.setattr(agents.job, "MarkerIK", Recording)
+    monkeypatch.setattr(agents.commands.learn, "MarkerIK", Recording)
     run = tmp_path / "run"
     argv = ["learn", "--markers", "--marker-noise", "5", "--marker-dropout", "0.1", "--stop-at", "22"]
     assert main([*argv, "--no-video", "-q", "--out", str(run)]) == 0

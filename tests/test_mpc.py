@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import envs  # noqa: F401  (registers the ids)
-from agents.tracker import MPCConfig, SamplingMPC, ZeroPolicy, evaluate
+from agents.tracking import MPCConfig, SamplingMPC, ZeroPolicy, evaluate
 from agents.tracking.distill import DistillConfig, distill
 from envs import TrackingEnv
 from hhmm_gym.motion import Motion, markov_script
@@ -142,7 +142,7 @@ def test_distill_tracker_writes_an_sb3_policy_that_evaluate_and_ppo_load_open(tm
     from stable_baselines3 import PPO
 
     from agents.cli import main
-    from agents.tracker import NumpyPolicy, load_sb3
+    from agents.tracking import NumpyPolicy, load_sb3
 
     out = tmp_path / "distilled"
     argv = ["distill-tracker", "--learner", LEARNER, "--references", "1", "--length", "3", "--rounds", "1"]

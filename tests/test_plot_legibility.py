@@ -145,7 +145,7 @@ def test_learn_report_passes_the_primitive_ids_of_each_table(tmp_path, monkeypat
     """``hhmm-gym learn``'s table PNGs: the ids come from the learner's tables (after merges too)."""
     from types import SimpleNamespace
 
-    import agents.learn_report as lr
+    import agents.commands.learn_report as lr
 
     seen = []
 
@@ -290,7 +290,7 @@ def reports(levels: list[float]):
 
 @pytest.mark.parametrize("top", [0.6, 1.4, 8.0, 300.0])
 def test_monitor_level_axis_has_readable_ticks(top, tmp_path):
-    from agents.monitor_job import plot_scores, scores_figure
+    from agents.commands.monitor import plot_scores, scores_figure
 
     levels = list(np.linspace(0.1, top, 12))
     fig = scores_figure(reports(levels), 30.0, spans=[("injected", 100, 200)])
@@ -326,7 +326,7 @@ def sweep_rows() -> list[dict]:
 
 
 def test_sweep_integer_setting_gets_integer_ticks():
-    from agents.sweep import sweep_figure
+    from agents.commands.sweep import sweep_figure
 
     keys = ["library.min_exemplars", "library.tightness", "segmenter.flag"]
     fig = sweep_figure(sweep_rows(), keys, "final_strict_many_to_one_accuracy")
@@ -343,7 +343,7 @@ def test_sweep_integer_setting_gets_integer_ticks():
 
 
 def test_sweep_many_integer_values_and_the_written_png(tmp_path):
-    from agents.sweep import sweep_figure, write_results
+    from agents.commands.sweep import sweep_figure, write_results
 
     rows = [
         {"library.min_exemplars": m, "n_primitives": 2.5, "final_strict_many_to_one_accuracy": 1.0 / m}

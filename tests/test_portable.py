@@ -63,7 +63,7 @@ def test_the_absolute_path_check_catches_what_broke_a_fresh_clone():
 def test_the_committed_policy_carries_its_learner():
     meta = json.loads((POLICY / "policy.json").read_text())
     assert meta["learner"] == "learner.npz" and (POLICY / meta["learner"]).is_file()
-    from agents.tracker_job import training_sets
+    from agents.commands.train_tracker import training_sets
 
     # the committed learner is the one the policy was trained with: it draws the recorded sequences
     train, held = training_sets(str(POLICY / "learner.npz"), len(meta["training_sequences"]), 8, 0)
@@ -84,7 +84,7 @@ def test_a_policy_naming_a_learner_that_is_not_here_says_what_to_pass(tmp_path, 
     err = capsys.readouterr().err
     assert "--learner" in err and "/nowhere/runs/bench/learn" in err and "Traceback" not in err
     assert not out.exists()
-    from agents.tracker_job import policy_learner
+    from agents.commands.evaluate import policy_learner
 
     with pytest.raises(JobError, match="pass --learner"):
         policy_learner(folder, "learner.npz")  # relative, and not in the folder either
@@ -102,7 +102,7 @@ def test_load_vecnormalize_gives_the_statistics_sb3_would_use():
     import gymnasium as gym
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from agents.tracker import load_vecnormalize
+    from agents.tracking import load_vecnormalize
 
     z = np.load(POLICY / "vecnormalize.npz")
     space = gym.spaces.Box(-np.inf, np.inf, z["mean"].shape, np.float32)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents.learn_report import _final_labels
-from agents.sweep import frame_labels
+from agents.commands.learn_report import _final_labels
+from agents.commands.sweep import frame_labels
 from hhmm_gym.evaluation.recognition import online_and_final_labels, paint_frames, recognise_segments
 from hhmm_gym.motion import paper_protocol, pose_features
 from tests.conftest import watched

@@ -193,7 +193,7 @@ def test_marker_faults_beyond_sense_are_refused_at_once():
     ids=["activation", "nan", "shape", "clip"],
 )
 def test_a_broken_policy_is_refused_at_load(change, match, tmp_path):
-    from agents.tracker import NumpyPolicy
+    from agents.tracking import NumpyPolicy
 
     folder = tmp_path / "policy"
     folder.mkdir()

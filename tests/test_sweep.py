@@ -8,8 +8,9 @@ import sys
 import numpy as np
 import pytest
 
-from agents import sweep
 from agents.cli import main
+from agents.commands import sweep
+from agents.commands.settings import SettingError
 from hhmm_gym.motion.amc import default_data_dir
 from hhmm_gym.runs import read_csv
 
@@ -38,7 +39,7 @@ def test_settings_are_parsed_with_the_fields_types() -> None:
     ],
 )
 def test_bad_settings_are_refused(spec: str, message: str) -> None:
-    with pytest.raises(sweep.SweepError, match=message):
+    with pytest.raises(SettingError, match=message):
         sweep.parse_setting(spec, random=False)
 
 

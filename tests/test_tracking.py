@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.tracker import (
+from agents.tracking import (
     NumpyPolicy,
     TrackerConfig,
     ZeroPolicy,
@@ -57,7 +57,7 @@ def test_training_checkpoints_resume_and_export_match_sb3(tmp_path):
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    from agents.tracker import make_env
+    from agents.tracking import make_env
 
     refs = [markov_script(4, seed=s) for s in range(2)]
     cfg = TrackerConfig(
@@ -109,7 +109,7 @@ def test_training_checkpoints_resume_and_export_match_sb3(tmp_path):
     with pytest.raises(FileNotFoundError, match="no complete checkpoint"):
         export_checkpoint(tmp_path, 999)
     # the run folder holds the policy as SB3 saves it too: PPO.load, and fine-tuning from it
-    from agents.tracker import load_sb3
+    from agents.tracking import load_sb3
 
     zipped = PPO.load(str(tmp_path / "sb3_model.zip"), device="cpu")
     assert zipped.num_timesteps == 512 and zipped.ent_coef == 0.02  # --set ent_coef reaches SB3
@@ -150,7 +150,7 @@ def test_the_committed_policy_evaluates(learner, tmp_path):
             [r["mean_joint_error"], r["normalised_episode_length"], r["normalised_return"]]
         ).all()
     assert res["mean_joint_error"] < 0.1
-    from agents.tracker_job import _video
+    from agents.commands.evaluate import _video
 
     two = [refs[0], refs[0]]  # every evaluated sequence goes into the video, one after the other
     exe = [res["executed"][0][:20], res["executed"][0][:12]]
@@ -175,7 +175,7 @@ def test_the_committed_policy_evaluates(learner, tmp_path):
 
 
 def test_mocap_clips_cover_the_file(tmp_path):
-    from agents.tracker_job import amc_clips
+    from agents.commands.train_tracker import amc_clips
     from hhmm_gym.motion import load_amc
     from hhmm_gym.motion.amc import default_data_dir
 
@@ -241,7 +241,7 @@ def test_train_tracker_and_evaluate_from_the_command_line(learner, tmp_path):
     meta = NumpyPolicy.load(out).meta
     assert meta["config"]["balance"] == [45.0, 8.0, 30.0, 3.0]
     # the generated sequences it trained and validated on are recorded, and evaluation avoids them
-    from agents.tracker_job import references, seen_in_training
+    from agents.commands.train_tracker import references, seen_in_training
 
     train, held = meta["training_sequences"], meta["validation_sequences"]
     assert (
@@ -279,7 +279,7 @@ def test_train_tracker_and_evaluate_from_the_command_line(learner, tmp_path):
 @pytest.mark.skipif(not (FREE_POLICY / "policy.npz").exists(), reason="no committed free-root policy")
 def test_the_committed_free_root_policy_does_better_than_its_reflex_alone(tmp_path):
     from agents.cli import main
-    from agents.tracker_job import primitive_ids, references, seen_in_training
+    from agents.commands.train_tracker import primitive_ids, references, seen_in_training
 
     pol = NumpyPolicy.load(FREE_POLICY)
     settings = env_settings(pol.meta)
@@ -337,11 +337,12 @@ def test_evaluate_leaves_the_policy_folder_untouched(tmp_path, monkeypatch):
 
 
 def test_set_takes_any_tracker_config_field():
-    from agents.tracker_job import _overrides
+    from agents.commands.settings import config_overrides
     from hhmm_gym.runs import JobError
 
-    got = _overrides(
-        ["net=128,64", "ent_coef=0.01", "tensorboard_log=runs/tb", "termination=joint", "gamma=0.99"]
+    got = config_overrides(
+        TrackerConfig,
+        ["net=128,64", "ent_coef=0.01", "tensorboard_log=runs/tb", "termination=joint", "gamma=0.99"],
     )
     assert got == {
         "net": [128, 64],
@@ -352,12 +353,17 @@ def test_set_takes_any_tracker_config_field():
     }
     assert TrackerConfig(**got).net == [128, 64]
     for bad, msg in (
-        ("nope=1", "TrackerConfig field"),
-        ("net=a,b", "comma-separated"),
+        ("nope=1", "TrackerConfig has no field 'nope'"),
+        ("net=a,b", r"--set net: 'a' is not a number"),
         ("termination=x", "termination"),
+        ("gamma", "NAME=VALUE"),
     ):
         with pytest.raises(JobError, match=msg):
-            _overrides([bad])
+            config_overrides(TrackerConfig, [bad])
+    assert config_overrides(TrackerConfig, ["balance=none", "feedforward=false"]) == {
+        "balance": None,
+        "feedforward": False,
+    }
 
 
 @pytest.mark.skipif(not (POLICY / "sb3_model.zip").exists(), reason="no committed SB3 zip")
@@ -366,7 +372,7 @@ def test_the_committed_sb3_zip_loads_and_acts_as_the_numpy_policy(folder):
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from agents.tracker import load_sb3, make_env
+    from agents.tracking import load_sb3, make_env
 
     assert PPO.load(str(folder / "sb3_model.zip"), device="cpu").policy is not None
     pol = NumpyPolicy.load(folder)
@@ -387,7 +393,7 @@ def test_an_export_without_an_sb3_zip_is_converted_and_fine_tunes(tmp_path):
 
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from agents.tracker import load_sb3, make_env, to_sb3
+    from agents.tracking import load_sb3, make_env, to_sb3
 
     for f in ("policy.json", "policy.npz"):
         shutil.copy(POLICY / f, tmp_path / f)
@@ -413,7 +419,7 @@ def test_an_export_without_an_sb3_zip_is_converted_and_fine_tunes(tmp_path):
 
 
 def test_a_run_saved_before_tracking_v1_resumes_and_exports_with_v0_rules():
-    from agents.tracker import config_from_saved, make_env
+    from agents.tracking import config_from_saved, make_env
 
     old = {"root": "fixed", "algo": "ppo", "kp_scale": 4.0, "action_filter": 0.7}  # no termination
     cfg = config_from_saved(old)
@@ -435,7 +441,7 @@ def test_a_run_saved_before_tracking_v1_resumes_and_exports_with_v0_rules():
 
 
 def test_training_sequences_differ_from_each_other_and_from_validation(learner, tmp_path):
-    from agents.tracker_job import primitive_ids, training_sets
+    from agents.commands.train_tracker import primitive_ids, training_sets
 
     learner.save(tmp_path / "learner.npz")
     train, held = training_sets(str(tmp_path / "learner.npz"), 8, 8, 0)

@@ -12,7 +12,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import envs  # noqa: F401  (registers the ids)
-from agents.tracker import ZeroPolicy, evaluate, frozen_pose
+from agents.tracking import ZeroPolicy, evaluate, frozen_pose
 from envs import TrackingEnv
 from envs.falls import FallRule
 from hhmm_gym.motion import Motion, markov_script

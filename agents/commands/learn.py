@@ -25,6 +25,7 @@ from hhmm_gym.runs import JobError, RunFolder, command_settings, dumps_json, out
 
 from .learn_report import learn_report, print_report, write_report_files
 from .options import check_seed, existing_file
+from .settings import SettingError, learner_config, parse_setting
 
 log = logging.getLogger("hhmm_gym")
 CHECKPOINT = "learner.npz"
@@ -143,18 +144,16 @@ MAX_SWAPS = 10000  # --marker-swaps
 
 def learner_settings(args: argparse.Namespace) -> LearnerConfig:
     """The learner's settings: ``--min-exemplars``, then every ``--set SECTION.FIELD=VALUE``."""
-    from .sweep import SweepError, learner_config, parse_setting
-
     settings: dict = {"library.min_exemplars": args.min_exemplars}
     try:
         for spec in args.set:
             key, values = parse_setting(spec, random=False)
             if len(values) != 1:
-                raise SweepError(f"--set {key} takes one value here, got {len(values)} (sweep takes several)")
+                raise SettingError(f"{key} takes one value here, got {len(values)} (sweep takes several)")
             settings[key] = values[0]
         return learner_config(settings)
-    except SweepError as exc:
-        raise JobError(f"--set: {exc}") from None
+    except SettingError as exc:
+        raise SettingError(f"--set: {exc}") from None
 
 
 def _source_args(args: argparse.Namespace) -> dict:

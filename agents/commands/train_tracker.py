@@ -1,4 +1,5 @@
-"""``hhmm-gym train-tracker`` and ``hhmm-gym evaluate``: an SB3 policy executes generated sequences."""
+"""``hhmm-gym train-tracker``: train an SB3 policy that executes generated sequences (and the references
+every tracking command draws)."""
 
 from __future__ import annotations
 
@@ -14,20 +15,14 @@ import numpy as np
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.runs import JobError, command_settings, dumps_json, new_run_dir, output_header
 
-from .options import at_least, check_seed, existing_file
-from .tracker import (
-    MPCConfig,
-    NumpyPolicy,
-    SamplingMPC,
+from ..tracking import (
     TrackerConfig,
-    ZeroPolicy,
     config_from_saved,
     env_settings,
-    evaluate,
-    frozen_pose,
-    sequence_accuracy,
     train,
 )
+from .options import at_least, check_seed, existing_file
+from .settings import config_overrides
 
 log = logging.getLogger("hhmm_gym")
 
@@ -148,7 +143,8 @@ def amc_clips(files: list[str], seconds: float, rate: float = 30.0) -> list:
     return out
 
 
-def add_parsers(sub) -> None:
+def add_parser(sub) -> None:
+    """Add ``train-tracker`` to the ``hhmm-gym`` subcommands."""
     p = sub.add_parser(
         "train-tracker",
         help="train an SB3 policy that makes the simulated humanoid follow generated sequences",
@@ -161,8 +157,8 @@ def add_parsers(sub) -> None:
             "vecnormalize.npz (the same policy as SB3 saves it, for PPO.load and fine-tuning), curve.csv, "
             "curve.png, checkpoints/ (SB3's own, for --resume) and best/ (the best policy on the held-out "
             "sequences so far, in both forms) to the run folder. Defaults are documented in "
-            "agents.tracker.TrackerConfig. For a free root, --balance 45 8 30 3 starts from a balance reflex "
-            "that the policy refines."
+            "agents.tracking.TrackerConfig. For a free root, --balance 45 8 30 3 starts from a balance "
+            "reflex that the policy refines."
         ),
     )
     p.add_argument("--learner", help="a learn run folder or learner.npz whose sequences to track")
@@ -210,101 +206,12 @@ def add_parsers(sub) -> None:
         help="go on from the last checkpoint in --out to --steps, with the run's own settings",
     )
     p.add_argument("--out", help="run folder (default runs/tracker-<time>)")
-    p.set_defaults(func=run_train)
-    e = sub.add_parser(
-        "evaluate",
-        help="run a tracking policy on held-out generated sequences and report how well it follows them",
-        description=(
-            "Runs a trained policy (a train-tracker run folder), the PD-only baseline and the do-nothing "
-            "baseline (the first pose held) on N generated sequences it was not trained on, from their first "
-            "frame, with Tracking-v1's termination (the pose error of body positions and joints past 0.05 "
-            "ends an episode; --whole: only a fall does) and Tracking-v3's fall rule (--fall), and reports "
-            "the fraction of each sequence reached and, over the frames reached, the mean "
-            "per-body position error (cm, root-relative and global), root position and orientation error, "
-            "joint error (rad), the share of frames with every body within 10 cm of the reference (looks "
-            "right), normalised episode length and return, and falls; then streams the executed motion back "
-            "through the learner's primitive library and compares the recognised primitive sequence with "
-            "the intended one (sequence accuracy = 1 - edit distance / length). Writes evaluation.json and, "
-            "with --video, evaluation.mp4 (reference on the left, executed humanoid on the right)."
-        ),
-    )
-    e.add_argument("policy", help="a train-tracker run folder (policy.npz + policy.json)")
-    e.add_argument(
-        "--learner", help="the learner whose sequences to generate (default: the one in policy.json)"
-    )
-    e.add_argument("--root", choices=["fixed", "free"], help="default: the root the policy was trained with")
-    e.add_argument("--sequences", type=int, default=4, help="held-out sequences")
-    e.add_argument("--length", type=int, default=8, help="primitives per sequence")
-    e.add_argument("--seed", type=int, default=1000, help="seed of the held-out sequences")
-    e.add_argument(
-        "--fall",
-        choices=["contact", "height"],
-        default="contact",
-        help="what a fall is with the root free: contact (Tracking-v3: a body other than the feet on the "
-        "floor, or the torso tilted past 0.7 rad from the reference's; the default) or height (v0-v2: the "
-        "pelvis below half its reference height, which a humanoid folded at the waist passes)",
-    )
-    e.add_argument(
-        "--whole",
-        action="store_true",
-        help="run whole sequences: only a fall ends an episode (default: also the pose error past 0.05)",
-    )
-    e.add_argument(
-        "--mpc",
-        action="store_true",
-        help="also run the model-predictive tracker (SamplingMPC, the teacher of distill-tracker; with the "
-        "root free only, on Tracking-v3's physics; slow: about a quarter of real time); with --video it "
-        "writes evaluation_mpc.mp4 too",
-    )
-    e.add_argument("--video", action="store_true", help="write evaluation.mp4")
-    e.add_argument("--out", help="run folder (default runs/eval-<time>; the policy folder is never written)")
-    e.set_defaults(func=run_evaluate)
+    p.set_defaults(func=run)
 
 
 # TrackerConfig fields with options of their own (--set may still change them; a resumed run keeps
 # them through those options)
 _OWN = ("root", "algo", "total_steps", "n_envs", "seed", "balance", "eval_every", "checkpoint_every")
-
-
-def _parse_field(key: str, value: str, default):
-    """One ``--set`` value as the type of TrackerConfig field ``key`` (lists comma-separated)."""
-    v = value.strip()
-    if key == "net":
-        return [int(x) for x in v.split(",") if x.strip()]
-    if key == "balance":
-        return None if v.lower() == "none" else [float(x) for x in v.split(",") if x.strip()]
-    if key == "tensorboard_log":
-        return None if v.lower() == "none" else v
-    if key == "ent_coef":
-        return None if v.lower() == "none" else float(v)
-    if isinstance(default, bool):
-        if v.lower() not in ("true", "false", "1", "0"):
-            raise ValueError(v)
-        return v.lower() in ("true", "1")
-    return type(default)(v)
-
-
-def _overrides(items: list[str]) -> dict:
-    """``["gamma=0.99", "net=128,128", ...]`` as TrackerConfig fields of the right types."""
-    fields = TrackerConfig().to_dict()
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep or key not in fields:
-            raise JobError(
-                f"--set NAME=VALUE, NAME a TrackerConfig field ({', '.join(fields)}); got {item!r}"
-            )
-        try:
-            out[key] = _parse_field(key, value, fields[key])
-        except ValueError:
-            kind = "comma-separated numbers" if key in ("net", "balance") else type(fields[key]).__name__
-            raise JobError(f"--set {key} needs {kind}, got {value!r}") from None
-    try:
-        TrackerConfig(**out)
-    except (TypeError, ValueError) as exc:
-        raise JobError(f"--set: {exc}") from None
-    return out
 
 
 def _check_train_options(args: argparse.Namespace, learner: str | None) -> None:
@@ -323,7 +230,7 @@ def _check_train_options(args: argparse.Namespace, learner: str | None) -> None:
         learner_file(learner)
 
 
-def run_train(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     if args.resume:
         if not args.out or not (Path(args.out) / "config.json").exists():
             raise JobError("--resume needs --out, the run folder to go on with")
@@ -345,7 +252,7 @@ def run_train(args: argparse.Namespace) -> int:
         own = config_from_saved(saved).to_dict()
         overrides = {**{k: v for k, v in own.items() if k not in _OWN}, **env}
     else:
-        overrides = _overrides(args.set)  # refused before anything is written
+        overrides = config_overrides(TrackerConfig, args.set)  # refused before anything is written
     # what the sequences come from: on --resume the run's own copy, wherever the run was started
     source = args.learner
     if args.resume and args.learner and (Path(args.out) / LEARNER_FILE).is_file():
@@ -423,142 +330,3 @@ def learner_file(path: str | Path) -> Path:
     if not f.is_file():
         raise JobError(f"{path}: no learner (expected a learn run folder or its learner.npz)")
     return f
-
-
-def policy_learner(policy_dir: str | Path, recorded: str | None) -> str | None:
-    """The learner a policy was trained with, from its ``policy.json`` ``learner`` entry.
-
-    Policies keep a copy (``learner.npz``) and name it relative to their folder, so a
-    committed or copied policy finds it anywhere. A policy trained before that names an
-    absolute path on the machine that trained it; where that path is gone the caller is
-    told what to pass instead of failing deep inside the loader.
-    """
-    if recorded is None:
-        return None
-    p = Path(recorded)
-    if not p.is_absolute():
-        p = Path(policy_dir) / p
-    if not p.exists():
-        raise JobError(
-            f"{policy_dir}/policy.json names the learner it was trained with as {recorded}, which is not "
-            "here; pass --learner RUN (the learn run folder the policy was trained with, e.g. the output "
-            "of 'hhmm-gym learn --no-video')"
-        )
-    return str(p)
-
-
-def run_evaluate(args: argparse.Namespace) -> int:
-    at_least("--sequences", args.sequences, 1, "held-out sequences")
-    at_least("--length", args.length, 1, "primitives per sequence")
-    check_seed("--seed", args.seed)
-    if args.learner:
-        learner_file(args.learner)
-    policy = NumpyPolicy.load(args.policy)
-    root = args.root or policy.meta.get("root", "fixed")
-    learner_dir = args.learner or policy_learner(args.policy, policy.meta.get("learner"))
-    avoid = seen_in_training(learner_dir, [policy], args.length)  # held out: not trained on
-    refs, lr = references(learner_dir, args.sequences, args.length, args.seed, avoid=avoid)
-    out = new_run_dir(args.out, "eval")
-    env = env_settings(policy.meta)
-    rules = {"fall": args.fall, "termination": "fall" if args.whole else "pose"}
-    report = {
-        **output_header("hhmm-gym/tracking-evaluation", 1, command_settings(args)),
-        "root": root,
-        "sequences": args.sequences,
-        **env,
-        **rules,
-    }
-    runs = [
-        ("policy", policy, env),
-        ("pd_only", ZeroPolicy(), {**env, "balance": None, "action_filter": 0.0}),
-    ]
-    if env["balance"]:
-        runs.append(("reflex_only", ZeroPolicy(), env))
-    if args.mpc:
-        if root != "free":
-            raise JobError("--mpc plans for the free root (--root free)")
-        teacher = MPCConfig(**{k: v for k, v in policy.meta.get("teacher", {}).items() if k != "kind"})
-        v3 = {**env, "balance": teacher.reflex, "feedforward": True, "integrator": "implicitfast"}
-        runs.append(("mpc", SamplingMPC(teacher), v3))
-    for name, pol, settings in runs:
-        res = evaluate(pol, refs, root, record=True, **settings, **rules, progress=name)
-        executed, tracked = res.pop("executed"), res.pop("tracked_references")
-        step_errors = [e["body_error_cm"] for e in res.pop("step_errors")]
-        if lr is not None:
-            res["sequence_accuracy"] = sequence_accuracy(lr.library, refs, executed)
-        report[name] = res
-        print(f"{name:11s} root={root}: {summary_line(res)}")
-        if name in ("policy", "mpc") and args.video:
-            video = "evaluation.mp4" if name == "policy" else "evaluation_mpc.mp4"
-            _video(refs, executed, step_errors, out / video, tracked=tracked)
-    # the do-nothing baseline: the first pose held, under the same rules (much of a sequence is standing)
-    report["frozen_pose"] = frozen_pose(refs, root, **rules)
-    print(f"{'frozen_pose':11s} root={root}: {summary_line(report['frozen_pose'])}")
-    (out / "evaluation.json").write_text(dumps_json(report, indent=2))
-    videos = " and evaluation.mp4" + (" and evaluation_mpc.mp4" if args.mpc else "") if args.video else ""
-    print(f"wrote {out}/evaluation.json{videos}")
-    return 0
-
-
-def summary_line(res: dict) -> str:
-    """One line of an :func:`~agents.tracking.evaluation.evaluate` (or ``frozen_pose``) result's figures.
-
-    The fraction of the sequence reached comes first: the errors after it are over the frames reached.
-    """
-    line = (
-        f"reached {res['normalised_episode_length']:.3f}; over the frames reached: "
-        f"body error {res['body_error_cm']:.1f} cm (global {res['body_error_global_cm']:.1f}), "
-        f"root {res['root_position_error_cm']:.1f} cm / {res['root_orientation_error_deg']:.1f} deg, "
-        f"joints {res['mean_joint_error']:.3f} rad, looks right {res['looks_right']:.2f}; "
-        f"looks right of the whole sequence {res.get('looks_right_of_sequence', float('nan')):.2f}, "
-    )
-    if "normalised_return" in res:
-        line += f"return {res['normalised_return']:.3f}, "
-    line += f"falls {res['falls']}/{res['episodes']}"
-    if "sequence_accuracy" in res:
-        line += f", sequence accuracy {res['sequence_accuracy']:.3f}"
-    return line
-
-
-def _video(
-    references: list,
-    executed: list[np.ndarray],
-    errors: list,
-    path: Path,
-    size: int = 240,
-    tracked: list[np.ndarray] | None = None,
-) -> Path:
-    """Every evaluated sequence in turn: the reference (left) and the executed humanoid (right).
-
-    Each panel is labelled: "reference" with the primitive it is performing, "executed" with its
-    mean body error (cm, root-relative) at that frame, and the sequence's number. ``tracked``: the
-    references as the env tracked them (``evaluate``'s ``tracked_references``: on the floor, clipped
-    to the joint ranges), drawn instead of the raw ones.
-    """
-    import imageio
-    from PIL import Image, ImageDraw
-
-    from hhmm_gym.motion.render import MotionRenderer
-
-    def label(img: np.ndarray, lines: list[str]) -> np.ndarray:
-        im = Image.fromarray(img)
-        draw = ImageDraw.Draw(im)
-        for k, text in enumerate(lines):
-            draw.text((6, 4 + 12 * k), text, fill=(255, 255, 255))
-        return np.asarray(im)
-
-    with (
-        MotionRenderer(size, size) as r,
-        imageio.get_writer(path, fps=references[0].rate, macro_block_size=16) as w,
-    ):
-        for i, (ref, exe, err) in enumerate(zip(references, executed, errors, strict=True)):
-            shown = ref.qpos if tracked is None else tracked[i]
-            for t in range(len(exe)):
-                k = min(t, ref.n_frames - 1)
-                lab = int(ref.labels[k]) if ref.labels is not None else -1
-                prim = ref.label_names[lab] if 0 <= lab < len(ref.label_names) else "-"
-                e = err[t - 1] if t > 0 else 0.0  # the error after step t (frame 0 is the reference's pose)
-                left = label(r.render(shown[k]), [f"reference  {i + 1}/{len(references)}", prim])
-                right = label(r.render(exe[t]), ["executed", f"body error {e:.1f} cm"])
-                w.append_data(np.concatenate([left, right], axis=1))
-    return path

@@ -14,7 +14,7 @@ from hhmm_gym.runs import JobError, command_settings, dumps_json, new_run_dir, o
 from .options import at_least, check_seed
 
 
-def add_generate_parser(sub) -> None:
+def add_parser(sub) -> None:
     """Add ``generate`` to the ``hhmm-gym`` subcommands."""
     p = sub.add_parser(
         "generate",
@@ -67,7 +67,7 @@ def add_generate_parser(sub) -> None:
     p.add_argument("--blend", type=int, default=10, help="frames over which each join is smoothed")
     p.add_argument("--no-video", action="store_true", help="skip the MP4")
     p.add_argument("--out", help="run folder (default runs/generate-<time>)")
-    p.set_defaults(func=run_generate)
+    p.set_defaults(func=run)
 
 
 def _primitive_id(learner: IncrementalHHMMLearner, token: str) -> int:
@@ -102,7 +102,7 @@ def _exercise_start(learner: IncrementalHHMMLearner, model, token: str) -> tuple
     return best[1], best[2]
 
 
-def run_generate(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     from hhmm_gym.generation import (
         can_sample,
         generation_upper,

@@ -8,11 +8,11 @@ import time
 
 from hhmm_gym.runs import JobError, command_settings, dumps_json, new_run_dir, output_header
 
+from ..tracking.distill import DistillConfig, distill, tracker_config
+from ..tracking.mpc import MPCConfig
+from ..tracking.policy import _meta, export, save_sb3
 from .options import at_least, check_seed
-from .tracker_job import LEARNER_FILE, learner_file, primitive_ids, training_sets
-from .tracking.distill import DistillConfig, distill, tracker_config
-from .tracking.mpc import MPCConfig
-from .tracking.policy import _meta, export, save_sb3
+from .train_tracker import LEARNER_FILE, learner_file, primitive_ids, training_sets
 
 
 def add_parser(sub) -> None:

@@ -16,7 +16,7 @@ from hhmm_gym.monitor import FORMAT, FORMAT_VERSION, ActivityMonitor, MonitorCon
 from hhmm_gym.motion import pose_features
 from hhmm_gym.runs import JobError, RunFolder, command_settings, dumps_json, output_header, refuse_taken
 
-from .generation_job import load_run_learner
+from .evaluate_generation import load_run_learner
 from .options import at_least, check_seed, existing_file, in_range
 
 if TYPE_CHECKING:

@@ -26,7 +26,6 @@ need hhmm-gym installed. Ray is an optional extra:
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import itertools
 import logging
 import math
@@ -37,12 +36,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from hhmm_gym.evaluation.recognition import online_and_final_labels
-from hhmm_gym.learner import IncrementalHHMMLearner, LearnerConfig
+from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.metrics import strict_scores
 from hhmm_gym.motion import load_amc, pose_features
-from hhmm_gym.primitives import LibraryConfig
 from hhmm_gym.runs import command_settings, csv_header, dumps_json, new_run_dir, output_header
-from hhmm_gym.segmentation import SegmenterConfig
+
+from .settings import SettingError, learner_config, parse_setting
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -50,7 +49,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 RATE = 30.0
 PROTOCOLS = ("alone", "in-turn")
-SECTIONS = {"library": LibraryConfig, "segmenter": SegmenterConfig}
 
 
 HELP = """\
@@ -72,77 +70,6 @@ Example: hhmm-gym sweep --set library.min_exemplars=3,4,6 --set library.tightnes
 
 class SweepError(ValueError):
     """A sweep that cannot run as asked (bad setting name or values, no data, no Ray)."""
-
-
-# ------------------------------------------------------------------ settings
-def _fields(section: str) -> dict[str, dataclasses.Field]:
-    return {f.name: f for f in dataclasses.fields(SECTIONS[section])}
-
-
-def parse_value(text: str, default) -> object:
-    """A value of the type of the field's default (int, float, bool; None for 'none')."""
-    t = text.strip()
-    if t.lower() == "none":
-        return None
-    if isinstance(default, bool):
-        if t.lower() not in ("true", "false", "1", "0"):
-            raise SweepError(f"{text!r} is not a boolean (true/false)")
-        return t.lower() in ("true", "1")
-    if isinstance(default, str):
-        return t
-    try:
-        return int(t) if isinstance(default, int) else float(t)
-    except ValueError:
-        raise SweepError(f"{text!r} is not a number") from None
-
-
-def parse_setting(spec: str, random: bool) -> tuple[str, list | tuple]:
-    """``section.field=v1,v2,...`` (grid) or ``section.field=lo:hi`` (random, uniform).
-
-    Returns
-    -------
-    key : str
-        ``"library.min_exemplars"`` style.
-    values : list (grid) or (lo, hi) tuple (a random range)
-    """
-    if "=" not in spec:
-        raise SweepError(f"setting {spec!r} must look like library.min_exemplars=4,6,8")
-    key, vals = spec.split("=", 1)
-    key = key.strip()
-    section, _, name = key.partition(".")
-    if section not in SECTIONS or not name:
-        raise SweepError(f"setting {key!r} must start with 'library.' or 'segmenter.'")
-    fields = _fields(section)
-    if name not in fields:
-        raise SweepError(
-            f"{SECTIONS[section].__name__} has no field {name!r}; fields: {', '.join(sorted(fields))}"
-        )
-    default = fields[name].default
-    if random and ":" in vals:
-        lo, hi = (parse_value(v, default) for v in vals.split(":", 1))
-        if lo is None or hi is None or not lo < hi:
-            raise SweepError(f"{key}: a random range needs lo < hi, got {vals!r}")
-        return key, (lo, hi)
-    values = [parse_value(v, default) for v in vals.split(",") if v.strip()]
-    if not values:
-        raise SweepError(f"{key}: no values given")
-    return key, values
-
-
-def learner_config(settings: dict) -> LearnerConfig:
-    """A LearnerConfig with ``{"library.min_exemplars": 4, ...}`` applied (values checked by the configs)."""
-    parts: dict[str, dict] = {"library": {}, "segmenter": {}}
-    for key, value in settings.items():
-        section, _, name = key.partition(".")
-        if isinstance(value, float) and isinstance(_fields(section)[name].default, int):
-            value = int(round(value))
-        parts[section][name] = value
-    try:
-        return LearnerConfig(
-            library=LibraryConfig(**parts["library"]), segmenter=SegmenterConfig(**parts["segmenter"])
-        )
-    except (TypeError, ValueError) as exc:
-        raise SweepError(f"settings {settings} are not valid: {exc}") from None
 
 
 # ---------------------------------------------------------------- evaluation
@@ -490,7 +417,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         return _run(args)
-    except SweepError as exc:
+    except (SweepError, SettingError) as exc:
         print(f"hhmm-gym sweep: error: {exc}", file=sys.stderr)
         return 2
 

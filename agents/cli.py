@@ -20,7 +20,7 @@ import sys
 import hhmm_gym
 from hhmm_gym.runs import RunFolderError, drop_empty_run_dirs
 
-from .commands import COMMANDS
+from .commands import add_parsers
 
 logger = logging.getLogger("hhmm_gym")
 
@@ -74,8 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     _logging_options(common, argparse.SUPPRESS)  # given after the subcommand: overrides, never resets
     sub = _Subcommands(parser.add_subparsers(dest="command", required=True, metavar="COMMAND"), common)
-    for command in COMMANDS:
-        command.add_parser(sub)
+    add_parsers(sub)
     return parser
 
 

@@ -1,16 +1,34 @@
 """The ``hhmm-gym`` subcommands, one module each, named for its command.
 
-Each module has ``add_parser(sub)``, which adds its command to the ``hhmm-gym``
-subcommands (arguments, ``--help`` text, and ``set_defaults(func=run)``), and
-``run(args) -> int``, which does the job. :data:`COMMANDS` lists them in the
-order ``hhmm-gym --help`` shows them. To add a command: write
-``agents/commands/<name>.py`` with those two functions and list it here.
+Each module says what its command is and does:
+
+- ``NAME``, ``HELP`` and ``DESCRIPTION``: the command, its line in
+  ``hhmm-gym --help`` and its own ``--help`` text;
+- ``add_arguments(p)``: its options, on the ``argparse`` parser ``p``;
+- ``run(args) -> int``: the job (0 on success; a bad input or setting raises a
+  ``ValueError``, which the command line prints as one line with exit status 2).
+
+:data:`COMMANDS` lists them in the order ``hhmm-gym --help`` shows them. To add a
+command: write ``agents/commands/<name>.py`` with those five names and list it here.
 """
 
 from __future__ import annotations
+
+import argparse
 
 from . import distill_tracker, evaluate, evaluate_generation, generate, learn, monitor, sweep, train_tracker
 
 COMMANDS = (learn, generate, evaluate_generation, monitor, train_tracker, evaluate, distill_tracker, sweep)
 
-__all__ = ["COMMANDS"]
+
+def add_parsers(sub) -> None:
+    """Add every command of :data:`COMMANDS` to ``sub`` (``hhmm-gym``'s subcommands)."""
+    for command in COMMANDS:
+        p: argparse.ArgumentParser = sub.add_parser(
+            command.NAME, help=command.HELP, description=command.DESCRIPTION
+        )
+        command.add_arguments(p)
+        p.set_defaults(func=command.run)
+
+
+__all__ = ["COMMANDS", "add_parsers"]

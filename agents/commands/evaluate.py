@@ -26,34 +26,34 @@ from .train_tracker import learner_file, references, seen_in_training
 log = logging.getLogger("hhmm_gym")
 
 
-def add_parser(sub) -> None:
-    """Add ``evaluate`` to the ``hhmm-gym`` subcommands."""
-    e = sub.add_parser(
-        "evaluate",
-        help="run a tracking policy on held-out generated sequences and report how well it follows them",
-        description=(
-            "Runs a trained policy (a train-tracker run folder), the PD-only baseline and the do-nothing "
-            "baseline (the first pose held) on N generated sequences it was not trained on, from their first "
-            "frame, with Tracking-v1's termination (the pose error of body positions and joints past 0.05 "
-            "ends an episode; --whole: only a fall does) and Tracking-v3's fall rule (--fall), and reports "
-            "the fraction of each sequence reached and, over the frames reached, the mean "
-            "per-body position error (cm, root-relative and global), root position and orientation error, "
-            "joint error (rad), the share of frames with every body within 10 cm of the reference (looks "
-            "right), normalised episode length and return, and falls; then streams the executed motion back "
-            "through the learner's primitive library and compares the recognised primitive sequence with "
-            "the intended one (sequence accuracy = 1 - edit distance / length). Writes evaluation.json and, "
-            "with --video, evaluation.mp4 (reference on the left, executed humanoid on the right)."
-        ),
-    )
-    e.add_argument("policy", help="a train-tracker run folder (policy.npz + policy.json)")
-    e.add_argument(
+NAME = "evaluate"
+HELP = "run a tracking policy on held-out generated sequences and report how well it follows them"
+DESCRIPTION = (
+    "Runs a trained policy (a train-tracker run folder), the PD-only baseline and the do-nothing "
+    "baseline (the first pose held) on N generated sequences it was not trained on, from their first "
+    "frame, with Tracking-v1's termination (the pose error of body positions and joints past 0.05 "
+    "ends an episode; --whole: only a fall does) and Tracking-v3's fall rule (--fall), and reports "
+    "the fraction of each sequence reached and, over the frames reached, the mean "
+    "per-body position error (cm, root-relative and global), root position and orientation error, "
+    "joint error (rad), the share of frames with every body within 10 cm of the reference (looks "
+    "right), normalised episode length and return, and falls; then streams the executed motion back "
+    "through the learner's primitive library and compares the recognised primitive sequence with "
+    "the intended one (sequence accuracy = 1 - edit distance / length). Writes evaluation.json and, "
+    "with --video, evaluation.mp4 (reference on the left, executed humanoid on the right)."
+)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``hhmm-gym evaluate``."""
+    p.add_argument("policy", help="a train-tracker run folder (policy.npz + policy.json)")
+    p.add_argument(
         "--learner", help="the learner whose sequences to generate (default: the one in policy.json)"
     )
-    e.add_argument("--root", choices=["fixed", "free"], help="default: the root the policy was trained with")
-    e.add_argument("--sequences", type=int, default=4, help="held-out sequences")
-    e.add_argument("--length", type=int, default=8, help="primitives per sequence")
-    e.add_argument("--seed", type=int, default=1000, help="seed of the held-out sequences")
-    e.add_argument(
+    p.add_argument("--root", choices=["fixed", "free"], help="default: the root the policy was trained with")
+    p.add_argument("--sequences", type=int, default=4, help="held-out sequences")
+    p.add_argument("--length", type=int, default=8, help="primitives per sequence")
+    p.add_argument("--seed", type=int, default=1000, help="seed of the held-out sequences")
+    p.add_argument(
         "--fall",
         choices=["contact", "height"],
         default="contact",
@@ -61,21 +61,20 @@ def add_parser(sub) -> None:
         "floor, or the torso tilted past 0.7 rad from the reference's; the default) or height (v0-v2: the "
         "pelvis below half its reference height, which a humanoid folded at the waist passes)",
     )
-    e.add_argument(
+    p.add_argument(
         "--whole",
         action="store_true",
         help="run whole sequences: only a fall ends an episode (default: also the pose error past 0.05)",
     )
-    e.add_argument(
+    p.add_argument(
         "--mpc",
         action="store_true",
         help="also run the model-predictive tracker (SamplingMPC, the teacher of distill-tracker; with the "
         "root free only, on Tracking-v3's physics; slow: about a quarter of real time); with --video it "
         "writes evaluation_mpc.mp4 too",
     )
-    e.add_argument("--video", action="store_true", help="write evaluation.mp4")
-    e.add_argument("--out", help="run folder (default runs/eval-<time>; the policy folder is never written)")
-    e.set_defaults(func=run)
+    p.add_argument("--video", action="store_true", help="write evaluation.mp4")
+    p.add_argument("--out", help="run folder (default runs/eval-<time>; the policy folder is never written)")
 
 
 def policy_learner(policy_dir: str | Path, recorded: str | None) -> str | None:

@@ -51,13 +51,12 @@ folder.
 """
 
 
-def add_parser(sub) -> None:
-    """Add ``evaluate-generation`` to the ``hhmm-gym`` subcommands."""
-    p = sub.add_parser(
-        "evaluate-generation",
-        help="compare generated primitive sequences and motion with what the learner watched",
-        description=DESCRIPTION,
-    )
+NAME = "evaluate-generation"
+HELP = "compare generated primitive sequences and motion with what the learner watched"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``hhmm-gym evaluate-generation``."""
     p.add_argument("run", help="a learn run folder (or its learner.npz)")
     p.add_argument(
         "--held-out",
@@ -78,7 +77,6 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--no-video", action="store_true", help="skip generated.mp4")
     p.add_argument("--out", help="run folder (default runs/evaluate-generation-<time>)")
-    p.set_defaults(func=run)
 
 
 def load_run_learner(run_dir: str | Path) -> tuple[IncrementalHHMMLearner, dict]:

@@ -13,25 +13,24 @@ from hhmm_gym.runs import JobError, command_settings, dumps_json, new_run_dir, o
 
 from .options import at_least, check_seed
 
+NAME = "generate"
+HELP = "new motion from a saved learner: a primitive sequence or a whole routine, joined smoothly"
+DESCRIPTION = (
+    "Loads a learner saved by 'hhmm-gym learn' and generates new motion. The order: a walk of "
+    "the upper HMM (--primitives), a whole routine with bouts of one exercise and changes "
+    "between exercises as the demonstrator did them (--routine, --seconds), or the sequence "
+    "given (--sequence). Before walking, the upper HMM's rows that no partial sequence trained "
+    "are trained on the stored segments (--keep-untrained: walks stop at them instead). The "
+    "motion: each primitive a new repetition drawn from its HMM (state durations from its "
+    "self-transitions, poses from the variation of its repetitions; --motion sampled) or its "
+    "mean path (--motion mean), joined without a jump in pose or velocity. Writes "
+    "generated.npz (a Motion with per-frame primitive labels), sequence.json and generated.mp4 "
+    "to the run folder. Seeded: the same --seed gives the same motion."
+)
 
-def add_parser(sub) -> None:
-    """Add ``generate`` to the ``hhmm-gym`` subcommands."""
-    p = sub.add_parser(
-        "generate",
-        help="new motion from a saved learner: a primitive sequence or a whole routine, joined smoothly",
-        description=(
-            "Loads a learner saved by 'hhmm-gym learn' and generates new motion. The order: a walk of "
-            "the upper HMM (--primitives), a whole routine with bouts of one exercise and changes "
-            "between exercises as the demonstrator did them (--routine, --seconds), or the sequence "
-            "given (--sequence). Before walking, the upper HMM's rows that no partial sequence trained "
-            "are trained on the stored segments (--keep-untrained: walks stop at them instead). The "
-            "motion: each primitive a new repetition drawn from its HMM (state durations from its "
-            "self-transitions, poses from the variation of its repetitions; --motion sampled) or its "
-            "mean path (--motion mean), joined without a jump in pose or velocity. Writes "
-            "generated.npz (a Motion with per-frame primitive labels), sequence.json and generated.mp4 "
-            "to the run folder. Seeded: the same --seed gives the same motion."
-        ),
-    )
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``hhmm-gym generate``."""
     p.add_argument("learner", help="a learner.npz (or the run folder holding one)")
     p.add_argument("--primitives", type=int, default=10, help="primitives to sample (default 10)")
     p.add_argument(
@@ -67,7 +66,6 @@ def add_parser(sub) -> None:
     p.add_argument("--blend", type=int, default=10, help="frames over which each join is smoothed")
     p.add_argument("--no-video", action="store_true", help="skip the MP4")
     p.add_argument("--out", help="run folder (default runs/generate-<time>)")
-    p.set_defaults(func=run)
 
 
 def _primitive_id(learner: IncrementalHHMMLearner, token: str) -> int:

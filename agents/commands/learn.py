@@ -31,27 +31,27 @@ log = logging.getLogger("hhmm_gym")
 CHECKPOINT = "learner.npz"
 
 
-def add_parser(sub) -> None:
-    """Add ``learn`` to the ``hhmm-gym`` subcommands."""
-    p = sub.add_parser(
-        "learn",
-        help="learn primitives and their sequencing online from a demonstrator (the main job)",
-        description=(
-            "Streams a demonstrator through the DemoStream-v0 environment into the incremental HHMM "
-            "learner (online segmenter -> primitive library -> partial sequences -> upper HMM), "
-            "frame by frame, predicting the next pose as it goes. With no arguments: the synthetic "
-            "demonstrator performing the paper's protocol. Prints the primitives, the upper "
-            "transition table after each incremental training sequence (NT = not trained), the "
-            "offline Baum-Welch table, and, where labels exist, many-to-one frame accuracy, the "
-            "Hungarian-aligned Hamming distance (beside k-means on the same frames) and the "
-            "prediction error against copying the current frame. Writes to the run folder: "
-            "learner.npz (the whole learner, checkpointed while streaming; --resume goes on from "
-            "it), report.json, assignments.csv (one row per frame), table_*.png, segmentation.png, "
-            "tree.png and one MP4 per learned primitive. Ctrl-C (SIGINT) or SIGTERM finishes the frame, "
-            "writes the checkpoint and prints the --resume command; a folder that holds another run "
-            "is refused (--overwrite replaces it), and one in use by a live run too."
-        ),
-    )
+NAME = "learn"
+HELP = "learn primitives and their sequencing online from a demonstrator (the main job)"
+DESCRIPTION = (
+    "Streams a demonstrator through the DemoStream-v0 environment into the incremental HHMM "
+    "learner (online segmenter -> primitive library -> partial sequences -> upper HMM), "
+    "frame by frame, predicting the next pose as it goes. With no arguments: the synthetic "
+    "demonstrator performing the paper's protocol. Prints the primitives, the upper "
+    "transition table after each incremental training sequence (NT = not trained), the "
+    "offline Baum-Welch table, and, where labels exist, many-to-one frame accuracy, the "
+    "Hungarian-aligned Hamming distance (beside k-means on the same frames) and the "
+    "prediction error against copying the current frame. Writes to the run folder: "
+    "learner.npz (the whole learner, checkpointed while streaming; --resume goes on from "
+    "it), report.json, assignments.csv (one row per frame), table_*.png, segmentation.png, "
+    "tree.png and one MP4 per learned primitive. Ctrl-C (SIGINT) or SIGTERM finishes the frame, "
+    "writes the checkpoint and prints the --resume command; a folder that holds another run "
+    "is refused (--overwrite replaces it), and one in use by a live run too."
+)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``hhmm-gym learn``."""
     p.add_argument(
         "--source",
         choices=["synthetic", "amc", "c3d"],
@@ -135,7 +135,6 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--no-video", action="store_true", help="skip the primitive MP4s")
     p.add_argument("--out", help="run folder (default runs/learn-<time>, or the --resume folder)")
-    p.set_defaults(func=run)
 
 
 MAX_MARKOV = 5000  # primitives in a --markov script

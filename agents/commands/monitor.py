@@ -45,13 +45,12 @@ time, and the flags) to the run folder.
 """
 
 
-def add_parser(sub) -> None:
-    """Add ``monitor`` to the ``hhmm-gym`` subcommands."""
-    p = sub.add_parser(
-        "monitor",
-        help="flag unknown movements, unusual executions and unusual orders in a new performance",
-        description=DESCRIPTION,
-    )
+NAME = "monitor"
+HELP = "flag unknown movements, unusual executions and unusual orders in a new performance"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``hhmm-gym monitor``."""
     p.add_argument("run", help="a learn run folder (or its learner.npz)")
     p.add_argument("--source", choices=["synthetic", "amc"], help="what to monitor (default: as watched)")
     p.add_argument("--script", choices=["paper", "markov"], help="synthetic script (default: as watched)")
@@ -73,7 +72,6 @@ def add_parser(sub) -> None:
         "--calibrate-files", nargs="+", metavar="AMC", help="normal AMC performance to calibrate on"
     )
     p.add_argument("--out", help="run folder (default runs/monitor-<time>)")
-    p.set_defaults(func=run)
 
 
 def source_args(run_dir: str | Path, args: argparse.Namespace) -> tuple[IncrementalHHMMLearner, dict, dict]:

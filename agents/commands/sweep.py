@@ -51,7 +51,7 @@ RATE = 30.0
 PROTOCOLS = ("alone", "in-turn")
 
 
-HELP = """\
+DESCRIPTION = """\
 Runs the incremental learner once per setting (a grid of values, or --random N draws from
 ranges) on labelled AMC recordings and ranks the settings by frame-label scores. Each
 trial changes LibraryConfig or SegmenterConfig fields (--set library.min_exemplars=4,6).
@@ -377,12 +377,12 @@ def write_results(rows: list[dict], keys: list[str], metric: str, out: Path, met
 
 
 # ----------------------------------------------------------------------- CLI
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "sweep",
-        help="grid or random search over learner settings on labelled recordings (Ray Tune)",
-        description=HELP,
-    )
+NAME = "sweep"
+HELP = "grid or random search over learner settings on labelled recordings (Ray Tune)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``hhmm-gym sweep``."""
     p.add_argument(
         "--set",
         action="append",
@@ -409,7 +409,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray instance (default: all)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random draws")
     p.add_argument("--out", help="run folder (default runs/sweep-<time>)")
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

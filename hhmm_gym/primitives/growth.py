@@ -1,0 +1,365 @@
+"""Growing the tree: a segment's own HMM, the search from the root, placement, training, clustering.
+
+A placed segment is kept at the node it reached; a primitive is trained with its held-out
+acceptance threshold; a node's exemplars are clustered by average linkage into a new child.
+
+A part of :class:`~hhmm_gym.primitives.PrimitiveLibrary`, which combines one class per job;
+the methods read and change the library's tree, settings and caches.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+from scipy.cluster.hierarchy import linkage
+from scipy.spatial.distance import squareform
+
+from ..hmm import GaussianHMM, ModelBank
+from ..hmm.base import PRIMITIVE_MODELS
+from ..hmm.validation import stacked
+from .common import ROOT, PrimitiveModel, _fold_pool, _whole, log
+from .tree import Exemplar, Node
+
+
+class _Growth:
+    """The growth part of :class:`~hhmm_gym.primitives.PrimitiveLibrary`."""
+
+    def _encode(self, x: np.ndarray, index: int, label: str | None) -> Exemplar:
+        cfg = self.config
+        m = GaussianHMM(cfg.segment_states, min_covar=cfg.min_covar, n_iter=cfg.n_iter).fit(x)
+        return Exemplar(x, m, float(m.log_likelihood_stacked(x, _whole(x))[0]) / len(x), index, label)
+
+    def _under(self, model: GaussianHMM, exemplars: list[Exemplar]) -> np.ndarray:
+        """Per-frame log-likelihood of each exemplar under ``model``."""
+        if not exemplars:
+            return np.zeros(0)
+        X, offsets = self._stacked(exemplars)
+        return model.log_likelihood_stacked(X, offsets) / np.diff(offsets)
+
+    def _exemplar_scores(self, scorer: Exemplar, scored: list[Exemplar]) -> np.ndarray:
+        """Per-frame log-likelihood of each of ``scored`` under ``scorer``'s own model, shape (n,).
+
+        Cached by pair of observation indices: an exemplar's frames and model never
+        change, and the same pairs are scored again and again (a cluster that
+        forms from a node and merges back, a node's members against its
+        children). The numbers are those of :meth:`_under` (each sequence is
+        scored on its own, however many are stacked). The cache drops the pairs
+        of exemplars no node keeps whenever it has doubled.
+        """
+        if scorer.index < 0:  # a segment's model made only to recognise it: not kept
+            return self._under(scorer.model, scored)
+        cache = self.__dict__.setdefault("_pair_ll", {})
+        i = scorer.index
+        out = np.array([cache.get((i, e.index), np.nan) for e in scored])
+        miss = np.flatnonzero(np.isnan(out))
+        if len(miss) == len(scored) > 1:
+            out[:] = self._under(scorer.model, scored)  # a node's whole list: its stacked frames are cached
+        elif len(miss):  # a few new ones: stacked here, not kept (they would push a node's list out)
+            X, offsets = stacked([scored[k].frames for k in miss])
+            out[miss] = scorer.model.log_likelihood_stacked(X, offsets) / np.diff(offsets)
+        if len(miss):
+            for k, v in zip(miss, out[miss], strict=True):
+                cache[(i, scored[k].index)] = float(v)
+            if len(cache) > self.__dict__.get("_pair_ll_limit", 20_000):
+                live = {e.index for n in self.nodes_.values() for e in n.exemplars}
+                for key in [k for k in cache if k[0] not in live or k[1] not in live]:
+                    del cache[key]
+                self._pair_ll_limit = max(20_000, 2 * len(cache))
+        return out
+
+    def _stacked(self, exemplars: list[Exemplar]) -> tuple[np.ndarray, np.ndarray]:
+        """The exemplars' frames one after another, and where each starts; cached per list of exemplars.
+
+        The cache keeps the lists used most recently, two per node (a node's
+        contents before and after a change): what the nodes hold now comes back
+        at once, and a long stream's old contents do not pile up in memory.
+        """
+        cache = self.__dict__.setdefault("_stack_cache", OrderedDict())
+        key = tuple(map(id, exemplars))
+        hit = cache.get(key)
+        if hit is None or any(a is not b for a, b in zip(hit[0], exemplars, strict=True)):
+            X, offsets = stacked([e.frames for e in exemplars])
+            hit = cache[key] = (tuple(exemplars), X, offsets)
+            while len(cache) > 2 * len(self.nodes_) + 8:
+                cache.popitem(last=False)
+        else:
+            cache.move_to_end(key)
+        return hit[1], hit[2]
+
+    def _distance(self, ex: Exemplar, node: Node, ll_node: float) -> float:
+        """Symmetrised distance between a segment's model and a primitive's model.
+
+        Every primitive keeps at least ``min_exemplars`` segments of its own
+        (:meth:`_splits`), so both directions can be measured.
+        """
+        members = self._exemplar_scores(ex, node.exemplars)
+        return 0.5 * ((ex.self_ll - ll_node) + float(np.mean(node.member_ll - members)))
+
+    def _descend(self, ex: Exemplar, per_frame: np.ndarray) -> Node:
+        """The node a new exemplar belongs to.
+
+        From the root, it enters the child whose subtree holds the nearest
+        primitive that has the exemplar within its radius, and goes on from
+        there; it stops where no child's subtree does, or where the primitive
+        it is in is nearer than any below it. Looking into the
+        subtrees (not only at the children) finds a movement that a child
+        split off from its parent: the parent, retrained on what it kept,
+        no longer covers it.
+
+        The search skips the distance of a primitive whose radius cannot hold
+        the exemplar: the distance is half the sum of the exemplar's loss under
+        the primitive's model (known from recognition) and the primitive's
+        exemplars' loss under the exemplar's model, and that second loss is
+        positive (a one-segment model is far narrower than a primitive's; its
+        smallest over every search of the CMU trials was +32 nats per frame,
+        +0.9 on the paper protocol), so a first half above the radius rules it
+        out without scoring the primitive's exemplars.
+        """
+        node = self.nodes_[ROOT]
+        pos = {pid: k for k, pid in enumerate(self.primitives)}
+        dist: dict[int, float] = {}
+
+        def near(u: int) -> float:
+            if u not in dist:
+                dist[u] = self._distance(ex, self.nodes_[u], per_frame[pos[u]])
+            return dist[u]
+
+        def within(u: int) -> float | None:
+            """u's distance if u may have the exemplar within its radius, else None."""
+            if u not in dist and 0.5 * (ex.self_ll - per_frame[pos[u]]) > self.nodes_[u].radius:
+                return None
+            d = near(u)
+            return d if d <= self.nodes_[u].radius else None
+
+        while node.children:
+            best: tuple[float, int] | None = None
+            for c in node.children:
+                stack = [c]
+                while stack:
+                    u = stack.pop()
+                    stack.extend(self.nodes_[u].children)
+                    d = within(u)
+                    if d is not None and (best is None or d < best[0]):
+                        best = (d, c)
+            if best is None or (not node.is_root and near(node.id) <= best[0]):
+                break  # no child's subtree has it, or this primitive is nearer
+            node = self.nodes_[best[1]]
+        return node
+
+    def _under_members(self, ex: Exemplar, node: Node) -> np.ndarray:
+        """Per-frame log-likelihood of ``ex`` under each of the node's exemplar models, shape (n,)."""
+        return np.array([self._exemplar_scores(e, [ex])[0] for e in node.exemplars])
+
+    def _place(self, node: Node, ex: Exemplar, per_frame: np.ndarray) -> None:
+        under_members = self._under_members(ex, node)
+        members_under = self._exemplar_scores(ex, node.exemplars)
+        ll_node = 0.0
+        if not node.is_root:
+            ll_node = float(per_frame[self.primitives.index(node.id)])
+            if ex.label is not None:
+                node.labels[ex.label] += 1
+        node.add(ex, under_members, members_under, ll_node)
+        cap = self.config.max_unknown if node.is_root else self.config.max_exemplars
+        while len(node.exemplars) > cap:
+            keep = np.ones(len(node.exemplars), dtype=bool)
+            keep[0] = False
+            node.remove(keep)
+        if not node.is_root and node.added_since_training >= self.config.retrain_every:
+            self._train(node)
+
+    def _train(self, node: Node) -> None:
+        cfg = self.config
+        seqs = [e.frames for e in node.exemplars]
+        node.model = self._primitive_hmm(seqs).fit(seqs)
+        node.member_ll = self._under(node.model, node.exemplars)
+        spread = (
+            self._held_out(seqs, node.model) if cfg.held_out_folds >= 2 and len(seqs) >= 3 else node.member_ll
+        )
+        sd = float(np.std(spread, ddof=1)) if len(spread) > 1 else 0.0
+        node.accept = float(np.mean(spread)) - cfg.accept_sigmas * max(sd, cfg.accept_floor)
+        s = np.array([e.self_ll for e in node.exemplars])
+        d = 0.5 * ((s - node.member_ll) + np.mean(node.member_ll[:, None] - node.cross, axis=0))
+        node.radius = cfg.radius_scale * float(np.max(d))
+        node.added_since_training = 0
+        node.version += 1
+        self._bank = None
+
+    def _primitive_hmm(self, seqs: list[np.ndarray]) -> PrimitiveModel:
+        """An untrained left-right model (``LibraryConfig.model``) for a primitive with exemplars ``seqs``.
+
+        One state per ``state_duration`` seconds of the exemplars' median
+        length, between 2 and ``primitive_states``: a state needs several
+        frames of every exemplar to estimate its mean and variance, so short
+        movements get fewer states. A factorial primitive has that many
+        states in each chain.
+        """
+        cfg = self.config
+        frames = float(np.median([len(x) for x in seqs])) / (cfg.state_duration * self.rate)
+        n = int(np.clip(round(frames), 2, cfg.primitive_states))
+        return PRIMITIVE_MODELS[cfg.model].for_primitive(cfg, n)
+
+    def _held_out(self, seqs: list[np.ndarray], model: PrimitiveModel | None = None) -> np.ndarray:
+        """Per-frame log-likelihood of each training segment under a model trained without it.
+
+        ``held_out_folds``-fold cross-validation (every segment held out once):
+        a model scores its own training segments far higher than new
+        repetitions of the same movement, so an acceptance rule set on
+        in-sample scores rejects nearly everything new. With ``held_out =
+        "downdate"`` and a Gaussian primitive ``model`` trained on all of
+        ``seqs``, each fold's model is ``model`` re-estimated without the fold
+        (:meth:`~hhmm_gym.hmm.GaussianHMM.held_out_log_likelihood`, one E-step
+        in all); otherwise (``"refit"``) one is trained per fold.
+
+        Returns
+        -------
+        ndarray, shape (len(seqs),)
+        """
+        cfg = self.config
+        n = len(seqs)
+        folds = np.arange(n) % min(cfg.held_out_folds, n)
+        lengths = np.array([len(x) for x in seqs])
+        if cfg.held_out == "downdate" and isinstance(model, GaussianHMM):
+            return model.held_out_log_likelihood(seqs, folds) / lengths
+
+        def fold(f: int) -> tuple[np.ndarray, np.ndarray]:
+            train = [x for x, k in zip(seqs, folds, strict=True) if k != f]
+            m = self._primitive_hmm(seqs).fit(train)
+            idx = np.flatnonzero(folds == f)
+            return idx, m.log_likelihood([seqs[i] for i in idx]) / lengths[idx]
+
+        out = np.empty(n)
+        # the folds are independent and the compiled Baum-Welch releases the GIL: one thread per core
+        for idx, scores in _fold_pool().map(fold, np.unique(folds)):
+            out[idx] = scores
+        return out
+
+    def _child_distance(self, ex: Exemplar, cid: int) -> float:
+        """Mean exemplar-to-exemplar distance from ``ex`` to the exemplars of child ``cid``.
+
+        Like with like: a primitive's model, trained on many segments, is
+        broader than any one segment's, so distances to it are not
+        comparable with the distances between exemplars a cluster is judged by.
+        Cached on the exemplar until the child changes (one entry per child: the
+        child as it is now).
+        """
+        c = self.nodes_[cid]
+        key = (cid, c.version, tuple(e.index for e in c.exemplars))
+        cache = ex.__dict__.setdefault("_child_cache", {})
+        hit = cache.get(cid)
+        if hit is None or hit[0] != key:
+            mine = self._exemplar_scores(ex, c.exemplars)  # theirs under ex's model
+            theirs = self._exemplar_bank(cid, key).log_likelihood(ex.frames) / len(ex.frames)
+            selfs = np.array([e.self_ll for e in c.exemplars])
+            hit = cache[cid] = (key, float(np.mean(0.5 * ((ex.self_ll - theirs) + (selfs - mine)))))
+        return hit[1]
+
+    def _exemplar_bank(self, cid: int, key: tuple) -> ModelBank:
+        """The models of child ``cid``'s exemplars as one bank (one call scores a segment under all)."""
+        banks = self.__dict__.setdefault("_exemplar_banks", {})
+        if banks.get(cid, (None,))[0] != key:
+            banks[cid] = (key, ModelBank([e.model for e in self.nodes_[cid].exemplars]))
+        return banks[cid][1]
+
+    def _splits(self, D: np.ndarray, inside: np.ndarray) -> bool:
+        """Whether a primitive may give the cluster ``inside`` to a new child.
+
+        Only if what it keeps is a movement of its own: at least
+        ``min_exemplars`` segments (fewer would be trimming outliers), whose
+        mean distance to one another is below ``tightness`` x their mean
+        distance to the cluster. Otherwise the cluster is one end of the
+        primitive's own variation (its fastest or deepest repetitions), not
+        a new primitive (and if it forms anyway, :meth:`_merge_new` may give
+        it back to the parent).
+        """
+        cfg = self.config
+        rest = ~inside
+        r = int(rest.sum())
+        if r < max(2, cfg.min_exemplars):
+            return False
+        spread = float(D[np.ix_(rest, rest)].sum()) / (r * (r - 1))
+        return spread < cfg.tightness * float(D[np.ix_(inside, rest)].mean())
+
+    def _cluster(self, node: Node, index: int) -> int | None:
+        """Form a new child of ``node`` from a tight cluster of its exemplars, if there is one."""
+        cfg = self.config
+        n = len(node.exemplars)
+        if n < cfg.min_exemplars:
+            return None
+        D = node.distances()
+        Z = linkage(squareform(D, checks=False), method="average")
+        members: list[list[int]] = [[i] for i in range(n)]
+        height = [0.0] * n + [float(h) for h in Z[:, 2]]
+        composite = [False] * n  # holds two groups far apart for their size
+        best = None
+        near_child: dict[int, float] = {}
+
+        def nearest_child(i: int) -> float:
+            if i not in near_child:
+                near_child[i] = min(self._child_distance(node.exemplars[i], c) for c in node.children)
+            return near_child[i]
+
+        for a, b, h, size in Z:
+            a, b = int(a), int(b)
+            members.append(members[a] + members[b])
+            # both sides tight for how far apart they are: two movements (or one and an outlier)
+            far = max(height[a], height[b]) < cfg.split_ratio * h
+            groups = len(members[a]) >= 2 and len(members[b]) >= 2
+            composite.append(composite[a] or composite[b] or (groups and far))
+            if size < cfg.min_exemplars or composite[-1] or far:
+                continue
+            inside = np.zeros(n, dtype=bool)
+            inside[members[-1]] = True
+            if not node.is_root and not self._splits(D, inside):
+                continue
+            # each member's separation: its mean distance to the rest of the node, or to a child
+            idx = np.flatnonzero(inside)
+            parts = []
+            if (~inside).any():
+                parts.append(D[np.ix_(idx, np.flatnonzero(~inside))].mean(axis=1))
+            if node.children:
+                parts.append(np.array([nearest_child(i) for i in idx]))
+            if not parts:
+                continue
+            seps = np.min(parts, axis=0)
+            if h < cfg.tightness * float(np.mean(seps)):
+                cand = (int(size), -h, inside)
+                if best is None or cand[:2] > best[:2]:
+                    best = cand
+        if best is None:
+            return None
+        inside = best[2]
+        pid = self.n_primitives
+        child = Node(pid, node.id, formed_at=index)
+        child.cross = node.cross[np.ix_(inside, inside)]
+        child.exemplars = [e for e, k in zip(node.exemplars, inside, strict=True) if k]
+        child.member_ll = np.zeros(len(child.exemplars))
+        for e in child.exemplars:
+            if e.label is not None:
+                child.labels[e.label] += 1
+        node.remove(~inside)
+        self.nodes_[pid] = child
+        node.children.append(pid)
+        self._train(child)
+        if not node.is_root:
+            node.labels -= child.labels  # its segments went to the child
+            self._train(node)  # the parent is now the primitive of what it kept
+        log.info(
+            "segment %d formed primitive %s from %d segments (diameter %.3g)",
+            index,
+            self.name(pid),
+            len(child.exemplars),
+            -best[1],
+        )
+        return pid
+
+    def _accepted(self, pid: int, exemplars: list[Exemplar]) -> np.ndarray:
+        """Which of ``exemplars`` primitive ``pid`` accepts, shape (len(exemplars),) bool."""
+        node = self.nodes_[pid]
+        return self._under(node.model, exemplars) >= node.accept
+
+    def _member_spread(self, node: Node) -> np.ndarray:
+        """Each exemplar's mean distance to the node's other exemplars, shape (n,)."""
+        D = node.distances()
+        n = len(D)
+        return D.sum(axis=1) / max(n - 1, 1)

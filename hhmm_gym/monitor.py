@@ -1,5 +1,8 @@
 """Activity monitoring: how normal each watched segment is, against what the learner learned.
 
+Above the usual 400 lines on purpose: the monitor's settings, its standardised signals, the
+calibration that sets their scales and the report are one job, each reading the others' numbers.
+
 The paper names monitoring as a use of the learned hierarchy: a movement
 no primitive explains, a known movement done oddly, or known movements in an
 order the upper HMM has not seen. :class:`ActivityMonitor` takes a trained

@@ -1,5 +1,8 @@
 """Foot contacts: feet on the floor held where they are (footskate cleanup).
 
+Just above the usual 400 lines: the stance test, the anchors and the leg fix-up that holds each
+foot on its anchor are one procedure, each step reading the last one's output.
+
 Poses rebuilt from pose features (:func:`~hhmm_gym.motion.features_to_qpos`)
 carry no global position, so their feet slide while on the floor.
 :func:`~hhmm_gym.motion.humanoid.plant_feet` moves the root over the feet,

@@ -1,5 +1,9 @@
 """Compiled (numba) per-frame loops of the online segmenter, and of the learner's bookkeeping.
 
+Above the usual 400 lines on purpose: the compiled loops share their small helpers and each has
+a pure-Python twin elsewhere that the tests compare bit for bit; kept together, a change to one
+loop is checked against the others it feeds.
+
 * :func:`window_push`: a step of the window-density distances, the twin of
   :meth:`hhmm_gym.segmentation.windows.WindowDistanceStream.push`'s numpy code;
 * :func:`frame_signal`: velocity, compression, delay embedding and joint speed

@@ -1,5 +1,9 @@
 """The online segmenter: frames in, segments out, while the demonstrator moves.
 
+Above the usual 400 lines on purpose: the per-frame state of one stream (the signal, idle spans,
+the window distances, the switch-Viterbi and the assembler's events) is read and advanced by
+every step; the stages, windows, Viterbi and kernels live in modules of their own.
+
 Per frame (see :class:`~hhmm_gym.segmentation.SegmenterConfig` for the
 settings and the rules that set sigma and C):
 

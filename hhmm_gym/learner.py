@@ -22,7 +22,7 @@ from .saving import Saved
 from .segmentation import OnlineSegmenter, SegmenterConfig
 from .segmentation.compiled import kernels as _compiled  # the per-frame kernels, on first use
 from .upper import PartialSequences, UpperHMM
-from .validation import as_float_array, check_finite
+from .validation import as_float_array, check_finite, check_number
 
 log = logging.getLogger(__name__)
 FORMAT = "hhmm-gym-learner"
@@ -139,20 +139,13 @@ class LearnerConfig:
     max_history: int = 5000
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.rate, (int, float)) and np.isfinite(self.rate) and self.rate > 0):
-            raise ValueError(f"LearnerConfig.rate must be a finite number > 0, got {self.rate!r}")
+        check_number(self.rate, "LearnerConfig.rate", 0, open_low=True)
         for name in ("match_frames", "max_history"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= v <= MAX_KEPT:
-                raise ValueError(f"LearnerConfig.{name} must be an integer in [1, {MAX_KEPT}], got {v!r}")
+            check_number(getattr(self, name), f"LearnerConfig.{name}", 1, MAX_KEPT, integer=True)
         for name in ("new_state_prob", "min_prob"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and 0 < v < 1):
-                raise ValueError(f"LearnerConfig.{name} must be in (0, 1), got {v!r}")
+            check_number(getattr(self, name), f"LearnerConfig.{name}", 0, 1, open_low=True, open_high=True)
         for name in ("min_visits", "prune"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
-                raise ValueError(f"LearnerConfig.{name} must be a finite number >= 0, got {v!r}")
+            check_number(getattr(self, name), f"LearnerConfig.{name}", 0)
         if not isinstance(self.segmenter, SegmenterConfig) or not isinstance(self.library, LibraryConfig):
             raise ValueError(
                 "LearnerConfig.segmenter and .library must be a SegmenterConfig and a LibraryConfig"

@@ -54,7 +54,7 @@ import numpy as np
 
 from .evaluation.recognition import recognise_watched
 from .segmentation import OnlineSegmenter
-from .validation import as_float_array
+from .validation import as_float_array, check_number
 
 log = logging.getLogger(__name__)
 
@@ -97,11 +97,8 @@ class MonitorConfig:
 
     def __post_init__(self) -> None:
         for name in ("threshold", "spread_floor", "loglik_floor", "order_floor"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"MonitorConfig.{name} must be a finite number > 0, got {v!r}")
-        if int(self.smooth) != self.smooth or self.smooth < 3:
-            raise ValueError(f"MonitorConfig.smooth must be an integer >= 3, got {self.smooth!r}")
+            check_number(getattr(self, name), f"MonitorConfig.{name}", 0, open_low=True)
+        check_number(self.smooth, "MonitorConfig.smooth", 3, integer=True)
 
 
 def watched_transitions(ids: list[int | None], n: int) -> np.ndarray:

@@ -149,3 +149,52 @@ def check_fields(
             want = "a finite number" + (" or None" if field.name in optional else "")
         if not ok:
             raise ValueError(f"{type(settings).__name__}.{field.name} must be {want}, got {v!r}")
+
+
+def check_number(
+    value,
+    name: str,
+    low: float | None = None,
+    high: float | None = None,
+    *,
+    open_low: bool = False,
+    open_high: bool = False,
+    integer: bool = False,
+):
+    """``value`` if it is a finite number (an integer where ``integer``) within the bounds.
+
+    The one scalar check of the settings classes: ``low`` and ``high`` are inclusive unless
+    ``open_low`` / ``open_high``; ``name`` is how the message names the value
+    (``"LearnerConfig.rate"``).
+
+    Raises
+    ------
+    ValueError
+        ``LearnerConfig.rate must be a finite number > 0, got 0``.
+    """
+    is_int = isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+    is_num = is_int or (isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)))
+    ok = is_int if integer else is_num and math.isfinite(value)
+    if ok and low is not None:
+        ok = value > low if open_low else value >= low
+    if ok and high is not None:
+        ok = value < high if open_high else value <= high
+    if not ok:
+        kind = "an integer" if integer else "a finite number"
+        if low is not None and high is not None:
+            span = f" in {'(' if open_low else '['}{low:g}, {high:g}{')' if open_high else ']'}"
+        elif low is not None:
+            span = f" {'>' if open_low else '>='} {low:g}"
+        elif high is not None:
+            span = f" {'<' if open_high else '<='} {high:g}"
+        else:
+            span = ""
+        raise ValueError(f"{name} must be {kind}{span}, got {value!r}")
+    return value
+
+
+def check_choice(value, name: str, choices) -> str:
+    """``value`` if it is one of ``choices``, else a ValueError listing them."""
+    if value not in choices:
+        raise ValueError(f"{name} must be {' or '.join(repr(c) for c in choices)}, got {value!r}")
+    return value

@@ -20,6 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from hhmm_gym.motion import Motion
+from hhmm_gym.validation import check_number
 
 from .config import TrackerConfig
 from .mpc import MPCConfig, SamplingMPC
@@ -43,11 +44,8 @@ class DistillConfig:
 
     def __post_init__(self) -> None:
         for name in ("rounds", "epochs", "batch_size"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"{name} must be a whole number >= 1, got {v!r}")
-        if not (np.isfinite(self.learning_rate) and self.learning_rate > 0):
-            raise ValueError(f"learning_rate must be a finite number > 0, got {self.learning_rate!r}")
+            check_number(getattr(self, name), name, 1, integer=True)
+        check_number(self.learning_rate, "learning_rate", 0, open_low=True)
 
 
 def tracker_config(mpc: MPCConfig, net: tuple[int, ...] = (256, 256), seed: int = 0) -> TrackerConfig:

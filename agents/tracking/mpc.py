@@ -45,6 +45,8 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
+from hhmm_gym.validation import check_number
+
 SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 PLANNED = ("femur", "tibia", "foot", "back", "thorax")  # joint names the noise moves
 FALLEN_COST = 100.0
@@ -85,9 +87,7 @@ class MPCConfig:
                 f"samples must be at least 2 (the shifted plan and the nominal), got {self.samples}"
             )
         for name in ("sigma", "w_tilt", "w_capture", "w_effort"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+            check_number(getattr(self, name), name, 0)
         if len(self.reflex) != 4 or not np.isfinite(self.reflex).all():
             raise ValueError(
                 f"reflex must be four finite gains (k_p, k_d, k_p_side, k_d_side), got {self.reflex}"

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..motion import feature_names
+from ..validation import check_number
 
 #: Frames (Gaussian std) the angles are smoothed over for the second jerk figure.
 JERK_SMOOTH = 2.0
@@ -47,7 +48,6 @@ class GenerationSettings:
 
     def __post_init__(self) -> None:
         for k in ("repeats", "walks", "walk_length", "sequences", "sequence_length", "samples"):
-            if int(getattr(self, k)) < 1:
-                raise ValueError(f"GenerationSettings.{k} must be >= 1, got {getattr(self, k)}")
-        if self.blend < 2 or self.frames < 4:
-            raise ValueError("GenerationSettings.blend must be >= 2 and frames >= 4")
+            check_number(getattr(self, k), f"GenerationSettings.{k}", 1, integer=True)
+        check_number(self.blend, "GenerationSettings.blend", 2, integer=True)
+        check_number(self.frames, "GenerationSettings.frames", 4, integer=True)

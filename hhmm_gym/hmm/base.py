@@ -31,6 +31,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from ..validation import check_choice, check_number
 from .recursions import forward
 from .trajectory import expected_durations
 from .validation import as_sequences
@@ -66,31 +67,14 @@ class NotFittedError(RuntimeError, AttributeError):
     """
 
 
-def _whole(value: Any) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-
-
 def check_count(value: Any, name: str, lo: int = 1, hi: int | None = None) -> int:
     """``value`` as an int if it is an integer in ``[lo, hi]``, else a ValueError naming it."""
-    if not _whole(value) or value < lo or (hi is not None and value > hi):
-        span = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
-        raise ValueError(f"{name} must be an integer {span}, got {value!r}")
-    return int(value)
+    return int(check_number(value, name, lo, hi, integer=True))
 
 
 def check_positive(value: Any, name: str) -> float:
     """``value`` as a float if it is a finite number > 0, else a ValueError naming it."""
-    ok = not isinstance(value, bool) and isinstance(value, (int, float, np.number))
-    if not (ok and np.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-    return float(value)
-
-
-def check_choice(value: Any, name: str, choices: tuple[str, ...]) -> str:
-    """``value`` if it is one of ``choices``, else a ValueError listing them."""
-    if value not in choices:
-        raise ValueError(f"{name} must be {' or '.join(repr(c) for c in choices)}, got {value!r}")
-    return value
+    return float(check_number(value, name, 0, open_low=True))
 
 
 class BaseHMM:
@@ -149,8 +133,8 @@ class BaseHMM:
         if isinstance(self.tol, bool) or not isinstance(self.tol, (int, float)) or math.isnan(self.tol):
             raise ValueError(f"tol must be a number, got {self.tol!r}")
         rs = self.random_state
-        if not (rs is None or isinstance(rs, np.random.Generator) or _whole(rs) and rs >= 0):
-            raise ValueError(f"random_state must be an int >= 0, a numpy Generator or None, got {rs!r}")
+        if not (rs is None or isinstance(rs, np.random.Generator)):
+            check_number(rs, "random_state (an int, a numpy Generator or None)", 0, integer=True)
         self._check_settings()
 
     def _check_settings(self) -> None:

@@ -10,7 +10,7 @@ import numpy as np
 from ..hmm import PRIMITIVE_MODELS
 from ..hmm.factorial import MAX_JOINT_STATES
 from ..saving import Saved
-from ..validation import check_fields
+from ..validation import check_fields, check_number
 
 
 @dataclass(frozen=True)
@@ -208,9 +208,7 @@ class LibraryConfig:
             self, flags=("merge", "rerecognise", "merge_existing"), texts=("recognition", "model", "held_out")
         )
         for name in ("held_out_folds", "min_frames"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 0:
-                raise ValueError(f"LibraryConfig.{name} must be an integer >= 0, got {v!r}")
+            check_number(getattr(self, name), f"LibraryConfig.{name}", 0, integer=True)
         if self.still_range < 0:
             raise ValueError(f"LibraryConfig.still_range must be >= 0, got {self.still_range}")
         if not self.min_covar >= 1e-12:
@@ -225,9 +223,7 @@ class LibraryConfig:
             "n_mix",
             "n_chains",
         ):
-            v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"LibraryConfig.{name} must be an integer >= 1, got {v!r}")
+            check_number(getattr(self, name), f"LibraryConfig.{name}", 1, integer=True)
         if not isinstance(self.min_exemplars, (int, np.integer)) or self.min_exemplars < 2:
             raise ValueError(
                 f"LibraryConfig.min_exemplars must be an integer >= 2 (a primitive is what several "

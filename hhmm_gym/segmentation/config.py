@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from ..validation import check_fields
+from ..validation import check_fields, check_number
 
 
 @dataclass(frozen=True)
@@ -151,8 +151,7 @@ class SegmenterConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"SegmenterConfig.{name} must be > 0, got {getattr(self, name)}")
-        if int(self.embed_dim) != self.embed_dim or self.embed_dim < 1:
-            raise ValueError(f"SegmenterConfig.embed_dim must be an integer >= 1, got {self.embed_dim}")
+        check_number(self.embed_dim, "SegmenterConfig.embed_dim", 1, integer=True)
         for name in ("sigma", "switch_cost", "direction_speed"):
             v = getattr(self, name)
             if v is not None and not v > 0:

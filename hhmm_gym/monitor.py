@@ -385,7 +385,7 @@ class ActivityMonitor:
         node = lib.nodes_[pid]
         seqs = [e.frames for e in node.exemplars]
         if len(seqs) >= 3 and lib.config.held_out_folds >= 2:
-            held = lib._held_out(seqs)
+            held = lib.held_out_scores(seqs)
         else:
             held = np.asarray(node.member_ll, dtype=float)
         poses = [self._pose(z) for z in seqs]
@@ -483,7 +483,7 @@ class ActivityMonitor:
             self.reports.append(rep)
             return rep
         z = lib.observation(seg.frames)
-        best, ll, _ = lib._recognise(z, None)  # what recognise(frames) does, on the observation made once
+        best, ll, _ = lib.recognise_observation(z)  # the observation made once
         per = ll / len(z)
         near = best if best is not None else lib.primitives[int(np.argmax(per))]
         rep.primitive, rep.nearest = best, near

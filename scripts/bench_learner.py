@@ -174,7 +174,7 @@ def library_case(sizes: list[int], backends: list[str], K: int = 62, reps: int =
                 lib._bank = None
                 lib.recognise(probes[0])  # build the bank (and compile) outside the timing
                 t0 = time.perf_counter()
-                hits = sum(lib.recognise(p)[0] is not None for p in probes)
+                hits = sum(lib.recognise(p).primitive is not None for p in probes)
                 rec = (time.perf_counter() - t0) / len(probes)
                 # a whole observe of 20 new repetitions of known movements (this grows the library's
                 # nodes; a few of them retrain a primitive, so the mean is over enough to include those)

@@ -137,7 +137,7 @@ def frame_labels(records: list[dict], lib: PrimitiveLibrary, mode: str) -> tuple
         if mode == "online" or r["rec"].skipped:
             pid = r["rec"].primitive
         elif mode == "final":
-            pid = lib.recognise(s.frames)[0]
+            pid = lib.recognise(s.frames).primitive
         else:  # nearest: the most likely primitive, accepted or not
             pid = int(np.argmax(lib.score(s.frames))) if lib.n_primitives else None
         est.append(np.full(s.n_frames, -1 if pid is None else pid))

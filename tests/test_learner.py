@@ -67,7 +67,10 @@ def test_save_load_round_trips_exactly(learned, tmp_path):
     back = IncrementalHHMMLearner.load(path)
     same_model(learned, back)
     assert IncrementalHHMMLearner.read_extra(path)["note"] == "x"
-    assert back.library.recognise(learned.history[20])[0] == learned.library.recognise(learned.history[20])[0]
+    assert (
+        back.library.recognise(learned.history[20]).primitive
+        == learned.library.recognise(learned.history[20]).primitive
+    )
 
 
 @pytest.mark.parametrize("kill_at", [100, 700, 1320])

@@ -106,7 +106,7 @@ def test_root_segments_are_re_recognised_when_a_primitive_forms(rerecognise):
         assert root == []
         assert lib.nodes_[a].labels["A early"] == 1
         # and it is recognised as A now
-        assert lib.recognise(lib.nodes_[a].exemplars[0].frames[:, :K])[0] == a
+        assert lib.recognise(lib.nodes_[a].exemplars[0].frames[:, :K]).primitive == a
     else:
         assert root == ["A early"]
         assert formed[0].adopted == []
@@ -243,8 +243,8 @@ def test_two_existing_primitives_of_one_movement_are_merged_and_ids_shift():
     for p in lib.primitives:  # the tree is whole
         node = lib.nodes_[p]
         assert node.id == p and p in lib.nodes_[node.parent].children
-    assert lib.recognise(seg(5, rng))[0] == c - 1
-    assert lib.recognise(seg(0, rng))[0] == a1
+    assert lib.recognise(seg(5, rng)).primitive == c - 1
+    assert lib.recognise(seg(0, rng)).primitive == a1
     with pytest.raises(ValueError, match="cannot merge"):
         lib.merge(a1, 99)
 
@@ -345,9 +345,9 @@ def test_down_weighted_extremities_let_another_persons_hand_posture_be_recognise
         lib.observe(_pose_seg(rng), label="A")
         lib.observe(_pose_seg(rng, joint="rhumerusrx"), label="B")
     assert lib.n_primitives == 2
-    a = lib.recognise(_pose_seg(rng))[0]
-    other = [lib.recognise(_pose_seg(rng, hands=0.35))[0] for _ in range(4)]
-    same = [lib.recognise(_pose_seg(rng))[0] for _ in range(4)]
+    a = lib.recognise(_pose_seg(rng)).primitive
+    other = [lib.recognise(_pose_seg(rng, hands=0.35)).primitive for _ in range(4)]
+    same = [lib.recognise(_pose_seg(rng)).primitive for _ in range(4)]
     assert a is not None and same == [a] * 4
     assert other == ([None] * 4 if weight == 1.0 else [a] * 4)
 
@@ -366,7 +366,7 @@ def test_extremity_weight_scales_the_model_columns_and_generation_keeps_the_unit
     h, f = names.index("lhandrx"), names.index("lfemurrx")
     np.testing.assert_allclose(z[:, h], 0.5 * segs[0][:, h])
     np.testing.assert_allclose(z[:, f], segs[0][:, f])
-    traj = lib.trajectory(lib.recognise(segs[0])[0])
+    traj = lib.trajectory(lib.recognise(segs[0]).primitive)
     assert traj.shape[1] == len(names)
     # the generated path holds the hand where the person did (0.4 rad), not at the model's 0.2
     assert abs(float(np.mean(traj[:, h])) - 0.4) < 0.05

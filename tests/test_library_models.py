@@ -38,7 +38,7 @@ def test_mixture_and_factorial_primitives_form_pure_and_recognise_new_repetition
         assert isinstance(node.model, KIND[model])
         assert node.labels.most_common(1)[0][1] >= 0.95 * sum(node.labels.values())
     new = labelled(8, 1)  # repetitions it never saw
-    hits = [lib.recognise(s.frames)[0] for _, s in new]
+    hits = [lib.recognise(s.frames).primitive for _, s in new]
     ok = [
         h is not None and lib.nodes_[h].majority_label() == lab for h, (lab, _) in zip(hits, new, strict=True)
     ]
@@ -122,3 +122,33 @@ def test_a_malformed_mixture_or_factorial_model_in_a_file_is_a_format_error():
     g.means_ = np.zeros((2, 3))
     with pytest.raises(FormatError, match="means_ must have shape"):
         check_loaded("hhmm_gym.hmm.mixture:GMMHMM", g)
+
+
+def test_recognise_returns_what_observe_gives_and_monitor_needs_no_private_method():
+    """One return type for recognition: recognise() gives a Recognition (that still unpacks as
+    the tuple it used to be), equal to what observe() reported for the same segment; the monitor's
+    two needs are public methods."""
+    import inspect
+
+    from conftest import watched
+
+    import hhmm_gym.monitor
+    from hhmm_gym.primitives import Recognition
+
+    lr = watched(0, n_frames=1500)
+    lib = lr.library
+    seg = list(lr.history)[-1]
+    rec = lib.recognise(seg)
+    assert isinstance(rec, Recognition) and rec.n_frames == len(seg)
+    primitive, loglik, accepted = rec
+    assert primitive == rec.primitive and loglik is rec.loglik and accepted is rec.accepted
+    again = lib.recognise_observation(lib.observation(seg))
+    assert again.primitive == rec.primitive
+    np.testing.assert_array_equal(again.loglik, rec.loglik)
+    np.testing.assert_array_equal(again.accepted, rec.accepted)
+    assert rec.known == (rec.primitive is not None)
+    pid = lib.primitives[0]
+    frames = [e.frames for e in lib.nodes_[pid].exemplars]
+    np.testing.assert_array_equal(lib.held_out_scores(frames), lib._held_out(frames))
+    source = inspect.getsource(hhmm_gym.monitor)
+    assert "lib._held_out" not in source and "lib._recognise" not in source

@@ -162,7 +162,7 @@ def test_on_real_motion_the_library_beats_kmeans_and_held_out_acceptance_recogni
         lib = PrimitiveLibrary(rate=30.0, config=LibraryConfig(held_out_folds=folds))
         for m, s in segs:
             lib.observe(s, label=None if s.idle else majority(m, s))
-        ids = [None if s.idle else lib.recognise(s.frames)[0] for _, s in segs]  # by the final library
+        ids = [None if s.idle else lib.recognise(s.frames).primitive for _, s in segs]  # by the final library
         est = np.concatenate(
             [np.full(s.n_frames, -1 if i is None else i) for (_, s), i in zip(segs, ids, strict=True)]
         )

@@ -122,7 +122,9 @@ def test_two_seeds_give_different_repetitions_the_library_still_recognises():
         n = min(len(a), len(b))
         assert len(a) != len(b) or np.abs(a[:n] - b[:n]).max() > 1e-3  # different
         assert np.isfinite(a).all() and a.shape[1] == lib.n_features
-        hits = [lib.recognise(PrimitiveSampler(lib, np.random.default_rng(s))(pid))[0] for s in range(5)]
+        hits = [
+            lib.recognise(PrimitiveSampler(lib, np.random.default_rng(s))(pid)).primitive for s in range(5)
+        ]
         assert hits.count(pid) >= 4, (pid, hits)  # valid: still the primitive it was drawn from
     m = sequence_motion(lib, lib.primitives, 30.0, motion="sampled", rng=np.random.default_rng(0))
     replay = PrimitiveSampler(lib, np.random.default_rng(0))  # the same draws, in the same order

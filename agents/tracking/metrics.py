@@ -36,7 +36,7 @@ def recognised_sequence(library, qpos: np.ndarray, rate: float) -> list[int]:
     out = []
     for s in segs:
         if not s.idle and s.n_frames >= library.config.min_frames:
-            pid = library.recognise(s.frames)[0]
+            pid = library.recognise(s.frames).primitive
             if pid is not None:
                 out.append(pid)
     return out

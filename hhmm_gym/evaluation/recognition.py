@@ -54,7 +54,7 @@ def recognise_segments(
         else:
             a, b = max(int(_field(s, "start")) - start, 0), min(int(_field(s, "end")) - start, len(features))
             x = features[a:b] if b > a else None
-        out.append(None if x is None or len(x) < 2 else library.recognise(x)[0])
+        out.append(None if x is None or len(x) < 2 else library.recognise(x).primitive)
     return out
 
 

@@ -199,6 +199,11 @@ class _Growth:
         n = int(np.clip(round(frames), 2, cfg.primitive_states))
         return PRIMITIVE_MODELS[cfg.model].for_primitive(cfg, n)
 
+    def held_out_scores(self, frames: list[np.ndarray]) -> np.ndarray:
+        """Per-frame log-likelihood of each segment's observation (``exemplar.frames``) under a
+        primitive model trained on the others, as the acceptance thresholds are set, shape (S,)."""
+        return self._held_out(frames)
+
     def _held_out(self, seqs: list[np.ndarray], model: PrimitiveModel | None = None) -> np.ndarray:
         """Per-frame log-likelihood of each training segment under a model trained without it.
 

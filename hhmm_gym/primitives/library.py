@@ -29,7 +29,6 @@ direction of movement (:meth:`PrimitiveLibrary.observation`).
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -42,65 +41,8 @@ from .encoding import _Encoding
 from .growth import _Growth
 from .library_generation import _Generation
 from .merging import _Merging
-from .recognition import _Recognition
+from .recognition import Recognition, _Recognition
 from .tree import Node
-
-
-@dataclass
-class Recognition:
-    """What the library made of one segment.
-
-    Attributes
-    ----------
-    primitive : int or None
-        The recognised primitive, None if unknown (or skipped).
-    loglik : ndarray, shape (M,)
-        Log-likelihood of the segment under every primitive known before it
-        (ids 0 .. M-1): the observation vector of the upper HMM (eq. 3).
-    n_frames : int
-    accepted : ndarray of bool, shape (M,)
-        Which primitives accept it.
-    formed : int or None
-        A primitive this observation completed.
-    merged : int or None
-        The existing primitive that a cluster this observation completed
-        turned out to be (``merge``): the cluster joined it instead of forming.
-    adopted : list of int
-        Observation indices of the root's unknown segments that the new or
-        grown primitive recognised and took in (``rerecognise``).
-    renumbered : tuple of int or None
-        ``(keep, drop)``: two existing primitives were found to be one
-        movement and ``drop`` was merged into ``keep``; every id above
-        ``drop`` is now one lower (``primitive``, ``loglik`` and
-        ``accepted`` still use the ids from before).
-    node : int or None
-        Where it was placed in the tree (-1 = root).
-    skipped : str or None
-        Why it was not encoded (``"idle"``, ``"too short"``, ``"still"``).
-    """
-
-    primitive: int | None
-    loglik: np.ndarray
-    n_frames: int
-    accepted: np.ndarray
-    formed: int | None = None
-    node: int | None = None
-    skipped: str | None = None
-    merged: int | None = None
-    adopted: list[int] = field(default_factory=list)
-    renumbered: tuple[int, int] | None = None
-
-    @property
-    def known(self) -> bool:
-        return self.primitive is not None
-
-    @property
-    def idle(self) -> bool:
-        return self.skipped == "idle"
-
-    @property
-    def loglik_per_frame(self) -> np.ndarray:
-        return self.loglik / max(self.n_frames, 1)
 
 
 class PrimitiveLibrary(_Encoding, _Recognition, _Growth, _Merging, _Generation):

@@ -1,16 +1,83 @@
 """Recognising a segment: its score under every primitive, and the one that accepts it.
 
+:class:`Recognition` is what the library made of a segment, from :meth:`recognise` (without
+learning) and from ``observe`` alike.
+
 A part of :class:`~hhmm_gym.primitives.PrimitiveLibrary`, which combines one class per job;
 the methods read and change the library's tree, settings and caches.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
 from ..hmm import GaussianHMM, ModelBank
 from .common import _Models
 from .tree import Exemplar
+
+
+@dataclass
+class Recognition:
+    """What the library made of one segment.
+
+    Attributes
+    ----------
+    primitive : int or None
+        The recognised primitive, None if unknown (or skipped).
+    loglik : ndarray, shape (M,)
+        Log-likelihood of the segment under every primitive known before it
+        (ids 0 .. M-1): the observation vector of the upper HMM (eq. 3).
+    n_frames : int
+    accepted : ndarray of bool, shape (M,)
+        Which primitives accept it.
+    formed : int or None
+        A primitive this observation completed.
+    merged : int or None
+        The existing primitive that a cluster this observation completed
+        turned out to be (``merge``): the cluster joined it instead of forming.
+    adopted : list of int
+        Observation indices of the root's unknown segments that the new or
+        grown primitive recognised and took in (``rerecognise``).
+    renumbered : tuple of int or None
+        ``(keep, drop)``: two existing primitives were found to be one
+        movement and ``drop`` was merged into ``keep``; every id above
+        ``drop`` is now one lower (``primitive``, ``loglik`` and
+        ``accepted`` still use the ids from before).
+    node : int or None
+        Where it was placed in the tree (-1 = root).
+    skipped : str or None
+        Why it was not encoded (``"idle"``, ``"too short"``, ``"still"``).
+    """
+
+    primitive: int | None
+    loglik: np.ndarray
+    n_frames: int
+    accepted: np.ndarray
+    formed: int | None = None
+    node: int | None = None
+    skipped: str | None = None
+    merged: int | None = None
+    adopted: list[int] = field(default_factory=list)
+    renumbered: tuple[int, int] | None = None
+
+    @property
+    def known(self) -> bool:
+        return self.primitive is not None
+
+    @property
+    def idle(self) -> bool:
+        return self.skipped == "idle"
+
+    @property
+    def loglik_per_frame(self) -> np.ndarray:
+        return self.loglik / max(self.n_frames, 1)
+
+    def __iter__(self):
+        """``primitive, loglik, accepted = recognition`` (what :meth:`PrimitiveLibrary.recognise`
+        returned as a tuple before it returned a Recognition)."""
+        return iter((self.primitive, self.loglik, self.accepted))
 
 
 class _Recognition:
@@ -31,7 +98,7 @@ class _Recognition:
                 self._bank = _Models(models)
         return self._bank.log_likelihood(z)
 
-    def recognise(self, frames: np.ndarray) -> tuple[int | None, np.ndarray, np.ndarray]:
+    def recognise(self, frames: np.ndarray) -> Recognition:
         """Recognise without learning.
 
         Parameters
@@ -41,12 +108,16 @@ class _Recognition:
 
         Returns
         -------
-        primitive : int or None
-        loglik : ndarray, shape (M,)
-        accepted : ndarray of bool, shape (M,)
+        Recognition
+            ``primitive``, ``loglik`` (shape (M,)) and ``accepted`` (shape (M,)), as
+            :meth:`observe` gives them; it unpacks as ``primitive, loglik, accepted``.
         """
-        z = self.observation(frames)
-        return self._recognise(z, None)
+        return self.recognise_observation(self.observation(frames))
+
+    def recognise_observation(self, z: np.ndarray) -> Recognition:
+        """:meth:`recognise` of a segment whose :meth:`observation` ``z`` (shape (T, D)) is made."""
+        best, ll, acc = self._recognise(z, None)
+        return Recognition(best, ll, len(z), acc)
 
     def _recognise(self, z: np.ndarray, ex: Exemplar | None) -> tuple[int | None, np.ndarray, np.ndarray]:
         ll = self._score(z)

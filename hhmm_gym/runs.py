@@ -197,22 +197,8 @@ def read_csv(path: str | Path) -> list[dict[str, str]]:
     return list(csv.DictReader(lines))
 
 
-def command_settings(args) -> dict:
-    """A command's parsed options (an ``argparse.Namespace``) as JSON-able settings."""
-    out = {}
-    for k, v in vars(args).items():
-        if callable(v):
-            continue
-        out[k] = v if isinstance(v, (str, int, float, bool, type(None), list, dict)) else str(v)
-    return out
-
-
 class RunFolderError(RuntimeError):
     """A run folder that cannot be used as asked (holds another run, or is in use)."""
-
-
-class JobError(ValueError):
-    """A command that cannot go on as asked (a missing input, a bad option); the CLI prints it as one line."""
 
 
 _created: list[Path] = []  # folders new_run_dir made, removed again if a failed command left them empty

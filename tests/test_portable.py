@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from agents.cli import main
-from hhmm_gym.runs import JobError, dumps_json
+from agents.commands.options import JobError
+from hhmm_gym.runs import dumps_json
 
 ROOT = Path(__file__).resolve().parents[1]
 POLICY = ROOT / "policies" / "tracking_fixed"

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agents.commands.options import JobError
 from agents.tracking import (
     NumpyPolicy,
     TrackerConfig,
@@ -21,7 +22,7 @@ from agents.tracking import (
 )
 from hhmm_gym.generation import sequence_motion
 from hhmm_gym.motion import markov_script
-from hhmm_gym.runs import JobError, read_csv
+from hhmm_gym.runs import read_csv
 from tests.conftest import watched
 
 POLICY = Path(__file__).resolve().parents[1] / "policies" / "tracking_fixed"
@@ -337,8 +338,8 @@ def test_evaluate_leaves_the_policy_folder_untouched(tmp_path, monkeypatch):
 
 
 def test_set_takes_any_tracker_config_field():
+    from agents.commands.options import JobError
     from agents.commands.settings import config_overrides
-    from hhmm_gym.runs import JobError
 
     got = config_overrides(
         TrackerConfig,

@@ -6,12 +6,12 @@ import argparse
 import shutil
 import time
 
-from hhmm_gym.runs import JobError, command_settings, dumps_json, new_run_dir, output_header
+from hhmm_gym.runs import dumps_json, new_run_dir, output_header
 
 from ..tracking.distill import DistillConfig, distill, tracker_config
 from ..tracking.mpc import MPCConfig
 from ..tracking.policy import _meta, export, save_sb3
-from .options import at_least, check_seed
+from .options import JobError, at_least, check_seed, command_settings
 from .train_tracker import LEARNER_FILE, learner_file, primitive_ids, training_sets
 
 NAME = "distill-tracker"

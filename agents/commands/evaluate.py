@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hhmm_gym.runs import JobError, command_settings, dumps_json, new_run_dir, output_header
+from hhmm_gym.runs import dumps_json, new_run_dir, output_header
 
 from ..tracking import (
     MPCConfig,
@@ -20,7 +20,7 @@ from ..tracking import (
     frozen_pose,
     sequence_accuracy,
 )
-from .options import at_least, check_seed
+from .options import JobError, at_least, check_seed, command_settings
 from .train_tracker import learner_file, references, seen_in_training
 
 log = logging.getLogger("hhmm_gym")

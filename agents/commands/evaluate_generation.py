@@ -13,16 +13,9 @@ from hhmm_gym.evaluation.report import GenerationResult
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.motion import Motion
 from hhmm_gym.motion.synthetic import default_markov_chain
-from hhmm_gym.runs import (
-    JobError,
-    RunFolder,
-    command_settings,
-    dumps_json,
-    package_versions,
-    refuse_taken,
-)
+from hhmm_gym.runs import RunFolder, dumps_json, package_versions, refuse_taken
 
-from .options import at_least, check_seed, existing_file
+from .options import JobError, at_least, check_seed, command_settings, existing_file
 
 log = logging.getLogger(__name__)
 

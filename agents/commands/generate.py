@@ -9,9 +9,9 @@ import numpy as np
 
 from hhmm_gym.generation import MOTIONS
 from hhmm_gym.learner import IncrementalHHMMLearner
-from hhmm_gym.runs import JobError, command_settings, dumps_json, new_run_dir, output_header
+from hhmm_gym.runs import dumps_json, new_run_dir, output_header
 
-from .options import at_least, check_seed
+from .options import JobError, at_least, check_seed, command_settings
 
 NAME = "generate"
 HELP = "new motion from a saved learner: a primitive sequence or a whole routine, joined smoothly"

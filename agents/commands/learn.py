@@ -20,11 +20,11 @@ from hhmm_gym.motion import pose_features
 from hhmm_gym.motion.ik import IKConfig, MarkerIK
 from hhmm_gym.motion.markers import MAX_NOISE_MM
 from hhmm_gym.primitives import LibraryConfig
-from hhmm_gym.runs import JobError, RunFolder, command_settings, dumps_json, output_header
+from hhmm_gym.runs import RunFolder, dumps_json, output_header
 
 from .learn_report import learn_report, print_report, write_report_files
 from .learn_resume import _Interrupt, resume_extra, source_fingerprint
-from .options import check_seed, existing_file
+from .options import JobError, check_seed, command_settings, existing_file
 from .settings import SettingError, learner_config, parse_setting
 
 log = logging.getLogger("hhmm_gym")

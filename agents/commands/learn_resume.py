@@ -7,7 +7,7 @@ import math
 import signal
 from pathlib import Path
 
-from hhmm_gym.runs import JobError
+from .options import JobError
 
 
 def resume_extra(ckpt: Path, extra) -> dict:

@@ -14,10 +14,10 @@ from envs.sources import load_source
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.monitor import FORMAT, FORMAT_VERSION, ActivityMonitor, MonitorConfig, MonitorReport
 from hhmm_gym.motion import pose_features
-from hhmm_gym.runs import JobError, RunFolder, command_settings, dumps_json, output_header, refuse_taken
+from hhmm_gym.runs import RunFolder, dumps_json, output_header, refuse_taken
 
 from .evaluate_generation import load_run_learner
-from .options import at_least, check_seed, existing_file, in_range
+from .options import JobError, at_least, check_seed, command_settings, existing_file, in_range
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

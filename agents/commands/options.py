@@ -1,4 +1,4 @@
-"""Checks of command-line values, each naming the option it refuses.
+"""Checks of command-line values, each naming the option it refuses; the commands' error and settings record.
 
 Every command checks its options with these before it creates a run folder or
 loads anything, so a bad value is one line (``hhmm-gym CMD: error: --opt ...``)
@@ -10,7 +10,19 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from hhmm_gym.runs import JobError
+
+class JobError(ValueError):
+    """A command that cannot go on as asked (a missing input, a bad option); the CLI prints it as one line."""
+
+
+def command_settings(args) -> dict:
+    """A command's parsed options (an ``argparse.Namespace``) as JSON-able settings."""
+    out = {}
+    for k, v in vars(args).items():
+        if callable(v):
+            continue
+        out[k] = v if isinstance(v, (str, int, float, bool, type(None), list, dict)) else str(v)
+    return out
 
 
 def at_least(option: str, value: int | float | None, minimum: int | float, what: str = "") -> None:

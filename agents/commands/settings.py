@@ -16,8 +16,9 @@ from typing import Any
 
 from hhmm_gym.learner import LearnerConfig
 from hhmm_gym.primitives import LibraryConfig
-from hhmm_gym.runs import JobError
 from hhmm_gym.segmentation import SegmenterConfig
+
+from .options import JobError
 
 # The learner's settings a --set may name: SECTION.FIELD
 SECTIONS = {"library": LibraryConfig, "segmenter": SegmenterConfig}

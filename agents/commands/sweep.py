@@ -39,8 +39,9 @@ from hhmm_gym.evaluation.recognition import online_and_final_labels
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.metrics import strict_scores
 from hhmm_gym.motion import load_amc, pose_features
-from hhmm_gym.runs import command_settings, csv_header, dumps_json, new_run_dir, output_header
+from hhmm_gym.runs import csv_header, dumps_json, new_run_dir, output_header
 
+from .options import command_settings
 from .settings import SettingError, learner_config, parse_setting
 
 if TYPE_CHECKING:

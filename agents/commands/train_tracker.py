@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from hhmm_gym.learner import IncrementalHHMMLearner
-from hhmm_gym.runs import JobError, command_settings, dumps_json, new_run_dir, output_header
+from hhmm_gym.runs import dumps_json, new_run_dir, output_header
 
 from ..tracking import (
     TrackerConfig,
@@ -21,7 +21,7 @@ from ..tracking import (
     env_settings,
     train,
 )
-from .options import at_least, check_seed, existing_file
+from .options import JobError, at_least, check_seed, command_settings, existing_file
 from .settings import config_overrides
 
 log = logging.getLogger("hhmm_gym")

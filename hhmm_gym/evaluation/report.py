@@ -1,7 +1,7 @@
 """The generation report: what a learner generates against what it watched, with baselines.
 
 :func:`generation_report` takes a learner that has watched a motion (any
-object with the attributes of :class:`agents.IncrementalHHMMLearner`:
+object with the attributes of :class:`hhmm_gym.learner.IncrementalHHMMLearner`:
 ``library``, ``upper``, ``segments``, ``tables``, ``config`` and
 ``offline_upper()``) and that motion, optionally a second performance
 held out from learning, and returns a JSON-able dict and the arrays the

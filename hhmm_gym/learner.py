@@ -179,6 +179,15 @@ class Event:
     report: object | None = None
 
 
+def _restore(learner: IncrementalHHMMLearner) -> None:
+    """A loaded learner made ready to go on: ``act``'s paths gathered afresh, and the deques that
+    files written before them held as lists."""
+    learner._traj = {}
+    learner._match = None
+    learner.history = deque(learner.history, maxlen=learner.config.max_history)
+    learner._recent = deque(learner._recent, maxlen=learner.config.match_frames + 1)
+
+
 class IncrementalHHMMLearner:
     """Learns motion primitives and their sequencing online, as frames arrive.
 
@@ -217,6 +226,7 @@ class IncrementalHHMMLearner:
         },
         caches={"_match", "_rows_cache", "monitor"},
         check=state_checks.learner_state,
+        restore=_restore,
     )  # fmt: skip
 
     monitor = None  # an ActivityMonitor once start_monitoring() is called; never saved
@@ -631,12 +641,7 @@ class IncrementalHHMMLearner:
         obj = load_state(path, FORMAT, FORMAT_VERSION, FORMAT_READS)
         if not isinstance(obj, cls):
             raise FormatError(f"{path} does not hold an {cls.__name__}")
-        obj._traj = {}
-        obj._match = None
-        # files written before these were deques held lists
-        obj.history = deque(obj.history, maxlen=obj.config.max_history)
-        obj._recent = deque(obj._recent, maxlen=obj.config.match_frames + 1)
-        return obj
+        return obj  # its caches started afresh by _restore (the class's _saved.restore)
 
     @staticmethod
     def read_extra(path: str | Path) -> dict:

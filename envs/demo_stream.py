@@ -15,7 +15,7 @@ from hhmm_gym.motion.humanoid import model as humanoid_model
 from hhmm_gym.motion.ik import MarkerIK
 from hhmm_gym.motion.markers import Markers, marker_names, markers_from_motion
 
-from .sources import check_options, load_source
+from .sources import MotionSource, check_options, load_source
 
 
 class DemoStreamEnv(gym.Env):
@@ -87,7 +87,7 @@ class DemoStreamEnv(gym.Env):
 
     | Parameter | Type | Default | Description |
     | --- | --- | --- | --- |
-    | ``source`` | str | ``"synthetic"`` | ``synthetic``, ``amc``, ``motion``, ``c3d``, ``markers`` |
+    | ``source`` | str | ``"synthetic"`` | ``synthetic``, ``amc``, ``motion``, ``c3d``, ``markers`` (below) |
     | ``script`` | str | ``"paper"`` | synthetic demonstrator: the paper's protocol or ``"markov"`` |
     | ``seed`` | int | ``0`` | seed of the synthetic demonstrator |
     | ``n_primitives`` | int | ``100`` | length of a Markov script |
@@ -106,6 +106,10 @@ class DemoStreamEnv(gym.Env):
     | ``marker_swaps`` | int | ``0`` | label swaps between nearby markers |
     | ``marker_seed`` | int | ``0`` | seed of the marker faults |
 
+    ``source``, ``script``, ``seed``, ``n_primitives``, ``files``, ``motion`` and ``bad_frames``
+    make one :class:`~envs.sources.MotionSource` (``env.source``, as ``TrackingEnv`` reads the same
+    arguments); a ``MotionSource`` may come as ``source`` in their place.
+
     With ``source="c3d"`` or ``"markers"`` the true motion is unknown: the
     env solves the whole stream once with the online IK, and that solution
     is the motion the reward and ``render`` use.
@@ -123,7 +127,7 @@ class DemoStreamEnv(gym.Env):
 
     def __init__(
         self,
-        source: str = "synthetic",
+        source: str | MotionSource = "synthetic",
         script: str = "paper",
         seed: int = 0,
         n_primitives: int = 100,
@@ -182,14 +186,20 @@ class DemoStreamEnv(gym.Env):
         if source in ("c3d", "markers"):
             stream = self._read_markers(source, files, markers).resample(self.rate)
             solved, _ = MarkerIK(stream.names).solve_stream(stream)
+            self.source = None  # a marker stream: the motion is what the online IK makes of it
             self._set_motion(solved)
             self._set_markers(stream)
         else:
-            self._set_motion(
-                load_source(
-                    source, script, seed, n_primitives, files, motion, self.rate, bad_frames=bad_frames
-                )
+            self.source = MotionSource.from_arguments(
+                source,
+                script=script,
+                seed=seed,
+                n_primitives=n_primitives,
+                files=files,
+                motion=motion,
+                bad_frames=bad_frames,
             )
+            self._set_motion(self.source.load(self.rate))
             self._set_markers(None)
         self._t = 0
         if monitor is not None and not (hasattr(monitor, "push") and hasattr(monitor, "reset")):

@@ -17,7 +17,7 @@ from hhmm_gym.motion import Motion, pose_features
 from hhmm_gym.motion.humanoid import sole_height
 
 from .falls import DEFAULT_MAX_TORSO_TILT, FALL_RULES, FallRule
-from .sources import check_options, load_source
+from .sources import MotionSource, check_options, load_source
 from .tracking_errors import body_positions, tracking_errors
 
 END_EFFECTORS = ("lhand", "rhand", "lfoot", "rfoot", "head")
@@ -105,6 +105,22 @@ def position_controlled_model(
 MIN_RATE, MAX_RATE = 1.0, 1000.0
 MAX_LOOKAHEAD = 300
 TERMINATIONS = ("joint", "pose", "fall")
+
+# What each earlier version sets in place of TrackingEnv's defaults, which are v3's (the ids
+# ``hhmm_gym/Tracking-vN`` register these; v1-v3 also cap episodes at 300 steps).
+VERSIONS: dict[str, dict] = {
+    "v0": {
+        "root": "free",
+        "termination": "joint",
+        "reachable": False,
+        "feedforward": False,
+        "fall": "height",
+        "integrator": "euler",
+    },
+    "v1": {"feedforward": False, "fall": "height", "integrator": "euler"},
+    "v2": {"fall": "height", "integrator": "euler"},
+    "v3": {},
+}
 
 
 class TrackingEnv(gym.Env):
@@ -202,25 +218,30 @@ class TrackingEnv(gym.Env):
     | Parameter | Type | Default | Description |
     | --- | --- | --- | --- |
     | ``source``, ``script``, ``seed`` | | as DemoStream-v0 | where the reference comes from |
-    | ``n_primitives``, ``files``, ``motion`` | | as DemoStream-v0 | (the same) |
+    | ``n_primitives``, ``files``, ``motion``, ``bad_frames`` | | as DemoStream-v0 | (the same) |
     | ``references`` | list of Motion | ``None`` | one drawn at each reset (``options={"reference": i}``) |
-    | ``root`` | str | ``"free"`` (v1: ``"fixed"``) | ``"free"``, or ``"fixed"`` (pelvis on the reference) |
+    | ``root`` | str | ``"fixed"`` (v0: ``"free"``) | ``"free"``, or ``"fixed"`` (pelvis on the reference) |
     | ``rate`` | float | ``30.0`` | control steps per second |
     | ``lookahead`` | int | ``3`` | reference frames ahead in the observation |
     | ``action_scale`` | float | ``0.3`` | rad of PD-target offset per unit of action |
     | ``kp_scale`` | float | ``4.0`` | factor on the model's actuator gains |
-    | ``termination`` | str | ``"joint"`` (v1: ``"pose"``) | what ends an episode (above) |
+    | ``termination`` | str | ``"pose"`` (v0: ``"joint"``) | what ends an episode (above) |
     | ``max_pose_error`` | float | ``0.05`` | pose error that ends an episode (``"pose"``) |
     | ``max_joint_error`` | float | ``0.6`` | mean joint error (rad) that ends an episode (``"joint"``) |
-    | ``fall`` | str | ``"height"`` (v3: ``"contact"``) | what a fall is (below) |
-    | ``integrator`` | str | ``"euler"`` (v3: ``"implicitfast"``) | MuJoCo's integrator (below) |
+    | ``fall`` | str | ``"contact"`` (v0-v2: ``"height"``) | what a fall is (above) |
+    | ``integrator`` | str | ``"implicitfast"`` (v0-v2: ``"euler"``) | MuJoCo's integrator |
     | ``max_torso_tilt`` | float | ``0.7`` | rad of torso tilt that is a fall (``fall="contact"``) |
-    | ``reachable`` | bool | ``False`` (v1: ``True``) | clip the reference's hinges to the joint ranges |
+    | ``reachable`` | bool | ``True`` (v0: ``False``) | clip the reference's hinges to the joint ranges |
     | ``balance`` | tuple of float | ``None`` | balance reflex gains, 2 or 4 (below) |
     | ``action_filter`` | float | ``0.0`` | low-pass on the action offsets (below) |
-    | ``feedforward`` | bool | ``False`` | motors follow the reference's speed, hold the springs (below) |
+    | ``feedforward`` | bool | ``True`` (v0, v1: ``False``) | motors follow the reference's speed (below) |
     | ``render_mode`` | str | ``None`` | ``"rgb_array"`` to render |
     | ``width``, ``height`` | int | ``320`` | rendered image size |
+
+    The defaults are the current version's, Tracking-v3's; :data:`VERSIONS` holds what each
+    earlier version sets instead, and ``TrackingEnv.at_version("v0", ...)`` makes one unwrapped
+    (``gym.make("hhmm_gym/Tracking-v0")`` the same, wrapped). The source arguments make one
+    :class:`~envs.sources.MotionSource` (``env.source``), which may also come as ``source``.
 
     ``reset(options={"motion": m})`` tracks another motion.
 
@@ -290,31 +311,32 @@ class TrackingEnv(gym.Env):
 
     def __init__(
         self,
-        source: str = "synthetic",
+        source: str | MotionSource = "synthetic",
         script: str = "paper",
         seed: int = 0,
         n_primitives: int = 100,
         files: list[str] | None = None,
         motion: Motion | None = None,
         references: list[Motion] | None = None,
-        root: str = "free",
+        root: str = "fixed",
         rate: float = 30.0,
         lookahead: int = 3,
         action_scale: float = 0.3,
         kp_scale: float = 4.0,
         max_joint_error: float = 0.6,
-        termination: str = "joint",
+        termination: str = "pose",
         max_pose_error: float = 0.05,
-        fall: str = "height",
+        fall: str = "contact",
         max_torso_tilt: float = DEFAULT_MAX_TORSO_TILT,
-        integrator: str = "euler",
-        reachable: bool = False,
+        integrator: str = "implicitfast",
+        reachable: bool = True,
         balance: tuple[float, float] | None = None,
         action_filter: float = 0.0,
-        feedforward: bool = False,
+        feedforward: bool = True,
         render_mode: str | None = None,
         width: int = 320,
         height: int = 320,
+        bad_frames: str = "error",
     ) -> None:
         if root not in ("free", "fixed"):
             raise ValueError(f"root must be 'free' or 'fixed', got {root!r}")
@@ -406,13 +428,33 @@ class TrackingEnv(gym.Env):
         n_obs = 56 + 56 + 10 + 59 * self.lookahead + 1
         self.observation_space = spaces.Box(-np.inf, np.inf, (n_obs,), np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (56,), np.float32)
-        if references:
-            self.set_reference(references)
-        else:
-            self.set_reference(load_source(source, script, seed, n_primitives, files, motion, self.rate))
+        self.source = MotionSource.from_arguments(
+            source,
+            script=script,
+            seed=seed,
+            n_primitives=n_primitives,
+            files=files,
+            motion=motion,
+            bad_frames=bad_frames,
+        )
+        self.set_reference(references if references else self.source.load(self.rate))
         self._packs = self._next_packs
         self._use(0)
         self._t = 0
+
+    @classmethod
+    def at_version(cls, version: str, **kwargs) -> TrackingEnv:
+        """The env as ``hhmm_gym/Tracking-<version>`` has it, unwrapped; ``kwargs`` override.
+
+        Parameters
+        ----------
+        version : {"v0", "v1", "v2", "v3"}
+        **kwargs
+            Any argument of the class.
+        """
+        if version not in VERSIONS:
+            raise ValueError(f"unknown version {version!r}; choose one of {', '.join(VERSIONS)}")
+        return cls(**{**VERSIONS[version], **kwargs})
 
     # ---------------------------------------------------------------- reference
     def set_reference(self, motion: Motion | list[Motion]) -> None:

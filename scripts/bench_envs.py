@@ -76,7 +76,7 @@ def main() -> None:
         f"bare mj_kinematics {r_kin:8.0f}/s (ratio {r_env / r_kin:.2f})"
     )
     for root in ("fixed", "free"):
-        env = TrackingEnv(root=root)
+        env = TrackingEnv.at_version("v0", root=root)  # the figures of results/bench_envs.json
         zero = np.zeros(56, np.float32)
 
         def run_env(k: int, env=env, zero=zero) -> None:

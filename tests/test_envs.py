@@ -38,8 +38,13 @@ def test_demo_stream_passes_both_checkers(kwargs):
     [("fixed", "joint", False), ("free", "joint", False), ("fixed", "pose", False), ("free", "pose", True)],
 )
 def test_tracking_passes_both_checkers(root, termination, feedforward, short_motion):
-    env = TrackingEnv(
-        source="motion", motion=short_motion, root=root, termination=termination, feedforward=feedforward
+    env = TrackingEnv.at_version(
+        "v0",
+        source="motion",
+        motion=short_motion,
+        root=root,
+        termination=termination,
+        feedforward=feedforward,
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -98,7 +103,7 @@ def test_subprocess_vec_env_and_a_short_ppo_run(short_motion, tmp_path):
 
 
 def test_seeded_resets_repeat(short_motion):
-    env = TrackingEnv(source="motion", motion=short_motion)
+    env = TrackingEnv.at_version("v0", source="motion", motion=short_motion)
     a, ia = env.reset(seed=7)
     b, ib = env.reset(seed=7)
     np.testing.assert_array_equal(a, b)
@@ -108,7 +113,7 @@ def test_seeded_resets_repeat(short_motion):
 
 
 def test_tracking_starts_on_the_reference_and_maps_actions_to_the_right_joints(short_motion):
-    env = TrackingEnv(source="motion", motion=short_motion, root="fixed", action_scale=0.2)
+    env = TrackingEnv.at_version("v0", source="motion", motion=short_motion, root="fixed", action_scale=0.2)
     obs, info = env.reset(options={"start": 50})
     ref_part = obs[122 : 122 + 59]
     assert np.abs(ref_part).max() < 0.3  # the next reference frame is close to the current pose
@@ -130,7 +135,7 @@ def test_tracking_starts_on_the_reference_and_maps_actions_to_the_right_joints(s
 
 
 def test_free_root_falls_without_a_policy(short_motion):
-    env = TrackingEnv(source="motion", motion=short_motion, root="free")
+    env = TrackingEnv.at_version("v0", source="motion", motion=short_motion, root="free")
     env.reset(options={"start": 5})
     for _ in range(150):
         _, _, term, trunc, info = env.step(np.zeros(56, np.float32))
@@ -149,10 +154,10 @@ def test_bad_input_is_refused(short_motion):
     with pytest.raises(ValueError, match="unknown source"):
         DemoStreamEnv(source="kinect")
     with pytest.raises(ValueError, match="unknown script"):
-        TrackingEnv(script="dance")
+        TrackingEnv.at_version("v0", script="dance")
     with pytest.raises(ValueError, match="lookahead"):
-        TrackingEnv(source="motion", motion=short_motion.slice(0, 4))
-    t = TrackingEnv(source="motion", motion=short_motion)
+        TrackingEnv.at_version("v0", source="motion", motion=short_motion.slice(0, 4))
+    t = TrackingEnv.at_version("v0", source="motion", motion=short_motion)
     t.reset()
     with pytest.raises(ValueError, match="56"):
         t.step(np.zeros(3, np.float32))
@@ -183,7 +188,7 @@ def test_a_refused_reset_changes_nothing(short_motion):
     with pytest.raises(ValueError, match="start"):
         env.reset(options={"motion": short_motion.slice(0, 20), "start": 50})
     assert env.motion.n_frames == n
-    t = TrackingEnv(source="motion", motion=short_motion)
+    t = TrackingEnv.at_version("v0", source="motion", motion=short_motion)
     t.reset(options={"start": 100})
     with pytest.raises(ValueError, match="start"):
         t.reset(options={"motion": short_motion.slice(0, 20), "start": 50})
@@ -195,7 +200,7 @@ def test_a_refused_reset_changes_nothing(short_motion):
 
 
 def test_a_refused_reset_with_a_new_motion_keeps_the_references(short_motion):
-    t = TrackingEnv(references=[short_motion, short_motion.slice(0, 60)])
+    t = TrackingEnv.at_version("v0", references=[short_motion, short_motion.slice(0, 60)])
     with pytest.raises(ValueError, match="reference"):
         t.reset(options={"motion": short_motion.slice(0, 30), "reference": 1})
     assert len(t._next_packs) == 2
@@ -221,7 +226,7 @@ def test_tracking_references_are_put_on_the_floor(short_motion):
     from hhmm_gym.motion import Motion
     from hhmm_gym.motion.humanoid import sole_height
 
-    env = TrackingEnv(source="motion", motion=short_motion, root="free")
+    env = TrackingEnv.at_version("v0", source="motion", motion=short_motion, root="free")
     q = short_motion.qpos.copy()
     q[:, 2] += 0.1  # floating 10 cm up
     up = Motion(q, short_motion.rate, "test", short_motion.labels, short_motion.label_names)
@@ -237,7 +242,7 @@ def test_tracking_references_are_put_on_the_floor(short_motion):
 
 
 def test_the_action_filter_low_passes_the_offsets(short_motion):
-    env = TrackingEnv(source="motion", motion=short_motion, root="fixed", action_filter=0.5)
+    env = TrackingEnv.at_version("v0", source="motion", motion=short_motion, root="fixed", action_filter=0.5)
     env.reset(options={"start": 20})
     a = np.zeros(56, np.float32)
     a[20] = 1.0
@@ -253,7 +258,7 @@ def test_the_action_filter_low_passes_the_offsets(short_motion):
     env.step(a)
     assert (env.data.ctrl[k] - env._ref_q[t1, 7 + 20]) / env.action_scale == pytest.approx(0.5)
     with pytest.raises(ValueError, match="action_filter"):
-        TrackingEnv(source="motion", motion=short_motion, action_filter=1.0)
+        TrackingEnv.at_version("v0", source="motion", motion=short_motion, action_filter=1.0)
 
 
 @pytest.mark.parametrize("cls_name", ["DemoStreamEnv", "TrackingEnv"])
@@ -299,7 +304,7 @@ def test_tracking_v1_is_registered_with_pose_termination_a_fixed_root_and_a_time
 
 
 def test_the_errors_are_zero_on_the_reference_itself(short_motion):
-    env = TrackingEnv(source="motion", motion=short_motion, root="free", termination="pose")
+    env = TrackingEnv.at_version("v0", source="motion", motion=short_motion, root="free", termination="pose")
     for start in (0, 40, 120):
         env.reset(seed=0, options={"start": start})  # the humanoid is put in the reference pose
         e = env.tracking_errors()
@@ -313,8 +318,13 @@ def test_v1_ends_an_episode_bent_at_the_waist_that_v0_lets_go_on(short_motion):
     # The case of issue 18: pelvis at its height (pinned here), upper body folded forward.
     outcome = {}
     for termination in ("joint", "pose"):
-        env = TrackingEnv(
-            source="motion", motion=short_motion, root="fixed", termination=termination, action_scale=1.0
+        env = TrackingEnv.at_version(
+            "v0",
+            source="motion",
+            motion=short_motion,
+            root="fixed",
+            termination=termination,
+            action_scale=1.0,
         )
         names = [env.model.joint(j).name for j in range(1, env.model.njnt)]
         bend = np.zeros(56, np.float32)
@@ -337,8 +347,13 @@ def test_v1_ends_an_episode_bent_at_the_waist_that_v0_lets_go_on(short_motion):
 def test_measuring_the_tracking_errors_changes_nothing_in_the_simulation(short_motion, termination):
     runs = []
     for extra in (False, True):
-        env = TrackingEnv(
-            source="motion", motion=short_motion, root="free", balance=(45, 8, 30, 3), termination=termination
+        env = TrackingEnv.at_version(
+            "v0",
+            source="motion",
+            motion=short_motion,
+            root="free",
+            balance=(45, 8, 30, 3),
+            termination=termination,
         )
         env.reset(seed=0, options={"start": 0})
         out = []
@@ -358,7 +373,7 @@ def _still(motion, names: dict[str, float]):
     from hhmm_gym.motion import Motion
 
     q = np.repeat(motion.qpos[:1], 90, axis=0)
-    joints = TrackingEnv(source="motion", motion=motion).model
+    joints = TrackingEnv.at_version("v0", source="motion", motion=motion).model
     for n, v in names.items():
         q[:, joints.jnt_qposadr[joints.joint(n).id]] += v
     return Motion(q, motion.rate, "still", np.zeros(len(q), int), ["still"])
@@ -372,13 +387,17 @@ def test_feedforward_holds_a_pose_against_the_joint_springs_and_follows_a_moveme
     towards standing still), feedforward follows."""
     spine = ("lclaviclerz", "rclaviclerz")
     held = _still(short_motion, {"lclaviclerz": 0.25, "rclaviclerz": -0.25})
-    env = TrackingEnv(source="motion", motion=held, root="fixed", feedforward=feedforward, reachable=True)
+    env = TrackingEnv.at_version(
+        "v0", source="motion", motion=held, root="fixed", feedforward=feedforward, reachable=True
+    )
     env.reset(seed=0, options={"start": 0})
     for _ in range(60):
         env.step(np.zeros(56, np.float32))
     twist = [env.model.jnt_qposadr[env.model.joint(n).id] for n in spine]
     off = np.abs(env.data.qpos[twist] - env._ref_q[env._t, twist])
-    moving = TrackingEnv(source="motion", motion=short_motion, root="fixed", feedforward=feedforward)
+    moving = TrackingEnv.at_version(
+        "v0", source="motion", motion=short_motion, root="fixed", feedforward=feedforward
+    )
     moving.reset(seed=0, options={"start": 0})
     errs = [moving.step(np.zeros(56, np.float32))[4]["mean_joint_error"] for _ in range(150)]
     if feedforward:

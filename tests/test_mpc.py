@@ -33,7 +33,7 @@ def test_the_planning_model_predicts_what_the_env_does(short_motion):
     """The zero plan rolled out on the planning model against the env stepped with zero actions."""
     gaps = {}
     for substeps in (17, 4):
-        env = TrackingEnv(references=[short_motion], termination="fall", **V3)
+        env = TrackingEnv.at_version("v0", references=[short_motion], termination="fall", **V3)
         env.reset(seed=0, options={"start": 0})
         mpc = SamplingMPC(MPCConfig(substeps=substeps, horizon=10)).bind(env)
         cost, poses = mpc.rollout(np.zeros((2, 10, 56)))
@@ -55,7 +55,7 @@ def test_the_tilt_targets_are_the_references_frame_by_frame(short_motion):
     """The planner's pelvis and torso up axes at each frame are the reference's at that frame."""
     import mujoco
 
-    env = TrackingEnv(references=[short_motion], termination="fall", **V3)
+    env = TrackingEnv.at_version("v0", references=[short_motion], termination="fall", **V3)
     env.reset(seed=0, options={"start": 0})
     mpc = SamplingMPC(MPCConfig(samples=2, horizon=2)).bind(env)
     d, chest = mujoco.MjData(env.model), env.model.body("thorax").id
@@ -75,7 +75,7 @@ def test_bind_refuses_an_env_it_cannot_plan_for(short_motion):
         ({"balance": None}, "balance="),
         ({"feedforward": False}, "feedforward=True"),
     ):
-        env = TrackingEnv(references=[short_motion], **{**V3, **wrong})
+        env = TrackingEnv.at_version("v0", references=[short_motion], **{**V3, **wrong})
         with pytest.raises(ValueError, match=says):
             SamplingMPC().bind(env)
     with pytest.raises(RuntimeError, match="bind"):
@@ -91,8 +91,11 @@ def test_the_controller_keeps_a_standing_humanoid_up_for_10_s_under_a_push(still
     cfg = MPCConfig(samples=16, horizon=8, substeps=8, w_effort=0.1)
     out = {}
     for name in ("pd", "mpc"):
-        env = TrackingEnv(
-            references=[still], termination="fall", **{**V3, "balance": None if name == "pd" else REFLEX}
+        env = TrackingEnv.at_version(
+            "v0",
+            references=[still],
+            termination="fall",
+            **{**V3, "balance": None if name == "pd" else REFLEX},
         )
         policy = ZeroPolicy() if name == "pd" else SamplingMPC(cfg).bind(env)
         obs, _ = env.reset(seed=0, options={"start": 0})
@@ -154,7 +157,7 @@ def test_distill_tracker_writes_an_sb3_policy_that_evaluate_and_ppo_load_open(tm
     report = json.loads((out / "distill.json").read_text())
     assert len(report["rounds"]) == 1 and report["rounds"][0]["samples"] > 0
     model = PPO.load(str(out / "sb3_model.zip"), device="cpu")
-    env = TrackingEnv(references=[markov_script(3, seed=0)], **V3)
+    env = TrackingEnv.at_version("v0", references=[markov_script(3, seed=0)], **V3)
     obs, _ = env.reset(seed=0, options={"start": 0})
     sb3, vecnorm = load_sb3(out, None)
     assert sb3.observation_space.shape == model.observation_space.shape

@@ -443,7 +443,7 @@ def test_orphan_temporary_files_are_removed_at_start(tmp_path: Path) -> None:
 )
 def test_tracking_refuses_bad_arguments(kw: dict) -> None:
     with pytest.raises(ValueError, match="must be a finite number in"):
-        TrackingEnv(**kw)
+        TrackingEnv.at_version("v0", **kw)
 
 
 def test_demo_stream_edges() -> None:
@@ -463,7 +463,9 @@ def test_demo_stream_edges() -> None:
 
 
 def test_tracking_step_after_termination_is_refused() -> None:
-    env = TrackingEnv(source="synthetic", script="markov", n_primitives=2, seed=0, root="fixed")
+    env = TrackingEnv.at_version(
+        "v0", source="synthetic", script="markov", n_primitives=2, seed=0, root="fixed"
+    )
     env.reset(seed=0, options={"start": 0})
     done = False
     for _ in range(2000):

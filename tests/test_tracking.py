@@ -161,7 +161,7 @@ def test_the_committed_policy_evaluates(learner, tmp_path):
 
     tracked = res["tracked_references"][0]
     assert tracked.shape == refs[0].qpos.shape
-    lo, hi = TrackingEnv(references=refs).model.jnt_range[1:].T
+    lo, hi = TrackingEnv.at_version("v0", references=refs).model.jnt_range[1:].T
     assert np.all(tracked[:, 7:] >= lo - 1e-9) and np.all(tracked[:, 7:] <= hi + 1e-9)
     mp4 = _video(two, exe, err, tmp_path / "e.mp4", size=96, tracked=[tracked, tracked])
     import imageio
@@ -205,7 +205,7 @@ def test_the_balance_reflex_keeps_the_free_humanoid_up_longer(learner):
     assert both > 1.5 * plain and both > forward
     for bad in [(1.0, float("nan")), (1.0, 2.0, 3.0)]:
         with pytest.raises(ValueError, match="balance"):
-            TrackingEnv(references=refs, root="free", balance=bad)
+            TrackingEnv.at_version("v0", references=refs, root="free", balance=bad)
 
 
 def test_the_balance_reflex_is_quiet_on_the_reference(learner):
@@ -214,11 +214,11 @@ def test_the_balance_reflex_is_quiet_on_the_reference(learner):
     from envs import TrackingEnv
 
     ref = sequence_motion(learner.library, learner.library.primitives, 30.0)
-    env = TrackingEnv(references=[ref], root="free", balance=(45.0, 0.0, 30.0, 0.0))
+    env = TrackingEnv.at_version("v0", references=[ref], root="free", balance=(45.0, 0.0, 30.0, 0.0))
     for start in (0, 40, 90):  # the humanoid exactly in the reference's pose: no offset error
         env.reset(seed=0, options={"start": start})
         assert max(abs(v) for v in env._reflex()) < 1e-9
-    env = TrackingEnv(references=[ref], root="free", balance=(45.0, 8.0, 30.0, 3.0))
+    env = TrackingEnv.at_version("v0", references=[ref], root="free", balance=(45.0, 8.0, 30.0, 3.0))
     env.reset(seed=0, options={"start": 40})  # its velocity against the reference's finite difference
     assert max(abs(v) for v in env._reflex()) < 0.1
     env.data.qpos[1] -= 0.02  # the body 2 cm forward (facing -y), feet and all: the ankles move too

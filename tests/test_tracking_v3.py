@@ -60,7 +60,9 @@ def test_a_torso_folded_over_is_a_fall_under_v3_and_not_under_the_height_rule(st
     """The fold the height rule let go on: pelvis up, the spine bent 0.45 rad at each of three joints."""
     outcome = {}
     for fall in ("height", "contact"):
-        env = TrackingEnv(references=[still], root="free", termination="fall", fall=fall, feedforward=True)
+        env = TrackingEnv.at_version(
+            "v0", references=[still], root="free", termination="fall", fall=fall, feedforward=True
+        )
         env.reset(seed=0, options={"start": 0})
         env.data.qpos[:] = _folded(env, 0.45)
         mujoco.mj_forward(env.model, env.data)
@@ -74,7 +76,7 @@ def test_a_torso_folded_over_is_a_fall_under_v3_and_not_under_the_height_rule(st
 
 
 def test_a_body_on_the_floor_is_a_fall_and_feet_on_it_are_not(still):
-    env = TrackingEnv(references=[still], root="free", fall="contact")
+    env = TrackingEnv.at_version("v0", references=[still], root="free", fall="contact")
     env.reset(seed=0, options={"start": 0})
     rule = FallRule(env.model, "contact")
     up = rule.torso_up(env.data)
@@ -95,7 +97,7 @@ def test_a_body_on_the_floor_is_a_fall_and_feet_on_it_are_not(still):
 
 
 def test_the_reference_itself_never_falls_by_the_rule(short_motion):
-    env = TrackingEnv(source="motion", motion=short_motion, root="free", fall="contact")
+    env = TrackingEnv.at_version("v0", source="motion", motion=short_motion, root="free", fall="contact")
     env.reset(seed=0, options={"start": 0})
     q = env.reference_qpos
     assert all(env.pose_fall(q[t], t) == "" for t in range(len(q)))
@@ -108,7 +110,7 @@ def test_the_reference_itself_never_falls_by_the_rule(short_motion):
 
 def test_whole_sequence_episodes_end_only_on_a_fall(short_motion):
     # root fixed: it cannot fall, so "fall" runs the whole reference even with the PD targets 0.3 rad off
-    env = TrackingEnv(source="motion", motion=short_motion, root="fixed", termination="fall")
+    env = TrackingEnv.at_version("v0", source="motion", motion=short_motion, root="fixed", termination="fall")
     env.reset(seed=0, options={"start": 0})
     steps, done = 0, False
     while not done:
@@ -137,7 +139,9 @@ def test_the_frozen_first_pose_baseline(still, short_motion):
     moving = frozen_pose([short_motion], "free", termination="pose", fall="contact")
     assert 0.0 < moving["normalised_episode_length"] < 1.0 and moving["terminated"] == 1
     # the errors are the env's own, of the held pose against each frame
-    env = TrackingEnv(references=[short_motion], root="free", termination="pose", reachable=True)
+    env = TrackingEnv.at_version(
+        "v0", references=[short_motion], root="free", termination="pose", reachable=True
+    )
     env.reset(seed=0, options={"start": 0})
     q = env.reference_qpos
     errs = [env.pose_errors(q[0], t)["termination_error"] for t in range(1, env.last_frame + 1)]
@@ -149,13 +153,13 @@ def test_the_frozen_first_pose_baseline(still, short_motion):
 
 def test_bad_fall_settings_are_refused(short_motion):
     with pytest.raises(ValueError, match="fall must be"):
-        TrackingEnv(source="motion", motion=short_motion, fall="sideways")
+        TrackingEnv.at_version("v0", source="motion", motion=short_motion, fall="sideways")
     with pytest.raises(ValueError, match="max_torso_tilt"):
-        TrackingEnv(source="motion", motion=short_motion, max_torso_tilt=0.0)
+        TrackingEnv.at_version("v0", source="motion", motion=short_motion, max_torso_tilt=0.0)
     with pytest.raises(TypeError, match="max_torso_tilt"):
-        TrackingEnv(source="motion", motion=short_motion, max_torso_tilt="0.5")
+        TrackingEnv.at_version("v0", source="motion", motion=short_motion, max_torso_tilt="0.5")
     with pytest.raises(ValueError, match="termination must be"):
-        TrackingEnv(source="motion", motion=short_motion, termination="never")
+        TrackingEnv.at_version("v0", source="motion", motion=short_motion, termination="never")
 
 
 def test_under_euler_steps_the_spine_motors_chatter_and_implicitfast_holds_a_still_pose(still):
@@ -163,8 +167,13 @@ def test_under_euler_steps_the_spine_motors_chatter_and_implicitfast_holds_a_sti
     motor sits at its torque limit and the spine's joint speeds swing; with v3's integrator none does."""
     out = {}
     for integrator in ("euler", "implicitfast"):
-        env = TrackingEnv(
-            references=[still], root="fixed", feedforward=True, termination="fall", integrator=integrator
+        env = TrackingEnv.at_version(
+            "v0",
+            references=[still],
+            root="fixed",
+            feedforward=True,
+            termination="fall",
+            integrator=integrator,
         )
         env.reset(seed=0, options={"start": 0})
         m = env.model
@@ -183,4 +192,4 @@ def test_under_euler_steps_the_spine_motors_chatter_and_implicitfast_holds_a_sti
     saturated, swing, error = out["implicitfast"]
     assert saturated == 0.0 and swing < 0.1 and error < 0.005
     with pytest.raises(ValueError, match="integrator"):
-        TrackingEnv(references=[still], integrator="rk4")
+        TrackingEnv.at_version("v0", references=[still], integrator="rk4")

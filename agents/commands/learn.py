@@ -7,6 +7,7 @@ import logging
 import math
 import signal
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -232,50 +233,119 @@ def _check_options(args: argparse.Namespace) -> None:
         raise JobError(f"--stop-at must be a finite number of seconds > 0, got {args.stop_at}")
 
 
+@dataclass(frozen=True)
+class StreamJob:
+    """One ``hhmm-gym learn`` run, read from the command line once (:meth:`from_args`).
+
+    Parameters
+    ----------
+    source : dict
+        The ``DemoStreamEnv`` arguments of the demonstrator (what the checkpoint records).
+    fingerprint : dict
+        The source files' sizes and hashes, refused on resume when they changed.
+    start : int
+        The source frame the stream starts at (0, or a resumed checkpoint's).
+    stop : float or None
+        Seconds of motion after which to stop (``--stop-at``).
+    checkpoint_every : float
+        Seconds of motion between checkpoints (0: only at the end).
+    skip_bad_frames : bool
+        Drop frames the learner refuses instead of stopping.
+    seed : int
+        The env's reset seed.
+    video : bool
+        Write the primitive MP4s.
+    command : dict
+        The command's options as the report records them.
+    """
+
+    source: dict
+    fingerprint: dict
+    start: int
+    stop: float | None
+    checkpoint_every: float
+    skip_bad_frames: bool
+    seed: int
+    video: bool
+    command: dict
+
+    def extra(self, frame: int, skipped: list[int]) -> dict:
+        """What a checkpoint at source frame ``frame`` records beside the learner, for ``--resume``."""
+        return {
+            "source_args": self.source,
+            "fingerprint": self.fingerprint,
+            "checkpoint_every": self.checkpoint_every,
+            "skip_bad_frames": self.skip_bad_frames,
+            "source_frame": frame,
+            "skipped_frames": list(skipped),
+        }
+
+
+def _resume(args: argparse.Namespace) -> tuple[IncrementalHHMMLearner, StreamJob, list[int], bool]:
+    """The learner, job, skipped frames and same-folder flag of ``--resume DIR``."""
+    ckpt = Path(args.resume) / CHECKPOINT
+    if not ckpt.is_file():
+        raise JobError(f"--resume {args.resume}: no {CHECKPOINT} there to resume")
+    learner = IncrementalHHMMLearner.load(ckpt)
+    extra = resume_extra(ckpt, IncrementalHHMMLearner.read_extra(ckpt))
+    src = extra["source_args"]
+    fingerprint = source_fingerprint(src)
+    if "fingerprint" in extra and fingerprint != extra["fingerprint"]:
+        raise JobError(
+            f"the source of {ckpt} changed since the checkpoint (a file was replaced, edited or "
+            "truncated); resuming would mix two recordings: start a new run instead"
+        )
+    every_s = (
+        args.checkpoint_every if args.checkpoint_every is not None else extra.get("checkpoint_every", 30.0)
+    )
+    skip = bool(extra.get("skip_bad_frames", False)) or args.skip_bad_frames
+    skipped = [int(f) for f in extra.get("skipped_frames", [])]
+    if skip and "source_frame" not in extra:
+        raise JobError(
+            f"{ckpt} skipped frames but does not say where in the source it stopped; start a new run"
+        )
+    start = int(extra.get("source_frame", learner.n_frames))
+    if start - len(skipped) != learner.n_frames:
+        raise JobError(f"{ckpt}: its source position and frame count disagree; start a new run instead")
+    same = args.out is None or Path(args.out).resolve() == Path(args.resume).resolve()
+    print(f"resuming {ckpt} at frame {learner.n_frames} ({src})")
+    return learner, _job(args, src, fingerprint, start, every_s, skip), skipped, same
+
+
+def _job(
+    args: argparse.Namespace, src: dict, fingerprint: dict, start: int, every_s: float, skip: bool
+) -> StreamJob:
+    return StreamJob(
+        source=src,
+        fingerprint=fingerprint,
+        start=start,
+        stop=args.stop_at,
+        checkpoint_every=every_s,
+        skip_bad_frames=skip,
+        seed=args.seed,
+        video=not args.no_video,
+        command=command_settings(args),
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     if not getattr(args, "verbose", False):  # the progress bar and its event lines say it all
         log.setLevel(logging.WARNING)
     _check_options(args)
-    skipped: list[int] = []  # source frames dropped by --skip-bad-frames
     if args.resume:
-        ckpt = Path(args.resume) / CHECKPOINT
-        if not ckpt.is_file():
-            raise JobError(f"--resume {args.resume}: no {CHECKPOINT} there to resume")
-        learner = IncrementalHHMMLearner.load(ckpt)
-        extra = resume_extra(ckpt, IncrementalHHMMLearner.read_extra(ckpt))
-        src = extra["source_args"]
-        fingerprint = source_fingerprint(src)
-        if "fingerprint" in extra and fingerprint != extra["fingerprint"]:
-            raise JobError(
-                f"the source of {ckpt} changed since the checkpoint (a file was replaced, edited or "
-                "truncated); resuming would mix two recordings: start a new run instead"
-            )
-        every_s = (
-            args.checkpoint_every
-            if args.checkpoint_every is not None
-            else extra.get("checkpoint_every", 30.0)
-        )
-        skip = bool(extra.get("skip_bad_frames", False)) or args.skip_bad_frames
-        skipped = [int(f) for f in extra.get("skipped_frames", [])]
-        if skip and "source_frame" not in extra:
-            raise JobError(
-                f"{ckpt} skipped frames but does not say where in the source it stopped; start a new run"
-            )
-        start = int(extra.get("source_frame", learner.n_frames))
-        if start - len(skipped) != learner.n_frames:
-            raise JobError(f"{ckpt}: its source position and frame count disagree; start a new run instead")
-        same = args.out is None or Path(args.out).resolve() == Path(args.resume).resolve()
-        print(f"resuming {ckpt} at frame {learner.n_frames} ({src})")
+        learner, job, skipped, same = _resume(args)
     else:
         src = _source_args(args)
-        fingerprint = source_fingerprint(src)
         learner = IncrementalHHMMLearner(learner_settings(args))
         every_s = 30.0 if args.checkpoint_every is None else args.checkpoint_every
-        skip, start, same = args.skip_bad_frames, 0, False
-    env = DemoStreamEnv(**src)  # the source is read before the folder is touched (--overwrite included)
-    if start > env.motion.n_frames:
+        job = _job(args, src, source_fingerprint(src), 0, every_s, args.skip_bad_frames)
+        skipped, same = [], False  # skipped: source frames dropped by --skip-bad-frames
+    env = DemoStreamEnv(
+        **job.source
+    )  # the source is read before the folder is touched (--overwrite included)
+    if job.start > env.motion.n_frames:
         raise JobError(
-            f"the checkpoint is at frame {start}, but the source has only {env.motion.n_frames} frames"
+            f"the checkpoint is at frame {job.start}, but the source has only {env.motion.n_frames} frames"
         )
     # resuming into the same folder keeps it; into another one, that folder starts a run of its own
     with RunFolder(
@@ -285,33 +355,32 @@ def run(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         options=("--resume", "--overwrite"),
     ) as folder:
-        return _stream(args, learner, env, src, fingerprint, folder.path, every_s, skip, start, skipped)
+        return _stream(job, learner, env, folder.path, skipped)
+
+
+def _event_lines(learner: IncrementalHHMMLearner, events: list, seconds: float) -> None:
+    """One progress line per primitive formed or merged and per upper-HMM update."""
+    name = learner.library.name
+    for ev in events:
+        if ev.kind == "formed":
+            tqdm.write(f"  {seconds:7.1f} s  primitive {name(ev.primitive)} formed")
+        elif ev.kind == "merged":
+            tqdm.write(
+                f"  {seconds:7.1f} s  two primitives were one movement: merged into {name(ev.primitive)}"
+            )
+        elif ev.kind == "update":
+            names = " ".join(name(i).split(":")[-1] for i in ev.sequence)
+            tqdm.write(f"  {seconds:7.1f} s  upper HMM trained on a sequence of {len(ev.sequence)}: {names}")
 
 
 def _stream(
-    args: argparse.Namespace,
-    learner: IncrementalHHMMLearner,
-    env: DemoStreamEnv,
-    src: dict,
-    fingerprint: dict,
-    out: Path,
-    every_s: float,
-    skip: bool,
-    start: int,
-    skipped: list[int],
+    job: StreamJob, learner: IncrementalHHMMLearner, env: DemoStreamEnv, out: Path, skipped: list[int]
 ) -> int:
+    """Stream ``env``'s motion from ``job.start`` into ``learner``, checkpointing into ``out``; report.
+
+    ``skipped`` (source frames dropped so far) grows with each frame skipped.
+    """
     rate = env.rate
-
-    def extra(frame: int) -> dict:
-        return {
-            "source_args": src,
-            "fingerprint": fingerprint,
-            "checkpoint_every": every_s,
-            "skip_bad_frames": skip,
-            "source_frame": frame,
-            "skipped_frames": list(skipped),
-        }
-
     if learner.finished:
         print("the checkpoint is of a finished stream; reporting it")
     # markers in: online IK turns each frame into pose features (a resumed run starts it cold)
@@ -325,18 +394,21 @@ def _stream(
             f"compiled the numba kernels in {compile_s:.1f} s (first run on this machine; cached from now on)"
         )
     t0 = time.perf_counter()
-    every = int(round(every_s * rate)) if every_s > 0 else 0
-    stop = total if args.stop_at is None else min(total, int(round(args.stop_at * rate)))
-    n_before = len(skipped)
+    every = int(round(job.checkpoint_every * rate)) if job.checkpoint_every > 0 else 0
+    stop = total if job.stop is None else min(total, int(round(job.stop * rate)))
+    start, n_before = job.start, len(skipped)
     frame = start
+
+    def save() -> None:
+        learner.save(out / CHECKPOINT, extra=job.extra(frame, skipped))
 
     def observe(obs, label) -> list | None:
         """The learner's events for this frame, or None for a frame refused and skipped."""
         try:
             return learner.observe(obs, label)
         except BadFrameError as exc:
-            if not skip:
-                learner.save(out / CHECKPOINT, extra=extra(frame))
+            if not job.skip_bad_frames:
+                save()
                 raise JobError(
                     f"{exc}\nthe learner is saved as it was before this frame; drop such frames with "
                     f"--skip-bad-frames (hhmm-gym learn --resume {out} --skip-bad-frames)"
@@ -355,28 +427,13 @@ def _stream(
                 observe(f, env.motion.label_name(t))
             frame = stop
         elif not learner.finished and start < stop and interrupt.signum is None:
-            obs, info = env.reset(seed=args.seed, options={"start": start})
+            obs, info = env.reset(seed=job.seed, options={"start": start})
             bar = tqdm(total=stop, initial=start, unit="frame", desc="learning", dynamic_ncols=True)
             lo, hi = env.action_space.low, env.action_space.high
             while True:
                 feat = front.features(obs) if front is not None else obs
                 events = observe(feat, info.get("label"))
-                for ev in events or []:
-                    if ev.kind == "formed":
-                        tqdm.write(
-                            f"  {frame / rate:7.1f} s  primitive {learner.library.name(ev.primitive)} formed"
-                        )
-                    elif ev.kind == "merged":
-                        tqdm.write(
-                            f"  {frame / rate:7.1f} s  two primitives were one movement: merged into "
-                            f"{learner.library.name(ev.primitive)}"
-                        )
-                    elif ev.kind == "update":
-                        names = " ".join(learner.library.name(i).split(":")[-1] for i in ev.sequence)
-                        tqdm.write(
-                            f"  {frame / rate:7.1f} s  upper HMM trained on a sequence of "
-                            f"{len(ev.sequence)}: {names}"
-                        )
+                _event_lines(learner, events or [], frame / rate)
                 frame += 1
                 bar.update(1)
                 bar.set_postfix(
@@ -389,7 +446,7 @@ def _stream(
                 if interrupt.signum is not None:
                     break
                 if every and frame % every == 0:
-                    learner.save(out / CHECKPOINT, extra=extra(frame))
+                    save()
                 if frame >= stop:
                     break
                 obs, _, _, truncated, info = env.step(np.clip(action, lo, hi))
@@ -399,7 +456,7 @@ def _stream(
         if frame >= total and not learner.finished and interrupt.signum is None:
             learner.flush()  # also when a resume finds the whole source already observed
         wall = time.perf_counter() - t0
-        learner.save(out / CHECKPOINT, extra=extra(frame))
+        save()
     if interrupt.signum is not None:
         name = signal.Signals(interrupt.signum).name
         print(
@@ -414,13 +471,10 @@ def _stream(
         learner, env.motion, env.rate, wall, frame_count=learner.n_frames - (start - n_before), index=index
     )
     print_report(report)
-    write_report_files(learner, env.motion, report, out, video=not args.no_video, index=index)
+    write_report_files(learner, env.motion, report, out, video=job.video, index=index)
     report["skipped_frames"] = len(skipped)
-    settings = {"command": command_settings(args), "source": src, "learner": learner.config.to_dict()}
+    settings = {"command": job.command, "source": job.source, "learner": learner.config.to_dict()}
     report = {**output_header("hhmm-gym/learn-report", 1, settings), **report}
     (out / "report.json").write_text(dumps_json(report, indent=2))
-    print(
-        f"\nwrote {out}/ (learner.npz, report.json, assignments.csv, PNGs"
-        f"{', MP4s' if not args.no_video else ''})"
-    )
+    print(f"\nwrote {out}/ (learner.npz, report.json, assignments.csv, PNGs{', MP4s' if job.video else ''})")
     return 0

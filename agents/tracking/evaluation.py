@@ -70,8 +70,7 @@ def evaluate(
     """
     from envs import TrackingEnv
 
-    rules = {"termination": "pose", "max_pose_error": 0.05, "reachable": True, **env}
-    env = TrackingEnv(references=references, root=root, **rules)
+    env = TrackingEnv.at_version("v1", references=references, root=root, **env)
     if hasattr(policy, "bind"):  # a model-based controller (SamplingMPC) plans in this env
         policy.bind(env)
     sums = {k: [] for _, k, _ in ERRORS}
@@ -167,8 +166,7 @@ def frozen_pose(references: list[Motion], root: str, start: int = 0, **env) -> d
     """
     from envs import TrackingEnv
 
-    rules = {"termination": "pose", "max_pose_error": 0.05, "reachable": True, **env}
-    env = TrackingEnv(references=references, root=root, **rules)
+    env = TrackingEnv.at_version("v1", references=references, root=root, **env)
     sums = {k: [] for _, k, _ in ERRORS}
     lengths, whole, falls, ended = [], [], 0, 0
     for i in range(len(references)):

@@ -191,13 +191,7 @@ class DemoStreamEnv(gym.Env):
             self._set_markers(stream)
         else:
             self.source = MotionSource.from_arguments(
-                source,
-                script=script,
-                seed=seed,
-                n_primitives=n_primitives,
-                files=files,
-                motion=motion,
-                bad_frames=bad_frames,
+                source, script, seed, n_primitives, files, motion, bad_frames
             )
             self._set_motion(self.source.load(self.rate))
             self._set_markers(None)

@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Any
 
 from hhmm_gym.motion import Motion, concatenate, load_amc, markov_script, paper_protocol
 
@@ -73,29 +74,33 @@ class MotionSource:
             raise ValueError(f"source='motion' needs motion=<Motion>, got {type(self.motion).__name__}")
 
     @classmethod
-    def from_arguments(cls, source: str | MotionSource = "synthetic", **arguments) -> MotionSource:
+    def from_arguments(cls, source: str | MotionSource, *rest: Any) -> MotionSource:
         """An env's source arguments as one value: ``source`` itself when it is a MotionSource.
 
         Parameters
         ----------
         source : str or MotionSource
-        **arguments
-            The other fields (``script``, ``seed``, ...), as the env got them.
+        *rest
+            The other fields, in their order (``script``, ``seed``, ``n_primitives``, ``files``,
+            ``motion``, ``bad_frames``), as the env got them.
 
         Raises
         ------
         ValueError
             A MotionSource given together with source arguments that differ from its defaults.
         """
-        if isinstance(source, MotionSource):
-            defaults = {f.name: f.default for f in fields(cls)}
-            given = [k for k, v in arguments.items() if v is not defaults[k] and v != defaults[k]]
-            if given:
-                raise ValueError(
-                    f"source is a MotionSource, so {', '.join(given)} must be left out (set them on it)"
-                )
-            return source
-        return cls(source, **arguments)
+        if not isinstance(source, MotionSource):
+            return cls(source, *rest)
+        given = [
+            f.name
+            for f, v in zip(fields(cls)[1:], rest, strict=True)
+            if v is not f.default and v != f.default
+        ]
+        if given:
+            raise ValueError(
+                f"source is a MotionSource, so {', '.join(given)} must be left out (set them on it)"
+            )
+        return source
 
     def load(self, rate: float = 30.0) -> Motion:
         """The motion, at ``rate`` frames per second (other motions are resampled).

@@ -429,13 +429,7 @@ class TrackingEnv(gym.Env):
         self.observation_space = spaces.Box(-np.inf, np.inf, (n_obs,), np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (56,), np.float32)
         self.source = MotionSource.from_arguments(
-            source,
-            script=script,
-            seed=seed,
-            n_primitives=n_primitives,
-            files=files,
-            motion=motion,
-            bad_frames=bad_frames,
+            source, script, seed, n_primitives, files, motion, bad_frames
         )
         self.set_reference(references if references else self.source.load(self.rate))
         self._packs = self._next_packs

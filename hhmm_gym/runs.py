@@ -23,6 +23,7 @@ import json
 import logging
 import math
 import os
+from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -150,6 +151,24 @@ def write_results(path: str | Path | None, content: Any, indent: int | None = 2)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(content if isinstance(content, str) else dumps_json(content, indent=indent))
     return path
+
+
+def write_report(
+    json_path: str | Path | None,
+    markdown_path: str | Path | None,
+    doc: dict,
+    render: Callable[[dict], str],
+    indent: int | None = 1,
+) -> str:
+    """Write a script's results as JSON and as the Markdown table ``render(doc)``; the table.
+
+    Either path may be None (that file is not written); the table is made either way, for the
+    script to print.
+    """
+    text = render(doc)
+    write_results(json_path, doc, indent)
+    write_results(markdown_path, text)
+    return text
 
 
 #: CSV outputs (format name, version), each written with :func:`csv_header` as its first line.

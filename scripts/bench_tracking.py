@@ -32,7 +32,7 @@ from pathlib import Path
 from agents.commands.evaluate import summary_line
 from agents.commands.train_tracker import references, seen_in_training
 from agents.tracking import NumpyPolicy, ZeroPolicy, env_settings, evaluate, frozen_pose, sequence_accuracy
-from hhmm_gym.runs import dumps_json
+from hhmm_gym.runs import write_results
 
 
 def main() -> None:
@@ -114,9 +114,7 @@ def main() -> None:
         res = frozen_pose(refs, root, **ends)  # the do-nothing baseline, under the same rules
         out["results"][f"{root}:frozen_pose"] = res
         print(f"root={root:5s} {'frozen_pose':32s} {summary_line(res)}")
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(dumps_json(out, indent=2))
+    if write_results(args.json, out):
         print(f"wrote {args.json}")
 
 

@@ -36,7 +36,7 @@ from hhmm_gym.motion.humanoid import hinge_names, hinge_ranges
 from hhmm_gym.motion.ik import IKConfig, MarkerIK
 from hhmm_gym.motion.markers import markers_from_motion
 from hhmm_gym.primitives import LibraryConfig, PrimitiveLibrary
-from hhmm_gym.runs import dumps_json
+from hhmm_gym.runs import write_results
 
 CONDITIONS = {
     "clean": {},
@@ -135,9 +135,7 @@ def main() -> None:
             f"spurious {r['spurious']}, min purity {r['min_purity']:.3f}, "
             f"recognition {r['recognition_accuracy']:.3f}"
         )
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(dumps_json(out, indent=2))
+    if write_results(args.json, out):
         print(f"\nwrote {args.json}")
 
 

@@ -51,7 +51,7 @@ from hhmm_gym.motion import paper_protocol, pose_features
 from hhmm_gym.motion.amc import default_data_dir
 from hhmm_gym.motion.synthetic import PRIMITIVES, markov_script
 from hhmm_gym.primitives import LibraryConfig, PrimitiveLibrary
-from hhmm_gym.runs import write_results
+from hhmm_gym.runs import write_report
 
 MODELS = ("hmm", "gmm-hmm", "fhmm")
 PAIRS = [(p.name, r.name) for p in PRIMITIVES.values() for r in PRIMITIVES.values() if p.end == r.start]
@@ -301,10 +301,7 @@ def main(argv: list[str] | None = None) -> None:
             f"KneeRaise/Twist {d['cmu']['knee_raise_twist_accuracy']}"
         )
     doc["seconds"] = time.perf_counter() - t0
-    text = markdown(doc)
-    print("\n" + text)
-    write_results(args.json, doc, 1)
-    write_results(args.markdown, text)
+    print("\n" + write_report(args.json, args.markdown, doc, markdown))
 
 
 if __name__ == "__main__":

@@ -41,7 +41,7 @@ import numpy as np
 from agents.tracking import MPCConfig, NumpyPolicy, SamplingMPC, ZeroPolicy, env_settings, evaluate
 from hhmm_gym.motion import load_amc
 from hhmm_gym.motion.amc import default_data_dir
-from hhmm_gym.runs import write_results
+from hhmm_gym.runs import write_report
 
 RATE = 30.0
 REFLEX = [45.0, 8.0, 30.0, 3.0]
@@ -200,10 +200,7 @@ def main(argv: list[str] | None = None) -> None:
             f"falls {res['falls']}/{res['episodes']}"
         )
     doc["seconds"] = time.perf_counter() - t0
-    text = markdown(doc)
-    print("\n" + text)
-    write_results(args.json, doc, 1)
-    write_results(args.markdown, text)
+    print("\n" + write_report(args.json, args.markdown, doc, markdown))
 
 
 if __name__ == "__main__":

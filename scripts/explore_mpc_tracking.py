@@ -22,12 +22,11 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 from agents.commands.evaluate import summary_line
 from agents.commands.train_tracker import references
 from agents.tracking import MPCConfig, SamplingMPC, ZeroPolicy, evaluate, frozen_pose
-from hhmm_gym.runs import dumps_json
+from hhmm_gym.runs import write_results
 
 
 def main() -> None:
@@ -72,8 +71,7 @@ def main() -> None:
     res = frozen_pose(refs, "free", **rules)
     out["results"]["frozen_pose"] = res
     print(f"{'frozen first pose':36s} {summary_line(res)}")
-    if args.json:
-        Path(args.json).write_text(dumps_json(out, indent=2))
+    if write_results(args.json, out):
         print(f"wrote {args.json}")
 
 

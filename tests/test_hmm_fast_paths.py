@@ -27,18 +27,6 @@ def _same(got: GaussianHMM, ref: GaussianHMM) -> None:
         np.testing.assert_allclose(getattr(got, a), getattr(ref, a), **TOL)
 
 
-def _python_loop(m: GaussianHMM, seqs: list[np.ndarray]) -> None:
-    """fit's iterations as the Python loop runs them (compiled E-step, numpy M-step)."""
-    for it in range(m.n_iter):
-        stats = m._accumulate(seqs)
-        m.history_.append(stats["ll"])
-        m.n_iter_ = it + 1
-        if it > 0 and stats["ll"] - m.history_[-2] < m.tol:
-            m.converged_ = True
-            break
-        m._maximise(stats)
-
-
 def _fit_both(seqs: list[np.ndarray], monkeypatch: pytest.MonkeyPatch, preset=None, **kw):
     with backend.use_backend("numba"):
         got = GaussianHMM(**kw)
@@ -49,7 +37,7 @@ def _fit_both(seqs: list[np.ndarray], monkeypatch: pytest.MonkeyPatch, preset=No
         if preset:
             preset(ref)
         with monkeypatch.context() as mp:
-            mp.setattr(GaussianHMM, "_fit_compiled", _python_loop)
+            mp.setattr(GaussianHMM, "_fit_compiled", GaussianHMM._fit_loop)  # the Python loop
             ref.fit(seqs)
     return got, ref
 
@@ -128,7 +116,7 @@ def test_zero_probability_raises_the_same_on_both_paths(monkeypatch: pytest.Monk
         preset(m)
         with backend.use_backend("numba"), monkeypatch.context() as mp:
             if not compiled:
-                mp.setattr(GaussianHMM, "_fit_compiled", _python_loop)
+                mp.setattr(GaussianHMM, "_fit_compiled", GaussianHMM._fit_loop)  # the Python loop
             with pytest.raises(ValueError, match="sequence 1 has zero probability"):
                 m.fit(seqs)
         out.append((m.n_iter_, m.history_, m.means_.copy()))

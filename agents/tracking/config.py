@@ -7,7 +7,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 from envs.falls import FALL_RULES
-from envs.tracking import INTEGRATORS
+from envs.tracking import INTEGRATORS, TERMINATIONS
 from hhmm_gym.motion import Motion
 
 
@@ -83,8 +83,11 @@ class TrackerConfig:
             raise ValueError(f"root must be 'fixed' or 'free', got {self.root!r}")
         if self.algo not in ("ppo", "sac"):
             raise ValueError(f"algo must be 'ppo' or 'sac', got {self.algo!r}")
-        if self.termination not in ("pose", "joint"):
-            raise ValueError(f"termination must be 'pose' (v1) or 'joint' (v0), got {self.termination!r}")
+        if self.termination not in TERMINATIONS:
+            raise ValueError(
+                f"termination must be one of {', '.join(TERMINATIONS)} (envs.TrackingEnv), "
+                f"got {self.termination!r}"
+            )
         if self.integrator not in INTEGRATORS:
             raise ValueError(
                 f"integrator must be 'euler' (v2) or 'implicitfast' (v3), got {self.integrator!r}"

@@ -689,10 +689,12 @@ class GaussianHMM(BaseHMM):
         self.history_ = []
         self.converged_ = False
         self.n_iter_ = 0
-        if self._fused():
-            self._fit_compiled(seqs)
-            logger.debug("fit: %d iterations, log-likelihood %s", self.n_iter_, self.history_[-1:])
-            return self
+        (self._fit_compiled if self._fused() else self._fit_loop)(seqs)
+        logger.debug("fit: %d iterations, log-likelihood %s", self.n_iter_, self.history_[-1:])
+        return self
+
+    def _fit_loop(self, seqs: list[np.ndarray]) -> None:
+        """``fit``'s iterations in Python: the E-step (compiled or numpy), then :meth:`_maximise`."""
         for it in range(self.n_iter):
             stats = self._accumulate(seqs)
             self.history_.append(stats["ll"])
@@ -701,8 +703,6 @@ class GaussianHMM(BaseHMM):
                 self.converged_ = True
                 break
             self._maximise(stats)
-        logger.debug("fit: %d iterations, log-likelihood %s", self.n_iter_, self.history_[-1:])
-        return self
 
     def _fit_compiled(self, seqs: list[np.ndarray]) -> None:
         """``fit``'s iterations in one compiled call (:func:`~hhmm_gym.hmm.fit_kernels.diag_fit`)."""

@@ -309,45 +309,20 @@ def backward(log_obs: np.ndarray, transmat: np.ndarray) -> np.ndarray:
 
 
 def posteriors(log_obs: np.ndarray, startprob: np.ndarray, transmat: np.ndarray) -> tuple[np.ndarray, float]:
-    """State posteriors ``P(q_t = i | O)``.
-
-    Parameters
-    ----------
-    log_obs : ndarray, shape (T, N)
-    startprob : ndarray, shape (N,)
-    transmat : ndarray, shape (N, N)
-
-    Returns
-    -------
-    gamma : ndarray, shape (T, N)
-    log_likelihood : float
-    """
-    la, ll = forward(log_obs, startprob, transmat)
-    lb = backward(log_obs, transmat)
-    if not np.isfinite(ll):
-        raise ValueError("the observations have zero probability under the model")
-    return np.exp(la + lb - ll), ll
+    """State posteriors ``P(q_t = i | O)``, shape (T, N), and the log-likelihood: :func:`estep`'s first
+    and last result, from the same arguments."""
+    gamma, _, ll = estep(log_obs, startprob, transmat)
+    return gamma, ll
 
 
 def expected_transitions(
     log_obs: np.ndarray, startprob: np.ndarray, transmat: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, float]:
-    """Expected transition counts and start posteriors (Baum-Welch E-step).
+    """Expected transition counts and start posteriors (Baum-Welch E-step), from :func:`estep`.
 
-    Parameters
-    ----------
-    log_obs : ndarray, shape (T, N)
-    startprob : ndarray, shape (N,)
-    transmat : ndarray, shape (N, N)
-
-    Returns
-    -------
-    xi_sum : ndarray, shape (N, N)
-        ``N_ij = sum_t P(q_t = i, q_{t+1} = j | O)`` (paper eq. 5); its row
-        sums are ``D_i`` (eq. 6).
-    gamma0 : ndarray, shape (N,)
-        ``P(q_1 = i | O)`` (eq. 8).
-    log_likelihood : float
+    Same arguments as :func:`estep`. Returns ``xi_sum`` (N, N), ``N_ij = sum_t P(q_t = i,
+    q_{t+1} = j | O)`` (paper eq. 5; its row sums are ``D_i``, eq. 6), ``gamma0`` (N,),
+    ``P(q_1 = i | O)`` (eq. 8), and the log-likelihood.
     """
     gamma, xi, ll = estep(log_obs, startprob, transmat)
     return xi, gamma[0], ll

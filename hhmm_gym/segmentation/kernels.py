@@ -544,16 +544,13 @@ def window_match(
         came in the last).
     fill_from : int
         Work the errors out for rows ``fill_from .. w - 1``.
-    paths : ndarray, shape (N, D)
-        P trajectories one after another; path p is ``paths[offsets[p]:offsets[p + 1]]``.
-    offsets : ndarray of int64, shape (P + 1,)
+    paths, offsets
+        As :func:`~hhmm_gym.hmm.kernels.best_window_match` takes them (``paths`` (N, D)).
 
     Returns
     -------
-    p : int
-        The best path (the first one on a tie).
-    k : int
-        The index in path p of the frame matched with the newest recent frame.
+    p, k : int
+        As :func:`~hhmm_gym.hmm.kernels.best_window_match` gives them: the best path and phase.
     """
     w, N = errors.shape
     D = rows.shape[1]

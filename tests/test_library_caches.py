@@ -69,7 +69,7 @@ def test_the_same_stream_gives_the_same_library_with_caches_dropped_midway() -> 
         out = []
         for k, x in enumerate(stream):
             if drop and k == len(stream) // 2:
-                for cache in ("_stack_cache", "_exemplar_banks", "_pair_ll"):
+                for cache in ("_stack_cache", "_exemplar_banks", "_pair_ll", "_train_cache"):
                     lib.__dict__.pop(cache, None)
                 for n in lib.nodes_.values():
                     for e in n.exemplars:
@@ -99,3 +99,53 @@ def test_exemplar_pair_scores_are_the_uncached_scores_and_dead_pairs_are_dropped
     live = {e.index for n in lib.nodes_.values() for e in n.exemplars}
     assert all(i in live and j in live for i, j in lib.__dict__["_pair_ll"])
     assert lib.n_observed > len(live)  # some exemplars had left: their pairs were there to drop
+
+
+def _merge_back_stream(seed: int = 3) -> list[np.ndarray]:
+    """Three movements, every other repetition noisy: clusters form from a primitive and merge back."""
+    rng = np.random.default_rng(seed)
+    moves = [_movement(rng, 8) for _ in range(3)]
+    out = []
+    for k in range(20):
+        for mv in moves:
+            a, b = mv
+            T = int(rng.integers(30, 45))
+            s = np.linspace(0, 1, T)[:, None]
+            noise = 0.02 if k % 2 else 0.2
+            out.append(a + (b - a) * (0.5 - 0.5 * np.cos(np.pi * s)) + rng.normal(scale=noise, size=(T, 8)))
+    return out
+
+
+def test_a_cached_training_is_the_training_it_replaces(monkeypatch) -> None:
+    """The same stream with the training cache and with it emptied before every training: the same
+    recognitions, and the same model, threshold and radius at every node; and the cache was used."""
+    stream = _merge_back_stream()
+    hits = []
+    trained = PrimitiveLibrary._trained
+
+    def counting(self, exemplars):
+        key = tuple(e.index for e in exemplars)
+        hits.append(key in self.__dict__.get("_train_cache", {}))
+        return trained(self, exemplars)
+
+    def uncached(self, exemplars):
+        self.__dict__.pop("_train_cache", None)
+        return trained(self, exemplars)
+
+    libs, runs = [], []
+    for patch in (counting, uncached):
+        monkeypatch.setattr(PrimitiveLibrary, "_trained", patch)
+        lib = PrimitiveLibrary(rate=30.0, config=LibraryConfig(max_exemplars=8, retrain_every=2))
+        runs.append([tuple(lib.observe(x))[:1] + (lib.n_primitives,) for x in stream])
+        libs.append(lib)
+    assert any(hits), "the constructed stream retrains a list of exemplars it trained before"
+    assert runs[0] == runs[1]
+    cached, fresh = libs
+    assert cached.primitives == fresh.primitives
+    for pid in cached.primitives:
+        a, b = cached.nodes_[pid], fresh.nodes_[pid]
+        assert (a.accept, a.radius) == (b.accept, b.radius)
+        for name in ("startprob_", "transmat_", "means_", "covars_"):
+            np.testing.assert_array_equal(getattr(a.model, name), getattr(b.model, name))
+    cache = cached.__dict__["_train_cache"]
+    assert len(cache) <= 2 * len(cached.nodes_) + 8

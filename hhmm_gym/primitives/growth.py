@@ -170,12 +170,9 @@ class _Growth:
 
     def _train(self, node: Node) -> None:
         cfg = self.config
-        seqs = [e.frames for e in node.exemplars]
-        node.model = self._primitive_hmm(seqs).fit(seqs)
+        node.model, held_out = self._trained(node.exemplars)
         node.member_ll = self._under(node.model, node.exemplars)
-        spread = (
-            self._held_out(seqs, node.model) if cfg.held_out_folds >= 2 and len(seqs) >= 3 else node.member_ll
-        )
+        spread = node.member_ll if held_out is None else held_out
         sd = float(np.std(spread, ddof=1)) if len(spread) > 1 else 0.0
         node.accept = float(np.mean(spread)) - cfg.accept_sigmas * max(sd, cfg.accept_floor)
         s = np.array([e.self_ll for e in node.exemplars])
@@ -184,6 +181,37 @@ class _Growth:
         node.added_since_training = 0
         node.version += 1
         self._bank = None
+
+    def _trained(self, exemplars: list[Exemplar]) -> tuple[PrimitiveModel, np.ndarray | None]:
+        """A primitive model trained on ``exemplars`` and their held-out scores (None: too few
+        segments or folds for them); cached by the list of exemplars.
+
+        Training is a function of the exemplars' frames alone (Baum-Welch from the even split,
+        the folds by position), so a list trained before gives the same model again. That
+        happens whenever a cluster forms from a primitive and :meth:`_merge_new` gives it back:
+        the primitive is then retrained on the very list it had (on the CMU trials 26 of 115
+        trainings, on a 10-minute Markov stream 113 of 549). The cache keeps the lists
+        used most recently, two per node.
+        """
+        cfg = self.config
+        cache = self.__dict__.setdefault("_train_cache", OrderedDict())
+        key = tuple(e.index for e in exemplars)
+        hit = cache.get(key)
+        if hit is not None and hit[0] is cfg and all(a is b for a, b in zip(hit[1], exemplars, strict=True)):
+            cache.move_to_end(key)
+            return hit[2], hit[3]
+        seqs = [e.frames for e in exemplars]
+        if cfg.held_out_folds < 2 or len(seqs) < 3:
+            model, held_out = self._primitive_hmm(seqs).fit(seqs), None
+        elif cfg.held_out == "refit" or not issubclass(PRIMITIVE_MODELS[cfg.model], GaussianHMM):
+            model, held_out = self._held_out(seqs, whole=True)
+        else:  # downdating: the folds' models from the whole one
+            model = self._primitive_hmm(seqs).fit(seqs)
+            held_out = self._held_out(seqs, model)
+        cache[key] = (cfg, tuple(exemplars), model, held_out)
+        while len(cache) > 2 * len(self.nodes_) + 8:
+            cache.popitem(last=False)
+        return model, held_out
 
     def _primitive_hmm(self, seqs: list[np.ndarray]) -> PrimitiveModel:
         """An untrained left-right model (``LibraryConfig.model``) for a primitive with exemplars ``seqs``.
@@ -204,7 +232,9 @@ class _Growth:
         primitive model trained on the others, as the acceptance thresholds are set, shape (S,)."""
         return self._held_out(frames)
 
-    def _held_out(self, seqs: list[np.ndarray], model: PrimitiveModel | None = None) -> np.ndarray:
+    def _held_out(
+        self, seqs: list[np.ndarray], model: PrimitiveModel | None = None, whole: bool = False
+    ) -> np.ndarray | tuple[PrimitiveModel, np.ndarray]:
         """Per-frame log-likelihood of each training segment under a model trained without it.
 
         ``held_out_folds``-fold cross-validation (every segment held out once):
@@ -214,11 +244,15 @@ class _Growth:
         "downdate"`` and a Gaussian primitive ``model`` trained on all of
         ``seqs``, each fold's model is ``model`` re-estimated without the fold
         (:meth:`~hhmm_gym.hmm.GaussianHMM.held_out_log_likelihood`, one E-step
-        in all); otherwise (``"refit"``) one is trained per fold.
+        in all); otherwise (``"refit"``) one is trained per fold, in the fold
+        threads (the compiled Baum-Welch releases the GIL: one thread per core).
+        With ``whole``, the model on all of ``seqs`` is trained beside the folds
+        in those threads too (on 2 cores, 6 fits take the time of 3 rather than
+        of 1 + 3) and returned first.
 
         Returns
         -------
-        ndarray, shape (len(seqs),)
+        ndarray, shape (len(seqs),), or (model, that ndarray) with ``whole``
         """
         cfg = self.config
         n = len(seqs)
@@ -227,17 +261,20 @@ class _Growth:
         if cfg.held_out == "downdate" and isinstance(model, GaussianHMM):
             return model.held_out_log_likelihood(seqs, folds) / lengths
 
-        def fold(f: int) -> tuple[np.ndarray, np.ndarray]:
+        def fold(f: int) -> tuple[np.ndarray, np.ndarray] | PrimitiveModel:
+            if f < 0:
+                return self._primitive_hmm(seqs).fit(seqs)
             train = [x for x, k in zip(seqs, folds, strict=True) if k != f]
             m = self._primitive_hmm(seqs).fit(train)
             idx = np.flatnonzero(folds == f)
             return idx, m.log_likelihood([seqs[i] for i in idx]) / lengths[idx]
 
         out = np.empty(n)
-        # the folds are independent and the compiled Baum-Welch releases the GIL: one thread per core
-        for idx, scores in _fold_pool().map(fold, np.unique(folds)):
+        tasks = [-1, *np.unique(folds)] if whole else list(np.unique(folds))
+        done = list(_fold_pool().map(fold, tasks))
+        for idx, scores in done[1:] if whole else done:
             out[idx] = scores
-        return out
+        return (done[0], out) if whole else out
 
     def _child_distance(self, ex: Exemplar, cid: int) -> float:
         """Mean exemplar-to-exemplar distance from ``ex`` to the exemplars of child ``cid``.

@@ -22,6 +22,7 @@ Usage:
 
     python scripts/bench_learner.py [--cases paper,cmu,stream,library,compile]
         [--minutes 60] [--sizes 20,50,200] [--backends numpy,numba] [--json PATH]
+        [--set library.held_out=downdate]
 """
 
 from __future__ import annotations
@@ -37,13 +38,16 @@ from pathlib import Path
 import numpy as np
 
 from agents import IncrementalHHMMLearner
+from agents.commands.settings import SettingError, learner_config, parse_setting
 from envs.sources import load_source
 from hhmm_gym import backend
+from hhmm_gym.learner import LearnerConfig
 from hhmm_gym.motion import pose_features
 from hhmm_gym.primitives import PrimitiveLibrary
 from hhmm_gym.runs import write_results
 
 RATE = 30.0
+CONFIG: LearnerConfig | None = None  # --set: the learner's settings (None: the defaults)
 CMU = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu"
 
 
@@ -57,14 +61,18 @@ def rss_mb() -> float:
 
 
 def stream(
-    F: np.ndarray, labels: list, marks: list[int] | None = None, memory: dict | None = None
+    F: np.ndarray,
+    labels: list,
+    marks: list[int] | None = None,
+    memory: dict | None = None,
+    config: LearnerConfig | None = None,
 ) -> tuple[float, dict[int, float]]:
     """Feed frames through a new learner (observe + act); total seconds and per-frame cost per mark.
 
     ``marks`` are minute numbers: the mean cost per frame over the frames of that minute;
     ``memory`` (if given) receives the resident memory (MB) at the end of each marked minute.
     """
-    lr = IncrementalHHMMLearner()
+    lr = IncrementalHHMMLearner(config)
     per_min = int(60 * RATE)
     ends = {m * per_min - 1: m for m in marks or []}
     times = np.empty(len(F))
@@ -95,7 +103,7 @@ def motion_case(name: str, motion, backends: list[str], warm: bool) -> dict:
         with backend.use_backend(b):
             if warm:
                 backend.warm_up()  # compile (or load the cache) outside the timing
-            total, _ = stream(F, labels)
+            total, _ = stream(F, labels, config=CONFIG)
         out[b] = {"wall_s": total, "realtime_factor": secs / total, "us_per_frame": 1e6 * total / len(F)}
         print(
             f"  {name:6s} {b:6s} {total:7.2f} s  {secs / total:7.1f}x real time  "
@@ -123,7 +131,7 @@ def long_stream(minutes: int, backends: list[str]) -> dict:
     for b in backends:
         memory: dict[int, float] = {}
         with backend.use_backend(b):
-            total, costs = stream(F, labels, marks, memory)
+            total, costs = stream(F, labels, marks, memory, CONFIG)
         flat = _spread(costs)
         out[b] = {
             "wall_s": total,
@@ -251,7 +259,20 @@ def main() -> None:
     ap.add_argument("--stream-backends", default="numpy,numba", help="backends for the long stream")
     ap.add_argument("--data", type=Path, default=CMU, help="folder with the CMU AMC files and labels/")
     ap.add_argument("--json", type=Path, help="write the figures to this JSON file")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=VALUE",
+        help="a learner setting for the paper, cmu and stream cases, e.g. --set library.held_out=downdate",
+    )
     args = ap.parse_args()
+    global CONFIG
+    try:
+        settings = dict(parse_setting(spec, random=False) for spec in args.set)
+        CONFIG = learner_config({k: v[0] for k, v in settings.items()})
+    except SettingError as exc:
+        ap.error(str(exc))
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     backends = [b.strip() for b in args.backends.split(",") if b.strip()]
     for b in backends + args.stream_backends.split(","):
@@ -260,6 +281,8 @@ def main() -> None:
     if args.minutes < 1:
         ap.error("--minutes must be >= 1")
     results: dict = {"machine": {"cpus": os.cpu_count()}, "backends": backends}
+    if args.set:
+        results["settings"] = list(args.set)
     if "paper" in cases:
         results["paper"] = motion_case(
             "paper", load_source("synthetic", "paper", seed=0), backends, warm=True

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 from sklearn.cluster import KMeans
 
-from agents.commands.sweep import SweepError, parse_value
+from agents.commands.settings import SettingError, field_value
 from hhmm_gym.evaluation.order_report import segment_motion
 from hhmm_gym.learner import LearnerConfig
 from hhmm_gym.metrics import many_to_one_accuracy
@@ -182,8 +182,8 @@ def main() -> None:
     for item in args.set:
         key, _, value = item.partition("=")
         try:
-            overrides[key] = parse_value(value, getattr(LibraryConfig(), key))
-        except SweepError as exc:
+            overrides[key] = field_value(LibraryConfig, key, value)
+        except SettingError as exc:
             ap.error(f"--set {key}: {exc}")
     config = LibraryConfig(**overrides)
     result: dict = {}

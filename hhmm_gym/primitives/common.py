@@ -1,11 +1,9 @@
-"""What the parts of the primitive library share: constants, the fold threads, small helpers."""
+"""What the parts of the primitive library share: constants and small helpers."""
 
 from __future__ import annotations
 
 import functools
 import logging
-import os
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -28,12 +26,6 @@ def _extremity_weights(n_columns: int, weight: float) -> np.ndarray:
 
 log = logging.getLogger("hhmm_gym.primitives.library")
 ROOT = -1
-
-
-@functools.lru_cache(maxsize=1)
-def _fold_pool() -> ThreadPoolExecutor:
-    """Threads for the held-out folds' training, one per core (made on first use, kept)."""
-    return ThreadPoolExecutor(max_workers=max(1, os.cpu_count() or 1), thread_name_prefix="hhmm-fold")
 
 
 def _whole(x: np.ndarray) -> np.ndarray:

@@ -18,7 +18,7 @@ from scipy.spatial.distance import squareform
 from ..hmm import GaussianHMM, ModelBank
 from ..hmm.base import PRIMITIVE_MODELS
 from ..hmm.validation import stacked
-from .common import ROOT, PrimitiveModel, _fold_pool, _whole, log
+from .common import ROOT, PrimitiveModel, _whole, log
 from .tree import Exemplar, Node
 
 
@@ -201,13 +201,8 @@ class _Growth:
             cache.move_to_end(key)
             return hit[2], hit[3]
         seqs = [e.frames for e in exemplars]
-        if cfg.held_out_folds < 2 or len(seqs) < 3:
-            model, held_out = self._primitive_hmm(seqs).fit(seqs), None
-        elif cfg.held_out == "refit" or not issubclass(PRIMITIVE_MODELS[cfg.model], GaussianHMM):
-            model, held_out = self._held_out(seqs, whole=True)
-        else:  # downdating: the folds' models from the whole one
-            model = self._primitive_hmm(seqs).fit(seqs)
-            held_out = self._held_out(seqs, model)
+        model = self._primitive_hmm(seqs).fit(seqs)
+        held_out = self._held_out(seqs, model) if cfg.held_out_folds >= 2 and len(seqs) >= 3 else None
         cache[key] = (cfg, tuple(exemplars), model, held_out)
         while len(cache) > 2 * len(self.nodes_) + 8:
             cache.popitem(last=False)
@@ -232,9 +227,7 @@ class _Growth:
         primitive model trained on the others, as the acceptance thresholds are set, shape (S,)."""
         return self._held_out(frames)
 
-    def _held_out(
-        self, seqs: list[np.ndarray], model: PrimitiveModel | None = None, whole: bool = False
-    ) -> np.ndarray | tuple[PrimitiveModel, np.ndarray]:
+    def _held_out(self, seqs: list[np.ndarray], model: PrimitiveModel | None = None) -> np.ndarray:
         """Per-frame log-likelihood of each training segment under a model trained without it.
 
         ``held_out_folds``-fold cross-validation (every segment held out once):
@@ -244,15 +237,16 @@ class _Growth:
         "downdate"`` and a Gaussian primitive ``model`` trained on all of
         ``seqs``, each fold's model is ``model`` re-estimated without the fold
         (:meth:`~hhmm_gym.hmm.GaussianHMM.held_out_log_likelihood`, one E-step
-        in all); otherwise (``"refit"``) one is trained per fold, in the fold
-        threads (the compiled Baum-Welch releases the GIL: one thread per core).
-        With ``whole``, the model on all of ``seqs`` is trained beside the folds
-        in those threads too (on 2 cores, 6 fits take the time of 3 rather than
-        of 1 + 3) and returned first.
+        in all); otherwise (``"refit"``) one is trained per fold.
+
+        The folds are trained one after another. In threads (the compiled
+        Baum-Welch releases the GIL) they were slower on 2 cores: a fit takes
+        about a millisecond, much of it Python that holds the GIL, and the
+        threads took 10-20% more time on the CMU trials and a third more CPU.
 
         Returns
         -------
-        ndarray, shape (len(seqs),), or (model, that ndarray) with ``whole``
+        ndarray, shape (len(seqs),)
         """
         cfg = self.config
         n = len(seqs)
@@ -260,21 +254,12 @@ class _Growth:
         lengths = np.array([len(x) for x in seqs])
         if cfg.held_out == "downdate" and isinstance(model, GaussianHMM):
             return model.held_out_log_likelihood(seqs, folds) / lengths
-
-        def fold(f: int) -> tuple[np.ndarray, np.ndarray] | PrimitiveModel:
-            if f < 0:
-                return self._primitive_hmm(seqs).fit(seqs)
-            train = [x for x, k in zip(seqs, folds, strict=True) if k != f]
-            m = self._primitive_hmm(seqs).fit(train)
-            idx = np.flatnonzero(folds == f)
-            return idx, m.log_likelihood([seqs[i] for i in idx]) / lengths[idx]
-
         out = np.empty(n)
-        tasks = [-1, *np.unique(folds)] if whole else list(np.unique(folds))
-        done = list(_fold_pool().map(fold, tasks))
-        for idx, scores in done[1:] if whole else done:
-            out[idx] = scores
-        return (done[0], out) if whole else out
+        for f in np.unique(folds):
+            m = self._primitive_hmm(seqs).fit([x for x, k in zip(seqs, folds, strict=True) if k != f])
+            idx = np.flatnonzero(folds == f)
+            out[idx] = m.log_likelihood([seqs[i] for i in idx]) / lengths[idx]
+        return out
 
     def _child_distance(self, ex: Exemplar, cid: int) -> float:
         """Mean exemplar-to-exemplar distance from ``ex`` to the exemplars of child ``cid``.

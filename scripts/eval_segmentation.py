@@ -83,6 +83,11 @@ def bouts(labels: np.ndarray) -> list[tuple[int, int, int]]:
     return [(int(a), int(b), int(labels[a])) for a, b in zip(starts, ends, strict=True)]
 
 
+def _plot(feats, segs: list, m, path: Path, title: str) -> None:
+    """The segmentation PNG of one motion: its features, the online segments and its labels as bands."""
+    plot_segmentation(feats.values, feats.names, RATE, segs, path, m.labels, m.label_names, title=title)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, default=3, help="synthetic paper-protocol seeds (default 3)")
@@ -133,15 +138,12 @@ def main() -> None:
         }
         result["synthetic"][f"seed_{seed}"] = entry
         if args.plot:
-            plot_segmentation(
-                feats.values,
-                feats.names,
-                RATE,
+            _plot(
+                feats,
                 segs,
+                m,
                 args.plot / f"segmentation_synthetic_{seed}.png",
-                m.labels,
-                m.label_names,
-                title=f"synthetic paper protocol, seed {seed}",
+                f"synthetic paper protocol, seed {seed}",
             )
     mean = {
         n: {
@@ -198,16 +200,8 @@ def main() -> None:
             )
         result["recordings"][path.stem] = entry
         if args.plot:
-            plot_segmentation(
-                feats.values,
-                feats.names,
-                RATE,
-                segs,
-                args.plot / f"segmentation_{path.stem}.png",
-                m.labels,
-                m.label_names,
-                title=f"CMU {path.stem}: online segmentation, exercise labels as bands",
-            )
+            title = f"CMU {path.stem}: online segmentation, exercise labels as bands"
+            _plot(feats, segs, m, args.plot / f"segmentation_{path.stem}.png", title)
     if files:
         print("\nours (online): seconds from a segment's end to its emission (median / p90 / max)")
         for tag, entry in [*result["synthetic"].items(), *result["recordings"].items()]:

@@ -103,14 +103,26 @@ def primitives(lr: IncrementalHHMMLearner) -> list[dict]:
     ]
 
 
-def case(lr: IncrementalHHMMLearner, rec: dict, start: int, seed: int) -> dict:
-    """Scores of the frames of ``rec`` (streamed from frame ``start``) after the learner was flushed."""
+def exercises(recordings: list[dict]) -> list[str]:
+    """The exercises (label names with frames) of the recordings, sorted."""
+    return sorted({r["label_names"][i] for r in recordings for i in np.unique(r["labels"]) if i >= 0})
+
+
+def case(lr: IncrementalHHMMLearner, rec: dict, start: int, seed: int, watched: list[dict]) -> dict:
+    """Scores of the frames of ``rec`` (streamed from frame ``start``) after the learner was flushed.
+
+    ``watched``: every recording the learner streamed (``rec`` among them), whose exercises the
+    primitive count is set against (one movement, two half-cycles: at most 2 primitives each).
+    """
     F, true = rec["features"], rec["labels"]
     online, final = frame_labels(lr, start, len(F), F)
     k = lr.library.n_primitives
+    seen = exercises(watched)
     return {
         "recording": rec["name"],
         "n_primitives": k,
+        "exercises_watched": len(seen),
+        "primitives_per_exercise": k / max(len(seen), 1),
         "primitives": primitives(lr),
         "online": strict_scores(online, true),
         "final": strict_scores(final, true),
@@ -133,14 +145,14 @@ def evaluate(recordings: list[dict], settings: dict, seed: int = 0) -> dict:
         lr = IncrementalHHMMLearner(cfg)
         stream_recording(lr, rec)
         lr.flush()
-        out["alone"].append(case(lr, rec, 0, seed))
+        out["alone"].append(case(lr, rec, 0, seed, [rec]))
     for i, rec in enumerate(recordings):
         lr = IncrementalHHMMLearner(cfg)
         for other in recordings[:i] + recordings[i + 1 :]:
             stream_recording(lr, other)
         start = stream_recording(lr, rec)
         lr.flush()
-        c = case(lr, rec, start, seed)
+        c = case(lr, rec, start, seed, recordings)
         c["streamed_before"] = [r["name"] for r in recordings if r is not rec]
         out["in_turn"].append(c)
     out["seconds"] = time.perf_counter() - t0
@@ -158,19 +170,22 @@ def summary(result: dict) -> dict:
                 s[f"{proto}_{part}_{key}_mean"] = float(np.mean(vals))
                 s[f"{proto}_{part}_{key}_min"] = float(np.min(vals))
                 s[f"{proto}_{part}_{key}_max"] = float(np.max(vals))
+        ratio = [r["primitives_per_exercise"] for r in rows]
+        s[f"{proto}_primitives_per_exercise_mean"] = float(np.mean(ratio))
+        s[f"{proto}_primitives_per_exercise_max"] = float(np.max(ratio))
     return s
 
 
 def print_result(result: dict) -> None:
     print(f"\nsettings {result['settings'] or 'defaults'} ({result['seconds']:.1f} s)")
-    head = f"  {'case':<22} {'k':>3}  {'online s/l':>11}  {'final s/l':>11}  {'kmeans':>6}  {'rpt+km':>6}"
+    head = f"  {'case':<22} {'k/ex':>5}  {'online s/l':>11}  {'final s/l':>11}  {'kmeans':>6}  {'rpt+km':>6}"
     head += f"  {'hamming final/km/rpt':>21}"
     print(head)
     for proto in ("alone", "in_turn"):
         for r in result[proto]:
             o, f, km, rp = r["online"], r["final"], r["kmeans"], r["ruptures_kmeans"]
             print(
-                f"  {proto + ' ' + r['recording']:<22} {r['n_primitives']:>3}  "
+                f"  {proto + ' ' + r['recording']:<22} {r['n_primitives']:>2}/{r['exercises_watched']:<2}  "
                 f"{o['strict_many_to_one_accuracy']:.2f}/{o['many_to_one_accuracy']:.2f}    "
                 f"{f['strict_many_to_one_accuracy']:.2f}/{f['many_to_one_accuracy']:.2f}    "
                 f"{km['strict_many_to_one_accuracy']:.2f}    {rp['strict_many_to_one_accuracy']:.2f}  "
@@ -187,17 +202,19 @@ def markdown(doc: dict) -> str:
         "",
         "Strict = unknown and idle frames wrong; lenient = unknown a class of its own. Baselines with the "
         "same k (the learner's primitives): k-means, and ruptures KernelCPD (true number of change "
-        "points) + majority k-means cluster per segment.",
+        "points) + majority k-means cluster per segment. Exercises: those of the recordings the learner "
+        "watched (two primitives each, the half-cycles of a movement, would be one primitive per movement).",
         "",
-        "| case | k | online strict / lenient | final strict / lenient | k-means strict | rpt+km strict "
-        "| Hamming final / online / k-means / rpt+km |",
+        "| case | k / exercises | online strict / lenient | final strict / lenient | k-means strict "
+        "| rpt+km strict | Hamming final / online / k-means / rpt+km |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for proto in ("alone", "in_turn"):
         for r in first[proto]:
             o, f, km, rp = r["online"], r["final"], r["kmeans"], r["ruptures_kmeans"]
             lines.append(
-                f"| {proto.replace('_', ' ')} {r['recording']} | {r['n_primitives']} "
+                f"| {proto.replace('_', ' ')} {r['recording']} "
+                f"| {r['n_primitives']} / {r['exercises_watched']} "
                 f"| {o['strict_many_to_one_accuracy']:.2f} / {o['many_to_one_accuracy']:.2f} "
                 f"| {f['strict_many_to_one_accuracy']:.2f} / {f['many_to_one_accuracy']:.2f} "
                 f"| {km['strict_many_to_one_accuracy']:.2f} | {rp['strict_many_to_one_accuracy']:.2f} "
@@ -210,8 +227,8 @@ def markdown(doc: dict) -> str:
             "Spread over settings (strict many-to-one accuracy; mean and lowest over the recordings):",
             "",
             "| setting | alone final | alone k-means | in turn online | in turn final | in turn k-means "
-            "| in turn Hamming final / k-means / rpt+km |",
-            "| --- | --- | --- | --- | --- | --- | --- |",
+            "| in turn Hamming final / k-means / rpt+km | in turn primitives per exercise (max) |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |",
         ]
         for res in doc["results"]:
             s = res["summary"]
@@ -229,7 +246,9 @@ def markdown(doc: dict) -> str:
                 f"| {name} "
                 f"| {mm('alone_final_' + acc)} | {mm('alone_kmeans_' + acc)} | {mm('in_turn_online_' + acc)} "
                 f"| {mm('in_turn_final_' + acc)} | {mm('in_turn_kmeans_' + acc)} "
-                f"| {ham[0]:.2f} / {ham[1]:.2f} / {ham[2]:.2f} |"
+                f"| {ham[0]:.2f} / {ham[1]:.2f} / {ham[2]:.2f} "
+                f"| {s['in_turn_primitives_per_exercise_mean']:.1f} "
+                f"({s['in_turn_primitives_per_exercise_max']:.1f}) |"
             )
     return "\n".join(lines) + "\n"
 

@@ -62,9 +62,17 @@ def test_both_protocols_with_baselines(two, tmp_path):
             assert s["strict_hamming"] >= s["hamming"] - 1e-12
         assert case["kmeans"]["unknown_fraction"] == 0  # baselines label every frame
         assert case["n_primitives"] == len(case["primitives"])
+        assert case["primitives_per_exercise"] == case["n_primitives"] / case["exercises_watched"]
         # the confusion rows are fractions of each exercise's frames
         for row in case["final_confusion"].values():
             assert sum(row.values()) == pytest.approx(1, abs=1e-3)
+    # the exercises of the first 25 s: what each protocol watched (alone one trial, in turn both)
+    first = {r["name"]: r for r in eval_cmu.load_recordings(two, 25)}
+    for c in res["alone"]:
+        assert c["exercises_watched"] == len(eval_cmu.exercises([first[c["recording"]]]))
+    both = len(eval_cmu.exercises(list(first.values())))
+    assert both > max(c["exercises_watched"] for c in res["alone"])  # the two trials differ in what they hold
+    assert all(c["exercises_watched"] == both for c in res["in_turn"])
     assert all(re.fullmatch(r"[a-z0-9_]+|P\d+(:\S+)?|unknown|[A-Z][A-Za-z]+", k) for k in keys(res))
     assert all(re.fullmatch(r"[a-z0-9_]+", k) for k in res["summary"])
 

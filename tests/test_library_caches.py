@@ -53,6 +53,7 @@ def test_cached_child_distances_equal_fresh_ones_and_keep_one_entry_per_child() 
     for ex in exemplars[:10]:
         for cid in root.children:
             cached = lib._child_distance(ex, cid)
+            assert lib._child_distance(ex, cid, lib._child_key(cid)) == cached  # the key given by a caller
             ex.__dict__.pop("_child_cache", None)
             lib.__dict__.pop("_exemplar_banks", None)
             assert lib._child_distance(ex, cid) == cached

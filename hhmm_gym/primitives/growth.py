@@ -261,17 +261,25 @@ class _Growth:
             out[idx] = m.log_likelihood([seqs[i] for i in idx]) / lengths[idx]
         return out
 
-    def _child_distance(self, ex: Exemplar, cid: int) -> float:
+    def _child_key(self, cid: int) -> tuple:
+        """What :meth:`_child_distance`'s cache is keyed by: child ``cid`` as it is now."""
+        c = self.nodes_[cid]
+        return (cid, c.version, tuple(e.index for e in c.exemplars))
+
+    def _child_distance(self, ex: Exemplar, cid: int, key: tuple | None = None) -> float:
         """Mean exemplar-to-exemplar distance from ``ex`` to the exemplars of child ``cid``.
 
         Like with like: a primitive's model, trained on many segments, is
         broader than any one segment's, so distances to it are not
         comparable with the distances between exemplars a cluster is judged by.
         Cached on the exemplar until the child changes (one entry per child: the
-        child as it is now).
+        child as it is now). ``key``: :meth:`_child_key` of ``cid``, from a caller
+        that asks about one unchanged child for many exemplars (building it is
+        most of a cached call's cost: at 200 primitives, 70% of an ``observe``).
         """
         c = self.nodes_[cid]
-        key = (cid, c.version, tuple(e.index for e in c.exemplars))
+        if key is None:
+            key = self._child_key(cid)
         cache = ex.__dict__.setdefault("_child_cache", {})
         hit = cache.get(cid)
         if hit is None or hit[0] != key:
@@ -320,10 +328,14 @@ class _Growth:
         composite = [False] * n  # holds two groups far apart for their size
         best = None
         near_child: dict[int, float] = {}
+        child_keys: dict[int, tuple] = {}  # the children do not change while the cluster is sought
 
         def nearest_child(i: int) -> float:
             if i not in near_child:
-                near_child[i] = min(self._child_distance(node.exemplars[i], c) for c in node.children)
+                if not child_keys:
+                    child_keys.update((c, self._child_key(c)) for c in node.children)
+                ex = node.exemplars[i]
+                near_child[i] = min(self._child_distance(ex, c, child_keys[c]) for c in node.children)
             return near_child[i]
 
         for a, b, h, size in Z:

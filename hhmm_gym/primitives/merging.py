@@ -20,7 +20,8 @@ class _Merging:
 
     def _between(self, a: Node, b: Node) -> float:
         """Mean exemplar-to-exemplar distance between two primitives' segments (like with like)."""
-        return float(np.mean([self._child_distance(e, b.id) for e in a.exemplars]))
+        key = self._child_key(b.id)
+        return float(np.mean([self._child_distance(e, b.id, key) for e in a.exemplars]))
 
     def _merge_new(self, pid: int) -> int | None:
         """Merge the primitive that just formed into an existing one of the same movement.

@@ -607,10 +607,10 @@ def _live_paths(v: Any, fs: Any) -> None:
     what = "SwitchViterbi"
     if v._first != max(fs.window - 1, v.t - fs.horizon):
         fail(f"{what}._first", f"must be the oldest live state, {max(fs.window - 1, v.t - fs.horizon)}")
-    if v._tau[-1] != v.t - 1 or v._tau.min() < v._root:
-        fail(
-            f"{what}._tau", f"must hold switch times from the root {v._root} to the newest, t - 1 = {v.t - 1}"
-        )
+    # A live state may have switched last before the root: when the root is forced forward
+    # (max_pending), a state that has not switched since stays live (markov seed 5, frame 1666).
+    if v._tau[-1] != v.t - 1:
+        fail(f"{what}._tau", f"must end with the newest switch time, t - 1 = {v.t - 1}")
     known = {v._root}
     for x in set(v._tau.tolist()):
         path = []

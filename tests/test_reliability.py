@@ -674,3 +674,27 @@ def test_skip_bad_frames_skips_what_the_learner_refuses_and_resumes_in_place(tmp
     sk = extra["skipped_frames"]
     runs = sum(1 for i, f in enumerate(sk) if i == 0 or f != sk[i - 1] + 1)
     assert resumed.prediction["n"] == resumed.n_frames - 1 - runs
+
+
+def test_a_checkpoint_where_a_live_path_switched_before_the_root_loads_and_goes_on(tmp_path: Path) -> None:
+    """Markov seed 5, frame 1666: the segmenter's root was forced past a live state's last switch.
+
+    The loader refused that (real) state, so a run stopped there left a checkpoint that would not
+    load; the check now accepts it, and the loaded learner goes on as the uninterrupted one.
+    """
+    m = markov_script(300, seed=5).slice(0, 1800)  # the stream of test_two_runs_into_one_folder
+    F = pose_features(m).values
+    run = IncrementalHHMMLearner()
+    for t in range(1667):
+        run.observe(F[t], m.label_name(t))
+        run.act(F[t])
+    v = run.segmenter._viterbi
+    assert v._tau.min() < v._root  # the state this test is about
+    run.save(tmp_path / "learner.npz")
+    resumed = IncrementalHHMMLearner.load(tmp_path / "learner.npz")
+    for t in range(1667, 1800):
+        for lr in (run, resumed):
+            lr.observe(F[t], m.label_name(t))
+            lr.act(F[t])
+    same_model(run, resumed)
+    assert [s["end"] for s in run.segments] == [s["end"] for s in resumed.segments]

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from agents import IncrementalHHMMLearner
-from agents.commands.settings import SettingError, learner_config, parse_setting
+from agents.commands.settings import SettingError, fixed_settings
 from envs.sources import load_source
 from hhmm_gym import backend
 from hhmm_gym.learner import LearnerConfig
@@ -47,7 +47,6 @@ from hhmm_gym.primitives import PrimitiveLibrary
 from hhmm_gym.runs import write_results
 
 RATE = 30.0
-CONFIG: LearnerConfig | None = None  # --set: the learner's settings (None: the defaults)
 CMU = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu"
 
 
@@ -94,7 +93,9 @@ def stream(
     return total, costs
 
 
-def motion_case(name: str, motion, backends: list[str], warm: bool) -> dict:
+def motion_case(
+    name: str, motion, backends: list[str], warm: bool, config: LearnerConfig | None = None
+) -> dict:
     F = pose_features(motion).values
     labels = [motion.label_name(t) for t in range(motion.n_frames)]
     secs = motion.n_frames / RATE
@@ -103,7 +104,7 @@ def motion_case(name: str, motion, backends: list[str], warm: bool) -> dict:
         with backend.use_backend(b):
             if warm:
                 backend.warm_up()  # compile (or load the cache) outside the timing
-            total, _ = stream(F, labels, config=CONFIG)
+            total, _ = stream(F, labels, config=config)
         out[b] = {"wall_s": total, "realtime_factor": secs / total, "us_per_frame": 1e6 * total / len(F)}
         print(
             f"  {name:6s} {b:6s} {total:7.2f} s  {secs / total:7.1f}x real time  "
@@ -120,7 +121,7 @@ def _spread(costs: dict[int, float]) -> float | None:
     return max(costs.values()) / min(costs.values()) - 1 if len(costs) > 1 else None
 
 
-def long_stream(minutes: int, backends: list[str]) -> dict:
+def long_stream(minutes: int, backends: list[str], config: LearnerConfig | None = None) -> dict:
     n = int(np.ceil(minutes * 60 / 4.0 * 200 / 60)) + 50  # ~200 primitives per 4 minutes
     m = load_source("synthetic", "markov", seed=0, n_primitives=n)
     m = m.slice(0, min(m.n_frames, int(minutes * 60 * RATE)))
@@ -131,7 +132,7 @@ def long_stream(minutes: int, backends: list[str]) -> dict:
     for b in backends:
         memory: dict[int, float] = {}
         with backend.use_backend(b):
-            total, costs = stream(F, labels, marks, memory, CONFIG)
+            total, costs = stream(F, labels, marks, memory, config)
         flat = _spread(costs)
         out[b] = {
             "wall_s": total,
@@ -267,10 +268,8 @@ def main() -> None:
         help="a learner setting for the paper, cmu and stream cases, e.g. --set library.held_out=downdate",
     )
     args = ap.parse_args()
-    global CONFIG
     try:
-        settings = dict(parse_setting(spec, random=False) for spec in args.set)
-        CONFIG = learner_config({k: v[0] for k, v in settings.items()})
+        config = fixed_settings(args.set)
     except SettingError as exc:
         ap.error(str(exc))
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
@@ -285,16 +284,16 @@ def main() -> None:
         results["settings"] = list(args.set)
     if "paper" in cases:
         results["paper"] = motion_case(
-            "paper", load_source("synthetic", "paper", seed=0), backends, warm=True
+            "paper", load_source("synthetic", "paper", seed=0), backends, warm=True, config=config
         )
     if "cmu" in cases:
         files = sorted(args.data.glob("*.amc"))
         if not files:
             ap.error(f"no AMC files in {args.data}")
-        results["cmu"] = motion_case("cmu", load_source("amc", files=files), backends, warm=True)
+        results["cmu"] = motion_case("cmu", load_source("amc", files=files), backends, True, config)
         results["cmu"]["files"] = [f.name for f in files]
     if "stream" in cases:
-        results["stream"] = long_stream(args.minutes, args.stream_backends.split(","))
+        results["stream"] = long_stream(args.minutes, args.stream_backends.split(","), config)
     if "library" in cases:
         results["library"] = library_case([int(s) for s in args.sizes.split(",")], backends)
     if "compile" in cases:

@@ -125,7 +125,7 @@ def test_a_cached_training_is_the_training_it_replaces(monkeypatch) -> None:
     trained = PrimitiveLibrary._trained
 
     def counting(self, exemplars):
-        key = tuple(e.index for e in exemplars)
+        key = tuple(map(id, (self.config, *exemplars)))  # the objects the entry is for (_kept)
         hits.append(key in self.__dict__.get("_train_cache", {}))
         return trained(self, exemplars)
 

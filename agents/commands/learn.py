@@ -26,7 +26,7 @@ from hhmm_gym.runs import RunFolder, dumps_json, output_header
 from .learn_report import learn_report, print_report, write_report_files
 from .learn_resume import _Interrupt, resume_extra, source_fingerprint
 from .options import JobError, check_seed, command_settings, existing_file
-from .settings import SettingError, learner_config, parse_setting
+from .settings import fixed_settings
 
 log = logging.getLogger("hhmm_gym")
 CHECKPOINT = "learner.npz"
@@ -144,16 +144,7 @@ MAX_SWAPS = 10000  # --marker-swaps
 
 def learner_settings(args: argparse.Namespace) -> LearnerConfig:
     """The learner's settings: ``--min-exemplars``, then every ``--set SECTION.FIELD=VALUE``."""
-    settings: dict = {"library.min_exemplars": args.min_exemplars}
-    try:
-        for spec in args.set:
-            key, values = parse_setting(spec, random=False)
-            if len(values) != 1:
-                raise SettingError(f"{key} takes one value here, got {len(values)} (sweep takes several)")
-            settings[key] = values[0]
-        return learner_config(settings)
-    except SettingError as exc:
-        raise SettingError(f"--set: {exc}") from None
+    return fixed_settings(args.set, {"library.min_exemplars": args.min_exemplars})
 
 
 def _source_args(args: argparse.Namespace) -> dict:

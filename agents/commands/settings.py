@@ -139,3 +139,23 @@ def config_overrides(cls: type, items: list[str]) -> dict:
     except (TypeError, ValueError) as exc:
         raise SettingError(f"--set: {exc}") from None
     return out
+
+
+def fixed_settings(specs: list[str], base: dict | None = None) -> LearnerConfig:
+    """A LearnerConfig from ``base`` (``{"library.min_exemplars": 4}``) and ``--set`` specs of one value each.
+
+    Raises
+    ------
+    SettingError
+        Prefixed ``--set:``: a spec with several values (the sweep's), or a bad name or value.
+    """
+    settings = dict(base or {})
+    try:
+        for spec in specs:
+            key, values = parse_setting(spec, random=False)
+            if len(values) != 1:
+                raise SettingError(f"{key} takes one value here, got {len(values)} (sweep takes several)")
+            settings[key] = values[0]
+        return learner_config(settings)
+    except SettingError as exc:
+        raise SettingError(f"--set: {exc}") from None

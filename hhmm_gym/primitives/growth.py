@@ -10,6 +10,8 @@ the methods read and change the library's tree, settings and caches.
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from scipy.cluster.hierarchy import linkage
@@ -68,24 +70,29 @@ class _Growth:
                 self._pair_ll_limit = max(20_000, 2 * len(cache))
         return out
 
-    def _stacked(self, exemplars: list[Exemplar]) -> tuple[np.ndarray, np.ndarray]:
-        """The exemplars' frames one after another, and where each starts; cached per list of exemplars.
+    def _kept(self, name: str, members: tuple, make: Callable[[], Any]) -> Any:
+        """``make()``, kept in the cache ``name`` for the objects ``members`` (a list of exemplars).
 
         The cache keeps the lists used most recently, two per node (a node's
         contents before and after a change): what the nodes hold now comes back
-        at once, and a long stream's old contents do not pile up in memory.
+        at once, and a long stream's old contents do not pile up in memory. An
+        entry is used only for the very objects it was made for.
         """
-        cache = self.__dict__.setdefault("_stack_cache", OrderedDict())
-        key = tuple(map(id, exemplars))
+        cache = self.__dict__.setdefault(name, OrderedDict())
+        key = tuple(map(id, members))
         hit = cache.get(key)
-        if hit is None or any(a is not b for a, b in zip(hit[0], exemplars, strict=True)):
-            X, offsets = stacked([e.frames for e in exemplars])
-            hit = cache[key] = (tuple(exemplars), X, offsets)
+        if hit is None or any(a is not b for a, b in zip(hit[0], members, strict=True)):
+            hit = cache[key] = (members, make())
             while len(cache) > 2 * len(self.nodes_) + 8:
                 cache.popitem(last=False)
         else:
             cache.move_to_end(key)
-        return hit[1], hit[2]
+        return hit[1]
+
+    def _stacked(self, exemplars: list[Exemplar]) -> tuple[np.ndarray, np.ndarray]:
+        """The exemplars' frames one after another, and where each starts; cached per list of
+        exemplars (:meth:`_kept`)."""
+        return self._kept("_stack_cache", tuple(exemplars), lambda: stacked([e.frames for e in exemplars]))
 
     def _distance(self, ex: Exemplar, node: Node, ll_node: float) -> float:
         """Symmetrised distance between a segment's model and a primitive's model.
@@ -190,23 +197,18 @@ class _Growth:
         the folds by position), so a list trained before gives the same model again. That
         happens whenever a cluster forms from a primitive and :meth:`_merge_new` gives it back:
         the primitive is then retrained on the very list it had (on the CMU trials 26 of 115
-        trainings, on a 10-minute Markov stream 113 of 549). The cache keeps the lists
-        used most recently, two per node.
+        trainings, on a 10-minute Markov stream 113 of 549). Kept as :meth:`_kept` keeps them,
+        with the settings among the objects it is for.
         """
         cfg = self.config
-        cache = self.__dict__.setdefault("_train_cache", OrderedDict())
-        key = tuple(e.index for e in exemplars)
-        hit = cache.get(key)
-        if hit is not None and hit[0] is cfg and all(a is b for a, b in zip(hit[1], exemplars, strict=True)):
-            cache.move_to_end(key)
-            return hit[2], hit[3]
-        seqs = [e.frames for e in exemplars]
-        model = self._primitive_hmm(seqs).fit(seqs)
-        held_out = self._held_out(seqs, model) if cfg.held_out_folds >= 2 and len(seqs) >= 3 else None
-        cache[key] = (cfg, tuple(exemplars), model, held_out)
-        while len(cache) > 2 * len(self.nodes_) + 8:
-            cache.popitem(last=False)
-        return model, held_out
+
+        def train() -> tuple[PrimitiveModel, np.ndarray | None]:
+            seqs = [e.frames for e in exemplars]
+            model = self._primitive_hmm(seqs).fit(seqs)
+            held_out = self._held_out(seqs, model) if cfg.held_out_folds >= 2 and len(seqs) >= 3 else None
+            return model, held_out
+
+        return self._kept("_train_cache", (cfg, *exemplars), train)
 
     def _primitive_hmm(self, seqs: list[np.ndarray]) -> PrimitiveModel:
         """An untrained left-right model (``LibraryConfig.model``) for a primitive with exemplars ``seqs``.

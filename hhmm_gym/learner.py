@@ -18,6 +18,7 @@ from .errors import BadFrameError, FormatError
 from .hmm.validation import stacked
 from .persistence import load_state, read_meta, save_state
 from .primitives import LibraryConfig, PrimitiveLibrary
+from .primitives.online import OnlineRecognizer
 from .saving import Saved
 from .segmentation import OnlineSegmenter, SegmenterConfig
 from .segmentation.compiled import kernels as _compiled  # the per-frame kernels, on first use
@@ -26,9 +27,10 @@ from .validation import as_float_array, check_finite, check_number
 
 log = logging.getLogger(__name__)
 FORMAT = "hhmm-gym-learner"
-FORMAT_VERSION = 3
-# Older versions this code still reads (version 3: the HMMs share one vocabulary, hhmm_gym.hmm.base).
-FORMAT_READS = (2,)
+FORMAT_VERSION = 4
+# Older versions this code still reads (version 3: the HMMs share one vocabulary, hhmm_gym.hmm.base;
+# version 4: the per-frame labels, ``online``).
+FORMAT_READS = (2, 3)
 MAX_KEPT = 10**9  # most frames matched or segments kept (a deque's length must fit a C size)
 
 
@@ -126,6 +128,9 @@ class LearnerConfig:
     max_history : int
         Segments kept (with their frames) for the offline comparison model and reports.
         Both at most :data:`MAX_KEPT`.
+    online_restart, online_upper_weight : float
+        The per-frame recognition of the movement in progress
+        (:class:`~hhmm_gym.primitives.online.OnlineRecognizer`: ``restart``, ``upper_weight``).
     """
 
     rate: float = 30.0
@@ -137,11 +142,15 @@ class LearnerConfig:
     prune: float = 30.0
     match_frames: int = 5
     max_history: int = 5000
+    online_restart: float = 1e-3
+    online_upper_weight: float = 0.0
 
     def __post_init__(self) -> None:
         check_number(self.rate, "LearnerConfig.rate", 0, open_low=True)
         for name in ("match_frames", "max_history"):
             check_number(getattr(self, name), f"LearnerConfig.{name}", 1, MAX_KEPT, integer=True)
+        for name in ("online_restart", "online_upper_weight"):
+            check_number(getattr(self, name), f"LearnerConfig.{name}", 0, 1)
         for name in ("new_state_prob", "min_prob"):
             check_number(getattr(self, name), f"LearnerConfig.{name}", 0, 1, open_low=True, open_high=True)
         for name in ("min_visits", "prune"):
@@ -186,6 +195,10 @@ def _restore(learner: IncrementalHHMMLearner) -> None:
     learner._match = None
     learner.history = deque(learner.history, maxlen=learner.config.max_history)
     learner._recent = deque(learner._recent, maxlen=learner.config.match_frames + 1)
+    if learner.online is None:  # a file from before the per-frame labels: none for what it watched
+        c = learner.config
+        learner.online = OnlineRecognizer(c.online_restart, c.online_upper_weight)
+        learner.online.skip(learner.n_frames)
 
 
 class IncrementalHHMMLearner:
@@ -204,6 +217,9 @@ class IncrementalHHMMLearner:
         One record per segment: start, end, idle, primitive (or None), formed, label.
     tables : list of dict
         The upper transition matrix after each incremental update (for Tables I-III).
+    online : OnlineRecognizer
+        The movement in progress, frame by frame: ``online.label`` (the last frame's primitive,
+        -1 before the first one forms) and ``online.labels`` (every frame's, as labelled then).
     n_frames : int
     prediction : dict
         Squared-error sums of :meth:`act`'s predictions and of copying the frame, per feature.
@@ -221,9 +237,10 @@ class IncrementalHHMMLearner:
     _saved = Saved(
         attributes={
             "_labels", "_labels_start", "_pending_prediction", "_recent", "_traj", "_velocity_prediction",
-            "config", "finished", "history", "library", "n_frames", "prediction", "segmenter", "segments",
-            "sequences", "tables", "upper"
+            "config", "finished", "history", "library", "n_frames", "online", "prediction", "segmenter",
+            "segments", "sequences", "tables", "upper"
         },
+        legacy={"online": None},  # files from before the per-frame labels
         caches={"_match", "_rows_cache", "monitor"},
         check=state_checks.learner_state,
         restore=_restore,
@@ -237,6 +254,7 @@ class IncrementalHHMMLearner:
         self.segmenter = OnlineSegmenter(rate=c.rate, config=c.segmenter)
         self.library = PrimitiveLibrary(rate=c.rate, config=c.library)
         self.upper = UpperHMM(0, c.new_state_prob, c.min_visits, c.min_prob, c.prune)
+        self.online = OnlineRecognizer(c.online_restart, c.online_upper_weight)
         self.sequences = PartialSequences()
         self.segments: list[dict] = []
         self.history: deque[np.ndarray] = deque(maxlen=c.max_history)  # frames of the last segments
@@ -323,6 +341,7 @@ class IncrementalHHMMLearner:
         events: list[Event] = []
         for s in segs:
             events += self._segment(s)
+        self.online.step(self.library, x, self.upper, len(self.tables))
         return events
 
     def _score_prediction(self, x: np.ndarray) -> None:
@@ -402,6 +421,7 @@ class IncrementalHHMMLearner:
     def _renumber(self, keep: int, drop: int, events: list[Event] = ()) -> None:
         """Primitive ``drop`` was merged into ``keep``: the upper HMM, the records and ``events`` follow."""
         self.upper.merge_states(keep, drop)
+        self.online.renumber(keep, drop)
 
         def m(i):
             return i if i is None or i < drop else (keep if i == drop else i - 1)

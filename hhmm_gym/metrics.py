@@ -4,6 +4,8 @@
 * :func:`change_recall`: the fraction of true changes with a boundary nearby.
 * :func:`many_to_one_accuracy`: frame accuracy when each estimated label takes its majority true label.
 * :func:`hamming`: error after a one-to-one (Hungarian) alignment of labels.
+* :func:`majority_map`: each estimated label as its majority true label (the many-to-one map).
+* :func:`latencies`: how long after each span's start a label first becomes right, and their summary.
 """
 
 from __future__ import annotations
@@ -150,4 +152,70 @@ def strict_scores(pred: np.ndarray, true: np.ndarray) -> dict[str, float]:
         "strict_hamming": float(strict_ham),
         "hamming": float(lenient_ham),
         "unknown_fraction": float(1 - known.mean()),
+    }
+
+
+def majority_map(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """Each frame's estimated label replaced by that label's majority true label (-1: unknown).
+
+    Parameters
+    ----------
+    pred, true : ndarray of int, shape (T,)
+        Estimated labels (-1 unknown) and true labels (frames with a negative one do not vote).
+
+    Returns
+    -------
+    ndarray of int, shape (T,)
+        What :func:`strict_scores`' many-to-one accuracy compares with ``true``.
+    """
+    pred, true = np.asarray(pred), np.asarray(true)
+    if pred.shape != true.shape or pred.ndim != 1:
+        raise ValueError(f"pred {pred.shape} and true {true.shape} must be equal-length 1-D label arrays")
+    out = np.full(len(pred), -1, dtype=np.int64)
+    for k in np.unique(pred[pred >= 0]):
+        votes = true[(pred == k) & (true >= 0)]
+        if len(votes):
+            out[pred == k] = np.bincount(votes).argmax()
+    return out
+
+
+def latencies(pred: np.ndarray, spans, rate: float) -> dict[str, float | int | None]:
+    """How long after each span's start the label first equals the span's target.
+
+    Parameters
+    ----------
+    pred : ndarray of int, shape (T,)
+        The label of every frame, as known at that frame.
+    spans : iterable of (start, end, target)
+        Frame ranges ``[start, end)`` of ``pred`` and the label each should take.
+    rate : float
+        Frames per second.
+
+    Returns
+    -------
+    dict
+        ``n`` spans; ``reached``, the fraction whose label became right before the span ended;
+        ``median_s``, the median latency in seconds with a span never reached counted as
+        never (None when half or more were never reached); ``median_reached_s``, the median over
+        the spans reached (None if none); ``p90_reached_s``.
+    """
+    pred = np.asarray(pred)
+    lags, never = [], 0
+    for a, b, target in spans:
+        hit = np.flatnonzero(pred[a:b] == target)
+        if len(hit):
+            lags.append(hit[0] / rate)
+        else:
+            never += 1
+    n = len(lags) + never
+    if n == 0:
+        return {"n": 0, "reached": None, "median_s": None, "median_reached_s": None, "p90_reached_s": None}
+    ranked = np.sort(lags + [np.inf] * never)
+    mid = float(np.median(ranked)) if never < n / 2 else None
+    return {
+        "n": n,
+        "reached": len(lags) / n,
+        "median_s": None if mid is None or not np.isfinite(mid) else mid,
+        "median_reached_s": float(np.median(lags)) if lags else None,
+        "p90_reached_s": float(np.percentile(lags, 90)) if lags else None,
     }

@@ -69,6 +69,7 @@ CLASSES = [
     "hhmm_gym.upper.model:UpperHMM",
     "hhmm_gym.upper.graph:TransitionGraph",
     "hhmm_gym.upper.sequences:PartialSequences",
+    "hhmm_gym.primitives.online:OnlineRecognizer",
     "hhmm_gym.learner:IncrementalHHMMLearner",
     "hhmm_gym.learner:LearnerConfig",
 ]

@@ -173,7 +173,7 @@ def write_report(
 
 #: CSV outputs (format name, version), each written with :func:`csv_header` as its first line.
 CSV_FORMATS = {
-    "assignments.csv": ("hhmm-gym/assignments", 1),
+    "assignments.csv": ("hhmm-gym/assignments", 2),  # 2: frame_primitive
     "curve.csv": ("hhmm-gym/tracking-curve", 1),
     "results.csv": ("hhmm-gym/sweep-results", 1),
 }

@@ -56,6 +56,7 @@ GMM = "hhmm_gym.hmm.mixture:GMMHMM"
 FACTORIAL = "hhmm_gym.hmm.factorial:FactorialHMM"
 UPPER = "hhmm_gym.upper.model:UpperHMM"
 SEQUENCES = "hhmm_gym.upper.sequences:PartialSequences"
+ONLINE = "hhmm_gym.primitives.online:OnlineRecognizer"
 LEARNER = "hhmm_gym.learner:IncrementalHHMMLearner"
 LEARNER_CONFIG = "hhmm_gym.learner:LearnerConfig"
 MODELS = {"hmm": GAUSSIAN, "gmm-hmm": GMM, "fhmm": FACTORIAL}
@@ -401,6 +402,27 @@ def sequences_state(f: _Fields, sq: Any) -> None:
     if "_last_ids" in f.vars:
         for i, pid in enumerate(items(f("_last_ids"), f.at("_last_ids"))):
             integer(pid, f"{f.at('_last_ids')}[{i}]")
+
+
+def online_state(f: _Fields, r: Any) -> None:
+    """An :class:`~hhmm_gym.primitives.online.OnlineRecognizer` on its own (the learner checks it
+    against its library and frame count)."""
+    f.num("restart", 0.0, 1.0)
+    f.num("upper_weight", 0.0, 1.0)
+    n = f.int("_n")
+    labels = f.array("_labels", (None,), np.int32, lo=-1)
+    if len(labels) < n:
+        f.fail("_labels", f"must hold the labels of the {n} frames filtered, got {len(labels)}")
+    sizes = [
+        integer(v, f"{f.at('_n_states')}[{i}]", 1)
+        for i, v in enumerate(items(f("_n_states"), f.at("_n_states")))
+    ]
+    alpha = f.array("_alpha", (len(sizes), max(sizes, default=0)), lo=0.0, hi=1.0 + 1e-9)
+    if sizes and not np.isclose(alpha.sum(), 1.0):
+        f.fail("_alpha", "must sum to 1 (the filtered probability of every primitive's states)")
+    width = None
+    for i, x in enumerate(items(f("_recent"), f.at("_recent"))):
+        width = len(array(x, f"{f.at('_recent')}[{i}]", (width,)))
 
 
 # ----------------------------------------------------------------------- the segmenter's parts
@@ -802,6 +824,18 @@ def learner_state(f: _Fields, lr: Any) -> None:
         f.fail("_traj", "must be a dict")
     for i, t in enumerate(items(f("tables"), f.at("tables"))):
         _table(t, f"{f.at('tables')}[{i}]", n, len(segments), M)
+    on = f.obj("online", ONLINE, none=True)  # None: a file from before it (a new one on load)
+    if on is not None:
+        if (on.restart, on.upper_weight) != (c.online_restart, c.online_upper_weight):
+            f.fail("online", "must have the settings of the learner's config")
+        if on._n != n:
+            f.fail("online", f"must hold a label for each of the {n} frames observed, got {on._n}")
+        if n and int(on._labels[:n].max()) >= M:
+            f.fail("online", f"labels a frame with a primitive the library does not have ({M})")
+        if len(on._n_states) > M:
+            f.fail("online", f"holds the state of {len(on._n_states)} primitives, the library has {M}")
+        if any(len(x) != D for x in on._recent):
+            f.fail("online", f"holds frames of the wrong width (the learner's are {D})")
     rows = sq._rows
     if rows and (len(rows[0]) > M + 1 or (len(rows) > 1 and len(rows[0]) > M)):
         f.fail("sequences", f"holds scores of {len(rows[0])} primitives, the library has {M}")

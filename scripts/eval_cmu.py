@@ -9,10 +9,14 @@ For a folder of labelled AMC recordings (``--data DIR``, labels in
    recording takes its turn as the last.
 
 Each case reports the primitives (and the exercise each mostly covers), and
-frame labels two ways: **online** (each segment's primitive as recognised
-when it arrived) and **final** (every segment re-recognised by the final
-library). Scores per frame: many-to-one accuracy **strict** (unknown and idle
-frames count as wrong) and **lenient** (unknown a class of its own), and
+frame labels three ways: **online** (each segment's primitive as recognised
+when it arrived), **per-frame** (the movement in progress, labelled at each
+frame as it arrived, ``learner.online``; with its latency from each
+repetition's start, until it names the primitive the repetition's segment
+is recognised as when it closes, and from each exercise bout's start) and
+**final** (every segment re-recognised by the final library). Scores per
+frame: many-to-one accuracy **strict** (unknown and idle frames count as
+wrong) and **lenient** (unknown a class of its own), and
 Hungarian Hamming distance, strict (unknown frames wrong) and lenient. Two
 baselines in the same run, on the same frames, with the same k (the number
 of primitives the learner ended with): k-means on the pose features, and
@@ -50,6 +54,7 @@ from agents.commands.sweep import (
     parse_setting,
     stream_recording,
 )
+from hhmm_gym.evaluation.recognition import per_frame_report
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.metrics import label_changes, strict_scores
 from hhmm_gym.motion.amc import default_data_dir
@@ -125,6 +130,7 @@ def case(lr: IncrementalHHMMLearner, rec: dict, start: int, seed: int, watched: 
         "primitives_per_exercise": k / max(len(seen), 1),
         "primitives": primitives(lr),
         "online": strict_scores(online, true),
+        "per_frame": per_frame_report(lr, true, start),
         "final": strict_scores(final, true),
         **baselines(F, true, k, seed),
         "online_confusion": confusion(online, true, rec["label_names"], lr),
@@ -170,6 +176,11 @@ def summary(result: dict) -> dict:
                 s[f"{proto}_{part}_{key}_mean"] = float(np.mean(vals))
                 s[f"{proto}_{part}_{key}_min"] = float(np.min(vals))
                 s[f"{proto}_{part}_{key}_max"] = float(np.max(vals))
+        pf = [r["per_frame"]["strict_many_to_one_accuracy"] for r in rows]
+        s[f"{proto}_per_frame_strict_many_to_one_accuracy_mean"] = float(np.mean(pf))
+        s[f"{proto}_per_frame_strict_many_to_one_accuracy_min"] = float(np.min(pf))
+        lat = [r["per_frame"]["repetition_latency"]["median_s"] for r in rows]
+        s[f"{proto}_per_frame_latency_median_s_max"] = None if None in lat else float(np.max(lat))
         ratio = [r["primitives_per_exercise"] for r in rows]
         s[f"{proto}_primitives_per_exercise_mean"] = float(np.mean(ratio))
         s[f"{proto}_primitives_per_exercise_max"] = float(np.max(ratio))
@@ -178,7 +189,8 @@ def summary(result: dict) -> dict:
 
 def print_result(result: dict) -> None:
     print(f"\nsettings {result['settings'] or 'defaults'} ({result['seconds']:.1f} s)")
-    head = f"  {'case':<22} {'k/ex':>5}  {'online s/l':>11}  {'final s/l':>11}  {'kmeans':>6}  {'rpt+km':>6}"
+    head = f"  {'case':<22} {'k/ex':>5}  {'online s/l':>11}  {'frame s/lat':>11}  {'final s/l':>11}"
+    head += f"  {'kmeans':>6}  {'rpt+km':>6}"
     head += f"  {'hamming final/km/rpt':>21}"
     print(head)
     for proto in ("alone", "in_turn"):
@@ -187,10 +199,27 @@ def print_result(result: dict) -> None:
             print(
                 f"  {proto + ' ' + r['recording']:<22} {r['n_primitives']:>2}/{r['exercises_watched']:<2}  "
                 f"{o['strict_many_to_one_accuracy']:.2f}/{o['many_to_one_accuracy']:.2f}    "
+                f"{r['per_frame']['strict_many_to_one_accuracy']:.2f}/{_latency(r)}    "
                 f"{f['strict_many_to_one_accuracy']:.2f}/{f['many_to_one_accuracy']:.2f}    "
                 f"{km['strict_many_to_one_accuracy']:.2f}    {rp['strict_many_to_one_accuracy']:.2f}  "
                 f"  {f['strict_hamming']:.2f}/{km['strict_hamming']:.2f}/{rp['strict_hamming']:.2f}"
             )
+
+
+def _latency(r: dict) -> str:
+    """The per-frame labels' median latency from a repetition's start, in seconds ("never": half or
+    more of the repetitions were never named right before they ended)."""
+    v = r["per_frame"]["repetition_latency"]["median_s"]
+    return "never" if v is None else f"{v:.2f}s"
+
+
+def _latencies(pf: dict) -> str:
+    def s(v):
+        return "never" if v is None else f"{v:.2f} s"
+
+    rep, bout = pf["repetition_latency"], pf["bout_latency"]
+    reached = "-" if rep["reached"] is None else f"{rep['reached']:.2f}"
+    return f"{s(rep['median_s'])} ({reached}) / {s(bout['median_s'])}"
 
 
 def markdown(doc: dict) -> str:
@@ -205,9 +234,15 @@ def markdown(doc: dict) -> str:
         "points) + majority k-means cluster per segment. Exercises: those of the recordings the learner "
         "watched (two primitives each, the half-cycles of a movement, would be one primitive per movement).",
         "",
-        "| case | k / exercises | online strict / lenient | final strict / lenient | k-means strict "
+        "Per-frame: the movement in progress as labelled at each frame (strict many-to-one accuracy); "
+        "latency: median from a repetition's start (a segment) until the label is the primitive the "
+        "segment is recognised as when it closes (reached: the fraction of repetitions where it is "
+        "before they end), and from an exercise bout's start until the label's exercise is right.",
+        "",
+        "| case | k / exercises | online strict / lenient | per-frame strict | per-frame latency "
+        "repetition (reached) / bout | final strict / lenient | k-means strict "
         "| rpt+km strict | Hamming final / online / k-means / rpt+km |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for proto in ("alone", "in_turn"):
         for r in first[proto]:
@@ -216,6 +251,7 @@ def markdown(doc: dict) -> str:
                 f"| {proto.replace('_', ' ')} {r['recording']} "
                 f"| {r['n_primitives']} / {r['exercises_watched']} "
                 f"| {o['strict_many_to_one_accuracy']:.2f} / {o['many_to_one_accuracy']:.2f} "
+                f"| {r['per_frame']['strict_many_to_one_accuracy']:.2f} | {_latencies(r['per_frame'])} "
                 f"| {f['strict_many_to_one_accuracy']:.2f} / {f['many_to_one_accuracy']:.2f} "
                 f"| {km['strict_many_to_one_accuracy']:.2f} | {rp['strict_many_to_one_accuracy']:.2f} "
                 f"| {f['strict_hamming']:.2f} / {o['strict_hamming']:.2f} / {km['strict_hamming']:.2f} / "
@@ -226,9 +262,10 @@ def markdown(doc: dict) -> str:
             "",
             "Spread over settings (strict many-to-one accuracy; mean and lowest over the recordings):",
             "",
-            "| setting | alone final | alone k-means | in turn online | in turn final | in turn k-means "
+            "| setting | alone final | alone k-means | in turn online | in turn per-frame "
+            "| in turn final | in turn k-means "
             "| in turn Hamming final / k-means / rpt+km | in turn primitives per exercise (max) |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
         ]
         for res in doc["results"]:
             s = res["summary"]
@@ -245,12 +282,21 @@ def markdown(doc: dict) -> str:
             lines.append(
                 f"| {name} "
                 f"| {mm('alone_final_' + acc)} | {mm('alone_kmeans_' + acc)} | {mm('in_turn_online_' + acc)} "
+                f"| {mm('in_turn_per_frame_' + acc)} "
                 f"| {mm('in_turn_final_' + acc)} | {mm('in_turn_kmeans_' + acc)} "
                 f"| {ham[0]:.2f} / {ham[1]:.2f} / {ham[2]:.2f} "
                 f"| {s['in_turn_primitives_per_exercise_mean']:.1f} "
                 f"({s['in_turn_primitives_per_exercise_max']:.1f}) |"
             )
     return "\n".join(lines) + "\n"
+
+
+def _rounded(d: dict) -> dict:
+    """``d`` with its floats to 4 places, nested records too (None and integers kept)."""
+    return {
+        k: _rounded(v) if isinstance(v, dict) else round(v, 4) if isinstance(v, float) else v
+        for k, v in d.items()
+    }
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -304,7 +350,8 @@ def main(argv: list[str] | None = None) -> None:
                 case.pop(key)
             for part in ("online", "final", "kmeans", "ruptures_kmeans"):
                 case[part] = {k: round(v, 4) for k, v in case[part].items()}
-        res["summary"] = {k: round(v, 4) for k, v in res["summary"].items()}
+            case["per_frame"] = _rounded(case["per_frame"])
+        res["summary"] = _rounded(res["summary"])
     doc = {"recordings": [r["name"] for r in recordings], "results": results}
     indent = 2 if len(results) == 1 else None  # a grid: one line, it is read by programs
     for path in (write_results(args.json, doc, indent), write_results(args.markdown, markdown(doc))):

@@ -149,7 +149,7 @@ def test_the_main_job_writes_its_run_folder(tmp_path, capsys):
         rep["n_primitives"] >= 1 and np.isfinite(rep["many_to_one_accuracy"]) and np.isfinite(rep["hamming"])
     )
     assert rep["prediction"]["mse"] > 0 and rep["realtime_factor"] > 1
-    assert (out / "assignments.csv").read_text().startswith("# format: hhmm-gym/assignments, version: 1\n")
+    assert (out / "assignments.csv").read_text().startswith("# format: hhmm-gym/assignments, version: 2\n")
     rows = read_csv(out / "assignments.csv")
     assert len(rows) == rep["frames"] and rows[0].keys() == {
         "frame",
@@ -157,10 +157,15 @@ def test_the_main_job_writes_its_run_folder(tmp_path, capsys):
         "time_s",
         "segment",
         "primitive",
+        "frame_primitive",
         "label",
     }
+    # the per-frame labels name primitives the library has, from the first one's forming on
+    per_frame = [int(r["frame_primitive"]) for r in rows]
+    assert max(per_frame) < rep["n_primitives"] and per_frame[-1] >= 0 and per_frame[0] == -1
     text = capsys.readouterr().out
-    assert "primitives:" in text and "many-to-one accuracy" in text
+    assert "primitives:" in text and "many-to-one accuracy" in text and "per-frame online labels" in text
+    assert 0 <= rep["per_frame"]["strict_many_to_one_accuracy"] <= 1
 
 
 def test_the_main_job_resumes_from_its_checkpoint(tmp_path):

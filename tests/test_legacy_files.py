@@ -78,22 +78,23 @@ def test_a_version_2_learner_file_loads_and_goes_on_as_the_code_that_wrote_it_di
     then = json.loads((LEGACY / "learner_gmm-hmm_v2_goes_on.json").read_text())
     assert learner.library.n_primitives == then["n_primitives"]
     assert len(learner.segments) == then["n_segments"]
-    np.testing.assert_array_equal(
-        [learner.library.score(f).tolist() for f in list(learner.history)[-4:]], then["scores"]
+    # to rounding: the same arithmetic on another CPU (its BLAS kernels) differs in the last bits
+    np.testing.assert_allclose(
+        [learner.library.score(f).tolist() for f in list(learner.history)[-4:]], then["scores"], rtol=1e-12
     )
-    np.testing.assert_array_equal(np.asarray(learner.upper.transmat_), then["upper_transmat"])
+    np.testing.assert_allclose(np.asarray(learner.upper.transmat_), then["upper_transmat"], rtol=1e-9)
 
 
-def test_todays_learner_files_are_version_3_and_a_newer_version_is_refused(tmp_path: Path) -> None:
+def test_todays_learner_files_are_version_4_and_a_newer_version_is_refused(tmp_path: Path) -> None:
     learner = IncrementalHHMMLearner.load(LEGACY / "learner_gmm-hmm_v2.npz")
     path = learner.save(tmp_path / "learner.npz")
-    assert FORMAT_VERSION == 3
-    assert json.loads(np.load(path)["__meta__"].tobytes())["version"] == 3
+    assert FORMAT_VERSION == 4
+    assert json.loads(np.load(path)["__meta__"].tobytes())["version"] == 4
     assert IncrementalHHMMLearner.load(path).library.n_primitives == learner.library.n_primitives
-    obj = load_state(path, "hhmm-gym-learner", 3)
-    save_state(obj, tmp_path / "v4.npz", "hhmm-gym-learner", 4)
-    with pytest.raises(FormatError, match=r"format version 4.*reads versions \[2, 3\]"):
-        IncrementalHHMMLearner.load(tmp_path / "v4.npz")
+    obj = load_state(path, "hhmm-gym-learner", 4)
+    save_state(obj, tmp_path / "v5.npz", "hhmm-gym-learner", 5)
+    with pytest.raises(FormatError, match=r"format version 5.*reads versions \[2, 3, 4\]"):
+        IncrementalHHMMLearner.load(tmp_path / "v5.npz")
 
 
 def test_the_primitive_model_is_chosen_through_the_registry() -> None:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hhmm_gym.evaluation.recognition import paint_frames, recognise_watched
+from hhmm_gym.evaluation.recognition import paint_frames, per_frame_report, recognise_watched
 from hhmm_gym.figures import plt
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.metrics import hamming, many_to_one_accuracy, strict_scores
@@ -113,6 +113,7 @@ def learn_report(
         rep["many_to_one_accuracy"] = many_to_one_accuracy(prim[keep], labels[keep])
         rep["hamming"] = hamming(prim[keep], labels[keep])
         rep["online"] = strict_scores(prim, labels)
+        rep["per_frame"] = per_frame_report(learner, labels)
         rep["final"] = strict_scores(_final_labels(learner, learner.n_frames), labels)
         rep["kmeans"] = {"k": k, **strict_scores(km, labels)}
     return rep
@@ -170,6 +171,19 @@ def print_report(rep: dict) -> None:
             f"{fi['strict_hamming']:.3f}; k-means (k={kms['k']}) {kms['strict_many_to_one_accuracy']:.3f}, "
             f"{kms['strict_hamming']:.3f}"
         )
+        pf = rep["per_frame"]
+        rl, bl = pf["repetition_latency"], pf["bout_latency"]
+
+        def secs(v):
+            return "never (half or more not reached)" if v is None else f"{v:.2f} s"
+
+        print(
+            "per-frame online labels (the movement in progress, labelled at each frame): strict "
+            f"{pf['strict_many_to_one_accuracy']:.3f}; latency from a repetition's start until it names "
+            f"the primitive the segment is recognised as, median {secs(rl['median_s'])} "
+            f"(reached in {rl['reached'] or 0:.0%} of {rl['n']}), from an exercise's start "
+            f"{secs(bl['median_s'])}"
+        )
     if rep["realtime_factor"]:
         print(
             f"{rep['frames_this_run']} frames in {rep['wall_seconds']:.1f} s: "
@@ -204,13 +218,14 @@ def write_report_files(
     with open(out / "assignments.csv", "w", newline="") as f:
         f.write(csv_header("assignments.csv"))
         w = csv.writer(f)
-        w.writerow(["frame", "source_frame", "time_s", "segment", "primitive", "label"])
+        w.writerow(["frame", "source_frame", "time_s", "segment", "primitive", "frame_primitive", "label"])
+        per_frame = learner.online.labels
         for t in range(
             learner.n_frames
         ):  # frame: as the learner counted; source_frame, time_s: in the recording
             src = fr["source_frame"][t]
             lab = motion.label_names[labels[t]] if labels is not None and labels[t] >= 0 else ""
-            w.writerow([t, src, f"{src / rate:.4f}", fr["segment"][t], fr["primitive"][t], lab])
+            w.writerow([t, src, f"{src / rate:.4f}", fr["segment"][t], fr["primitive"][t], per_frame[t], lab])
     if labels is not None and (labels >= 0).any():
         feats = pose_features(motion)
         segs = [Segment(s["start"], s["end"], None, s["idle"]) for s in learner.segments]

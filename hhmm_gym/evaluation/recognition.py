@@ -11,6 +11,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..metrics import latencies, majority_map, strict_scores
+
 
 def _field(s, key: str, default=None):
     return s.get(key, default) if isinstance(s, dict) else getattr(s, key, default)
@@ -114,3 +116,47 @@ def online_and_final_labels(learner, features: np.ndarray, start: int = 0) -> tu
     online = paint_frames(segs, [s["primitive"] for s in segs], n, start)
     final = paint_frames(segs, recognise_segments(learner.library, segs, features, start), n, start)
     return online, final
+
+
+def label_runs(labels: np.ndarray) -> list[tuple[int, int, int]]:
+    """``(start, end, label)`` of each run of equal labels, runs of negative labels left out."""
+    labels = np.asarray(labels)
+    cuts = np.flatnonzero(np.diff(labels)) + 1
+    edges = np.concatenate([[0], cuts, [len(labels)]]).astype(int)
+    return [(a, b, int(labels[a])) for a, b in zip(edges[:-1], edges[1:], strict=True) if labels[a] >= 0]
+
+
+def per_frame_report(learner, true: np.ndarray, start: int = 0) -> dict:
+    """The learner's per-frame online labels of stream frames ``start .. start + len(true)``, scored.
+
+    Parameters
+    ----------
+    learner : IncrementalHHMMLearner
+    true : ndarray of int, shape (n,)
+        The true exercise of each frame (-1: unlabelled).
+    start : int
+
+    Returns
+    -------
+    dict
+        :func:`~hhmm_gym.metrics.strict_scores` of the labels; ``repetition_latency``: from each
+        segment's start until the label is the primitive the segment was recognised as when it
+        closed (the revised label; segments not recognised then are left out); ``bout_latency``:
+        from the start of each run of one true exercise until the label's exercise (its majority
+        exercise over these frames) is that one (:func:`~hhmm_gym.metrics.latencies`).
+    """
+    n = len(true)
+    per = learner.online.labels[start : start + n]
+    if len(per) < n:
+        raise ValueError(f"the learner labelled {len(per)} frames from frame {start}, not {n}")
+    rate = learner.config.rate
+    spans = [
+        (max(s["start"] - start, 0), min(s["end"] - start, n), s["primitive"])
+        for s in learner.segments
+        if s["primitive"] is not None and s["end"] > start and s["start"] < start + n
+    ]
+    return {
+        **strict_scores(per, true),
+        "repetition_latency": latencies(per, spans, rate),
+        "bout_latency": latencies(majority_map(per, true), label_runs(true), rate),
+    }

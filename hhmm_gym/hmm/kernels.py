@@ -433,6 +433,111 @@ def best_window_match(
     return best_p, best_k, best_d
 
 
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def diag_slot_density(
+    z: np.ndarray, means: np.ndarray, prec: np.ndarray, norm: np.ndarray, slots: np.ndarray, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """One frame's diagonal-Gaussian log-density under S states, written to ``out[slots[s]]``.
+
+    Parameters
+    ----------
+    z : ndarray, shape (D,)
+    means, prec : ndarray, shape (S, D)
+        Each state's mean and inverse variances.
+    norm : ndarray, shape (S,)
+        ``-0.5 (D log 2 pi + sum log var)``.
+    slots : ndarray of int64, shape (S, 2)
+        The (row, column) of ``out`` each state's density goes to.
+    out : ndarray, shape (M, N)
+    """
+    S, D = means.shape
+    for s in range(S):
+        q = 0.0
+        for d in range(D):
+            e = z[d] - means[s, d]
+            q += e * e * prec[s, d]
+        out[slots[s, 0], slots[s, 1]] = norm[s] - 0.5 * q
+
+
+@njit(cache=True, nogil=True)
+def network_step(
+    alpha: np.ndarray,
+    log_b: np.ndarray,
+    trans: np.ndarray,
+    leave: np.ndarray,
+    switch: np.ndarray,
+    start: np.ndarray,
+    n_states: np.ndarray,
+    restart: float,
+) -> int:  # pragma: no cover - compiled
+    """One forward step of M chains joined end to start, in place; the chain with the most probability.
+
+    The numpy reference is :meth:`hhmm_gym.primitives.online._Network.step_numpy` (same arguments).
+
+    Parameters
+    ----------
+    alpha : ndarray, shape (M, N)
+        Filtered probabilities (summing to 1), replaced by those after the frame.
+    log_b : ndarray, shape (M, N)
+        The frame's log-density under each state (padding: -inf).
+    trans : ndarray, shape (M, N, N)
+        Within-chain transitions, rows scaled by ``1 - leave``.
+    leave : ndarray, shape (M, N)
+        Probability of leaving the chain from each state.
+    switch : ndarray, shape (M, M)
+        Where a chain hands over to.
+    start : ndarray, shape (M, N)
+        Each chain's start distribution.
+    n_states : ndarray of int64, shape (M,)
+    restart : float
+        Probability per frame of starting a chain afresh (spread evenly over the chains).
+    """
+    M = alpha.shape[0]
+    pred = np.zeros(alpha.shape)
+    out = np.zeros(M)
+    for k in range(M):
+        n = n_states[k]
+        for i in range(n):
+            a = alpha[k, i]
+            if a == 0.0:
+                continue
+            out[k] += a * leave[k, i]
+            for j in range(n):
+                t = trans[k, i, j]
+                if t != 0.0:
+                    pred[k, j] += a * t
+    top = NEG_INF
+    for k in range(M):
+        for j in range(n_states[k]):
+            if log_b[k, j] > top:
+                top = log_b[k, j]
+    total = 0.0
+    for k in range(M):
+        into = 0.0
+        for i in range(M):
+            into += out[i] * switch[i, k]
+        for j in range(n_states[k]):
+            p = (1.0 - restart) * (pred[k, j] + into * start[k, j]) + (restart / M) * start[k, j]
+            v = p * math.exp(log_b[k, j] - top)
+            alpha[k, j] = v
+            total += v
+    if not total > 0.0:  # nothing explains the frame: start afresh on it
+        for k in range(M):
+            for j in range(n_states[k]):
+                v = start[k, j] * math.exp(log_b[k, j] - top)
+                alpha[k, j] = v
+                total += v
+    best, best_mass = 0, -1.0
+    for k in range(M):
+        mass = 0.0
+        for j in range(n_states[k]):
+            alpha[k, j] /= total
+            mass += alpha[k, j]
+        if mass > best_mass:
+            best, best_mass = k, mass
+    return best
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel above, on tiny inputs."""
     X = np.linspace(0.0, 1.0, 24).reshape(6, 4)
@@ -450,3 +555,9 @@ def warm_up() -> None:
     xi_sum(la, lb, lo, lA, ll, lengths)
     viterbi(lo[0], lpi, lA)
     best_window_match(X[:2], X, offsets)
+    log_b = np.zeros((2, 3))
+    slots = np.array([[0, 0], [0, 1], [1, 2]], dtype=np.int64)
+    diag_slot_density(X[0], means, covars, covars[:, 0], slots, log_b)
+    n_states = np.array([3, 3], dtype=np.int64)
+    start, A = np.exp(np.stack([lpi, lpi])), np.exp(np.stack([lA, lA]))
+    network_step(start / 2, log_b, A, start * 0.1, np.full((2, 2), 0.5), start, n_states, 1e-3)

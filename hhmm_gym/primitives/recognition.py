@@ -90,13 +90,18 @@ class _Recognition:
     def _score(self, z: np.ndarray) -> np.ndarray:
         if self.n_primitives == 0:
             return np.zeros(0)
+        return self.model_bank().log_likelihood(z)
+
+    def model_bank(self) -> ModelBank | _Models:
+        """Every primitive's model, stacked for scoring (built again after the primitives change:
+        a new object is a changed library). The library must have primitives."""
         if self._bank is None:
             models = [self.nodes_[i].model for i in self.primitives]
             if all(isinstance(m, GaussianHMM) for m in models):
                 self._bank = ModelBank(models)
             else:  # mixture and factorial primitives: one recursion per model
                 self._bank = _Models(models)
-        return self._bank.log_likelihood(z)
+        return self._bank
 
     def recognise(self, frames: np.ndarray) -> Recognition:
         """Recognise without learning.

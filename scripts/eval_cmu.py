@@ -30,7 +30,7 @@ the spread over settings; the JSON keeps every one (the primitives and
 confusions of the first only).
 
 Usage:
-    python scripts/eval_cmu.py [--data DIR] [--json PATH] [--grid library.tightness=0.8,0.9]
+    python scripts/eval_cmu.py [--data DIR] [--json PATH] [--grid library.tightness=0.8,0.9] [--plots DIR]
 """
 
 from __future__ import annotations
@@ -54,8 +54,10 @@ from agents.commands.sweep import (
     parse_setting,
     stream_recording,
 )
+from hhmm_gym.evaluation.label_plot import plot_label_strips
 from hhmm_gym.evaluation.recognition import per_frame_report
 from hhmm_gym.learner import IncrementalHHMMLearner
+from hhmm_gym.primitives.online import OnlineRecognizer
 from hhmm_gym.metrics import label_changes, strict_scores
 from hhmm_gym.motion.amc import default_data_dir
 from hhmm_gym.runs import write_results
@@ -108,19 +110,38 @@ def primitives(lr: IncrementalHHMMLearner) -> list[dict]:
     ]
 
 
+def filtered(lr: IncrementalHHMMLearner, F: np.ndarray) -> np.ndarray:
+    """Per-frame labels of frames ``F`` by a fresh filter over the final library (what the per-frame
+    labels would be if every primitive had existed from the start), shape (T,)."""
+    rec = OnlineRecognizer(lr.config.online_restart)
+    return np.array([rec.step(lr.library, x) for x in F], dtype=np.int64)
+
+
 def exercises(recordings: list[dict]) -> list[str]:
     """The exercises (label names with frames) of the recordings, sorted."""
     return sorted({r["label_names"][i] for r in recordings for i in np.unique(r["labels"]) if i >= 0})
 
 
-def case(lr: IncrementalHHMMLearner, rec: dict, start: int, seed: int, watched: list[dict]) -> dict:
+def case(
+    lr: IncrementalHHMMLearner,
+    rec: dict,
+    start: int,
+    seed: int,
+    watched: list[dict],
+    plot: Path | None = None,
+) -> dict:
     """Scores of the frames of ``rec`` (streamed from frame ``start``) after the learner was flushed.
 
     ``watched``: every recording the learner streamed (``rec`` among them), whose exercises the
     primitive count is set against (one movement, two half-cycles: at most 2 primitives each).
+    ``plot``: a PNG of the recording's labels (segment online, per-frame, final) to write.
     """
     F, true = rec["features"], rec["labels"]
     online, final = frame_labels(lr, start, len(F), F)
+    if plot is not None:
+        per_frame = lr.online.labels[start : start + len(F)]
+        strips = {"segments, online": online, "per-frame, online": per_frame, "final library": final}
+        plot_label_strips(strips, true, rec["label_names"], lr.config.rate, plot, title=plot.stem)
     k = lr.library.n_primitives
     seen = exercises(watched)
     return {
@@ -131,6 +152,7 @@ def case(lr: IncrementalHHMMLearner, rec: dict, start: int, seed: int, watched: 
         "primitives": primitives(lr),
         "online": strict_scores(online, true),
         "per_frame": per_frame_report(lr, true, start),
+        "per_frame_final_library": strict_scores(filtered(lr, F), true),
         "final": strict_scores(final, true),
         **baselines(F, true, k, seed),
         "online_confusion": confusion(online, true, rec["label_names"], lr),
@@ -138,8 +160,8 @@ def case(lr: IncrementalHHMMLearner, rec: dict, start: int, seed: int, watched: 
     }
 
 
-def evaluate(recordings: list[dict], settings: dict, seed: int = 0) -> dict:
-    """Both protocols for one setting."""
+def evaluate(recordings: list[dict], settings: dict, seed: int = 0, plots: Path | None = None) -> dict:
+    """Both protocols for one setting (``plots``: a folder for each case's label strips)."""
     cfg = learner_config(settings)
     nested: dict[str, dict] = {}
     for key, value in settings.items():  # {"library": {"tightness": 0.9}}: snake_case keys throughout
@@ -151,14 +173,16 @@ def evaluate(recordings: list[dict], settings: dict, seed: int = 0) -> dict:
         lr = IncrementalHHMMLearner(cfg)
         stream_recording(lr, rec)
         lr.flush()
-        out["alone"].append(case(lr, rec, 0, seed, [rec]))
+        plot = None if plots is None else plots / f"labels_alone_{rec['name']}.png"
+        out["alone"].append(case(lr, rec, 0, seed, [rec], plot))
     for i, rec in enumerate(recordings):
         lr = IncrementalHHMMLearner(cfg)
         for other in recordings[:i] + recordings[i + 1 :]:
             stream_recording(lr, other)
         start = stream_recording(lr, rec)
         lr.flush()
-        c = case(lr, rec, start, seed, recordings)
+        plot = None if plots is None else plots / f"labels_in_turn_{rec['name']}.png"
+        c = case(lr, rec, start, seed, recordings, plot)
         c["streamed_before"] = [r["name"] for r in recordings if r is not rec]
         out["in_turn"].append(c)
     out["seconds"] = time.perf_counter() - t0
@@ -316,6 +340,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=0, help="k-means seed (the learner is deterministic)")
     ap.add_argument("--max-seconds", type=float, help="use only the first seconds of each recording")
     ap.add_argument("--markdown", type=Path, help="write the tables as Markdown here too")
+    ap.add_argument(
+        "--plots",
+        type=Path,
+        help="write each case's frame labels (true, segments online, per-frame online, final) as PNG "
+        "strips to this folder (the first setting's)",
+    )
     args = ap.parse_args(argv)
     try:
         recordings = load_recordings(args.data or default_data_dir(), args.max_seconds)
@@ -330,8 +360,8 @@ def main(argv: list[str] | None = None) -> None:
     grid = dict(parse_setting(spec, random=False) for spec in args.grid)
     points = [dict(zip(grid, combo, strict=True)) for combo in itertools.product(*grid.values())] or [{}]
     results = []
-    for pt in tqdm(points, desc="settings", disable=len(points) == 1):
-        res = evaluate(recordings, {**fixed, **pt}, args.seed)
+    for i, pt in enumerate(tqdm(points, desc="settings", disable=len(points) == 1)):
+        res = evaluate(recordings, {**fixed, **pt}, args.seed, args.plots if i == 0 else None)
         res["summary"] = summary(res)
         results.append(res)
         print_result(res)
@@ -351,6 +381,7 @@ def main(argv: list[str] | None = None) -> None:
             for part in ("online", "final", "kmeans", "ruptures_kmeans"):
                 case[part] = {k: round(v, 4) for k, v in case[part].items()}
             case["per_frame"] = _rounded(case["per_frame"])
+            case["per_frame_final_library"] = _rounded(case["per_frame_final_library"])
         res["summary"] = _rounded(res["summary"])
     doc = {"recordings": [r["name"] for r in recordings], "results": results}
     indent = 2 if len(results) == 1 else None  # a grid: one line, it is read by programs

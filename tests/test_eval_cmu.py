@@ -43,8 +43,10 @@ def test_both_protocols_with_baselines(two, tmp_path):
     md = tmp_path / "eval.md"
     eval_cmu.main(
         ["--data", str(two), "--max-seconds", "25", "--json", str(out), "--markdown", str(md)]
-        + ["--grid", "library.tightness=0.8,0.9"]
+        + ["--grid", "library.tightness=0.8,0.9", "--plots", str(tmp_path / "plots")]
     )
+    pngs = sorted(p.name for p in (tmp_path / "plots").glob("*.png"))  # the first setting's cases
+    assert pngs == [f"labels_{proto}_{n}.png" for proto in ("alone", "in_turn") for n in ("13_29", "14_14")]
     doc = json.loads(out.read_text())
     assert len(doc["results"]) == 2
     rows = [line for line in md.read_text().splitlines() if line.startswith("| ")]
@@ -61,6 +63,11 @@ def test_both_protocols_with_baselines(two, tmp_path):
             assert 0 <= s["strict_many_to_one_accuracy"] <= s["many_to_one_accuracy"] <= 1
             assert s["strict_hamming"] >= s["hamming"] - 1e-12
         assert case["kmeans"]["unknown_fraction"] == 0  # baselines label every frame
+        pf = case["per_frame"]  # the movement in progress, labelled at each frame
+        assert 0 <= pf["strict_many_to_one_accuracy"] <= pf["many_to_one_accuracy"] <= 1
+        for lat in (pf["repetition_latency"], pf["bout_latency"]):
+            assert lat["n"] > 0 and 0 <= lat["reached"] <= 1
+            assert lat["median_s"] is None or lat["median_s"] >= 0
         assert case["n_primitives"] == len(case["primitives"])
         assert case["primitives_per_exercise"] == case["n_primitives"] / case["exercises_watched"]
         # the confusion rows are fractions of each exercise's frames

@@ -183,3 +183,37 @@ def test_the_report_scores_the_learners_own_labels():
     assert rep["bout_latency"]["n"] == len(label_runs(true))
     with pytest.raises(ValueError, match="labelled 200 frames"):
         per_frame_report(learner, true, start=1000)
+
+
+@pytest.mark.parametrize("name", ["numpy", "numba"])
+def test_a_frame_only_an_unreachable_state_explains_moves_the_filter_there(name):
+    # primitive 0 holds the probability; only primitive 1's second state explains the frame, by
+    # more than exp can tell apart from zero (what sharp real-motion emissions give: a crash before)
+    from hhmm_gym.primitives.online import _Network
+
+    alpha = np.array([[0.0, 1.0], [0.0, 0.0]])
+    log_b = np.array([[-2000.0, -2000.0], [-2000.0, 0.0]])
+    trans = np.array([[[0.9, 0.1], [0.0, 0.8]], [[0.9, 0.1], [0.0, 0.8]]])
+    leave = np.array([[0.0, 0.2], [0.0, 0.2]])
+    start = np.array([[1.0, 0.0], [1.0, 0.0]])
+    args = (log_b, trans, leave, np.full((2, 2), 0.5), start, np.array([2, 2], dtype=np.int64), 1e-3)
+    if name == "numpy":
+        label = _Network.step_numpy(alpha, *args)
+    else:
+        from hhmm_gym.hmm.kernels import network_step
+
+        label = network_step(alpha, *args)
+    assert label == 1
+    np.testing.assert_allclose(alpha, [[0.0, 0.0], [0.0, 1.0]])
+
+
+def test_a_long_markov_stream_is_labelled_frame_for_frame():
+    # the stream on which such a frame first came up (frame 4339 of 120 Markov primitives)
+    motion = load_source("synthetic", "markov", seed=0, n_primitives=120)
+    learner = IncrementalHHMMLearner()
+    for x in pose_features(motion).values:
+        learner.observe(x)
+    labels = learner.online.labels
+    assert len(labels) == learner.n_frames and np.isfinite(learner.online._alpha).all()
+    assert learner.online._alpha.sum() == pytest.approx(1.0)
+    assert (labels[-1000:] >= 0).all()

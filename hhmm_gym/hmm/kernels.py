@@ -521,10 +521,16 @@ def network_step(
             v = p * math.exp(log_b[k, j] - top)
             alpha[k, j] = v
             total += v
-    if not total > 0.0:  # nothing explains the frame: start afresh on it
+    if not total > 0.0:  # nothing reachable explains the frame: start afresh on it
         for k in range(M):
             for j in range(n_states[k]):
                 v = start[k, j] * math.exp(log_b[k, j] - top)
+                alpha[k, j] = v
+                total += v
+    if not total > 0.0:  # no first state explains it either: the states that do, wherever they are
+        for k in range(M):
+            for j in range(n_states[k]):
+                v = math.exp(log_b[k, j] - top)  # 1 at the best state
                 alpha[k, j] = v
                 total += v
     best, best_mass = 0, -1.0

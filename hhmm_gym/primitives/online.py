@@ -276,8 +276,11 @@ class _Network:
         b = np.exp(log_b - log_b.max())
         new = pred * b
         total = new.sum()
-        if not total > 0:  # nothing explains the frame: start afresh on it
+        if not total > 0:  # nothing reachable explains the frame: start afresh on it
             new = start * b
+            total = new.sum()
+        if not total > 0:  # no first state explains it either: the states that do, wherever they are
+            new = b
             total = new.sum()
         alpha[:] = new / total
         return int(np.argmax(alpha.sum(1)))

@@ -57,9 +57,9 @@ from agents.commands.sweep import (
 from hhmm_gym.evaluation.label_plot import plot_label_strips
 from hhmm_gym.evaluation.recognition import per_frame_report
 from hhmm_gym.learner import IncrementalHHMMLearner
-from hhmm_gym.primitives.online import OnlineRecognizer
 from hhmm_gym.metrics import label_changes, strict_scores
 from hhmm_gym.motion.amc import default_data_dir
+from hhmm_gym.primitives.online import OnlineRecognizer
 from hhmm_gym.runs import write_results
 
 

@@ -36,9 +36,13 @@ Usage:
 from __future__ import annotations
 
 import argparse
+import copy
 import itertools
+import multiprocessing
+import os
 import time
 from collections import Counter
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -160,6 +164,33 @@ def case(
     }
 
 
+class _Prefixes:
+    """Learners that streamed recordings in a given order from an empty one, each order streamed once.
+
+    The protocols share beginnings: a recording alone is how the in-turn runs that start with it
+    begin, so the learner (deterministic) is copied where it left off rather than streamed again.
+    """
+
+    def __init__(self, recordings: list[dict], cfg) -> None:
+        self.recordings, self.cfg = recordings, cfg
+        self.kept: dict[tuple[int, ...], tuple[IncrementalHHMMLearner, int]] = {}
+
+    def learner(self, order: list[int]) -> tuple[IncrementalHHMMLearner, int]:
+        """A learner that streamed ``recordings[order]`` (not flushed; the caller's own) and the frame
+        the last one started at."""
+        n = max((k for k in range(len(order)) if tuple(order[:k]) in self.kept), default=0)
+        lr, start = (
+            (copy.deepcopy(self.kept[tuple(order[:n])][0]), self.kept[tuple(order[:n])][1])
+            if n
+            else (IncrementalHHMMLearner(self.cfg), 0)
+        )
+        for k in range(n, len(order)):
+            start = stream_recording(lr, self.recordings[order[k]])
+            if k + 1 < len(order) or len(order) == 1:  # a beginning another order may share
+                self.kept[tuple(order[: k + 1])] = (copy.deepcopy(lr), start)
+        return lr, start
+
+
 def evaluate(recordings: list[dict], settings: dict, seed: int = 0, plots: Path | None = None) -> dict:
     """Both protocols for one setting (``plots``: a folder for each case's label strips)."""
     cfg = learner_config(settings)
@@ -169,24 +200,68 @@ def evaluate(recordings: list[dict], settings: dict, seed: int = 0, plots: Path 
         nested.setdefault(section, {})[name] = value
     out: dict = {"settings": nested, "alone": [], "in_turn": []}
     t0 = time.perf_counter()
-    for rec in recordings:
-        lr = IncrementalHHMMLearner(cfg)
-        stream_recording(lr, rec)
+    streamed = _Prefixes(recordings, cfg)
+    for i, rec in enumerate(recordings):
+        lr, _ = streamed.learner([i])
         lr.flush()
         plot = None if plots is None else plots / f"labels_alone_{rec['name']}.png"
         out["alone"].append(case(lr, rec, 0, seed, [rec], plot))
     for i, rec in enumerate(recordings):
-        lr = IncrementalHHMMLearner(cfg)
-        for other in recordings[:i] + recordings[i + 1 :]:
-            stream_recording(lr, other)
-        start = stream_recording(lr, rec)
+        others = [j for j in range(len(recordings)) if j != i]
+        lr, start = streamed.learner(others + [i])
         lr.flush()
         plot = None if plots is None else plots / f"labels_in_turn_{rec['name']}.png"
         c = case(lr, rec, start, seed, recordings, plot)
-        c["streamed_before"] = [r["name"] for r in recordings if r is not rec]
+        c["streamed_before"] = [recordings[j]["name"] for j in others]
         out["in_turn"].append(c)
     out["seconds"] = time.perf_counter() - t0
     return out
+
+
+_RECORDINGS: list[dict] = []  # a worker's copy of the recordings (run_points)
+
+
+def _worker(recordings: list[dict]) -> None:
+    """A worker process: the recordings, and one thread for numpy's and scikit-learn's loops (the
+    workers are the parallelism)."""
+    from threadpoolctl import threadpool_limits
+
+    _RECORDINGS[:] = recordings
+    threadpool_limits(1)
+
+
+def _point(settings: dict, seed: int, plots: Path | None) -> dict:
+    res = evaluate(_RECORDINGS, settings, seed, plots)
+    res["summary"] = summary(res)
+    return res
+
+
+def run_points(
+    recordings: list[dict], points: list[dict], seed: int = 0, plots: Path | None = None, jobs: int = 1
+) -> list[dict]:
+    """:func:`evaluate` (with its :func:`summary`) for every setting, in order, on ``jobs`` processes.
+
+    Each setting is run whole in one process, so the results are those of running them one after
+    another; ``plots`` are drawn for the first setting.
+    """
+    bar = tqdm(total=len(points), desc="settings", disable=len(points) == 1)
+    if jobs <= 1:
+        _RECORDINGS[:] = recordings
+        out = []
+        for i, pt in enumerate(points):
+            out.append(_point(pt, seed, plots if i == 0 else None))
+            bar.update()
+        bar.close()
+        return out
+    ctx = multiprocessing.get_context("spawn")  # not fork: numba's and BLAS's threads
+    results: list[dict | None] = [None] * len(points)
+    with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker, initargs=(recordings,)) as pool:
+        futures = {pool.submit(_point, pt, seed, plots if i == 0 else None): i for i, pt in enumerate(points)}
+        for fut in as_completed(futures):
+            results[futures[fut]] = fut.result()
+            bar.update()
+    bar.close()
+    return results
 
 
 def summary(result: dict) -> dict:
@@ -338,6 +413,13 @@ def main(argv: list[str] | None = None) -> None:
         help="settings tried in turn (repeatable)",
     )
     ap.add_argument("--seed", type=int, default=0, help="k-means seed (the learner is deterministic)")
+    ap.add_argument(
+        "--jobs",
+        type=int,
+        default=0,
+        help="settings run at once, each in a process of its own (default: one per CPU core; the "
+        "results are those of one at a time)",
+    )
     ap.add_argument("--max-seconds", type=float, help="use only the first seconds of each recording")
     ap.add_argument("--markdown", type=Path, help="write the tables as Markdown here too")
     ap.add_argument(
@@ -359,11 +441,9 @@ def main(argv: list[str] | None = None) -> None:
         fixed[name] = vals[0]
     grid = dict(parse_setting(spec, random=False) for spec in args.grid)
     points = [dict(zip(grid, combo, strict=True)) for combo in itertools.product(*grid.values())] or [{}]
-    results = []
-    for i, pt in enumerate(tqdm(points, desc="settings", disable=len(points) == 1)):
-        res = evaluate(recordings, {**fixed, **pt}, args.seed, args.plots if i == 0 else None)
-        res["summary"] = summary(res)
-        results.append(res)
+    jobs = min(args.jobs or os.cpu_count() or 1, len(points))
+    results = run_points(recordings, [{**fixed, **pt} for pt in points], args.seed, args.plots, jobs)
+    for res in results:
         print_result(res)
     if len(results) > 1:
         print("\nspread over settings (alone final strict min / in-turn online, final strict min):")

@@ -95,3 +95,24 @@ def test_strict_scores_and_baselines_on_known_labels():
 def test_a_missing_folder_is_a_clear_error(tmp_path):
     with pytest.raises(SystemExit, match="no AMC files"):
         eval_cmu.main(["--data", str(tmp_path)])
+
+
+def test_settings_on_two_processes_and_shared_beginnings_give_what_one_at_a_time_gives(two):
+    recs = eval_cmu.load_recordings(two, 15)
+    points = [{"library.tightness": 0.8}, {"library.tightness": 0.9}]
+    serial = eval_cmu.run_points(recs, points, jobs=1)
+    parallel = eval_cmu.run_points(recs, points, jobs=2)
+    for a, b in zip(serial, parallel, strict=True):
+        a.pop("seconds"), b.pop("seconds")
+    assert serial == parallel
+    # the in-turn case that began where the other recording's alone run left off: as if streamed afresh
+    cfg = eval_cmu.learner_config(points[0])
+    lr = eval_cmu.IncrementalHHMMLearner(cfg)
+    eval_cmu.stream_recording(lr, recs[0])
+    start = eval_cmu.stream_recording(lr, recs[1])
+    lr.flush()
+    fresh = eval_cmu.case(lr, recs[1], start, 0, recs)
+    shared = serial[0]["in_turn"][1]
+    assert shared["streamed_before"] == [recs[0]["name"]]
+    for part in ("online", "per_frame", "final", "n_primitives"):
+        assert shared[part] == fresh[part]

@@ -38,18 +38,15 @@ from __future__ import annotations
 import argparse
 import copy
 import itertools
-import multiprocessing
-import os
 import time
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
 import ruptures as rpt
 from sklearn.cluster import KMeans
-from tqdm import tqdm
 
+from agents.commands.processes import SHARED, default_jobs, run_in_processes
 from agents.commands.sweep import (
     SweepError,
     frame_labels,
@@ -218,20 +215,10 @@ def evaluate(recordings: list[dict], settings: dict, seed: int = 0, plots: Path 
     return out
 
 
-_RECORDINGS: list[dict] = []  # a worker's copy of the recordings (run_points)
-
-
-def _worker(recordings: list[dict]) -> None:
-    """A worker process: the recordings, and one thread for numpy's and scikit-learn's loops (the
-    workers are the parallelism)."""
-    from threadpoolctl import threadpool_limits
-
-    _RECORDINGS[:] = recordings
-    threadpool_limits(1)
-
-
-def _point(settings: dict, seed: int, plots: Path | None) -> dict:
-    res = evaluate(_RECORDINGS, settings, seed, plots)
+def _point(item: tuple[dict, int, Path | None]) -> dict:
+    """One setting in a worker (:func:`~agents.commands.processes.run_in_processes`)."""
+    settings, seed, plots = item
+    res = evaluate(SHARED["recordings"], settings, seed, plots)
     res["summary"] = summary(res)
     return res
 
@@ -244,24 +231,8 @@ def run_points(
     Each setting is run whole in one process, so the results are those of running them one after
     another; ``plots`` are drawn for the first setting.
     """
-    bar = tqdm(total=len(points), desc="settings", disable=len(points) == 1)
-    if jobs <= 1:
-        _RECORDINGS[:] = recordings
-        out = []
-        for i, pt in enumerate(points):
-            out.append(_point(pt, seed, plots if i == 0 else None))
-            bar.update()
-        bar.close()
-        return out
-    ctx = multiprocessing.get_context("spawn")  # not fork: numba's and BLAS's threads
-    results: list[dict | None] = [None] * len(points)
-    with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker, initargs=(recordings,)) as pool:
-        futures = {pool.submit(_point, pt, seed, plots if i == 0 else None): i for i, pt in enumerate(points)}
-        for fut in as_completed(futures):
-            results[futures[fut]] = fut.result()
-            bar.update()
-    bar.close()
-    return results
+    items = [(pt, seed, plots if i == 0 else None) for i, pt in enumerate(points)]
+    return run_in_processes(_point, items, {"recordings": recordings}, jobs, desc="settings")
 
 
 def summary(result: dict) -> dict:
@@ -441,7 +412,7 @@ def main(argv: list[str] | None = None) -> None:
         fixed[name] = vals[0]
     grid = dict(parse_setting(spec, random=False) for spec in args.grid)
     points = [dict(zip(grid, combo, strict=True)) for combo in itertools.product(*grid.values())] or [{}]
-    jobs = min(args.jobs or os.cpu_count() or 1, len(points))
+    jobs = default_jobs(len(points), args.jobs)
     results = run_points(recordings, [{**fixed, **pt} for pt in points], args.seed, args.plots, jobs)
     for res in results:
         print_result(res)

@@ -52,8 +52,10 @@ def test_bad_values_are_refused_before_ray_starts(capsys: pytest.CaptureFixture,
 
 def test_missing_ray_says_how_to_install(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError
-    with pytest.raises(sweep.SweepError, match=r"pip install .*\[sweep\]"):
-        sweep.run_sweep([], {"library.min_exemplars": [3]}, False, 0, "alone", "hamming", tmp_path)
+    with pytest.raises(sweep.SweepError, match=r"--runner ray needs Ray Tune.*pip install .*\[sweep\]"):
+        sweep.run_sweep(
+            [], {"library.min_exemplars": [3]}, False, 0, "alone", "hamming", tmp_path, runner="ray"
+        )
 
 
 @needs_cmu
@@ -73,7 +75,7 @@ def test_scores_are_real(tmp_path) -> None:
 def test_tiny_grid_on_local_ray(tmp_path, capsys: pytest.CaptureFixture) -> None:
     out = tmp_path / "sweep"
     argv = ["sweep", "--set", "library.min_exemplars=3,6", "--max-seconds", "20", "--num-cpus", "2"]
-    assert main([*argv, "--out", str(out)]) == 0
+    assert main([*argv, "--runner", "ray", "--out", str(out)]) == 0
     assert (out / "results.csv").read_text().startswith("# format: hhmm-gym/sweep-results, version: 1\n")
     rows = read_csv(out / "results.csv")
     assert [int(r["library.min_exemplars"]) for r in rows] == [3, 6]
@@ -96,3 +98,10 @@ def test_tiny_grid_on_local_ray(tmp_path, capsys: pytest.CaptureFixture) -> None
         t["final_strict_many_to_one_accuracy"] for t in doc["trials"]
     )
     assert np.isfinite(best["learn_seconds"])
+    # the default runner, this machine's processes (no Ray): the same trials
+    local = tmp_path / "local"
+    assert main([*argv, "--out", str(local)]) == 0
+    trials = json.loads((local / "results.json").read_text())["trials"]
+    for a, b in zip(doc["trials"], trials, strict=True):
+        a.pop("learn_seconds"), b.pop("learn_seconds")
+        assert a == b

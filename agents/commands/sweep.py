@@ -1,4 +1,4 @@
-"""``hhmm-gym sweep``: grid or random search over learner settings on labelled recordings, with Ray Tune.
+"""``hhmm-gym sweep``: grid or random search over learner settings on labelled recordings.
 
 Above the usual 400 lines: the settings grammar, the trial, the Ray Tune driver and the command's
 outputs are one job, used only by ``hhmm-gym sweep`` and scripts/eval_cmu.py.
@@ -17,10 +17,11 @@ Scores (frames with no true label ignored): ``strict_many_to_one_accuracy``
 ``many_to_one_accuracy`` and ``hamming`` (unknown segments a class of their
 own), each as recognised online (when the segment arrived) and ``final_*``
 (every segment re-recognised by the final library), with ``n_primitives``.
-Ray runs the trials on a local instance by default (``ray.init()``: nothing
-to start by hand) or on an existing cluster (``--address``), whose workers
-need hhmm-gym installed. Ray is an optional extra:
-``pip install -e '.[sweep]'``.
+The trials run on this machine's processes by default (one setting per
+process, :mod:`agents.commands.processes`), or with Ray Tune (``--runner
+ray``) on a local instance (``ray.init()``: nothing to start by hand) or on
+an existing cluster (``--address``), whose workers need hhmm-gym installed.
+Ray is an optional extra: ``pip install -e '.[sweep]'``.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ from hhmm_gym.motion import load_amc, pose_features
 from hhmm_gym.runs import csv_header, dumps_json, new_run_dir, output_header
 
 from .options import command_settings
+from .processes import SHARED, default_jobs, run_in_processes
 from .settings import SettingError, learner_config, parse_setting
 
 if TYPE_CHECKING:
@@ -61,10 +63,11 @@ in-turn streams them one after another into one learner. Scores: strict many-to-
 accuracy (frames of unrecognised segments count as wrong), many-to-one accuracy and
 Hamming distance with unknown segments a class of their own, each online (as recognised
 when the segment arrived) and final_* (every segment re-recognised by the final library),
-and the number of primitives. Trials run on a local Ray instance (started and stopped by
-this command) or on an existing cluster (--address; its workers need hhmm-gym installed).
-Writes results.csv, results.json and sweep.png (the metric against each setting) to the
-run folder. Needs the optional extra: pip install -c constraints.txt -e '.[sweep]'.
+and the number of primitives. Trials run on this machine's processes (one setting each,
+--num-cpus of them), or with --runner ray on a local Ray instance (started and stopped by
+this command) or an existing cluster (--address; its workers need hhmm-gym installed; Ray
+is the optional extra: pip install -c constraints.txt -e '.[sweep]'). Writes results.csv,
+results.json and sweep.png (the metric against each setting) to the run folder.
 Example: hhmm-gym sweep --set library.min_exemplars=3,4,6 --set library.tightness=0.4,0.5
 """
 
@@ -206,6 +209,14 @@ def _trial(config: dict, recordings: list[dict], protocol: str) -> None:  # runs
     tune.report(evaluate(recordings, config, protocol))
 
 
+def _local_trial(item: tuple[dict, str]) -> dict:  # runs in a worker process (run_in_processes)
+    point, protocol = item
+    return evaluate(SHARED["recordings"], point, protocol)
+
+
+RUNNERS = ("processes", "ray")
+
+
 def run_sweep(
     recordings: list[dict],
     space: dict,
@@ -217,8 +228,9 @@ def run_sweep(
     address: str | None = None,
     num_cpus: int | None = None,
     seed: int = 0,
+    runner: str = "ray",
 ) -> list[dict]:
-    """Run the trials on Ray Tune and return one row per trial (settings and scores).
+    """Run the trials and return one row per trial (settings and scores).
 
     Parameters
     ----------
@@ -226,14 +238,12 @@ def run_sweep(
         Grid values (lists) or random ranges ((lo, hi) tuples) per ``section.field``.
     random : bool
         Random search (``samples`` draws, uniform in each range, or uniform over a list) instead of the grid.
+    runner : {"ray", "processes"}
+        Ray Tune (a local instance, or the cluster at ``address``), or this machine's processes
+        (``num_cpus`` of them; no Ray): the same rows.
     """
-    try:
-        import ray
-        from ray import tune
-    except ImportError:
-        raise SweepError(
-            "hhmm-gym sweep needs Ray Tune, an optional extra: pip install -c constraints.txt -e '.[sweep]'"
-        ) from None
+    if runner not in RUNNERS:
+        raise SweepError(f"runner must be one of {', '.join(RUNNERS)}, got {runner!r}")
     rng = np.random.default_rng(seed)
     if random:  # drawn here with the seeded generator, so a sweep is reproducible
         points = []
@@ -247,6 +257,20 @@ def run_sweep(
     for p in points:
         learner_config(p)  # refuse a bad value (a drawn one too) before Ray starts
     keys = list(space)
+    if runner == "processes":
+        jobs = default_jobs(len(points), num_cpus)
+        items = [(p, protocol) for p in points]
+        scores = run_in_processes(_local_trial, items, {"recordings": recordings}, jobs, desc="trials")
+        rows = [{**{k: p[k] for k in keys}, **s} for p, s in zip(points, scores, strict=True)]
+        return _ranked(rows, keys)
+    try:
+        import ray
+        from ray import tune
+    except ImportError:
+        raise SweepError(
+            "hhmm-gym sweep --runner ray needs Ray Tune, an optional extra: "
+            "pip install -c constraints.txt -e '.[sweep]'"
+        ) from None
     param_space = {"point": tune.grid_search(list(range(len(points))))}
 
     def trial(config: dict, recordings: list[dict]) -> None:
@@ -272,8 +296,12 @@ def run_sweep(
             raise SweepError(f"a trial failed: {res.error}")
         p = points[res.config["point"]]
         rows.append({**{k: p[k] for k in keys}, **{k: v for k, v in res.metrics.items() if k in _SCORE_KEYS}})
-    rows.sort(key=lambda r: [r[k] if r[k] is not None else -math.inf for k in keys])
-    return rows
+    return _ranked(rows, keys)
+
+
+def _ranked(rows: list[dict], keys: list[str]) -> list[dict]:
+    """The rows in the order of their settings."""
+    return sorted(rows, key=lambda r: [r[k] if r[k] is not None else -math.inf for k in keys])
 
 
 _SCORE_KEYS = {
@@ -379,7 +407,7 @@ def write_results(rows: list[dict], keys: list[str], metric: str, out: Path, met
 
 # ----------------------------------------------------------------------- CLI
 NAME = "sweep"
-HELP = "grid or random search over learner settings on labelled recordings (Ray Tune)"
+HELP = "grid or random search over learner settings on labelled recordings (local processes or Ray Tune)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -406,8 +434,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--max-seconds", type=float, default=None, help="use only the first seconds of each recording"
     )
-    p.add_argument("--address", default=None, help="an existing Ray cluster (default: a local instance)")
-    p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray instance (default: all)")
+    p.add_argument(
+        "--runner",
+        choices=RUNNERS,
+        default=None,
+        help="where the trials run: this machine's processes (the default, no Ray needed) or Ray Tune "
+        "(the default with --address)",
+    )
+    p.add_argument("--address", default=None, help="an existing Ray cluster (implies --runner ray)")
+    p.add_argument(
+        "--num-cpus",
+        type=int,
+        default=None,
+        help="processes, or CPUs of the local Ray instance (default: all)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the random draws")
     p.add_argument("--out", help="run folder (default runs/sweep-<time>)")
 
@@ -456,6 +496,7 @@ def _run(args: argparse.Namespace) -> int:
     rows = run_sweep(
         recordings, space, args.random > 0, args.random, args.protocol, args.metric, out,
         address=args.address, num_cpus=args.num_cpus, seed=args.seed,
+        runner=args.runner or ("ray" if args.address else "processes"),
     )  # fmt: skip
     meta = {
         **output_header("hhmm-gym/sweep", 2, command_settings(args)),

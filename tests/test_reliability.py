@@ -698,3 +698,45 @@ def test_a_checkpoint_where_a_live_path_switched_before_the_root_loads_and_goes_
             lr.act(F[t])
     same_model(run, resumed)
     assert [s["end"] for s in run.segments] == [s["end"] for s in resumed.segments]
+
+
+# ------------------------------------------------------- checkpoints by the wall clock
+class _Clock:
+    """``time`` for agents.commands.learn whose clock moves one second each time it is read."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def perf_counter(self) -> float:
+        self.now += 1.0
+        return self.now
+
+
+@pytest.mark.parametrize(("every", "want"), [(None, "wall"), ("0", 0), ("5", "motion")])
+def test_checkpoints_follow_the_wall_clock_unless_seconds_of_motion_are_asked_for(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, every, want
+) -> None:
+    import agents.commands.learn as learn
+
+    monkeypatch.setattr(learn, "time", _Clock())
+    saved: list[int] = []
+    real = IncrementalHHMMLearner.save
+
+    def save(self, path, extra=None):
+        saved.append(self.n_frames)
+        return real(self, path, extra)
+
+    monkeypatch.setattr(IncrementalHHMMLearner, "save", save)
+    out = tmp_path / "run"
+    args = ["learn", "--markov", "12", "--seed", "1", "--no-video", "--out", str(out)]
+    assert main([*args, *([] if every is None else ["--checkpoint-every", every])]) == 0
+    n = saved.pop()  # the last save: the end of the stream
+    assert n == IncrementalHHMMLearner.load(out / "learner.npz").n_frames
+    if want == "wall":  # a frame per second of this clock: a save every WALL_CHECKPOINT frames or so
+        gaps = np.diff([0, *saved])
+        assert len(saved) >= n // 40 and gaps.min() >= learn.WALL_CHECKPOINT - 2
+        assert IncrementalHHMMLearner.read_extra(out / "learner.npz")["checkpoint_every"] is None
+    elif want == "motion":  # every 5 s of motion at 30 frames a second, whatever the clock says
+        assert saved == list(range(150, n, 150))[: len(saved)] and len(saved) == (n - 1) // 150
+    else:
+        assert saved == []

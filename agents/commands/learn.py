@@ -30,6 +30,8 @@ from .settings import fixed_settings
 
 log = logging.getLogger("hhmm_gym")
 CHECKPOINT = "learner.npz"
+# The default checkpoint interval, in seconds of the wall clock (--checkpoint-every: of motion).
+WALL_CHECKPOINT = 30.0
 
 
 NAME = "learn"
@@ -103,8 +105,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         metavar="SECONDS",
-        help="save the learner every so many seconds of motion (default 30, or the resumed run's; "
-        "0: only at the end)",
+        help="save the learner every so many seconds of motion (0: only at the end); by default, or "
+        f"as the resumed run did, every {WALL_CHECKPOINT:g} s of the wall clock (a live stream: every "
+        f"{WALL_CHECKPOINT:g} s of motion; a recording replayed at 100x: seldom)",
     )
     p.add_argument(
         "--skip-bad-frames",
@@ -238,8 +241,9 @@ class StreamJob:
         The source frame the stream starts at (0, or a resumed checkpoint's).
     stop : float or None
         Seconds of motion after which to stop (``--stop-at``).
-    checkpoint_every : float
-        Seconds of motion between checkpoints (0: only at the end).
+    checkpoint_every : float or None
+        Seconds of motion between checkpoints (0: only at the end); None, every
+        :data:`WALL_CHECKPOINT` seconds of the wall clock (the default).
     skip_bad_frames : bool
         Drop frames the learner refuses instead of stopping.
     seed : int
@@ -254,7 +258,7 @@ class StreamJob:
     fingerprint: dict
     start: int
     stop: float | None
-    checkpoint_every: float
+    checkpoint_every: float | None
     skip_bad_frames: bool
     seed: int
     video: bool
@@ -288,7 +292,7 @@ def _resume(args: argparse.Namespace) -> tuple[IncrementalHHMMLearner, StreamJob
         )
     every_s = (
         args.checkpoint_every if args.checkpoint_every is not None else extra.get("checkpoint_every", 30.0)
-    )
+    )  # a checkpoint from before the wall-clock default says 30.0 (seconds of motion)
     skip = bool(extra.get("skip_bad_frames", False)) or args.skip_bad_frames
     skipped = [int(f) for f in extra.get("skipped_frames", [])]
     if skip and "source_frame" not in extra:
@@ -304,7 +308,7 @@ def _resume(args: argparse.Namespace) -> tuple[IncrementalHHMMLearner, StreamJob
 
 
 def _job(
-    args: argparse.Namespace, src: dict, fingerprint: dict, start: int, every_s: float, skip: bool
+    args: argparse.Namespace, src: dict, fingerprint: dict, start: int, every_s: float | None, skip: bool
 ) -> StreamJob:
     return StreamJob(
         source=src,
@@ -328,8 +332,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         src = _source_args(args)
         learner = IncrementalHHMMLearner(learner_settings(args))
-        every_s = 30.0 if args.checkpoint_every is None else args.checkpoint_every
-        job = _job(args, src, source_fingerprint(src), 0, every_s, args.skip_bad_frames)
+        job = _job(args, src, source_fingerprint(src), 0, args.checkpoint_every, args.skip_bad_frames)
         skipped, same = [], False  # skipped: source frames dropped by --skip-bad-frames
     env = DemoStreamEnv(
         **job.source
@@ -385,13 +388,17 @@ def _stream(
             f"compiled the numba kernels in {compile_s:.1f} s (first run on this machine; cached from now on)"
         )
     t0 = time.perf_counter()
-    every = int(round(job.checkpoint_every * rate)) if job.checkpoint_every > 0 else 0
+    every = int(round(job.checkpoint_every * rate)) if job.checkpoint_every else 0
+    wall_every = WALL_CHECKPOINT if job.checkpoint_every is None else 0.0
     stop = total if job.stop is None else min(total, int(round(job.stop * rate)))
     start, n_before = job.start, len(skipped)
     frame = start
 
+    last_save = [t0]
+
     def save() -> None:
         learner.save(out / CHECKPOINT, extra=job.extra(frame, skipped))
+        last_save[0] = time.perf_counter()
 
     def observe(obs, label) -> list | None:
         """The learner's events for this frame, or None for a frame refused and skipped."""
@@ -436,7 +443,9 @@ def _stream(
                 action = learner.act(feat) if events is not None else np.nan_to_num(np.asarray(feat, float))
                 if interrupt.signum is not None:
                     break
-                if every and frame % every == 0:
+                if (every and frame % every == 0) or (
+                    wall_every and time.perf_counter() - last_save[0] >= wall_every
+                ):
                     save()
                 if frame >= stop:
                     break

@@ -42,13 +42,13 @@ def resume_extra(ckpt: Path, extra) -> dict:
         v = extra.get(key, 0)
         if not isinstance(v, int) or isinstance(v, bool) or v < 0:
             raise bad(f"has a {key} that is not a frame number")
-    every = extra.get("checkpoint_every", 30.0)
-    if (
+    every = extra.get("checkpoint_every", 30.0)  # None: the default, by the wall clock
+    if every is not None and (
         isinstance(every, bool)
         or not isinstance(every, (int, float))
         or not (math.isfinite(every) and every >= 0)
     ):
-        raise bad("has a checkpoint_every that is not a number of seconds >= 0")
+        raise bad("has a checkpoint_every that is not a number of seconds >= 0 (or null)")
     if not isinstance(extra.get("skip_bad_frames", False), bool):
         raise bad("has a skip_bad_frames that is not true or false")
     if "fingerprint" in extra and not isinstance(extra["fingerprint"], dict):

@@ -150,3 +150,35 @@ def test_a_cached_training_is_the_training_it_replaces(monkeypatch) -> None:
             np.testing.assert_array_equal(getattr(a.model, name), getattr(b.model, name))
     cache = cached.__dict__["_train_cache"]
     assert len(cache) <= 2 * len(cached.nodes_) + 8
+
+
+def test_the_nearest_child_kept_on_an_exemplar_is_the_fresh_minimum_all_along_a_stream() -> None:
+    rng = np.random.default_rng(3)
+    lib = PrimitiveLibrary(rate=30.0)
+    checked = 0
+    for _ in range(12):  # each movement repeated in a run of its own: the root gets a child each
+        mv = _movement(rng, 8)
+        for _ in range(6):
+            lib.observe(_repetition(mv, rng))
+            root = lib.nodes_[-1]
+            if not root.children:
+                continue
+            keys = {c: lib._child_key(c) for c in root.children}
+            stamps = lib._child_stamps(keys)
+            for ex in root.exemplars:
+                fresh = min(
+                    float(np.mean(0.5 * ((ex.self_ll - lib._exemplar_bank(c, keys[c]).log_likelihood(ex.frames)
+                    / len(ex.frames)) + (np.array([e.self_ll for e in lib.nodes_[c].exemplars])
+                    - lib._exemplar_scores(ex, lib.nodes_[c].exemplars)))))
+                    for c in root.children
+                )  # fmt: skip
+                assert lib._nearest_child(ex, keys, stamps) == fresh
+                checked += 1
+    assert checked > 500 and len(lib.nodes_[-1].children) >= 10
+    # a stamp changes exactly when the child's key does
+    keys = {c: lib._child_key(c) for c in lib.nodes_[-1].children}
+    again = lib._child_stamps(keys)
+    assert np.array_equal(again, lib._child_stamps(dict(keys)))
+    first = next(iter(keys))
+    keys[first] = (*keys[first][:2], ())
+    assert (lib._child_stamps(keys) != again).tolist() == [True] + [False] * (len(keys) - 1)

@@ -291,6 +291,38 @@ class _Growth:
             hit = cache[cid] = (key, float(np.mean(0.5 * ((ex.self_ll - theirs) + (selfs - mine)))))
         return hit[1]
 
+    def _child_stamps(self, keys: dict[int, tuple]) -> np.ndarray:
+        """A number per child (in the order of ``keys``) that changes exactly when its
+        :meth:`_child_key` does: what :meth:`_nearest_child` compares, shape (C,)."""
+        known = self.__dict__.setdefault("_stamps", {})  # child id -> (key, stamp); a cache
+        out = np.empty(len(keys), dtype=np.int64)
+        for j, (cid, key) in enumerate(keys.items()):
+            hit = known.get(cid)
+            if hit is None or hit[0] != key:
+                self._stamp_count = self.__dict__.get("_stamp_count", 0) + 1
+                hit = known[cid] = (key, self._stamp_count)
+            out[j] = hit[1]
+        return out
+
+    def _nearest_child(self, ex: Exemplar, keys: dict[int, tuple], stamps: np.ndarray) -> float:
+        """``min(self._child_distance(ex, c) for c in keys)``, kept on the exemplar as an array.
+
+        The array holds the distance to each child with the child's stamp then
+        (:meth:`_child_stamps`); only children whose stamp changed since are asked again, so an
+        exemplar of a node with 200 children costs a comparison of two arrays, not 200 lookups.
+        """
+        children = tuple(keys)
+        near = ex.__dict__.get("_near_cache")
+        if near is None or near[0] != children:
+            d = np.array([self._child_distance(ex, c, keys[c]) for c in children])
+            ex._near_cache = (children, stamps.copy(), d)
+            return float(d.min())
+        _, seen, d = near
+        for j in np.flatnonzero(seen != stamps):
+            d[j] = self._child_distance(ex, children[j], keys[children[j]])
+            seen[j] = stamps[j]
+        return float(d.min())
+
     def _exemplar_bank(self, cid: int, key: tuple) -> ModelBank:
         """The models of child ``cid``'s exemplars as one bank (one call scores a segment under all)."""
         banks = self.__dict__.setdefault("_exemplar_banks", {})
@@ -331,13 +363,14 @@ class _Growth:
         best = None
         near_child: dict[int, float] = {}
         child_keys: dict[int, tuple] = {}  # the children do not change while the cluster is sought
+        stamps: list[np.ndarray] = []
 
         def nearest_child(i: int) -> float:
             if i not in near_child:
                 if not child_keys:
                     child_keys.update((c, self._child_key(c)) for c in node.children)
-                ex = node.exemplars[i]
-                near_child[i] = min(self._child_distance(ex, c, child_keys[c]) for c in node.children)
+                    stamps.append(self._child_stamps(child_keys))
+                near_child[i] = self._nearest_child(node.exemplars[i], child_keys, stamps[0])
             return near_child[i]
 
         for a, b, h, size in Z:

@@ -67,7 +67,10 @@ class PrimitiveLibrary(_Encoding, _Recognition, _Growth, _Merging, _Generation):
     # what a learner file holds of it (hhmm_gym.saving)
     _saved = Saved(
         attributes={"config", "n_features", "n_observed", "nodes_", "rate"},
-        caches={"_bank", "_exemplar_banks", "_pair_ll", "_pair_ll_limit", "_stack_cache", "_train_cache"},
+        caches={
+            "_bank", "_exemplar_banks", "_pair_ll", "_pair_ll_limit", "_stack_cache", "_stamp_count",
+            "_stamps", "_train_cache",
+        },
         renamed={"nodes": "nodes_"},  # files before the trailing underscore
         restore=lambda lib: setattr(lib, "_bank", None),  # the model bank, rebuilt on first use
         check=state_checks.library_state,

@@ -176,8 +176,10 @@ class _Merging:
             nodes[new_id] = node
             for e in node.exemplars:  # distances cached by child id
                 e.__dict__.pop("_child_cache", None)
+                e.__dict__.pop("_near_cache", None)
         self.nodes_ = dict(sorted(nodes.items()))
         self.__dict__.pop("_exemplar_banks", None)
+        self.__dict__.pop("_stamps", None)
         self._bank = None
         return remap
 

@@ -38,7 +38,7 @@ class Exemplar:
     """
 
     # the distances to a node's children, cached by the library (never written)
-    _saved: ClassVar[Saved] = Saved(caches={"_child_cache"})
+    _saved: ClassVar[Saved] = Saved(caches={"_child_cache", "_near_cache"})
 
     frames: np.ndarray
     model: GaussianHMM

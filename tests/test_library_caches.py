@@ -152,6 +152,15 @@ def test_a_cached_training_is_the_training_it_replaces(monkeypatch) -> None:
     assert len(cache) <= 2 * len(cached.nodes_) + 8
 
 
+def _distance(lib: PrimitiveLibrary, ex, cid: int, key: tuple) -> float:
+    """``_child_distance`` worked out afresh (no cache): the symmetrised per-frame likelihood gap."""
+    theirs = lib._exemplar_bank(cid, key).log_likelihood(ex.frames) / len(ex.frames)
+    kids = lib.nodes_[cid].exemplars
+    mine = lib._exemplar_scores(ex, kids)
+    selfs = np.array([e.self_ll for e in kids])
+    return float(np.mean(0.5 * ((ex.self_ll - theirs) + (selfs - mine))))
+
+
 def test_the_nearest_child_kept_on_an_exemplar_is_the_fresh_minimum_all_along_a_stream() -> None:
     rng = np.random.default_rng(3)
     lib = PrimitiveLibrary(rate=30.0)
@@ -166,12 +175,7 @@ def test_the_nearest_child_kept_on_an_exemplar_is_the_fresh_minimum_all_along_a_
             keys = {c: lib._child_key(c) for c in root.children}
             stamps = lib._child_stamps(keys)
             for ex in root.exemplars:
-                fresh = min(
-                    float(np.mean(0.5 * ((ex.self_ll - lib._exemplar_bank(c, keys[c]).log_likelihood(ex.frames)
-                    / len(ex.frames)) + (np.array([e.self_ll for e in lib.nodes_[c].exemplars])
-                    - lib._exemplar_scores(ex, lib.nodes_[c].exemplars)))))
-                    for c in root.children
-                )  # fmt: skip
+                fresh = min(_distance(lib, ex, c, keys[c]) for c in root.children)
                 assert lib._nearest_child(ex, keys, stamps) == fresh
                 checked += 1
     assert checked > 500 and len(lib.nodes_[-1].children) >= 10

@@ -428,15 +428,20 @@ def _stream(
             obs, info = env.reset(seed=job.seed, options={"start": start})
             bar = tqdm(total=stop, initial=start, unit="frame", desc="learning", dynamic_ncols=True)
             lo, hi = env.action_space.low, env.action_space.high
+            now = (None, "-")  # the movement in progress: its primitive and name, for the bar
             while True:
                 feat = front.features(obs) if front is not None else obs
                 events = observe(feat, info.get("label"))
                 _event_lines(learner, events or [], frame / rate)
                 frame += 1
                 bar.update(1)
+                if learner.online.label != now[0] or events:  # a name changes only with the library
+                    pid = learner.online.label
+                    now = (pid, learner.library.name(pid) if pid >= 0 else "-")
                 bar.set_postfix(
-                    primitives=learner.library.n_primitives, sequences=len(learner.tables), refresh=False
-                )
+                    now=now[1], primitives=learner.library.n_primitives, sequences=len(learner.tables),
+                    refresh=False,
+                )  # fmt: skip
                 if frame >= total:
                     break
                 # before any save: the checkpoint holds this prediction (none for a skipped frame)

@@ -13,8 +13,10 @@ Cases:
   library  a primitive library grown to 20, 50 and 200 primitives (one per
            distinct random movement, 7 repetitions each): the cost of
            recognising a segment and of a whole ``observe`` (recognise, encode,
-           place in the tree, cluster; mean and median over 20), against the
-           number of primitives
+           place in the tree, cluster; mean and median over 20), and of the
+           per-frame label of the movement in progress (a frame, and building
+           its network after the library changed), against the number of
+           primitives
   compile  numba's first-use compile time (an empty cache) against a warm cache,
            each in a fresh interpreter
 
@@ -44,6 +46,7 @@ from hhmm_gym import backend
 from hhmm_gym.learner import LearnerConfig
 from hhmm_gym.motion import pose_features
 from hhmm_gym.primitives import PrimitiveLibrary
+from hhmm_gym.primitives.online import OnlineRecognizer
 from hhmm_gym.runs import write_results
 
 RATE = 30.0
@@ -193,16 +196,31 @@ def library_case(sizes: list[int], backends: list[str], K: int = 62, reps: int =
                     t0 = time.perf_counter()
                     lib.observe(x)
                     obs.append(time.perf_counter() - t0)
+                # the per-frame labels (learner.online) on the probes' frames, once their network is built
+                frames = np.concatenate(probes)
+                online = OnlineRecognizer()
+                online.step(lib, frames[0])
+                t0 = time.perf_counter()
+                for f in frames[1:]:
+                    online.step(lib, f)
+                per_frame = (time.perf_counter() - t0) / (len(frames) - 1)
+                t0 = time.perf_counter()
+                online._net = None
+                online.step(lib, frames[0])
+                rebuild = time.perf_counter() - t0
             row[b] = {
                 "recognise_ms": 1e3 * rec,
                 "observe_ms": 1e3 * float(np.mean(obs)),
                 "observe_median_ms": 1e3 * float(np.median(obs)),
                 "recognised": hits,
+                "online_step_us": 1e6 * per_frame,
+                "online_rebuild_ms": 1e3 * rebuild,
             }
             print(
                 f"  library M={lib.n_primitives:4d} {b:6s} recognise {1e3 * rec:7.2f} ms  "
                 f"observe {1e3 * np.mean(obs):7.2f} ms (median {1e3 * np.median(obs):6.2f})  "
-                f"({hits}/{len(probes)} recognised)"
+                f"({hits}/{len(probes)} recognised)  per-frame label {1e6 * per_frame:6.1f} us "
+                f"(network built in {1e3 * rebuild:5.2f} ms)"
             )
         out["sizes"][str(size)] = row
     small, large = str(min(sizes)), str(max(sizes))

@@ -217,3 +217,21 @@ def test_a_long_markov_stream_is_labelled_frame_for_frame():
     assert len(labels) == learner.n_frames and np.isfinite(learner.online._alpha).all()
     assert learner.online._alpha.sum() == pytest.approx(1.0)
     assert (labels[-1000:] >= 0).all()
+
+
+def test_a_network_built_from_kept_chains_is_the_network_built_afresh():
+    from hhmm_gym.primitives.online import _Network
+
+    motion = load_source("synthetic", "paper", seed=0)
+    learner = IncrementalHHMMLearner()
+    for x in pose_features(motion).values[:2400]:  # primitives form, retrain and take exemplars
+        learner.observe(x)
+    lib = learner.library
+    kept = learner.online.__dict__["_parts"]
+    assert len(kept) == lib.n_primitives
+    a = _Network(lib, lib.model_bank(), None, 0.0, kept)
+    b = _Network(lib, lib.model_bank(), None, 0.0, None)
+    for name in ("n_states", "start", "trans", "leave", "switch", "padding"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    for x, y in zip(a.diag, b.diag, strict=True):
+        np.testing.assert_array_equal(x, y)

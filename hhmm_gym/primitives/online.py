@@ -47,7 +47,7 @@ class OnlineRecognizer:
     # what a learner file holds of it (hhmm_gym.saving)
     _saved = Saved(
         attributes={"restart", "upper_weight", "_labels", "_n", "_alpha", "_n_states", "_recent"},
-        caches={"_net"},
+        caches={"_net", "_parts"},
         check=state_checks.online_state,
         restore=lambda r: setattr(r, "_net", None),
     )
@@ -130,6 +130,7 @@ class OnlineRecognizer:
             self._alpha = np.delete(self._alpha, drop, axis=0)
             del self._n_states[drop]
         self._net = None
+        self.__dict__.pop("_parts", None)  # kept by primitive id
 
     # ------------------------------------------------------------------ network
     def _network(self, library, upper, upper_version: int) -> _Network:
@@ -138,7 +139,8 @@ class OnlineRecognizer:
         version = upper_version if weight else 0
         net = self._net
         if net is None or net.bank is not bank or net.upper_version != version:
-            self._net = net = _Network(library, bank, upper, weight)
+            parts = self.__dict__.setdefault("_parts", {})
+            self._net = net = _Network(library, bank, upper, weight, parts)
             net.upper_version = version
             self._carry_over(net)
         return net
@@ -160,6 +162,31 @@ class OnlineRecognizer:
         self._n_states = list(net.n_states)
 
 
+def _chain(node, kept: dict) -> tuple:
+    """``(start, trans, leave, log_emission)`` of a primitive's chain in the network.
+
+    ``trans`` has the hand-over taken out of its rows. Kept in ``kept`` by node id while the node
+    keeps its model and exemplars (most of a network is the same primitives as the last one).
+    """
+    model = node.model
+    key = (len(node.exemplars), sum(len(e.frames) for e in node.exemplars))
+    hit = kept.get(node.id)
+    if hit is not None and hit[0] is model and hit[1] == key:
+        return hit[2]
+    pi, A, emission = model._scorer()
+    n = len(pi)
+    length = key[1] / key[0] if key[0] else n
+    final = np.flatnonzero(np.isclose(np.diag(A), 1.0))
+    leave = np.zeros(n)
+    if len(final):  # left-right: the final state lasts as long as an average state
+        leave[final] = min(1.0, model.n_states / max(length, 1.0))
+    else:  # ergodic: once per exemplar's length, from anywhere
+        leave[:] = 1.0 / max(length, 1.0)
+    chain = (pi, A * (1.0 - leave)[:, None], leave, emission)
+    kept[node.id] = (model, key, chain)
+    return chain
+
+
 class _Network:
     """The primitives' chains as one padded network, for one state of the library (a cache).
 
@@ -177,7 +204,7 @@ class _Network:
         Where a hand-over goes: row k, the next primitive after k.
     """
 
-    def __init__(self, library, bank, upper, weight: float) -> None:
+    def __init__(self, library, bank, upper, weight: float, parts: dict | None = None) -> None:
         self.bank = bank
         self.upper_version = 0
         cfg = library.config
@@ -185,24 +212,17 @@ class _Network:
         self.rate = library.rate
         self.library = library
         models = [library.nodes_[p].model for p in library.primitives]
-        chains = [m._scorer() for m in models]
+        kept = parts if parts is not None else {}
+        chains = [_chain(library.nodes_[p], kept) for p in library.primitives]
         self.n_states = np.array([len(c[0]) for c in chains], dtype=np.int64)
         M, N = len(models), int(self.n_states.max())
         self.start = np.zeros((M, N))
         self.trans = np.zeros((M, N, N))
         self.leave = np.zeros((M, N))
-        for k, (pi, A, _) in enumerate(chains):
+        for k, (pi, A, leave, _) in enumerate(chains):
             n = len(pi)
-            node = library.nodes_[library.primitives[k]]
-            length = np.mean([len(e.frames) for e in node.exemplars]) if node.exemplars else n
-            final = np.flatnonzero(np.isclose(np.diag(A), 1.0))
-            leave = np.zeros(n)
-            if len(final):  # left-right: the final state lasts as long as an average state
-                leave[final] = min(1.0, models[k].n_states / max(length, 1.0))
-            else:  # ergodic: once per exemplar's length, from anywhere
-                leave[:] = 1.0 / max(length, 1.0)
             self.start[k, :n] = pi
-            self.trans[k, :n, :n] = A * (1.0 - leave)[:, None]
+            self.trans[k, :n, :n] = A
             self.leave[k, :n] = leave
         self.switch = np.full((M, M), 1.0 / M)
         if weight > 0 and upper is not None and upper.n_states >= M:
@@ -210,7 +230,7 @@ class _Network:
             rows = A / np.maximum(A.sum(1, keepdims=True), 1e-300)
             self.switch[trained] = (1 - weight) * self.switch[trained] + weight * rows[trained]
         self.padding = np.arange(N) >= self.n_states[:, None]
-        self.emissions = [c[2] for c in chains]
+        self.emissions = [c[3] for c in chains]
         self.diag = None  # every model a diagonal Gaussian HMM: one compiled density for all states
         if all(isinstance(m, GaussianHMM) and m.covariance_type == "diag" for m in models):
             covars = np.concatenate([m.covars_ for m in models])

@@ -231,7 +231,22 @@ def test_a_network_built_from_kept_chains_is_the_network_built_afresh():
     assert len(kept) == lib.n_primitives
     a = _Network(lib, lib.model_bank(), None, 0.0, kept)
     b = _Network(lib, lib.model_bank(), None, 0.0, None)
-    for name in ("n_states", "start", "trans", "leave", "switch", "padding"):
+    for name in ("n_states", "start", "trans", "leave", "switch"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
-    for x, y in zip(a.diag, b.diag, strict=True):
-        np.testing.assert_array_equal(x, y)
+    z = lib.observation(pose_features(motion).values[2400:2403])[-1]
+    np.testing.assert_array_equal(a.log_emission(z).copy(), b.log_emission(z))  # -inf on padding alike
+    assert np.isneginf(a.log_emission(z)[np.arange(a.start.shape[1]) >= a.n_states[:, None]]).all()
+
+
+@pytest.mark.parametrize("name", ["numpy", "numba"])
+def test_a_banks_one_frame_emission_is_its_sequence_emission_of_that_frame(two_primitives, name):
+    lib, frames, _ = two_primitives
+    bank = lib.model_bank()
+    z = lib.observation(frames[40:43])[-1]
+    out = np.full((bank.n_models, bank._log_start.shape[1]), -7.0)
+    with backend.use_backend(name):
+        got = bank.frame_log_emission(z, out)
+    want = bank.log_emission(z[None])[:, 0, :]
+    pad = np.arange(out.shape[1]) >= bank._n_states[:, None]
+    np.testing.assert_allclose(got[~pad], want[~pad], rtol=1e-10)
+    assert (got[pad] == -7.0).all()  # padding left as it was

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..metrics import latencies, majority_map, strict_scores
+from ..metrics import label_changes, latencies, majority_map, strict_scores
 
 
 def _field(s, key: str, default=None):
@@ -121,8 +121,7 @@ def online_and_final_labels(learner, features: np.ndarray, start: int = 0) -> tu
 def label_runs(labels: np.ndarray) -> list[tuple[int, int, int]]:
     """``(start, end, label)`` of each run of equal labels, runs of negative labels left out."""
     labels = np.asarray(labels)
-    cuts = np.flatnonzero(np.diff(labels)) + 1
-    edges = np.concatenate([[0], cuts, [len(labels)]]).astype(int)
+    edges = np.concatenate([[0], label_changes(labels), [len(labels)]]).astype(int)
     return [(a, b, int(labels[a])) for a, b in zip(edges[:-1], edges[1:], strict=True) if labels[a] >= 0]
 
 

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .. import backend
 from .emissions import LOG_2PI, full_log_density
 from .gaussian import GaussianHMM
 from .recursions import forward_batch
@@ -99,6 +100,36 @@ class ModelBank:
             out[self._diag_model, :, self._diag_state] = dens.T
         for k, means, covars in self._full:
             out[k, :, : len(means)] = full_log_density(X, means, covars)
+        return out
+
+    def frame_log_emission(self, z: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """One frame's emission log-densities under every state of every model, written into ``out``.
+
+        What :meth:`log_emission` gives for ``z[None]``, without its allocations (a per-frame
+        filter calls it once a frame; compiled for the diagonal models).
+
+        Parameters
+        ----------
+        z : ndarray, shape (K,)
+        out : ndarray, shape (M, Nmax)
+            Filled at every model's states; padding entries are left as they are.
+
+        Returns
+        -------
+        ndarray
+            ``out``.
+        """
+        if self._diag_slots:
+            if backend.compiled():
+                backend.compiled_module("hhmm_gym.hmm.kernels").diag_frame_density(
+                    z, self._prec_t, self._mprec_t, self._mu2p, self._norm, self._diag_model,
+                    self._diag_state, out,
+                )  # fmt: skip
+            else:
+                quad = (z * z) @ self._prec_t + z @ self._mprec_t + self._mu2p
+                out[self._diag_model, self._diag_state] = self._norm - 0.5 * np.maximum(quad, 0.0)
+        for k, means, covars in self._full:
+            out[k, : len(means)] = full_log_density(z[None], means, covars)[0]
         return out
 
     def log_likelihood(self, X: np.ndarray) -> np.ndarray:

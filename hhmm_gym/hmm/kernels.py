@@ -434,29 +434,41 @@ def best_window_match(
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def diag_slot_density(
-    z: np.ndarray, means: np.ndarray, prec: np.ndarray, norm: np.ndarray, slots: np.ndarray, out: np.ndarray
+def diag_frame_density(
+    z: np.ndarray,
+    prec_t: np.ndarray,
+    mprec_t: np.ndarray,
+    mu2p: np.ndarray,
+    norm: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    out: np.ndarray,
 ) -> None:  # pragma: no cover - compiled
-    """One frame's diagonal-Gaussian log-density under S states, written to ``out[slots[s]]``.
+    """One frame's diagonal-Gaussian log-density under S states, written to ``out[rows[s], cols[s]]``.
+
+    The expanded square of :meth:`hhmm_gym.hmm.bank.ModelBank.log_emission` (its numpy twin), for
+    one frame: ``norm - 0.5 max(z^2 . prec + z . (-2 mu prec) + mu^2 . prec, 0)``.
 
     Parameters
     ----------
     z : ndarray, shape (D,)
-    means, prec : ndarray, shape (S, D)
-        Each state's mean and inverse variances.
-    norm : ndarray, shape (S,)
-        ``-0.5 (D log 2 pi + sum log var)``.
-    slots : ndarray of int64, shape (S, 2)
-        The (row, column) of ``out`` each state's density goes to.
+    prec_t, mprec_t : ndarray, shape (D, S)
+        The states' inverse variances, and ``-2 mean / variance``.
+    mu2p, norm : ndarray, shape (S,)
+        ``sum mean^2 / variance`` and ``-0.5 (D log 2 pi + sum log variance)``.
+    rows, cols : ndarray of int64, shape (S,)
+        Where in ``out`` each state's density goes.
     out : ndarray, shape (M, N)
     """
-    S, D = means.shape
+    D, S = prec_t.shape
+    q = mu2p.copy()
+    for d in range(D):
+        zd = z[d]
+        z2 = zd * zd
+        for s in range(S):
+            q[s] += z2 * prec_t[d, s] + zd * mprec_t[d, s]
     for s in range(S):
-        q = 0.0
-        for d in range(D):
-            e = z[d] - means[s, d]
-            q += e * e * prec[s, d]
-        out[slots[s, 0], slots[s, 1]] = norm[s] - 0.5 * q
+        out[rows[s], cols[s]] = norm[s] - 0.5 * max(q[s], 0.0)
 
 
 @njit(cache=True, nogil=True)
@@ -562,8 +574,8 @@ def warm_up() -> None:
     viterbi(lo[0], lpi, lA)
     best_window_match(X[:2], X, offsets)
     log_b = np.zeros((2, 3))
-    slots = np.array([[0, 0], [0, 1], [1, 2]], dtype=np.int64)
-    diag_slot_density(X[0], means, covars, covars[:, 0], slots, log_b)
+    rows, cols = np.array([0, 0, 1], dtype=np.int64), np.array([0, 1, 2], dtype=np.int64)
+    diag_frame_density(X[0], covars.T.copy(), covars.T.copy(), covars[:, 0], covars[:, 0], rows, cols, log_b)
     n_states = np.array([3, 3], dtype=np.int64)
     start, A = np.exp(np.stack([lpi, lpi])), np.exp(np.stack([lA, lA]))
     network_step(start / 2, log_b, A, start * 0.1, np.full((2, 2), 0.5), start, n_states, 1e-3)

@@ -21,11 +21,16 @@ from __future__ import annotations
 import numpy as np
 
 from .. import backend, state_checks
-from ..hmm import GaussianHMM
 from ..saving import Saved
 from ..validation import check_number
 
 UNKNOWN = -1  # a frame's label while no primitive exists
+
+
+def _span(library) -> int:
+    """Frames back to the one a frame's direction of movement is taken from (the library's
+    ``velocity_window``, one-sided: the half the segment's central difference reaches back)."""
+    return max(1, int(round(library.config.velocity_window * library.rate / 2)))
 
 
 class OnlineRecognizer:
@@ -98,25 +103,23 @@ class OnlineRecognizer:
         """
         recent = self._recent
         recent.append(x)
+        del recent[: -(_span(library) + 1)]
         label = UNKNOWN
         if library.n_primitives:
             net = self._network(library, upper, upper_version)
-            if len(recent) > net.span + 1:
-                del recent[: -(net.span + 1)]
             label = net.step(self._alpha, net.encode(recent), self.restart)
-        elif len(recent) > 8:
-            del recent[:-8]
-        if self._n == len(self._labels):
-            self._labels = np.concatenate([self._labels, np.zeros_like(self._labels)])
-        self._labels[self._n] = label
-        self._n += 1
+        self._append(label, 1)
         return label
 
     def skip(self, n: int) -> None:
         """Label ``n`` frames :data:`UNKNOWN` unseen (frames watched before the recognizer was)."""
+        self._append(UNKNOWN, n)
+
+    def _append(self, label: int, n: int) -> None:
+        """``n`` more frames labelled ``label`` (the label array doubles when full)."""
         while self._n + n > len(self._labels):
             self._labels = np.concatenate([self._labels, np.zeros_like(self._labels)])
-        self._labels[self._n : self._n + n] = UNKNOWN
+        self._labels[self._n : self._n + n] = label
         self._n += n
 
     def renumber(self, keep: int, drop: int) -> None:
@@ -207,15 +210,13 @@ class _Network:
     def __init__(self, library, bank, upper, weight: float, parts: dict | None = None) -> None:
         self.bank = bank
         self.upper_version = 0
-        cfg = library.config
-        self.span = max(1, int(round(cfg.velocity_window * library.rate / 2)))
+        self.span = _span(library)
         self.rate = library.rate
         self.library = library
-        models = [library.nodes_[p].model for p in library.primitives]
         kept = parts if parts is not None else {}
         chains = [_chain(library.nodes_[p], kept) for p in library.primitives]
         self.n_states = np.array([len(c[0]) for c in chains], dtype=np.int64)
-        M, N = len(models), int(self.n_states.max())
+        M, N = len(chains), int(self.n_states.max())
         self.start = np.zeros((M, N))
         self.trans = np.zeros((M, N, N))
         self.leave = np.zeros((M, N))
@@ -229,19 +230,8 @@ class _Network:
             A, trained = upper.transmat_[:M, :M], upper.trained_[:M]
             rows = A / np.maximum(A.sum(1, keepdims=True), 1e-300)
             self.switch[trained] = (1 - weight) * self.switch[trained] + weight * rows[trained]
-        self.padding = np.arange(N) >= self.n_states[:, None]
         self.emissions = [c[3] for c in chains]
-        self.diag = None  # every model a diagonal Gaussian HMM: one compiled density for all states
-        if all(isinstance(m, GaussianHMM) and m.covariance_type == "diag" for m in models):
-            covars = np.concatenate([m.covars_ for m in models])
-            slots = [(k, j) for k, n in enumerate(self.n_states) for j in range(n)]
-            self.diag = (
-                np.ascontiguousarray(np.concatenate([m.means_ for m in models])),
-                1.0 / covars,
-                -0.5 * (covars.shape[1] * np.log(2 * np.pi) + np.log(covars).sum(1)),
-                np.array(slots, dtype=np.int64).reshape(-1, 2),
-            )
-        self._log_b = np.full((M, N), -np.inf)
+        self._log_b = np.full((M, N), -np.inf)  # padding stays -inf: only real states are written
 
     def encode(self, recent: list[np.ndarray]) -> np.ndarray:
         """The newest frame as the library observes it, shape (D,): the last row of
@@ -264,16 +254,8 @@ class _Network:
     def log_emission(self, z: np.ndarray) -> np.ndarray:
         """Log-density of one encoded frame under every state, shape (M, Nmax); -inf on padding."""
         out = self._log_b
-        if self.diag is not None and backend.compiled():
-            means, prec, norm, slots = self.diag
-            backend.compiled_module("hhmm_gym.hmm.kernels").diag_slot_density(
-                z, means, prec, norm, slots, out
-            )
-            return out
-        if hasattr(self.bank, "log_emission"):  # a ModelBank: every Gaussian model at once
-            out[:] = self.bank.log_emission(z[None])[:, 0, :]
-            out[self.padding] = -np.inf
-            return out
+        if hasattr(self.bank, "frame_log_emission"):  # a ModelBank: every Gaussian model at once
+            return self.bank.frame_log_emission(z, out)
         for k, e in enumerate(self.emissions):
             out[k, : self.n_states[k]] = e(z[None])[0]
         return out

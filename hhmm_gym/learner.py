@@ -604,7 +604,7 @@ class IncrementalHHMMLearner:
                     errors.errors, rows.rows, rows.count, shift, fill_from, paths, offsets
                 )
                 return pids[p], k
-            p, k, _ = backend.compiled_module("hhmm_gym.hmm.kernels").best_window_match(R, paths, offsets)
+            p, k, _ = _compiled().best_window_match(R, paths, offsets)
             return pids[p], int(k)
         best = (np.inf, None, 0)
         for pid in self.library.primitives:

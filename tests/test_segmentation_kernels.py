@@ -15,7 +15,6 @@ import pytest
 from agents import IncrementalHHMMLearner
 from hhmm_gym import backend
 from hhmm_gym.errors import BadFrameError
-from hhmm_gym.hmm import kernels as hmm_kernels
 from hhmm_gym.learner import _MatchErrors, _mean_square, _RecentRows
 from hhmm_gym.motion import paper_protocol, pose_features
 from hhmm_gym.segmentation import OnlineSegmenter, SegmenterConfig, kernels
@@ -299,7 +298,7 @@ def test_window_match_kept_from_frame_to_frame_is_the_whole_match(rng: np.random
             continue
         shift, fill_from = errors.plan(rows)
         got = kernels.window_match(errors.errors, rows.rows, rows.count, shift, fill_from, cat, offsets)
-        p, k, _ = hmm_kernels.best_window_match(R, cat, offsets)
+        p, k, _ = kernels.best_window_match(R, cat, offsets)
         assert got == (p, k)
         with backend.use_backend("numpy"):
             d = []

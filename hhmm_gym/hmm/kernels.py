@@ -55,41 +55,45 @@ def _lse_row(v: np.ndarray) -> float:  # pragma: no cover - compiled
     return m + math.log(acc)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _lse_sum(u: np.ndarray, v: np.ndarray) -> float:  # pragma: no cover - compiled
+    """``log sum_k exp(u[k] + v[k])`` over the k with ``v[k] > -inf`` (the allowed transitions).
+
+    Inlined where it is called (numba's ``inline="always"``): as a called function it measured
+    12% slower per Baum-Welch iteration (scripts/bench_hmm.py).
+    """
+    m = NEG_INF
+    for k in range(u.shape[0]):
+        a = v[k]
+        if a == NEG_INF:
+            continue
+        x = u[k] + a
+        if x > m:
+            m = x
+    if m == NEG_INF:
+        return NEG_INF
+    acc = 0.0
+    for k in range(u.shape[0]):
+        a = v[k]
+        if a == NEG_INF:
+            continue
+        d = u[k] + a - m
+        if d > _LSE_CUT:
+            acc += math.exp(d)
+    return m if acc == 1.0 else m + math.log(acc)
+
+
 @njit(cache=True, nogil=True)
 def _forward_one(
     log_obs: np.ndarray, lpi: np.ndarray, lA: np.ndarray, la: np.ndarray
 ) -> None:  # pragma: no cover
-    """``la[t, j]`` for one (T, N) sequence, written in place.
-
-    The log-sum-exp over allowed transitions is written out here and in
-    :func:`_backward_one` rather than shared: as a called helper it measured
-    12% slower per Baum-Welch iteration (scripts/bench_hmm.py).
-    """
+    """``la[t, j]`` for one (T, N) sequence, written in place."""
     T, N = log_obs.shape
     for j in range(N):
         la[0, j] = lpi[j] + log_obs[0, j]
     for t in range(1, T):
         for j in range(N):
-            m = NEG_INF
-            for i in range(N):
-                a = lA[i, j]
-                if a == NEG_INF:
-                    continue
-                v = la[t - 1, i] + a
-                if v > m:
-                    m = v
-            if m == NEG_INF:
-                la[t, j] = NEG_INF
-                continue
-            acc = 0.0
-            for i in range(N):
-                a = lA[i, j]
-                if a == NEG_INF:
-                    continue
-                d = la[t - 1, i] + a - m
-                if d > _LSE_CUT:
-                    acc += math.exp(d)
-            la[t, j] = (m if acc == 1.0 else m + math.log(acc)) + log_obs[t, j]
+            la[t, j] = _lse_sum(la[t - 1], lA[:, j]) + log_obs[t, j]
 
 
 @njit(cache=True, nogil=True)
@@ -103,26 +107,7 @@ def _backward_one(log_obs: np.ndarray, lA: np.ndarray, lb: np.ndarray) -> None: 
         for j in range(N):
             nxt[j] = log_obs[t + 1, j] + lb[t + 1, j]
         for i in range(N):
-            m = NEG_INF
-            for j in range(N):
-                a = lA[i, j]
-                if a == NEG_INF:
-                    continue
-                v = a + nxt[j]
-                if v > m:
-                    m = v
-            if m == NEG_INF:
-                lb[t, i] = NEG_INF
-                continue
-            acc = 0.0
-            for j in range(N):
-                a = lA[i, j]
-                if a == NEG_INF:
-                    continue
-                d = a + nxt[j] - m
-                if d > _LSE_CUT:
-                    acc += math.exp(d)
-            lb[t, i] = m if acc == 1.0 else m + math.log(acc)
+            lb[t, i] = _lse_sum(nxt, lA[i])
 
 
 @njit(cache=True, nogil=True)
@@ -219,16 +204,31 @@ def xi_sum(
     out = np.zeros((N, N))
     for s in range(S):
         for t in range(lengths[s] - 1):
-            for i in range(N):
-                src = la[s, t, i] - ll[s]
-                if src == NEG_INF:
-                    continue
-                for j in range(N):
-                    a = lA[i, j]
-                    if a == NEG_INF:
-                        continue
-                    out[i, j] += math.exp(src + a + log_obs[s, t + 1, j] + lb[s, t + 1, j])
+            _add_transitions(out, la[s, t], ll[s], lA, log_obs[s, t + 1], lb[s, t + 1])
     return out
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _add_transitions(
+    out: np.ndarray, la_t: np.ndarray, L: float, lA: np.ndarray, lo_next: np.ndarray, lb_next: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """Add ``P(q_t = i, q_{t+1} = j | O)`` to ``out[i, j]``: one step of the expected transitions.
+
+    ``la_t`` is ``log alpha_t``, ``L`` the sequence's log-likelihood, ``lo_next`` and ``lb_next``
+    the emissions and ``log beta`` at ``t + 1``. Terms whose exp is 0.0 are skipped.
+    """
+    N = la_t.shape[0]
+    for i in range(N):
+        src = la_t[i] - L
+        if src == NEG_INF:
+            continue
+        for j in range(N):
+            a = lA[i, j]
+            if a == NEG_INF:
+                continue
+            lx = src + a + lo_next[j] + lb_next[j]
+            if lx >= _EXP_ZERO:
+                out[i, j] += math.exp(lx)
 
 
 @njit(cache=True, nogil=True)
@@ -377,60 +377,8 @@ def diag_estep(
                 for i in range(N):
                     start[i] += g[i]
             if t < T - 1:
-                for i in range(N):
-                    src = la[t, i] - L
-                    if src == NEG_INF:
-                        continue
-                    for j in range(N):
-                        aij = lA[i, j]
-                        if aij == NEG_INF:
-                            continue
-                        lx = src + aij + lo[t + 1, j] + lb[t + 1, j]
-                        if lx >= _EXP_ZERO:
-                            trans[i, j] += math.exp(lx)
+                _add_transitions(trans, la[t], L, lA, lo[t + 1], lb[t + 1])
     return ll, start, trans, post, obs, obs2
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def best_window_match(
-    recent: np.ndarray, paths: np.ndarray, offsets: np.ndarray
-) -> tuple[int, int, float]:  # pragma: no cover
-    """The path and phase whose window best matches the recent frames (mean squared error).
-
-    Parameters
-    ----------
-    recent : ndarray, shape (R, D)
-        The last R observed frames, oldest first.
-    paths : ndarray, shape (sum L_p, D)
-        P trajectories one after another; path p is ``paths[offsets[p]:offsets[p + 1]]``.
-    offsets : ndarray of int64, shape (P + 1,)
-
-    Returns
-    -------
-    p : int
-        The best path (the first one on a tie).
-    k : int
-        The index in path p of the frame matched with the newest recent frame.
-    d : float
-        Its mean squared error over the ``min(R, L_p)`` matched frames.
-    """
-    R, D = recent.shape
-    best_d = np.inf
-    best_p, best_k = -1, 0
-    for p in range(offsets.shape[0] - 1):
-        a, L = offsets[p], offsets[p + 1] - offsets[p]
-        n = min(R, L)
-        r0 = R - n
-        for s in range(L - n + 1):
-            acc = 0.0
-            for i in range(n):
-                for c in range(D):
-                    e = paths[a + s + i, c] - recent[r0 + i, c]
-                    acc += e * e
-            d = acc / (n * D)
-            if d < best_d:
-                best_d, best_p, best_k = d, p, s + n - 1
-    return best_p, best_k, best_d
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -572,7 +520,6 @@ def warm_up() -> None:
     lb = backward_batch(lo, lA[None])
     xi_sum(la, lb, lo, lA, ll, lengths)
     viterbi(lo[0], lpi, lA)
-    best_window_match(X[:2], X, offsets)
     log_b = np.zeros((2, 3))
     rows, cols = np.array([0, 0, 1], dtype=np.int64), np.array([0, 1, 2], dtype=np.int64)
     diag_frame_density(X[0], covars.T.copy(), covars.T.copy(), covars[:, 0], covars[:, 0], rows, cols, log_b)

@@ -525,7 +525,7 @@ def window_match(
 ) -> tuple[int, int]:  # pragma: no cover - compiled
     """The path and phase whose window best matches the recent frames (mean squared error).
 
-    What :func:`hhmm_gym.hmm.kernels.best_window_match` finds, from squared
+    What :func:`best_window_match` finds, from squared
     errors between each recent frame and each path frame that are kept from
     one frame to the next: a new frame costs one row of them, not the whole
     window again.
@@ -545,26 +545,72 @@ def window_match(
     fill_from : int
         Work the errors out for rows ``fill_from .. w - 1``.
     paths, offsets
-        As :func:`~hhmm_gym.hmm.kernels.best_window_match` takes them (``paths`` (N, D)).
+        As :func:`best_window_match` takes them (``paths`` (N, D)).
 
     Returns
     -------
     p, k : int
-        As :func:`~hhmm_gym.hmm.kernels.best_window_match` gives them: the best path and phase.
+        As :func:`best_window_match` gives them: the best path and phase.
     """
     w, N = errors.shape
-    D = rows.shape[1]
     if shift:
         for r in range(w - 1):
             for j in range(N):
                 errors[r, j] = errors[r + 1, j]
-    for r in range(fill_from, w):
+    _fill_errors(errors, rows, fill_from, paths)
+    p, k, _ = _best_phase(errors, count, offsets, rows.shape[1])
+    return p, k
+
+
+@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+def best_window_match(
+    recent: np.ndarray, paths: np.ndarray, offsets: np.ndarray
+) -> tuple[int, int, float]:  # pragma: no cover - compiled
+    """The path and phase whose window best matches the recent frames (mean squared error).
+
+    Parameters
+    ----------
+    recent : ndarray, shape (R, D)
+        The last R observed frames, oldest first.
+    paths : ndarray, shape (sum L_p, D)
+        P trajectories one after another; path p is ``paths[offsets[p]:offsets[p + 1]]``.
+    offsets : ndarray of int64, shape (P + 1,)
+
+    Returns
+    -------
+    p : int
+        The best path (the first one on a tie).
+    k : int
+        The index in path p of the frame matched with the newest recent frame.
+    d : float
+        Its mean squared error over the ``min(R, L_p)`` matched frames.
+    """
+    errors = np.empty((recent.shape[0], paths.shape[0]))
+    _fill_errors(errors, recent, 0, paths)
+    return _best_phase(errors, recent.shape[0], offsets, recent.shape[1])
+
+
+@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+def _fill_errors(
+    errors: np.ndarray, rows: np.ndarray, fill_from: int, paths: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """``errors[r, j] = sum_c (paths[j, c] - rows[r, c])**2`` for the rows from ``fill_from`` on."""
+    N, D = paths.shape
+    for r in range(fill_from, errors.shape[0]):
         for j in range(N):
             acc = 0.0
             for c in range(D):
                 e = paths[j, c] - rows[r, c]
                 acc += e * e
             errors[r, j] = acc
+
+
+@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+def _best_phase(
+    errors: np.ndarray, count: int, offsets: np.ndarray, D: int
+) -> tuple[int, int, float]:  # pragma: no cover - compiled
+    """The best (path, phase, mean squared error) from the squared errors of the last ``count`` rows."""
+    w = errors.shape[0]
     best_d = np.inf
     best_p, best_k = -1, 0
     for p in range(offsets.shape[0] - 1):
@@ -578,7 +624,7 @@ def window_match(
             d = acc / (n * D)
             if d < best_d:
                 best_d, best_p, best_k = d, p, s + n - 1
-    return best_p, best_k
+    return best_p, best_k, best_d
 
 
 @njit(cache=True, nogil=True)
@@ -647,5 +693,6 @@ def warm_up() -> None:
     window_viterbi_step(*ring, 2, 2, 4, 1.0, np.empty(2), cost, tau, 0, 1.0, links, 0, 0, *out)
     paths, offsets = np.zeros((4, D)), np.array([0, 2, 4], dtype=np.int64)
     window_match(np.zeros((2, 4)), np.zeros((2, D)), 2, True, 1, paths, offsets)
+    best_window_match(np.zeros((2, D)), paths, offsets)
     for path in (paths, np.zeros((4, D + 1))[:, :D]):  # a contiguous path, and a view of one
         predict_pose(x, x, True, 1.0, path, 1, 0, path, 1, 0, 2, np.empty(D), np.empty(D))

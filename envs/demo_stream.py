@@ -14,6 +14,7 @@ from hhmm_gym.motion.c3d import load_c3d
 from hhmm_gym.motion.humanoid import model as humanoid_model
 from hhmm_gym.motion.ik import MarkerIK
 from hhmm_gym.motion.markers import Markers, marker_names, markers_from_motion
+from hhmm_gym.validation import check_choice
 
 from .sources import MotionSource, check_options, load_source
 
@@ -158,8 +159,7 @@ class DemoStreamEnv(gym.Env):
         self.render_mode = render_mode
         self._size = (width, height)
         self._renderer = None
-        if observation not in ("features", "markers"):
-            raise ValueError(f"observation must be 'features' or 'markers', got {observation!r}")
+        check_choice(observation, "observation", ("features", "markers"))
         self.observation = observation
         self.marker_noise = float(marker_noise)  # what the online IK's smoothness prior must expect
         self._faults = {

@@ -20,6 +20,8 @@ import math
 import mujoco
 import numpy as np
 
+from hhmm_gym.validation import check_choice
+
 FALL_RULES = ("height", "contact")
 # bodies whose contact with the floor is standing, not falling
 FEET = ("lfoot", "ltoes", "rfoot", "rtoes")
@@ -41,8 +43,7 @@ class FallRule:
     """
 
     def __init__(self, model: mujoco.MjModel, rule: str = "height", max_torso_tilt: float = 0.7) -> None:
-        if rule not in FALL_RULES:
-            raise ValueError(f"fall must be one of {FALL_RULES}, got {rule!r}")
+        check_choice(rule, "fall", FALL_RULES)
         if isinstance(max_torso_tilt, bool) or not isinstance(max_torso_tilt, (int, float, np.number)):
             raise TypeError(f"max_torso_tilt must be a number, got {type(max_torso_tilt).__name__}")
         if not (math.isfinite(max_torso_tilt) and 0.0 < max_torso_tilt <= math.pi):

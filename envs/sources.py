@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from hhmm_gym.motion import Motion, concatenate, load_amc, markov_script, paper_protocol
+from hhmm_gym.validation import check_choice
 
 SOURCES = ("synthetic", "amc", "motion")
 SCRIPTS = ("paper", "markov")
@@ -62,8 +63,7 @@ class MotionSource:
             raise ValueError(f"unknown source {self.source!r}; choose one of {', '.join(SOURCES)}")
         if self.script not in SCRIPTS:
             raise ValueError(f"unknown script {self.script!r}; choose one of {', '.join(SCRIPTS)}")
-        if self.bad_frames not in BAD_FRAMES:
-            raise ValueError(f"bad_frames must be 'error' or 'skip', got {self.bad_frames!r}")
+        check_choice(self.bad_frames, "bad_frames", BAD_FRAMES)
         if self.files is not None:
             if isinstance(self.files, (str, Path)):
                 raise ValueError(f"files must be a list of paths, got the single path {self.files!r}")

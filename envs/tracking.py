@@ -15,6 +15,7 @@ from gymnasium import spaces
 
 from hhmm_gym.motion import Motion, pose_features
 from hhmm_gym.motion.humanoid import sole_height
+from hhmm_gym.validation import check_choice
 
 from .falls import DEFAULT_MAX_TORSO_TILT, FALL_RULES, FallRule
 from .sources import MotionSource, check_options, load_source
@@ -94,8 +95,7 @@ def position_controlled_model(
         act.forcerange = [-gear, gear]
     if timestep is not None:
         spec.option.timestep = float(timestep)
-    if integrator not in INTEGRATORS:
-        raise ValueError(f"integrator must be one of {tuple(INTEGRATORS)}, got {integrator!r}")
+    check_choice(integrator, "integrator", INTEGRATORS)
     spec.option.integrator = INTEGRATORS[integrator]
     return spec.compile()
 
@@ -338,8 +338,7 @@ class TrackingEnv(gym.Env):
         height: int = 320,
         bad_frames: str = "error",
     ) -> None:
-        if root not in ("free", "fixed"):
-            raise ValueError(f"root must be 'free' or 'fixed', got {root!r}")
+        check_choice(root, "root", ("free", "fixed"))
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if termination not in TERMINATIONS:

@@ -40,6 +40,7 @@ from .motion.contacts import pin_feet
 from .motion.humanoid import N_HINGES, foot_tracks, hinge_ranges, plant_feet
 from .primitives.sampling import repetition_model, sample_repetition, state_means
 from .upper import RoutineModel, UpperHMM
+from .validation import check_choice
 
 logger = logging.getLogger(__name__)
 
@@ -52,8 +53,7 @@ FEET = ("pin", "plant")
 def place_feet(qpos: np.ndarray, rate: float, feet: str = "pin") -> np.ndarray:
     """Poses (T, 63) rebuilt from features, with the feet on the floor held (``"pin"``) or the root
     moved over them (``"plant"``)."""
-    if feet not in FEET:
-        raise ValueError(f"feet must be one of {FEET}, got {feet!r}")
+    check_choice(feet, "feet", FEET)
     return pin_feet(qpos, rate) if feet == "pin" else plant_feet(qpos)
 
 
@@ -241,10 +241,8 @@ def sequence_motion(
 
     Labels: one per frame, the index of the primitive in ``library.primitives`` order.
     """
-    if motion not in MOTIONS:
-        raise ValueError(f"motion must be one of {MOTIONS}, got {motion!r}")
-    if feet not in FEET:
-        raise ValueError(f"feet must be one of {FEET}, got {feet!r}")
+    check_choice(motion, "motion", MOTIONS)
+    check_choice(feet, "feet", FEET)
     if motion == "sampled":
         if rng is None:
             raise ValueError(

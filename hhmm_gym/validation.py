@@ -193,8 +193,16 @@ def check_number(
     return value
 
 
-def check_choice(value, name: str, choices) -> str:
-    """``value`` if it is one of ``choices``, else a ValueError listing them."""
+def check_choice(value, name: str, choices, note: str = "") -> str:
+    """``value`` if it is one of ``choices``, else a ValueError listing them.
+
+    ``note`` follows the list in the message (what each choice means, where they come from):
+    ``root must be 'fixed' or 'free', got 'loose'``; ``termination must be one of 'joint', 'pose',
+    'fall' (envs.TrackingEnv), got 'x'``.
+    """
+    choices = tuple(choices)
     if value not in choices:
-        raise ValueError(f"{name} must be {' or '.join(repr(c) for c in choices)}, got {value!r}")
+        names = [repr(c) for c in choices]
+        listed = " or ".join(names) if len(names) <= 2 else "one of " + ", ".join(names)
+        raise ValueError(f"{name} must be {listed}{note}, got {value!r}")
     return value

@@ -9,6 +9,7 @@ from dataclasses import asdict, dataclass, field
 from envs.falls import FALL_RULES
 from envs.tracking import INTEGRATORS, TERMINATIONS
 from hhmm_gym.motion import Motion
+from hhmm_gym.validation import check_choice
 
 
 @dataclass(frozen=True)
@@ -79,21 +80,11 @@ class TrackerConfig:
     tensorboard_log: str | None = None
 
     def __post_init__(self) -> None:
-        if self.root not in ("fixed", "free"):
-            raise ValueError(f"root must be 'fixed' or 'free', got {self.root!r}")
-        if self.algo not in ("ppo", "sac"):
-            raise ValueError(f"algo must be 'ppo' or 'sac', got {self.algo!r}")
-        if self.termination not in TERMINATIONS:
-            raise ValueError(
-                f"termination must be one of {', '.join(TERMINATIONS)} (envs.TrackingEnv), "
-                f"got {self.termination!r}"
-            )
-        if self.integrator not in INTEGRATORS:
-            raise ValueError(
-                f"integrator must be 'euler' (v2) or 'implicitfast' (v3), got {self.integrator!r}"
-            )
-        if self.fall not in FALL_RULES:
-            raise ValueError(f"fall must be 'height' (v2) or 'contact' (v3), got {self.fall!r}")
+        check_choice(self.root, "root", ("fixed", "free"))
+        check_choice(self.algo, "algo", ("ppo", "sac"))
+        check_choice(self.termination, "termination", TERMINATIONS, " (envs.TrackingEnv)")
+        check_choice(self.integrator, "integrator", INTEGRATORS, " ('euler' is v2's, 'implicitfast' v3's)")
+        check_choice(self.fall, "fall", FALL_RULES, " ('height' is v2's, 'contact' v3's)")
         if not self.net or any(int(n) < 1 for n in self.net):
             raise ValueError(f"net must be a list of layer widths >= 1, got {self.net!r}")
 

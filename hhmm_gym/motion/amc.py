@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..validation import check_choice
 from .humanoid import physics
 from .motion import Motion
 
@@ -109,8 +110,7 @@ def parse_amc(path: str | Path, bad_frames: str = "error") -> tuple[np.ndarray, 
     kept : ndarray of bool, shape (n_file_frames,)
         False for frames dropped with ``bad_frames="skip"``.
     """
-    if bad_frames not in BAD_FRAMES:
-        raise ValueError(f"bad_frames must be one of {', '.join(BAD_FRAMES)}, got {bad_frames!r}")
+    check_choice(bad_frames, "bad_frames", BAD_FRAMES)
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such AMC file")

@@ -10,7 +10,7 @@ import numpy as np
 from ..hmm import PRIMITIVE_MODELS
 from ..hmm.factorial import MAX_JOINT_STATES
 from ..saving import Saved
-from ..validation import check_fields, check_number
+from ..validation import check_choice, check_fields, check_number
 
 
 @dataclass(frozen=True)
@@ -233,17 +233,9 @@ class LibraryConfig:
             raise ValueError("LibraryConfig.max_exemplars and max_unknown must be >= min_exemplars")
         if not 0 < self.merge_accept <= 1:
             raise ValueError(f"LibraryConfig.merge_accept must be in (0, 1], got {self.merge_accept}")
-        if self.recognition not in ("distance", "likelihood"):
-            raise ValueError(
-                f"LibraryConfig.recognition must be 'distance' or 'likelihood', got {self.recognition!r}"
-            )
-        if self.held_out not in ("downdate", "refit"):
-            raise ValueError(f"LibraryConfig.held_out must be 'downdate' or 'refit', got {self.held_out!r}")
-        if self.model not in PRIMITIVE_MODELS:
-            raise ValueError(
-                f"LibraryConfig.model must be one of {', '.join(repr(m) for m in sorted(PRIMITIVE_MODELS))}, "
-                f"got {self.model!r}"
-            )
+        check_choice(self.recognition, "LibraryConfig.recognition", ("distance", "likelihood"))
+        check_choice(self.held_out, "LibraryConfig.held_out", ("downdate", "refit"))
+        check_choice(self.model, "LibraryConfig.model", sorted(PRIMITIVE_MODELS))
         if self.model == "fhmm" and self.primitive_states ** min(self.n_chains, 13) > MAX_JOINT_STATES:
             raise ValueError(
                 f"LibraryConfig: {self.n_chains} chains of up to {self.primitive_states} states is more "

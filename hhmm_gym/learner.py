@@ -23,7 +23,7 @@ from .saving import Saved
 from .segmentation import OnlineSegmenter, SegmenterConfig
 from .segmentation.compiled import kernels as _compiled  # the per-frame kernels, on first use
 from .upper import PartialSequences, UpperHMM
-from .validation import as_float_array, check_finite, check_number
+from .validation import as_float_array, check_finite, check_number, check_numbers
 
 log = logging.getLogger(__name__)
 FORMAT = "hhmm-gym-learner"
@@ -147,14 +147,10 @@ class LearnerConfig:
 
     def __post_init__(self) -> None:
         check_number(self.rate, "LearnerConfig.rate", 0, open_low=True)
-        for name in ("match_frames", "max_history"):
-            check_number(getattr(self, name), f"LearnerConfig.{name}", 1, MAX_KEPT, integer=True)
-        for name in ("online_restart", "online_upper_weight"):
-            check_number(getattr(self, name), f"LearnerConfig.{name}", 0, 1)
-        for name in ("new_state_prob", "min_prob"):
-            check_number(getattr(self, name), f"LearnerConfig.{name}", 0, 1, open_low=True, open_high=True)
-        for name in ("min_visits", "prune"):
-            check_number(getattr(self, name), f"LearnerConfig.{name}", 0)
+        check_numbers(self, ("match_frames", "max_history"), 1, MAX_KEPT, integer=True)
+        check_numbers(self, ("online_restart", "online_upper_weight"), 0, 1)
+        check_numbers(self, ("new_state_prob", "min_prob"), 0, 1, open_low=True, open_high=True)
+        check_numbers(self, ("min_visits", "prune"), 0)
         if not isinstance(self.segmenter, SegmenterConfig) or not isinstance(self.library, LibraryConfig):
             raise ValueError(
                 "LearnerConfig.segmenter and .library must be a SegmenterConfig and a LibraryConfig"

@@ -54,7 +54,7 @@ import numpy as np
 
 from .evaluation.recognition import recognise_watched
 from .segmentation import OnlineSegmenter
-from .validation import as_float_array, check_number
+from .validation import as_float_array, check_number, check_numbers
 
 log = logging.getLogger(__name__)
 
@@ -96,8 +96,7 @@ class MonitorConfig:
     smooth: int = 5
 
     def __post_init__(self) -> None:
-        for name in ("threshold", "spread_floor", "loglik_floor", "order_floor"):
-            check_number(getattr(self, name), f"MonitorConfig.{name}", 0, open_low=True)
+        check_numbers(self, ("threshold", "spread_floor", "loglik_floor", "order_floor"), 0, open_low=True)
         check_number(self.smooth, "MonitorConfig.smooth", 3, integer=True)
 
 

@@ -193,6 +193,18 @@ def check_number(
     return value
 
 
+def check_numbers(
+    settings, names: tuple[str, ...], low: float | None = None, high: float | None = None, **kw
+) -> None:
+    """:func:`check_number` on each named field of ``settings``, each named ``Class.field``.
+
+    ``check_numbers(self, ("threshold", "smooth"), 0, open_low=True)`` in a dataclass's
+    ``__post_init__``: the keywords are :func:`check_number`'s.
+    """
+    for name in names:
+        check_number(getattr(settings, name), f"{type(settings).__name__}.{name}", low, high, **kw)
+
+
 def check_choice(value, name: str, choices, note: str = "") -> str:
     """``value`` if it is one of ``choices``, else a ValueError listing them.
 

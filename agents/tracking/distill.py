@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from hhmm_gym.motion import Motion
-from hhmm_gym.validation import check_number
+from hhmm_gym.validation import check_number, check_numbers
 
 from .config import TrackerConfig
 from .mpc import MPCConfig, SamplingMPC
@@ -43,8 +43,7 @@ class DistillConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("rounds", "epochs", "batch_size"):
-            check_number(getattr(self, name), name, 1, integer=True)
+        check_numbers(self, ("rounds", "epochs", "batch_size"), 1, integer=True)
         check_number(self.learning_rate, "learning_rate", 0, open_low=True)
 
 

@@ -45,7 +45,7 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
-from hhmm_gym.validation import check_number
+from hhmm_gym.validation import check_numbers
 
 SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 PLANNED = ("femur", "tibia", "foot", "back", "thorax")  # joint names the noise moves
@@ -86,8 +86,7 @@ class MPCConfig:
             raise ValueError(
                 f"samples must be at least 2 (the shifted plan and the nominal), got {self.samples}"
             )
-        for name in ("sigma", "w_tilt", "w_capture", "w_effort"):
-            check_number(getattr(self, name), name, 0)
+        check_numbers(self, ("sigma", "w_tilt", "w_capture", "w_effort"), 0)
         if len(self.reflex) != 4 or not np.isfinite(self.reflex).all():
             raise ValueError(
                 f"reflex must be four finite gains (k_p, k_d, k_p_side, k_d_side), got {self.reflex}"

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from hhmm_gym.runs import dumps_json
-from hhmm_gym.validation import check_number
+from hhmm_gym.validation import check_numbers
 
 from .config import TrackerConfig, config_from_saved
 
@@ -59,8 +59,7 @@ class NumpyPolicy:
             raise ValueError(f"activation must be one of {', '.join(ACTIVATIONS)}, got {self.activation!r}")
         if not isinstance(self.squash, (bool, np.bool_)):
             raise ValueError(f"squash must be true or false, got {self.squash!r}")
-        for name in ("clip_obs", "epsilon"):
-            check_number(getattr(self, name), name, 0, open_low=True)
+        check_numbers(self, ("clip_obs", "epsilon"), 0, open_low=True)
         mean, var = np.asarray(self.obs_mean), np.asarray(self.obs_var)
         if mean.ndim != 1 or var.shape != mean.shape:
             raise ValueError(

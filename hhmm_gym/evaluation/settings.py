@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..motion import feature_names
-from ..validation import check_number
+from ..validation import check_number, check_numbers
 
 #: Frames (Gaussian std) the angles are smoothed over for the second jerk figure.
 JERK_SMOOTH = 2.0
@@ -47,7 +47,11 @@ class GenerationSettings:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for k in ("repeats", "walks", "walk_length", "sequences", "sequence_length", "samples"):
-            check_number(getattr(self, k), f"GenerationSettings.{k}", 1, integer=True)
+        check_numbers(
+            self,
+            ("repeats", "walks", "walk_length", "sequences", "sequence_length", "samples"),
+            1,
+            integer=True,
+        )
         check_number(self.blend, "GenerationSettings.blend", 2, integer=True)
         check_number(self.frames, "GenerationSettings.frames", 4, integer=True)

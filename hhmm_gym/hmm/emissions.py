@@ -39,21 +39,8 @@ def diag_log_density(X: np.ndarray, means: np.ndarray, covars: np.ndarray) -> np
 
 
 def full_log_density(X: np.ndarray, means: np.ndarray, covars: np.ndarray) -> np.ndarray:
-    """Log-density of frames under full-covariance Gaussians.
-
-    Parameters
-    ----------
-    X : ndarray, shape (T, K)
-        Frames.
-    means : ndarray, shape (N, K)
-        One mean per state.
-    covars : ndarray, shape (N, K, K)
-        Symmetric positive-definite covariances.
-
-    Returns
-    -------
-    ndarray, shape (T, N)
-    """
+    """:func:`diag_log_density` with full covariances: ``covars`` of shape (N, K, K), each
+    symmetric positive-definite; the result is again (T, N)."""
     n_states, n_features = means.shape
     out = np.empty((X.shape[0], n_states))
     chol = np.linalg.cholesky(covars)  # (N, K, K), lower

@@ -373,13 +373,7 @@ def estep(
 
 
 def viterbi(log_obs: np.ndarray, startprob: np.ndarray, transmat: np.ndarray) -> tuple[float, np.ndarray]:
-    """Most likely state path.
-
-    Parameters
-    ----------
-    log_obs : ndarray, shape (T, N)
-    startprob : ndarray, shape (N,)
-    transmat : ndarray, shape (N, N)
+    """Most likely state path, of the sequence and model that :func:`estep` takes.
 
     Returns
     -------

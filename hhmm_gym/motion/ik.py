@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from ..validation import check_number
+from ..validation import check_numbers
 from .features import pose_features
 from .humanoid import NQ, ROOT_OFFSET_QUAT, hinge_index
 from .markers import Markers, marker_model, marker_names, marker_site_ids
@@ -105,8 +105,12 @@ class IKConfig:
     def __post_init__(self) -> None:
         if self.iterations < 1 or self.first_iterations < 1:
             raise ValueError("iterations and first_iterations must be >= 1")
-        for name in ("damping", "noise_mm", "joint_step", "tolerance", "robust_scale_m", "rest_weight"):
-            check_number(getattr(self, name), name, 0, open_low=True)
+        check_numbers(
+            self,
+            ("damping", "noise_mm", "joint_step", "tolerance", "robust_scale_m", "rest_weight"),
+            0,
+            open_low=True,
+        )
         if self.min_markers < 4:
             raise ValueError(f"min_markers must be >= 4 (a rigid root needs three), got {self.min_markers}")
 

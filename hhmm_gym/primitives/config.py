@@ -10,7 +10,7 @@ import numpy as np
 from ..hmm import PRIMITIVE_MODELS
 from ..hmm.factorial import MAX_JOINT_STATES
 from ..saving import Saved
-from ..validation import check_choice, check_fields, check_number
+from ..validation import check_choice, check_fields, check_numbers
 
 
 @dataclass(frozen=True)
@@ -207,23 +207,26 @@ class LibraryConfig:
         check_fields(
             self, flags=("merge", "rerecognise", "merge_existing"), texts=("recognition", "model", "held_out")
         )
-        for name in ("held_out_folds", "min_frames"):
-            check_number(getattr(self, name), f"LibraryConfig.{name}", 0, integer=True)
+        check_numbers(self, ("held_out_folds", "min_frames"), 0, integer=True)
         if self.still_range < 0:
             raise ValueError(f"LibraryConfig.still_range must be >= 0, got {self.still_range}")
         if not self.min_covar >= 1e-12:
             raise ValueError(f"LibraryConfig.min_covar must be >= 1e-12, got {self.min_covar}")
-        for name in (
-            "segment_states",
-            "primitive_states",
-            "n_iter",
-            "retrain_every",
-            "max_exemplars",
-            "max_unknown",
-            "n_mix",
-            "n_chains",
-        ):
-            check_number(getattr(self, name), f"LibraryConfig.{name}", 1, integer=True)
+        check_numbers(
+            self,
+            (
+                "segment_states",
+                "primitive_states",
+                "n_iter",
+                "retrain_every",
+                "max_exemplars",
+                "max_unknown",
+                "n_mix",
+                "n_chains",
+            ),
+            1,
+            integer=True,
+        )
         if not isinstance(self.min_exemplars, (int, np.integer)) or self.min_exemplars < 2:
             raise ValueError(
                 f"LibraryConfig.min_exemplars must be an integer >= 2 (a primitive is what several "

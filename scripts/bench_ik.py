@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 from eval_markers import clip_to_limits
 
+from agents.commands.options import add_data_option
 from hhmm_gym.motion import load_amc, paper_protocol
 from hhmm_gym.motion.amc import default_data_dir
 from hhmm_gym.motion.humanoid import hinge_names
@@ -81,7 +82,7 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=600, help="frames of each motion (30 fps, default 600)")
     ap.add_argument("--mink-iterations", type=int, default=6, help="mink QP steps per frame (default 6)")
-    ap.add_argument("--data", type=Path, default=None, help="CMU AMC folder (default ../shared/data/cmu)")
+    add_data_option(ap, "CMU AMC folder")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
     try:

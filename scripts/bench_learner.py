@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from agents import IncrementalHHMMLearner
-from agents.commands.settings import SettingError, fixed_settings
+from agents.commands.settings import SettingError, add_setting_option, fixed_settings
 from envs.sources import load_source
 from hhmm_gym import backend
 from hhmm_gym.learner import LearnerConfig
@@ -278,12 +278,10 @@ def main() -> None:
     ap.add_argument("--stream-backends", default="numpy,numba", help="backends for the long stream")
     ap.add_argument("--data", type=Path, default=CMU, help="folder with the CMU AMC files and labels/")
     ap.add_argument("--json", type=Path, help="write the figures to this JSON file")
-    ap.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="SECTION.FIELD=VALUE",
-        help="a learner setting for the paper, cmu and stream cases, e.g. --set library.held_out=downdate",
+    add_setting_option(
+        ap,
+        "SECTION.FIELD=VALUE",
+        "a learner setting for the paper, cmu and stream cases, e.g. --set library.held_out=downdate",
     )
     args = ap.parse_args()
     try:

@@ -27,6 +27,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import ruptures as rpt  # noqa: E402
 
+from agents.commands.options import add_data_option  # noqa: E402
 from hhmm_gym import backend  # noqa: E402
 from hhmm_gym.metrics import label_changes  # noqa: E402
 from hhmm_gym.motion import load_cmu_trial, pose_features  # noqa: E402
@@ -48,7 +49,7 @@ def stream_time(frames: np.ndarray) -> tuple[float, int]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", type=Path, default=None, help="CMU folder (default ../shared/data/cmu)")
+    add_data_option(ap, "CMU folder")
     ap.add_argument("--long-minutes", type=float, default=30.0, help="length of the long stream (default 30)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()

@@ -46,7 +46,9 @@ import numpy as np
 import ruptures as rpt
 from sklearn.cluster import KMeans
 
+from agents.commands.options import add_data_option
 from agents.commands.processes import SHARED, default_jobs, run_in_processes
+from agents.commands.settings import add_setting_option
 from agents.commands.sweep import (
     SweepError,
     frame_labels,
@@ -371,18 +373,10 @@ def _rounded(d: dict) -> dict:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument(
-        "--data", type=Path, default=None, help="AMC folder with labels/ (default ../shared/data/cmu)"
-    )
+    add_data_option(ap, "AMC folder with labels/")
     ap.add_argument("--json", type=Path, help="write every result here")
-    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a fixed setting")
-    ap.add_argument(
-        "--grid",
-        action="append",
-        default=[],
-        metavar="NAME=V1,V2",
-        help="settings tried in turn (repeatable)",
-    )
+    add_setting_option(ap, "NAME=VALUE", "a fixed setting")
+    add_setting_option(ap, "NAME=V1,V2", "settings tried in turn (repeatable)", flag="--grid")
     ap.add_argument("--seed", type=int, default=0, help="k-means seed (the learner is deterministic)")
     ap.add_argument(
         "--jobs",

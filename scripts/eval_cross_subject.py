@@ -45,6 +45,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from agents.commands.settings import add_setting_option
 from agents.commands.sweep import learner_config, load_recordings, parse_setting, stream_recording
 from hhmm_gym.evaluation.body_parts import PARTS, part_log_likelihood
 from hhmm_gym.evaluation.order_report import segment_motion
@@ -253,10 +254,8 @@ def spread(results: list[dict]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=None, help="AMC folder with labels/")
-    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a fixed setting")
-    ap.add_argument(
-        "--grid", action="append", default=[], metavar="NAME=V1,V2", help="settings tried one at a time"
-    )
+    add_setting_option(ap, "NAME=VALUE", "a fixed setting")
+    add_setting_option(ap, "NAME=V1,V2", "settings tried one at a time", flag="--grid")
     ap.add_argument("--json", type=Path, default=None, help="write every result here")
     ap.add_argument("--markdown", type=Path, default=None, help="write the tables here")
     ap.add_argument("--plot", type=Path, default=None, help="a PNG of the first setting's per-part deficits")

@@ -34,6 +34,7 @@ sys.path.insert(0, str(ROOT))
 
 from agents import watch  # noqa: E402
 from agents.commands.evaluate_generation import summary_lines, write_outputs  # noqa: E402
+from agents.commands.options import add_data_option  # noqa: E402
 from hhmm_gym.evaluation import GenerationSettings, generation_report  # noqa: E402
 from hhmm_gym.motion import concatenate, load_amc, markov_script, paper_protocol  # noqa: E402
 from hhmm_gym.motion.amc import default_data_dir  # noqa: E402
@@ -327,7 +328,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cases", nargs="+", choices=CASES, default=list(CASES))
     p.add_argument("--seeds", type=int, default=3, help="seeds per synthetic case (default 3)")
     p.add_argument("--markov", type=int, default=200, help="primitives in the Markov script (default 200)")
-    p.add_argument("--data", type=Path, default=None, help="CMU folder (default ../shared/data/cmu)")
+    add_data_option(p, "CMU folder")
     p.add_argument("--out", type=Path, default=ROOT / "results", help="where to write (default results/)")
     p.add_argument("--no-pictures", action="store_true")
     p.add_argument("--video", action="store_true", help="also write each case's generated.mp4")

@@ -45,6 +45,7 @@ from eval_cmu import evaluate as evaluate_cmu
 from eval_primitives import PAPER_SIX, RATE, STREAM, primitive_report, run
 from tqdm import tqdm
 
+from agents.commands.options import add_data_option
 from agents.commands.sweep import load_recordings
 from hhmm_gym.evaluation.order_report import segment_motion
 from hhmm_gym.motion import paper_protocol, pose_features
@@ -270,9 +271,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument(
         "--markov-seeds", type=int, default=3, help="Markov scripts in the library runs (default 3)"
     )
-    ap.add_argument(
-        "--data", type=Path, default=None, help="labelled AMC folder (default ../shared/data/cmu)"
-    )
+    add_data_option(ap, "labelled AMC folder")
     ap.add_argument("--no-learner", action="store_true", help="skip the whole-learner CMU runs")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--markdown", type=Path)

@@ -30,7 +30,8 @@ from pathlib import Path
 import numpy as np
 from sklearn.cluster import KMeans
 
-from agents.commands.settings import SettingError, field_value
+from agents.commands.options import add_data_option
+from agents.commands.settings import SettingError, add_setting_option, field_value
 from hhmm_gym.evaluation.order_report import segment_motion
 from hhmm_gym.learner import LearnerConfig
 from hhmm_gym.metrics import many_to_one_accuracy
@@ -165,17 +166,11 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=3, help="paper-protocol seeds (default 3)")
     ap.add_argument("--markov", type=int, default=300, help="primitives in the Markov script (default 300)")
     ap.add_argument("--markov-seeds", type=int, default=3, help="Markov scripts, seeds 0, 1, ... (default 3)")
-    ap.add_argument(
-        "--data", type=Path, default=None, help="AMC folder with labels/ (default ../shared/data/cmu)"
-    )
+    add_data_option(ap, "AMC folder with labels/")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--plot", type=Path, help="write primitive-tree PNGs into this folder")
-    ap.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="override a LibraryConfig setting, e.g. --set tightness=0.6 (repeatable)",
+    add_setting_option(
+        ap, "NAME=VALUE", "override a LibraryConfig setting, e.g. --set tightness=0.6 (repeatable)"
     )
     args = ap.parse_args()
     overrides = {}

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import ruptures as rpt
 
+from agents.commands.options import add_data_option
 from hhmm_gym.metrics import boundary_scores, change_recall, label_changes
 from hhmm_gym.motion import load_amc, paper_protocol, pose_features
 from hhmm_gym.motion.amc import default_data_dir
@@ -91,12 +92,7 @@ def _plot(feats, segs: list, m, path: Path, title: str) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, default=3, help="synthetic paper-protocol seeds (default 3)")
-    ap.add_argument(
-        "--data",
-        type=Path,
-        default=None,
-        help="folder of AMC files with labels/ (default ../shared/data/cmu)",
-    )
+    add_data_option(ap, "folder of AMC files with labels/")
     ap.add_argument("--tolerance", type=float, default=0.2, help="boundary tolerance, seconds (default 0.2)")
     ap.add_argument(
         "--change-tolerance", type=float, default=1.0, help="exercise-change tolerance, s (default 1)"

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.commands.options import add_data_option
 from agents.tracking import MPCConfig, NumpyPolicy, SamplingMPC, ZeroPolicy, env_settings, evaluate
 from hhmm_gym.motion import load_amc
 from hhmm_gym.motion.amc import default_data_dir
@@ -134,9 +135,7 @@ def markdown(doc: dict) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument(
-        "--data", type=Path, default=None, help="labelled AMC folder (default ../shared/data/cmu)"
-    )
+    add_data_option(ap, "labelled AMC folder")
     ap.add_argument(
         "--clip", type=float, default=2.0, help="seconds per clip, each tracked from its start (default 2)"
     )

@@ -12,7 +12,14 @@ from ..tracking.distill import DistillConfig, distill, tracker_config
 from ..tracking.mpc import MPCConfig
 from ..tracking.policy import _meta, export, save_sb3
 from .options import JobError, at_least, check_seed, command_settings
-from .train_tracker import LEARNER_FILE, learner_file, primitive_ids, training_sets
+from .train_tracker import (
+    LEARNER_FILE,
+    add_sequence_options,
+    check_sequence_options,
+    learner_file,
+    primitive_ids,
+    training_sets,
+)
 
 NAME = "distill-tracker"
 HELP = "distil the model-predictive tracker into an SB3 policy (free root, Tracking-v3)"
@@ -33,8 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--learner", required=True, help="a learn run folder or learner.npz whose sequences to track"
     )
-    p.add_argument("--references", type=int, default=8, help="training sequences")
-    p.add_argument("--length", type=int, default=8, help="primitives per sequence")
+    add_sequence_options(p)
     p.add_argument(
         "--rounds", type=int, default=DistillConfig.rounds, help="gathering rounds (1: cloning only)"
     )
@@ -46,8 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    at_least("--references", args.references, 1, "training sequences")
-    at_least("--length", args.length, 1, "primitives per sequence")
+    check_sequence_options(args)
     at_least("--rounds", args.rounds, 1, "rounds")
     at_least("--epochs", args.epochs, 1, "epochs")
     at_least("--samples", args.samples, 2, "plans per step (the shifted plan and the nominal)")

@@ -26,7 +26,7 @@ from hhmm_gym.runs import RunFolder, dumps_json, output_header
 from .learn_report import learn_report, print_report, write_report_files
 from .learn_resume import _Interrupt, resume_extra, source_fingerprint
 from .options import JobError, check_seed, command_settings, existing_file
-from .settings import fixed_settings
+from .settings import add_setting_option, fixed_settings
 
 log = logging.getLogger("hhmm_gym")
 CHECKPOINT = "learner.npz"
@@ -129,12 +129,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--stop-at", type=float, metavar="SECONDS", help="stop after this much motion (for testing)"
     )
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="SECTION.FIELD=VALUE",
-        help="a learner setting, e.g. --set library.model=fhmm or --set segmenter.window=0.5 "
+    add_setting_option(
+        p,
+        "SECTION.FIELD=VALUE",
+        "a learner setting, e.g. --set library.model=fhmm or --set segmenter.window=0.5 "
         "(LibraryConfig and SegmenterConfig fields; repeatable; ignored with --resume)",
     )
     p.add_argument("--no-video", action="store_true", help="skip the primitive MP4s")

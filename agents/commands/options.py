@@ -1,4 +1,5 @@
-"""Checks of command-line values, each naming the option it refuses; the commands' error and settings record.
+"""Checks of command-line values, each naming the option it refuses; the commands' error and settings record;
+the ``--data`` option of the commands and scripts that read the CMU recordings.
 
 Every command checks its options with these before it creates a run folder or
 loads anything, so a bad value is one line (``hhmm-gym CMD: error: --opt ...``)
@@ -7,6 +8,7 @@ with exit status 2, never a traceback from deep inside numpy or SB3.
 
 from __future__ import annotations
 
+import argparse
 import math
 from pathlib import Path
 
@@ -75,3 +77,16 @@ def existing_file(path: str | Path, what: str) -> Path:
     if not p.is_file():
         raise JobError(f"{path} is not a regular file; give the {what} itself")
     return p
+
+
+def add_data_option(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--data DIR``: a folder of CMU recordings; None where not given, for the caller to take
+    :func:`hhmm_gym.motion.amc.default_data_dir` (``../shared/data/cmu``).
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+    what : str
+        What the folder holds, for the help text (``"labelled AMC folder"``); the default is said after it.
+    """
+    parser.add_argument("--data", type=Path, default=None, help=f"{what} (default ../shared/data/cmu)")

@@ -9,6 +9,7 @@ new config field takes ``--set`` with no parser of its own.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import types
 import typing
@@ -26,6 +27,24 @@ SECTIONS = {"library": LibraryConfig, "segmenter": SegmenterConfig}
 
 class SettingError(JobError):
     """A ``--set`` that names no field or gives a value the field cannot take."""
+
+
+def add_setting_option(parser: argparse.ArgumentParser, metavar: str, help: str, flag: str = "--set") -> None:
+    """A repeatable option of ``NAME=VALUE`` specs for this module's readers: ``--set``, or ``flag``.
+
+    Each use of the option adds one spec to a list (empty where it is not given).
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+    metavar : str
+        How a spec looks in ``--help``, e.g. ``"SECTION.FIELD=VALUE"``.
+    help : str
+        The option's help text.
+    flag : str
+        The option, e.g. ``"--grid"`` for a script's settings tried in turn.
+    """
+    parser.add_argument(flag, action="append", default=[], metavar=metavar, help=help)
 
 
 def field_value(cls: type, name: str, text: str) -> Any:

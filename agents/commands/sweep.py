@@ -42,9 +42,9 @@ from hhmm_gym.metrics import strict_scores
 from hhmm_gym.motion import load_amc, pose_features
 from hhmm_gym.runs import csv_header, dumps_json, new_run_dir, output_header
 
-from .options import command_settings
+from .options import add_data_option, command_settings
 from .processes import SHARED, default_jobs, run_in_processes
-from .settings import SettingError, learner_config, parse_setting
+from .settings import SettingError, add_setting_option, learner_config, parse_setting
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -412,12 +412,10 @@ HELP = "grid or random search over learner settings on labelled recordings (loca
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``hhmm-gym sweep``."""
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="SECTION.FIELD=VALUES",
-        help="a swept setting: library.min_exemplars=4,6,8 (grid), or library.tightness=0.3:0.7 with "
+    add_setting_option(
+        p,
+        "SECTION.FIELD=VALUES",
+        "a swept setting: library.min_exemplars=4,6,8 (grid), or library.tightness=0.3:0.7 with "
         "--random (a uniform range); repeat for more settings",
     )
     p.add_argument("--random", type=int, default=0, metavar="N", help="N random draws instead of the grid")
@@ -428,9 +426,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         choices=sorted(_SCORE_KEYS - {"learn_seconds", "n_primitives"}),
         help="what the sweep ranks by",
     )
-    p.add_argument(
-        "--data", type=Path, default=None, help="folder of AMC files and labels/ (default ../shared/data/cmu)"
-    )
+    add_data_option(p, "folder of AMC files and labels/")
     p.add_argument(
         "--max-seconds", type=float, default=None, help="use only the first seconds of each recording"
     )

@@ -22,7 +22,7 @@ from ..tracking import (
     train,
 )
 from .options import JobError, at_least, check_seed, command_settings, existing_file
-from .settings import config_overrides
+from .settings import add_setting_option, config_overrides
 
 log = logging.getLogger("hhmm_gym")
 
@@ -87,6 +87,19 @@ def training_sets(learner_dir: str | None, n: int, length: int, seed: int) -> tu
         log.warning("validation sequences may repeat training ones: %s", err)
         held, _ = references(learner_dir, 4, length, seed + 1)
     return train, held
+
+
+def add_sequence_options(p: argparse.ArgumentParser) -> None:
+    """``--references`` and ``--length``: the training sequences :func:`training_sets` draws, and their
+    primitives (``train-tracker``, ``distill-tracker``)."""
+    p.add_argument("--references", type=int, default=8, help="training sequences")
+    p.add_argument("--length", type=int, default=8, help="primitives per sequence")
+
+
+def check_sequence_options(args: argparse.Namespace) -> None:
+    """Refuse ``--references`` or ``--length`` below 1 (see :func:`add_sequence_options`)."""
+    at_least("--references", args.references, 1, "training sequences")
+    at_least("--length", args.length, 1, "primitives per sequence")
 
 
 def seen_in_training(learner_dir: str | None, policies: list, length: int) -> list | None:
@@ -166,8 +179,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--algo", choices=["ppo", "sac"], default="ppo", help="the SB3 algorithm")
     p.add_argument("--steps", type=int, default=TrackerConfig().total_steps, help="environment steps in all")
     p.add_argument("--envs", type=int, default=2, help="parallel environments")
-    p.add_argument("--references", type=int, default=8, help="training sequences")
-    p.add_argument("--length", type=int, default=8, help="primitives per sequence")
+    add_sequence_options(p)
     p.add_argument(
         "--amc",
         nargs="+",
@@ -190,12 +202,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=TrackerConfig().eval_every,
         help="steps between evaluations on 4 held-out sequences and checkpoints",
     )
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="set any TrackerConfig field, e.g. --set log_std_init=-2, --set net=128,128, "
+    add_setting_option(
+        p,
+        "NAME=VALUE",
+        "set any TrackerConfig field, e.g. --set log_std_init=-2, --set net=128,128, "
         "--set ent_coef=0.01, --set tensorboard_log=runs/tb (needs the train extra: "
         "pip install -e '.[train]') (repeatable)",
     )
@@ -217,8 +227,7 @@ def _check_train_options(args: argparse.Namespace, learner: str | None) -> None:
     """train-tracker's numbers in range and its inputs there, before a folder is made."""
     at_least("--steps", args.steps, 1, "environment steps")
     at_least("--envs", args.envs, 1, "parallel environments")
-    at_least("--references", args.references, 1, "training sequences")
-    at_least("--length", args.length, 1, "primitives per sequence")
+    check_sequence_options(args)
     at_least("--eval-every", args.eval_every, 1, "steps")
     check_seed("--seed", args.seed)
     if not args.clip > 0 or not math.isfinite(args.clip):

@@ -1,8 +1,10 @@
-"""Shared test helpers: random but valid HMM parameters, a learner that watched the paper protocol."""
+"""Shared test helpers: random but valid HMM parameters, a learner that watched the paper protocol, a
+tracking env whose episodes only a fall ends."""
 
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING
 
 # Headless rendering (as ``import envs`` sets it), before any test module imports mujoco: MuJoCo
 # picks its GL backend on first import, so a test file importing mujoco before envs broke rendering.
@@ -12,6 +14,10 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from hhmm_gym.hmm import GaussianHMM  # noqa: E402
+
+if TYPE_CHECKING:
+    from envs import TrackingEnv
+    from hhmm_gym.motion import Motion
 
 
 def random_model(
@@ -55,3 +61,13 @@ def watched(seed: int, n_frames: int = 1500):
     from hhmm_gym.motion import paper_protocol
 
     return watch(paper_protocol(seed).slice(0, n_frames))
+
+
+def fall_only_env(reference: Motion, **settings) -> TrackingEnv:
+    """A ``TrackingEnv`` on v0's rules tracking ``reference`` (a Motion), an episode ended only by a fall.
+
+    ``settings``: the env's other keyword arguments (root, feedforward, integrator, fall, balance...).
+    """
+    from envs import TrackingEnv
+
+    return TrackingEnv.at_version("v0", references=[reference], termination="fall", **settings)

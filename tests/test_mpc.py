@@ -12,6 +12,7 @@ from agents.tracking import MPCConfig, SamplingMPC, ZeroPolicy, evaluate
 from agents.tracking.distill import DistillConfig, distill
 from envs import TrackingEnv
 from hhmm_gym.motion import Motion, markov_script
+from tests.conftest import fall_only_env
 
 REFLEX = (45.0, 8.0, 30.0, 3.0)
 V3 = {"root": "free", "feedforward": True, "integrator": "implicitfast", "fall": "contact", "balance": REFLEX}
@@ -33,7 +34,7 @@ def test_the_planning_model_predicts_what_the_env_does(short_motion):
     """The zero plan rolled out on the planning model against the env stepped with zero actions."""
     gaps = {}
     for substeps in (17, 4):
-        env = TrackingEnv.at_version("v0", references=[short_motion], termination="fall", **V3)
+        env = fall_only_env(short_motion, **V3)
         env.reset(seed=0, options={"start": 0})
         mpc = SamplingMPC(MPCConfig(substeps=substeps, horizon=10)).bind(env)
         cost, poses = mpc.rollout(np.zeros((2, 10, 56)))
@@ -55,7 +56,7 @@ def test_the_tilt_targets_are_the_references_frame_by_frame(short_motion):
     """The planner's pelvis and torso up axes at each frame are the reference's at that frame."""
     import mujoco
 
-    env = TrackingEnv.at_version("v0", references=[short_motion], termination="fall", **V3)
+    env = fall_only_env(short_motion, **V3)
     env.reset(seed=0, options={"start": 0})
     mpc = SamplingMPC(MPCConfig(samples=2, horizon=2)).bind(env)
     d, chest = mujoco.MjData(env.model), env.model.body("thorax").id
@@ -91,12 +92,7 @@ def test_the_controller_keeps_a_standing_humanoid_up_for_10_s_under_a_push(still
     cfg = MPCConfig(samples=16, horizon=8, substeps=8, w_effort=0.1)
     out = {}
     for name in ("pd", "mpc"):
-        env = TrackingEnv.at_version(
-            "v0",
-            references=[still],
-            termination="fall",
-            **{**V3, "balance": None if name == "pd" else REFLEX},
-        )
+        env = fall_only_env(still, **{**V3, "balance": None if name == "pd" else REFLEX})
         policy = ZeroPolicy() if name == "pd" else SamplingMPC(cfg).bind(env)
         obs, _ = env.reset(seed=0, options={"start": 0})
         if name == "mpc":

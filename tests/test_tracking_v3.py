@@ -16,6 +16,7 @@ from agents.tracking import ZeroPolicy, evaluate, frozen_pose
 from envs import TrackingEnv
 from envs.falls import FallRule
 from hhmm_gym.motion import Motion, markov_script
+from tests.conftest import fall_only_env
 
 FOLD = ("lowerbackrx", "upperbackrx", "thoraxrx")
 
@@ -60,9 +61,7 @@ def test_a_torso_folded_over_is_a_fall_under_v3_and_not_under_the_height_rule(st
     """The fold the height rule let go on: pelvis up, the spine bent 0.45 rad at each of three joints."""
     outcome = {}
     for fall in ("height", "contact"):
-        env = TrackingEnv.at_version(
-            "v0", references=[still], root="free", termination="fall", fall=fall, feedforward=True
-        )
+        env = fall_only_env(still, root="free", fall=fall, feedforward=True)
         env.reset(seed=0, options={"start": 0})
         env.data.qpos[:] = _folded(env, 0.45)
         mujoco.mj_forward(env.model, env.data)
@@ -167,14 +166,7 @@ def test_under_euler_steps_the_spine_motors_chatter_and_implicitfast_holds_a_sti
     motor sits at its torque limit and the spine's joint speeds swing; with v3's integrator none does."""
     out = {}
     for integrator in ("euler", "implicitfast"):
-        env = TrackingEnv.at_version(
-            "v0",
-            references=[still],
-            root="fixed",
-            feedforward=True,
-            termination="fall",
-            integrator=integrator,
-        )
+        env = fall_only_env(still, root="fixed", feedforward=True, integrator=integrator)
         env.reset(seed=0, options={"start": 0})
         m = env.model
         spine = [

@@ -522,7 +522,8 @@ def warm_up() -> None:
     viterbi(lo[0], lpi, lA)
     log_b = np.zeros((2, 3))
     rows, cols = np.array([0, 0, 1], dtype=np.int64), np.array([0, 1, 2], dtype=np.int64)
-    diag_frame_density(X[0], covars.T.copy(), covars.T.copy(), covars[:, 0], covars[:, 0], rows, cols, log_b)
+    ones = np.ones(3)  # contiguous, as the model bank passes them
+    diag_frame_density(X[0], covars.T.copy(), covars.T.copy(), ones, ones, rows, cols, log_b)
     n_states = np.array([3, 3], dtype=np.int64)
     start, A = np.exp(np.stack([lpi, lpi])), np.exp(np.stack([lA, lA]))
     network_step(start / 2, log_b, A, start * 0.1, np.full((2, 2), 0.5), start, n_states, 1e-3)

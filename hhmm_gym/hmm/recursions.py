@@ -122,19 +122,34 @@ def _band_lse(terms: list[np.ndarray], out: np.ndarray) -> np.ndarray:
     return out
 
 
+def _band_weights(log_transmat: np.ndarray, d: int, at_arrival: bool) -> list[np.ndarray]:
+    """The left-right band's diagonals, each of shape (S, N) with -inf where it has no entry.
+
+    ``[k][s, i + k] = log A[s, i, i + k]`` (``at_arrival``: indexed by the state a jump of k
+    arrives at, as the forward recursion reads it) or ``[k][s, i]`` (by the state it leaves, as
+    the backward one does).
+    """
+    A = log_transmat if log_transmat.ndim == 3 else log_transmat[None]
+    N = A.shape[-1]
+    i = np.arange(N)
+    out = []
+    for k in range(d + 1):
+        w = np.full((A.shape[0], N), -np.inf)
+        diagonal = A[:, i[: N - k], i[: N - k] + k]
+        if at_arrival:
+            w[:, k:] = diagonal
+        else:
+            w[:, : N - k] = diagonal
+        out.append(w)
+    return out
+
+
 def _forward_band(
     log_obs: np.ndarray, log_startprob: np.ndarray, log_transmat: np.ndarray, d: int
 ) -> np.ndarray:
     """Forward recursion for left-right models: O(S N d) work per frame."""
     S, T, N = log_obs.shape
-    A = log_transmat if log_transmat.ndim == 3 else log_transmat[None]
-    j = np.arange(N)
-    # W[k][s, j] = log A[s, j - k, j] (the weight of arriving at j from j - k).
-    W = []
-    for k in range(d + 1):
-        w = np.full((A.shape[0], N), -np.inf)
-        w[:, k:] = A[:, j[k:] - k, j[k:]]
-        W.append(w)
+    W = _band_weights(log_transmat, d, at_arrival=True)
     la = np.empty((S, T, N))
     pad = np.full((S, d + N), -np.inf)  # pad[:, d:] holds la_{t-1}
     pad[:, d:] = log_startprob + log_obs[:, 0]
@@ -150,14 +165,7 @@ def _forward_band(
 def _backward_band(log_obs: np.ndarray, log_transmat: np.ndarray, d: int) -> np.ndarray:
     """Backward recursion for left-right models: O(S N d) work per frame."""
     S, T, N = log_obs.shape
-    A = log_transmat if log_transmat.ndim == 3 else log_transmat[None]
-    i = np.arange(N)
-    # V[k][s, i] = log A[s, i, i + k].
-    V = []
-    for k in range(d + 1):
-        v = np.full((A.shape[0], N), -np.inf)
-        v[:, : N - k] = A[:, i[: N - k], i[: N - k] + k]
-        V.append(v)
+    V = _band_weights(log_transmat, d, at_arrival=False)
     lb = np.zeros((S, T, N))
     pad = np.full((S, N + d), -np.inf)  # pad[:, :N] holds log_obs_{t+1} + lb_{t+1}
     for t in range(T - 2, -1, -1):

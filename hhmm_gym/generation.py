@@ -284,9 +284,7 @@ def watched_stream(learner) -> tuple[list[int | None], list[np.ndarray]]:
     from .evaluation.recognition import recognise_watched  # evaluation imports this module
 
     ids = recognise_watched(learner)
-    segs = learner.segments
-    kept = list(learner.history)[-len(segs) :] if learner.history and segs else []
-    frames = [None] * (len(segs) - len(kept)) + kept
+    frames = learner.watched_frames()
     runs, cur = [], []
     for i, f in zip(ids, frames, strict=True):
         if i is None or f is None:

@@ -126,8 +126,8 @@ class LearnerConfig:
     match_frames : int
         Recent frames matched against the primitives' trajectories to predict the next pose.
     max_history : int
-        Segments kept (with their frames) for the offline comparison model and reports.
-        Both at most :data:`MAX_KEPT`.
+        Segments kept (with their frames) for the offline comparison model and reports
+        (:meth:`IncrementalHHMMLearner.watched_frames`). Both at most :data:`MAX_KEPT`.
     online_restart, online_upper_weight : float
         The per-frame recognition of the movement in progress
         (:class:`~hhmm_gym.primitives.online.OnlineRecognizer`: ``restart``, ``upper_weight``).
@@ -617,6 +617,13 @@ class IncrementalHHMMLearner:
     def primitive_names(self) -> list[str]:
         """``"P3:AR"`` style names of the primitives, in id order."""
         return [self.library.name(p) for p in self.library.primitives]
+
+    def watched_frames(self) -> list[np.ndarray | None]:
+        """The frames of each of :attr:`segments` (shape (T, D)), as :attr:`history` keeps them;
+        None for a segment older than the last ``max_history``."""
+        segs = self.segments
+        kept = list(self.history)[-len(segs) :] if self.history and segs else []
+        return [None] * (len(segs) - len(kept)) + kept
 
     def offline_upper(self) -> UpperHMM:
         """Baum-Welch on every kept segment (idle and unknown ones too), scored by the final primitives."""

@@ -307,3 +307,13 @@ def test_a_frame_that_is_not_real_numbers_is_refused_and_changes_nothing(stream,
             learner.act(F[t])
     same_model(lr, ref)
     assert not [w for w in recwarn if "complex" in str(w.message).lower()]
+
+
+def test_watched_frames_are_each_segments_frames_and_none_beyond_the_kept_history(stream):
+    m, F = stream
+    lr = run(F, m, IncrementalHHMMLearner(LearnerConfig(max_history=10)))
+    frames = lr.watched_frames()
+    assert len(frames) == len(lr.segments) > 10
+    assert all(f is None for f in frames[:-10])
+    for s, f in zip(lr.segments[-10:], frames[-10:], strict=True):
+        np.testing.assert_array_equal(f, F[s["start"] : s["end"]])

@@ -67,9 +67,7 @@ def recognise_watched(learner) -> list[int | None]:
     the learner's own frames, so frames it was never given (skipped bad
     frames) shift nothing.
     """
-    segs = learner.segments
-    kept = list(learner.history)[-len(segs) :] if learner.history and segs else []
-    return recognise_segments(learner.library, segs, frames=[None] * (len(segs) - len(kept)) + kept)
+    return recognise_segments(learner.library, learner.segments, frames=learner.watched_frames())
 
 
 def paint_frames(segments: Sequence, ids: Sequence[int | None], n: int, start: int = 0) -> np.ndarray:

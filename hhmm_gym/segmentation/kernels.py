@@ -417,16 +417,7 @@ def viterbi_step(
 
 @njit(cache=True, nogil=True)
 def window_viterbi_step(
-    y: np.ndarray,
-    ys: np.ndarray,
-    kmat: np.ndarray,
-    r: np.ndarray,
-    selfs: np.ndarray,
-    t: int,
-    window: int,
-    horizon: int,
-    inv: float,
-    d: np.ndarray,
+    push: tuple,
     cost: np.ndarray,
     tau: np.ndarray,
     drop: int,
@@ -439,17 +430,20 @@ def window_viterbi_step(
 ) -> tuple[int, int, int, int]:  # pragma: no cover - compiled
     """:func:`window_push` then :func:`viterbi_step` on its distances, in one call from Python.
 
-    The segmenter's step once both are running: the distances ``d`` (a scratch buffer of the
-    length :func:`window_push` writes) never go back to Python. The caller has checked what
-    each of them needs (a full window: ``first`` is never -1).
+    The segmenter's step once both are running: ``push`` is :func:`window_push`'s arguments
+    (:meth:`~hhmm_gym.segmentation.windows.WindowDistanceStream.push_args`), whose distances
+    ``d`` (a scratch buffer, its last entry) never go back to Python; the others are
+    :func:`viterbi_step`'s but for those two. The caller has checked what each of them needs (a
+    full window: ``first`` is never -1).
 
     Returns
     -------
     first, parent, lca, earliest : int
     """
-    first = window_push(y, ys, kmat, r, selfs, t, window, horizon, inv, d)
+    first = window_push(*push)
     if first < 0:
         return first, -1, -2, -2
+    d, t = push[9], push[5]
     parent, lca, earliest = viterbi_step(cost, tau, drop, d, switch_cost, t, links, base, root, c_new, t_new)
     return first, parent, lca, earliest
 
@@ -690,7 +684,7 @@ def warm_up() -> None:
     viterbi_earliest(cost, tau, 1.0, links, 0, 0, 1)
     ring = (np.zeros(D), np.zeros((B, D)), np.zeros((B, B)), np.zeros(B), np.zeros(B))
     out = np.empty(2), np.empty(2, dtype=np.int64)
-    window_viterbi_step(*ring, 2, 2, 4, 1.0, np.empty(2), cost, tau, 0, 1.0, links, 0, 0, *out)
+    window_viterbi_step((*ring, 2, 2, 4, 1.0, np.empty(2)), cost, tau, 0, 1.0, links, 0, 0, *out)
     paths, offsets = np.zeros((4, D)), np.array([0, 2, 4], dtype=np.int64)
     window_match(np.zeros((2, 4)), np.zeros((2, D)), 2, True, 1, paths, offsets)
     best_window_match(np.zeros((2, D)), paths, offsets)

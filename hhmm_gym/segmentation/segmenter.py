@@ -455,7 +455,7 @@ class OnlineSegmenter:
         d = links.scratch if len(links.scratch) == n else np.empty(n)
         links.scratch = d
         first, parent, lca, earliest = kernels().window_viterbi_step(
-            y, w._y, w._k, w._r, w._self, t, w.window, w.horizon, w._inv, d,
+            w.push_args(y, t, d),
             v._cost, v._tau, drop, v.switch_cost, links.links, links.base, v._root, c_new, t_new,
         )  # fmt: skip
         w.t = t

@@ -101,6 +101,12 @@ class WindowDistanceStream:
             )
         return y
 
+    def push_args(self, y: np.ndarray, t: int, d: np.ndarray) -> tuple:
+        """The arguments of the compiled step (:func:`~hhmm_gym.segmentation.kernels.window_push`)
+        that brings frame ``y`` in as step ``t``, its distances written into ``d``: the frame, the
+        ring buffers, the sizes and ``d``."""
+        return (y, self._y, self._k, self._r, self._self, t, self.window, self.horizon, self._inv, d)
+
     def push(self, y: np.ndarray) -> tuple[int, np.ndarray]:
         """Add the newest embedded vector.
 
@@ -120,9 +126,7 @@ class WindowDistanceStream:
             y = self._compiled_input(y)
             t = self.t + 1
             d = np.empty(self.n_live(t))
-            first = kernels().window_push(
-                y, self._y, self._k, self._r, self._self, t, self.window, self.horizon, self._inv, d
-            )
+            first = kernels().window_push(*self.push_args(y, t, d))
             self.t = t
             return first, d
         W, B = self.window, self.size

@@ -152,8 +152,7 @@ class DemoStreamEnv(gym.Env):
             raise ValueError(f"horizon must be >= 1, got {horizon}")
         if not (np.isfinite(rate) and rate > 0):
             raise ValueError(f"rate must be a finite number > 0, got {rate}")
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        check_choice(render_mode, "render_mode", (None, "rgb_array"))
         self.rate, self.horizon = float(rate), int(horizon)
         self.metadata = {**self.metadata, "render_fps": self.rate}
         self.render_mode = render_mode

@@ -339,15 +339,11 @@ class TrackingEnv(gym.Env):
         bad_frames: str = "error",
     ) -> None:
         check_choice(root, "root", ("free", "fixed"))
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if termination not in TERMINATIONS:
-            raise ValueError(
-                f"termination must be 'joint' (v0), 'pose' (v1) or 'fall' (whole sequences), "
-                f"got {termination!r}"
-            )
-        if fall not in FALL_RULES:
-            raise ValueError(f"fall must be 'height' (v0-v2) or 'contact' (v3), got {fall!r}")
+        check_choice(render_mode, "render_mode", (None, "rgb_array"))
+        check_choice(
+            termination, "termination", TERMINATIONS, " ('joint': v0, 'pose': v1, 'fall': whole sequences)"
+        )
+        check_choice(fall, "fall", FALL_RULES, " ('height': v0-v2, 'contact': v3)")
         for name, v in (
             ("lookahead", lookahead),
             ("rate", rate),

@@ -395,8 +395,7 @@ class TrackingEnv(gym.Env):
         self.substeps = max(1, int(round(1.0 / (self.rate * base))))
         self.model_timestep = 1.0 / (self.rate * self.substeps)
         self.feedforward = bool(feedforward)
-        if integrator not in INTEGRATORS:
-            raise ValueError(f"integrator must be 'euler' (v0-v2) or 'implicitfast' (v3), got {integrator!r}")
+        check_choice(integrator, "integrator", INTEGRATORS, " ('euler': v0-v2, 'implicitfast': v3)")
         self.integrator = integrator
         self.model = position_controlled_model(
             float(kp_scale), 1.0, self.model_timestep, self.feedforward, integrator

@@ -13,6 +13,8 @@ import dataclasses
 import datetime
 import math
 import numbers
+from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 
@@ -194,7 +196,7 @@ def check_number(
 
 
 def check_numbers(
-    settings, names: tuple[str, ...], low: float | None = None, high: float | None = None, **kw
+    settings: Any, names: tuple[str, ...], low: float | None = None, high: float | None = None, **kw: Any
 ) -> None:
     """:func:`check_number` on each named field of ``settings``, each named ``Class.field``.
 
@@ -205,7 +207,7 @@ def check_numbers(
         check_number(getattr(settings, name), f"{type(settings).__name__}.{name}", low, high, **kw)
 
 
-def check_choice(value, name: str, choices, note: str = "") -> str:
+def check_choice(value: Any, name: str, choices: Iterable, note: str = "") -> Any:
     """``value`` if it is one of ``choices``, else a ValueError listing them.
 
     ``note`` follows the list in the message (what each choice means, where they come from):

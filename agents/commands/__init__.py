@@ -8,22 +8,34 @@ Each module says what its command is and does:
 - ``run(args) -> int``: the job (0 on success; a bad input or setting raises a
   ``ValueError``, which the command line prints as one line with exit status 2).
 
-:data:`COMMANDS` lists them in the order ``hhmm-gym --help`` shows them. To add a
-command: write ``agents/commands/<name>.py`` with those five names and list it here.
+:data:`COMMANDS` lists them in the order ``hhmm-gym --help`` shows them (from :data:`NAMES`). To
+add a command: write ``agents/commands/<name>.py`` with those five names and list it in ``NAMES``.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
+from types import ModuleType
 
-from . import distill_tracker, evaluate, evaluate_generation, generate, learn, monitor, sweep, train_tracker
+#: The command modules, in the order ``hhmm-gym --help`` shows them; imported when first asked for
+#: (``COMMANDS``), so that a script using one small helper here (``options``, ``settings``) does
+#: not load every command's dependencies.
+NAMES = (
+    "learn", "generate", "evaluate_generation", "monitor", "train_tracker", "evaluate", "distill_tracker",
+    "sweep",
+)  # fmt: skip
 
-COMMANDS = (learn, generate, evaluate_generation, monitor, train_tracker, evaluate, distill_tracker, sweep)
+
+def __getattr__(name: str) -> tuple[ModuleType, ...]:
+    if name == "COMMANDS":
+        return tuple(importlib.import_module(f"{__name__}.{n}") for n in NAMES)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def add_parsers(sub) -> None:
     """Add every command of :data:`COMMANDS` to ``sub`` (``hhmm-gym``'s subcommands)."""
-    for command in COMMANDS:
+    for command in __getattr__("COMMANDS"):
         p: argparse.ArgumentParser = sub.add_parser(
             command.NAME, help=command.HELP, description=command.DESCRIPTION
         )
@@ -31,4 +43,4 @@ def add_parsers(sub) -> None:
         p.set_defaults(func=command.run)
 
 
-__all__ = ["COMMANDS", "add_parsers"]
+__all__ = ["COMMANDS", "NAMES", "add_parsers"]

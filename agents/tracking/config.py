@@ -83,8 +83,8 @@ class TrackerConfig:
         check_choice(self.root, "root", ("fixed", "free"))
         check_choice(self.algo, "algo", ("ppo", "sac"))
         check_choice(self.termination, "termination", TERMINATIONS, " (envs.TrackingEnv)")
-        check_choice(self.integrator, "integrator", INTEGRATORS, " ('euler' is v2's, 'implicitfast' v3's)")
-        check_choice(self.fall, "fall", FALL_RULES, " ('height' is v2's, 'contact' v3's)")
+        check_choice(self.integrator, "integrator", INTEGRATORS, " ('euler': v0-v2, 'implicitfast': v3)")
+        check_choice(self.fall, "fall", FALL_RULES, " ('height': v0-v2, 'contact': v3)")
         if not self.net or any(int(n) < 1 for n in self.net):
             raise ValueError(f"net must be a list of layer widths >= 1, got {self.net!r}")
 

@@ -87,7 +87,8 @@ def _lse_sum(u: np.ndarray, v: np.ndarray) -> float:  # pragma: no cover - compi
 def _forward_one(
     log_obs: np.ndarray, lpi: np.ndarray, lA: np.ndarray, la: np.ndarray
 ) -> None:  # pragma: no cover
-    """``la[t, j]`` for one (T, N) sequence, written in place."""
+    """``la[t, j]`` for one (T, N) sequence, written in place (``log_obs`` without NaN or +inf, as
+    the callers check)."""
     T, N = log_obs.shape
     for j in range(N):
         la[0, j] = lpi[j] + log_obs[0, j]
@@ -195,6 +196,30 @@ def viterbi(
     return delta[k], path
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _add_transitions(
+    out: np.ndarray, la_t: np.ndarray, ll: float, lA: np.ndarray, lo_next: np.ndarray, lb_next: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """Add ``P(q_t = i, q_{t+1} = j | O)`` to ``out[i, j]``: one step of the expected transitions.
+
+    ``la_t`` is ``log alpha_t``, ``ll`` the sequence's (finite) log-likelihood, ``lo_next`` and
+    ``lb_next`` the emissions and ``log beta`` at ``t + 1``. Terms whose exp is 0.0 are skipped (so
+    would NaN ones be: the callers refuse a sequence of zero probability before).
+    """
+    N = la_t.shape[0]
+    for i in range(N):
+        src = la_t[i] - ll
+        if src == NEG_INF:
+            continue
+        for j in range(N):
+            a = lA[i, j]
+            if a == NEG_INF:
+                continue
+            lx = src + a + lo_next[j] + lb_next[j]
+            if lx >= _EXP_ZERO:
+                out[i, j] += math.exp(lx)
+
+
 @njit(cache=True, nogil=True)
 def xi_sum(
     la: np.ndarray, lb: np.ndarray, log_obs: np.ndarray, lA: np.ndarray, ll: np.ndarray, lengths: np.ndarray
@@ -206,29 +231,6 @@ def xi_sum(
         for t in range(lengths[s] - 1):
             _add_transitions(out, la[s, t], ll[s], lA, log_obs[s, t + 1], lb[s, t + 1])
     return out
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _add_transitions(
-    out: np.ndarray, la_t: np.ndarray, L: float, lA: np.ndarray, lo_next: np.ndarray, lb_next: np.ndarray
-) -> None:  # pragma: no cover - compiled
-    """Add ``P(q_t = i, q_{t+1} = j | O)`` to ``out[i, j]``: one step of the expected transitions.
-
-    ``la_t`` is ``log alpha_t``, ``L`` the sequence's log-likelihood, ``lo_next`` and ``lb_next``
-    the emissions and ``log beta`` at ``t + 1``. Terms whose exp is 0.0 are skipped.
-    """
-    N = la_t.shape[0]
-    for i in range(N):
-        src = la_t[i] - L
-        if src == NEG_INF:
-            continue
-        for j in range(N):
-            a = lA[i, j]
-            if a == NEG_INF:
-                continue
-            lx = src + a + lo_next[j] + lb_next[j]
-            if lx >= _EXP_ZERO:
-                out[i, j] += math.exp(lx)
 
 
 @njit(cache=True, nogil=True)

@@ -30,8 +30,11 @@ import math
 import numpy as np
 from numba import njit
 
+# Reassociation lets the compiler vectorise sums (as in hmm.kernels); inf and NaN keep their meaning.
+_FAST = {"reassoc", "contract"}
 
-@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def window_push(
     y: np.ndarray,
     ys: np.ndarray,
@@ -443,7 +446,7 @@ def window_viterbi_step(
     first = window_push(*push)
     if first < 0:
         return first, -1, -2, -2
-    d, t = push[9], push[5]
+    d, t = push[9], push[5]  # window_push's d and t (WindowDistanceStream.push_args' order)
     parent, lca, earliest = viterbi_step(cost, tau, drop, d, switch_cost, t, links, base, root, c_new, t_new)
     return first, parent, lca, earliest
 
@@ -507,7 +510,7 @@ def mean_squares(
     return out[0], out[1], out[2]
 
 
-@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def window_match(
     errors: np.ndarray,
     rows: np.ndarray,
@@ -556,7 +559,7 @@ def window_match(
     return p, k
 
 
-@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def best_window_match(
     recent: np.ndarray, paths: np.ndarray, offsets: np.ndarray
 ) -> tuple[int, int, float]:  # pragma: no cover - compiled
@@ -584,7 +587,7 @@ def best_window_match(
     return _best_phase(errors, recent.shape[0], offsets, recent.shape[1])
 
 
-@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _fill_errors(
     errors: np.ndarray, rows: np.ndarray, fill_from: int, paths: np.ndarray
 ) -> None:  # pragma: no cover - compiled
@@ -599,7 +602,7 @@ def _fill_errors(
             errors[r, j] = acc
 
 
-@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _best_phase(
     errors: np.ndarray, count: int, offsets: np.ndarray, D: int
 ) -> tuple[int, int, float]:  # pragma: no cover - compiled

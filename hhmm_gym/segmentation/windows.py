@@ -103,8 +103,9 @@ class WindowDistanceStream:
 
     def push_args(self, y: np.ndarray, t: int, d: np.ndarray) -> tuple:
         """The arguments of the compiled step (:func:`~hhmm_gym.segmentation.kernels.window_push`)
-        that brings frame ``y`` in as step ``t``, its distances written into ``d``: the frame, the
-        ring buffers, the sizes and ``d``."""
+        that brings frame ``y`` in as step ``t``, its distances written into ``d``, in its order:
+        ``(y, ys, kmat, r, selfs, t, window, horizon, inv, d)``; ``window_viterbi_step`` reads ``t``
+        and ``d`` from positions 5 and 9."""
         return (y, self._y, self._k, self._r, self._self, t, self.window, self.horizon, self._inv, d)
 
     def push(self, y: np.ndarray) -> tuple[int, np.ndarray]:

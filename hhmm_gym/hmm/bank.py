@@ -80,10 +80,16 @@ class ModelBank:
         self._diag_state = np.array([j for _, j in self._diag_slots], dtype=int)
 
     def log_emission(self, X: np.ndarray) -> np.ndarray:
-        """Emission log-densities of one (T, K) sequence under every state of every model.
+        """Emission log-densities under every state of every model.
 
-        Returns an array of shape (M, T, Nmax): model, frame, state. Padding states get 0 (they are
-        unreachable).
+        Parameters
+        ----------
+        X : ndarray, shape (T, K)
+
+        Returns
+        -------
+        ndarray, shape (M, T, Nmax)
+            Padding states get 0 (they are unreachable).
         """
         T = X.shape[0]
         out = np.zeros((self.n_models, T, self._log_start.shape[1]))
@@ -127,7 +133,16 @@ class ModelBank:
         return out
 
     def log_likelihood(self, X: np.ndarray) -> np.ndarray:
-        """The log-likelihood of one (T, K) sequence under every model, shape (M,)."""
+        """Log-likelihood of one sequence under every model.
+
+        Parameters
+        ----------
+        X : ndarray, shape (T, K)
+
+        Returns
+        -------
+        ndarray, shape (M,)
+        """
         (X,) = as_sequences([X], n_features=self.n_features, name="X")
         log_obs = self.log_emission(X)
         _, ll = forward_batch(log_obs, np.full(self.n_models, len(X)), self._log_start, self._log_trans)

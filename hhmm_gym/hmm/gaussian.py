@@ -527,7 +527,17 @@ class GaussianHMM(BaseHMM):
         return self.log_likelihood([X[a:b] for a, b in zip(offsets[:-1], offsets[1:], strict=True)])
 
     def score_samples(self, X: np.ndarray) -> tuple[float, np.ndarray]:
-        """The log-likelihood of one (T, K) sequence and its state posteriors, shape (T, N)."""
+        """Log-likelihood and state posteriors of one sequence.
+
+        Parameters
+        ----------
+        X : ndarray, shape (T, K)
+
+        Returns
+        -------
+        log_likelihood : float
+        posteriors : ndarray, shape (T, N)
+        """
         self._check_fitted()
         (X,) = self._seqs([X], name="X")
         lpi, lA = self._log_params()
@@ -543,7 +553,17 @@ class GaussianHMM(BaseHMM):
         return self.score_samples(X)[1]
 
     def decode(self, X: np.ndarray) -> tuple[float, np.ndarray]:
-        """The Viterbi path of one (T, K) sequence: its log-probability and states, shape (T,)."""
+        """Viterbi path.
+
+        Parameters
+        ----------
+        X : ndarray, shape (T, K)
+
+        Returns
+        -------
+        log_prob : float
+        states : ndarray of int, shape (T,)
+        """
         self._check_fitted()
         (X,) = self._seqs([X], name="X")
         return viterbi(self.log_emission(X), self.startprob_, self.transmat_)

@@ -31,7 +31,7 @@ import numpy as np
 from sklearn.cluster import KMeans
 
 from agents.commands.options import add_data_option
-from agents.commands.settings import SettingError, add_setting_option, field_value
+from agents.commands.settings import SettingError, add_setting_option, config_overrides
 from hhmm_gym.evaluation.order_report import segment_motion
 from hhmm_gym.learner import LearnerConfig
 from hhmm_gym.metrics import many_to_one_accuracy
@@ -173,14 +173,10 @@ def main() -> None:
         ap, "NAME=VALUE", "override a LibraryConfig setting, e.g. --set tightness=0.6 (repeatable)"
     )
     args = ap.parse_args()
-    overrides = {}
-    for item in args.set:
-        key, _, value = item.partition("=")
-        try:
-            overrides[key] = field_value(LibraryConfig, key, value)
-        except SettingError as exc:
-            ap.error(f"--set {key}: {exc}")
-    config = LibraryConfig(**overrides)
+    try:
+        config = LibraryConfig(**config_overrides(LibraryConfig, args.set))
+    except SettingError as exc:
+        ap.error(str(exc))
     result: dict = {}
     for seed in range(args.seeds):
         t0 = time.perf_counter()

@@ -26,3 +26,23 @@ def test_a_script_answers_help(script: Path, monkeypatch: pytest.MonkeyPatch, ca
     assert done.value.code in (0, None)
     out = capsys.readouterr().out
     assert "usage:" in out and len(out.splitlines()) >= 3
+
+
+@pytest.mark.parametrize(
+    "setting, says",
+    [
+        ("tightness=-1", "LibraryConfig.tightness must be > 0"),
+        ("tightness", "--set NAME=VALUE"),
+        ("nosuch=1", "LibraryConfig has no field 'nosuch'"),
+    ],
+)
+def test_eval_primitives_refuses_a_bad_setting_in_one_line(
+    setting: str, says: str, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    script = FOLDER / "eval_primitives.py"
+    monkeypatch.syspath_prepend(str(FOLDER))
+    monkeypatch.setattr(sys, "argv", [str(script), "--seeds", "0", "--markov-seeds", "0", "--set", setting])
+    with pytest.raises(SystemExit) as done:
+        runpy.run_path(str(script), run_name="__main__")
+    assert done.value.code == 2
+    assert says in capsys.readouterr().err

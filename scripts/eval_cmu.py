@@ -48,7 +48,7 @@ from sklearn.cluster import KMeans
 
 from agents.commands.options import add_data_option
 from agents.commands.processes import SHARED, default_jobs, run_in_processes
-from agents.commands.settings import add_setting_option
+from agents.commands.settings import SettingError, add_setting_option
 from agents.commands.sweep import (
     SweepError,
     frame_labels,
@@ -400,12 +400,17 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"eval_cmu: {exc}") from None
     if len(recordings) < 2:
         raise SystemExit("eval_cmu: the in-turn protocol needs at least two labelled recordings")
-    fixed = {}
-    for spec in args.set:
-        name, vals = parse_setting(spec, random=False)
-        fixed[name] = vals[0]
-    grid = dict(parse_setting(spec, random=False) for spec in args.grid)
-    points = [dict(zip(grid, combo, strict=True)) for combo in itertools.product(*grid.values())] or [{}]
+    try:  # every setting checked before any recording is streamed
+        fixed = {}
+        for spec in args.set:
+            name, vals = parse_setting(spec, random=False)
+            fixed[name] = vals[0]
+        grid = dict(parse_setting(spec, random=False) for spec in args.grid)
+        points = [dict(zip(grid, combo, strict=True)) for combo in itertools.product(*grid.values())] or [{}]
+        for pt in points:
+            learner_config({**fixed, **pt})
+    except SettingError as exc:
+        ap.error(str(exc))
     jobs = default_jobs(len(points), args.jobs)
     results = run_points(recordings, [{**fixed, **pt} for pt in points], args.seed, args.plots, jobs)
     for res in results:

@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from agents.commands.settings import add_setting_option
+from agents.commands.settings import SettingError, add_setting_option
 from agents.commands.sweep import learner_config, load_recordings, parse_setting, stream_recording
 from hhmm_gym.evaluation.body_parts import PARTS, part_log_likelihood
 from hhmm_gym.evaluation.order_report import segment_motion
@@ -261,16 +261,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plot", type=Path, default=None, help="a PNG of the first setting's per-part deficits")
     args = ap.parse_args(argv)
     data = args.data or default_data_dir()
-    fixed = {}
-    for spec in args.set:
-        name, vals = parse_setting(spec, random=False)
-        if len(vals) != 1:
-            ap.error(f"--set takes one value: {spec}")
-        fixed[name] = vals[0]
-    # the fixed setting first, then each grid value on its own (not their product)
-    points = [fixed] + [
-        {**fixed, name: v} for name, vals in (parse_setting(g, random=False) for g in args.grid) for v in vals
-    ]
+    try:  # every setting checked before any recording is streamed
+        fixed = {}
+        for spec in args.set:
+            name, vals = parse_setting(spec, random=False)
+            if len(vals) != 1:
+                ap.error(f"--set takes one value: {spec}")
+            fixed[name] = vals[0]
+        # the fixed setting first, then each grid value on its own (not their product)
+        points = [fixed] + [
+            {**fixed, name: v}
+            for name, vals in (parse_setting(g, random=False) for g in args.grid)
+            for v in vals
+        ]
+        for pt in points:
+            learner_config(pt)
+    except SettingError as exc:
+        ap.error(str(exc))
     recs = load_recordings(data)
     if len(recs) < 2:
         ap.error(f"{data} holds {len(recs)} labelled recording; the pairs need two or more")

@@ -29,20 +29,23 @@ def test_a_script_answers_help(script: Path, monkeypatch: pytest.MonkeyPatch, ca
 
 
 @pytest.mark.parametrize(
-    "setting, says",
+    "script, argv, says",
     [
-        ("tightness=-1", "LibraryConfig.tightness must be > 0"),
-        ("tightness", "--set NAME=VALUE"),
-        ("nosuch=1", "LibraryConfig has no field 'nosuch'"),
+        ("eval_primitives.py", ["--set", "tightness=-1"], "LibraryConfig.tightness must be > 0"),
+        ("eval_primitives.py", ["--set", "tightness"], "--set NAME=VALUE"),
+        ("eval_primitives.py", ["--set", "nosuch=1"], "LibraryConfig has no field 'nosuch'"),
+        ("eval_cmu.py", ["--grid", "library.tightness=0.5,-1"], "LibraryConfig.tightness must be > 0"),
+        ("eval_cmu.py", ["--set", "library.nosuch=1"], "LibraryConfig has no field 'nosuch'"),
+        ("eval_cross_subject.py", ["--set", "library.tightness=-1"], "LibraryConfig.tightness must be > 0"),
     ],
 )
-def test_eval_primitives_refuses_a_bad_setting_in_one_line(
-    setting: str, says: str, monkeypatch: pytest.MonkeyPatch, capsys
+def test_an_evaluation_refuses_a_bad_setting_in_one_line_before_it_runs(
+    script: str, argv: list[str], says: str, monkeypatch: pytest.MonkeyPatch, capsys
 ) -> None:
-    script = FOLDER / "eval_primitives.py"
+    path = FOLDER / script
     monkeypatch.syspath_prepend(str(FOLDER))
-    monkeypatch.setattr(sys, "argv", [str(script), "--seeds", "0", "--markov-seeds", "0", "--set", setting])
+    monkeypatch.setattr(sys, "argv", [str(path), *argv])
     with pytest.raises(SystemExit) as done:
-        runpy.run_path(str(script), run_name="__main__")
+        runpy.run_path(str(path), run_name="__main__")
     assert done.value.code == 2
     assert says in capsys.readouterr().err

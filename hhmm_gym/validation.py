@@ -214,6 +214,8 @@ def check_choice(value: Any, name: str, choices: Iterable, note: str = "") -> An
     ``root must be 'fixed' or 'free', got 'loose'``; ``termination must be one of 'joint', 'pose',
     'fall' (envs.TrackingEnv), got 'x'``.
     """
+    if isinstance(choices, str):  # tuple("ab") would be ("a", "b")
+        raise TypeError(f"check_choice takes the choices as a sequence of values, got the string {choices!r}")
     choices = tuple(choices)
     if value not in choices:
         names = [repr(c) for c in choices]

@@ -95,7 +95,7 @@ def position_controlled_model(
         act.forcerange = [-gear, gear]
     if timestep is not None:
         spec.option.timestep = float(timestep)
-    check_choice(integrator, "integrator", INTEGRATORS)
+    check_choice(integrator, "integrator", INTEGRATORS, " ('euler': v0-v2, 'implicitfast': v3)")
     spec.option.integrator = INTEGRATORS[integrator]
     return spec.compile()
 
@@ -395,8 +395,7 @@ class TrackingEnv(gym.Env):
         self.substeps = max(1, int(round(1.0 / (self.rate * base))))
         self.model_timestep = 1.0 / (self.rate * self.substeps)
         self.feedforward = bool(feedforward)
-        check_choice(integrator, "integrator", INTEGRATORS, " ('euler': v0-v2, 'implicitfast': v3)")
-        self.integrator = integrator
+        self.integrator = integrator  # checked by position_controlled_model below
         self.model = position_controlled_model(
             float(kp_scale), 1.0, self.model_timestep, self.feedforward, integrator
         )

@@ -27,15 +27,20 @@ NAMES = (
 )  # fmt: skip
 
 
+def _commands() -> tuple[ModuleType, ...]:
+    """The modules of :data:`NAMES`, imported (once: Python keeps them)."""
+    return tuple(importlib.import_module(f"{__name__}.{n}") for n in NAMES)
+
+
 def __getattr__(name: str) -> tuple[ModuleType, ...]:
     if name == "COMMANDS":
-        return tuple(importlib.import_module(f"{__name__}.{n}") for n in NAMES)
+        return _commands()
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def add_parsers(sub) -> None:
     """Add every command of :data:`COMMANDS` to ``sub`` (``hhmm-gym``'s subcommands)."""
-    for command in __getattr__("COMMANDS"):
+    for command in _commands():
         p: argparse.ArgumentParser = sub.add_parser(
             command.NAME, help=command.HELP, description=command.DESCRIPTION
         )

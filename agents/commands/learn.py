@@ -392,11 +392,12 @@ def _stream(
     start, n_before = job.start, len(skipped)
     frame = start
 
-    last_save = [t0]
+    last_save = t0
 
     def save() -> None:
+        nonlocal last_save
         learner.save(out / CHECKPOINT, extra=job.extra(frame, skipped))
-        last_save[0] = time.perf_counter()
+        last_save = time.perf_counter()
 
     def observe(obs, label) -> list | None:
         """The learner's events for this frame, or None for a frame refused and skipped."""
@@ -447,7 +448,7 @@ def _stream(
                 if interrupt.signum is not None:
                     break
                 if (every and frame % every == 0) or (
-                    wall_every and time.perf_counter() - last_save[0] >= wall_every
+                    wall_every and time.perf_counter() - last_save >= wall_every
                 ):
                     save()
                 if frame >= stop:

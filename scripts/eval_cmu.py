@@ -406,13 +406,14 @@ def main(argv: list[str] | None = None) -> None:
             name, vals = parse_setting(spec, random=False)
             fixed[name] = vals[0]
         grid = dict(parse_setting(spec, random=False) for spec in args.grid)
-        points = [dict(zip(grid, combo, strict=True)) for combo in itertools.product(*grid.values())] or [{}]
+        combos = itertools.product(*grid.values())
+        points = [{**fixed, **dict(zip(grid, combo, strict=True))} for combo in combos]  # one with no grid
         for pt in points:
-            learner_config({**fixed, **pt})
+            learner_config(pt)
     except SettingError as exc:
         ap.error(str(exc))
     jobs = default_jobs(len(points), args.jobs)
-    results = run_points(recordings, [{**fixed, **pt} for pt in points], args.seed, args.plots, jobs)
+    results = run_points(recordings, points, args.seed, args.plots, jobs)
     for res in results:
         print_result(res)
     if len(results) > 1:

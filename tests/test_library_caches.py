@@ -186,3 +186,126 @@ def test_the_nearest_child_kept_on_an_exemplar_is_the_fresh_minimum_all_along_a_
     first = next(iter(keys))
     keys[first] = (*keys[first][:2], ())
     assert (lib._child_stamps(keys) != again).tolist() == [True] + [False] * (len(keys) - 1)
+
+
+def _full_separated(lib: PrimitiveLibrary, node, idx, rest, h: float, rows) -> bool:
+    """The clustering's separation test with every child distance asked (the reference)."""
+    rows.prepare(idx)  # the children's keys and stamps
+    near = np.array([lib._nearest_child(node.exemplars[i], rows.keys, rows.stamps) for i in idx])
+    seps = near if rest is None else np.minimum(rest, near)
+    return bool(h < lib.config.tightness * float(np.mean(seps)))
+
+
+def test_the_separation_test_asks_few_child_distances_and_answers_as_all_of_them_do() -> None:
+    from hhmm_gym.primitives.growth import _Rows
+
+    rng = np.random.default_rng(5)
+    lib = PrimitiveLibrary(rate=30.0)
+    for _ in range(14):  # each movement in a run of its own: the root gets a child each
+        mv = _movement(rng, 8)
+        for _ in range(6):
+            lib.observe(_repetition(mv, rng))
+    lib.observe(_repetition(_movement(rng, 8), rng))  # a new movement's first repetition: at the root
+    root = lib.nodes_[-1]
+    assert len(root.children) >= 10 and len(root.exemplars) >= 3
+    D = root.distances()
+    n = len(root.exemplars)
+    answers = []
+    for trial in range(100):
+        for ex in root.exemplars:  # forget every row: each trial starts from nothing asked
+            ex.__dict__.pop("_near_cache", None)
+        rows = _Rows(lib, root)  # shared by the candidates of one clustering, as there
+        for _ in range(3):
+            idx = np.sort(rng.choice(n, size=int(rng.integers(1, n + 1)), replace=False))
+            out = np.setdiff1d(np.arange(n), idx)
+            rest = D[np.ix_(idx, out)].mean(axis=1) if len(out) else None
+            near = np.array(
+                [min(lib._child_distance(root.exemplars[i], c) for c in root.children) for i in idx]
+            )
+            mean_sep = float(np.mean(near if rest is None else np.minimum(rest, near)))
+            h = lib.config.tightness * mean_sep * float(rng.uniform(0.5, 1.5))  # about the boundary
+            fast = lib._separated(root, idx, rest, h, rows)
+            answers.append(fast)
+            assert fast == (h < lib.config.tightness * mean_sep), trial
+    assert 0 < sum(answers) < len(answers)  # both answers were tested
+
+
+def test_a_library_grown_with_the_short_separation_test_is_the_one_grown_with_the_full_one(
+    monkeypatch,
+) -> None:
+    from hhmm_gym.primitives.growth import _Growth
+
+    def grow() -> PrimitiveLibrary:
+        rng = np.random.default_rng(8)
+        moves = [_movement(rng, 8) for _ in range(16)]
+        lib = PrimitiveLibrary(rate=30.0)
+        for k in range(120):  # runs of one movement, then a mix: children form at the root and in primitives
+            mv = moves[k // 6] if k < 96 else moves[int(rng.integers(len(moves)))]
+            lib.observe(_repetition(mv, rng))
+        return lib
+
+    asked = [0]
+    bank = _Growth._exemplar_bank
+
+    def counted(self, cid, key):  # asked once per distance worked out (not for a cached one)
+        asked[0] += 1
+        return bank(self, cid, key)
+
+    monkeypatch.setattr(_Growth, "_exemplar_bank", counted)
+    short = grow()
+    asked_short, asked[0] = asked[0], 0
+    monkeypatch.setattr(_Growth, "_separated", _full_separated)
+    full = grow()
+    assert asked_short < 0.8 * asked[0]  # 1083 against 1592: clusters that fail stop at a near child
+    assert short.n_primitives == full.n_primitives >= 6
+    for pid in full.primitives:
+        a, b = short.nodes_[pid], full.nodes_[pid]
+        assert (a.parent, [e.index for e in a.exemplars]) == (b.parent, [e.index for e in b.exemplars])
+        assert a.accept == b.accept
+    assert [e.index for e in short.nodes_[-1].exemplars] == [e.index for e in full.nodes_[-1].exemplars]
+
+
+def _rerecognise_scoring_all(lib: PrimitiveLibrary, pid: int) -> list[int]:
+    """Re-recognition with every root segment scored under every primitive (the reference)."""
+    root = lib.nodes_[-1]
+    if not root.exemplars or pid not in lib.nodes_:
+        return []
+    X, offsets = lib._stacked(root.exemplars)
+    per = lib._bank_scores(X, offsets)
+    pos = lib.primitives.index(pid)
+    ok = per >= np.array([lib.nodes_[q].accept for q in lib.primitives])[None, :]
+    take = ok[:, pos].copy()
+    for i in np.flatnonzero(take):
+        take[i] = lib._pick(per[i], ok[i], root.exemplars[i].frames, root.exemplars[i]) == pos
+    room = lib.config.max_exemplars - len(lib.nodes_[pid].exemplars)
+    idx = np.flatnonzero(take)
+    if room < len(idx):
+        take[idx[: len(idx) - max(room, 0)]] = False
+    if not take.any():
+        return []
+    moved = root.remove(~take)
+    lib._adopt(lib.nodes_[pid], moved)
+    return [e.index for e in moved]
+
+
+def test_re_recognition_scores_only_what_the_new_primitive_accepts_and_takes_the_same(monkeypatch) -> None:
+    from hhmm_gym.primitives.merging import _Merging
+
+    def grow() -> tuple[PrimitiveLibrary, list]:
+        rng = np.random.default_rng(2)
+        moves = [_movement(rng, 8) for _ in range(6)]
+        lib = PrimitiveLibrary(rate=30.0)
+        recs = []
+        for k in range(60):  # a mix from the start: repetitions wait at the root until a cluster forms
+            x = _repetition(moves[int(rng.integers(len(moves)))], rng)
+            recs.append(lib.observe(x + (0.3 * rng.normal(size=8) if k % 5 == 0 else 0.0)))
+        return lib, [(r.primitive, r.formed, r.merged, r.adopted) for r in recs]
+
+    short, short_recs = grow()
+    monkeypatch.setattr(_Merging, "_rerecognise", _rerecognise_scoring_all)
+    full, full_recs = grow()
+    assert short_recs == full_recs
+    assert sum(len(a or []) for *_, a in full_recs) > 0  # segments were taken in
+    assert short.primitives == full.primitives
+    for pid in full.primitives:
+        assert [e.index for e in short.nodes_[pid].exemplars] == [e.index for e in full.nodes_[pid].exemplars]

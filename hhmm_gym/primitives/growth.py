@@ -304,24 +304,84 @@ class _Growth:
             out[j] = hit[1]
         return out
 
-    def _nearest_child(self, ex: Exemplar, keys: dict[int, tuple], stamps: np.ndarray) -> float:
-        """``min(self._child_distance(ex, c) for c in keys)``, kept on the exemplar as an array.
+    def _child_row(self, ex: Exemplar, keys: dict[int, tuple], stamps: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``ex``'s distances to the children of ``keys`` (in their order), kept on the exemplar.
 
-        The array holds the distance to each child with the child's stamp then
-        (:meth:`_child_stamps`); only children whose stamp changed since are asked again, so an
-        exemplar of a node with 200 children costs a comparison of two arrays, not 200 lookups.
+        A distance is NaN until it is asked for (:meth:`_fill_row`), and again once the child's
+        stamp (:meth:`_child_stamps`) has changed. The second array is the order to ask them in:
+        children formed since ``ex`` was recognised, then the primitives that scored it highest
+        (``ex._likely``, from :meth:`observe`), then the others; the nearest child is nearly
+        always among the first few.
+
+        Returns
+        -------
+        distances : ndarray, shape (C,)
+        order : ndarray of int, shape (C,)
         """
         children = tuple(keys)
         near = ex.__dict__.get("_near_cache")
         if near is None or near[0] != children:
-            d = np.array([self._child_distance(ex, c, keys[c]) for c in children])
-            ex._near_cache = (children, stamps.copy(), d)
-            return float(d.min())
-        _, seen, d = near
-        for j in np.flatnonzero(seen != stamps):
-            d[j] = self._child_distance(ex, children[j], keys[children[j]])
-            seen[j] = stamps[j]
-        return float(d.min())
+            top, known = ex.__dict__.get("_likely", ((), 0))  # ids from `known` on formed since
+            rank = {pid: r for r, pid in enumerate(top)}
+            first = [j for j, c in enumerate(children) if c >= known]
+            likely = sorted((j for j, c in enumerate(children) if c in rank), key=lambda j: rank[children[j]])
+            asked = set(first) | set(likely)
+            others = [j for j in range(len(children)) if j not in asked]
+            order = np.array(first + likely + others, dtype=np.intp)
+            near = ex._near_cache = (children, stamps.copy(), np.full(len(children), np.nan), order)
+        _, seen, d, order = near
+        changed = seen != stamps
+        if changed.any():
+            d[changed] = np.nan
+            seen[changed] = stamps[changed]
+        return d, order
+
+    def _fill_row(self, ex: Exemplar, keys: dict[int, tuple], row: tuple, until: float) -> None:
+        """Ask ``ex``'s unknown distances in ``row`` (:meth:`_child_row`) in its order, until one
+        is at most ``until`` or none is left unknown (``until=-inf``: all of them)."""
+        children = tuple(keys)
+        d, order = row
+        for j in order:
+            if np.isnan(d[j]):
+                c = children[j]
+                d[j] = self._child_distance(ex, c, keys[c])
+                if d[j] <= until:
+                    return
+
+    def _nearest_child(self, ex: Exemplar, keys: dict[int, tuple], stamps: np.ndarray) -> float:
+        """``min(self._child_distance(ex, c) for c in keys)``, from the row kept on the exemplar
+        (:meth:`_child_row`): only distances never asked, or whose child changed since, are asked."""
+        row = self._child_row(ex, keys, stamps)
+        self._fill_row(ex, keys, row, -np.inf)
+        return float(row[0].min())
+
+    def _separated(self, node: Node, idx: np.ndarray, rest: np.ndarray | None, h: float, rows: _Rows) -> bool:
+        """Whether ``h < tightness x`` the cluster's mean separation, asking no more child distances
+        than the answer needs.
+
+        A member's separation is the smaller of its mean distance to the rest of the node
+        (``rest``, shape (len(idx),), or None) and its distance to the nearest child. The known
+        distances of a member bound it from above, so a cluster that fails the test on them fails
+        it on all (the mean of smaller numbers is not larger, in floating point too); while it
+        passes, more are asked, the nearest-looking first (:meth:`_child_row`), and it is passed
+        only on every distance. So the answer is the one all distances give, and a cluster near a
+        child (the usual failure at the root) costs a distance or two per member, not one per
+        child. ``rows``: the node's rows in this clustering.
+        """
+        limit = self.config.tightness
+        rows.prepare(idx)
+        while True:
+            near = rows.bound[idx]
+            seps = near if rest is None else np.minimum(rest, near)
+            if not h < limit * float(np.mean(seps)):
+                return False
+            unknown = np.flatnonzero(rows.open[idx])
+            if not len(unknown):
+                return True
+            k = int(unknown[0])
+            # a distance at most this would make the cluster fail (checked again above)
+            until = h / limit * len(seps) - (float(seps.sum()) - seps[k])
+            rows.fill(int(idx[k]), until)
 
     def _exemplar_bank(self, cid: int, key: tuple) -> ModelBank:
         """The models of child ``cid``'s exemplars as one bank (one call scores a segment under all)."""
@@ -361,18 +421,7 @@ class _Growth:
         height = [0.0] * n + [float(h) for h in Z[:, 2]]
         composite = [False] * n  # holds two groups far apart for their size
         best = None
-        near_child: dict[int, float] = {}
-        child_keys: dict[int, tuple] = {}  # the children do not change while the cluster is sought
-        stamps: list[np.ndarray] = []
-
-        def nearest_child(i: int) -> float:
-            if i not in near_child:
-                if not child_keys:
-                    child_keys.update((c, self._child_key(c)) for c in node.children)
-                    stamps.append(self._child_stamps(child_keys))
-                near_child[i] = self._nearest_child(node.exemplars[i], child_keys, stamps[0])
-            return near_child[i]
-
+        rows = _Rows(self, node)
         for a, b, h, size in Z:
             a, b = int(a), int(b)
             members.append(members[a] + members[b])
@@ -388,15 +437,14 @@ class _Growth:
                 continue
             # each member's separation: its mean distance to the rest of the node, or to a child
             idx = np.flatnonzero(inside)
-            parts = []
-            if (~inside).any():
-                parts.append(D[np.ix_(idx, np.flatnonzero(~inside))].mean(axis=1))
+            rest = D[np.ix_(idx, np.flatnonzero(~inside))].mean(axis=1) if (~inside).any() else None
             if node.children:
-                parts.append(np.array([nearest_child(i) for i in idx]))
-            if not parts:
+                apart = self._separated(node, idx, rest, float(h), rows)
+            elif rest is not None:
+                apart = h < cfg.tightness * float(np.mean(rest))
+            else:
                 continue
-            seps = np.min(parts, axis=0)
-            if h < cfg.tightness * float(np.mean(seps)):
+            if apart:
                 cand = (int(size), -h, inside)
                 if best is None or cand[:2] > best[:2]:
                     best = cand
@@ -437,3 +485,45 @@ class _Growth:
         D = node.distances()
         n = len(D)
         return D.sum(axis=1) / max(n - 1, 1)
+
+
+class _Rows:
+    """The child-distance rows (:meth:`_Growth._child_row`) of one node's exemplars during one
+    clustering, in which the node's children do not change.
+
+    ``bound[i]``: the smallest distance of exemplar ``i`` asked so far (NaN: none yet), an upper
+    bound of its distance to the nearest child; ``open[i]``: whether some are not asked yet.
+    """
+
+    def __init__(self, lib: _Growth, node: Node) -> None:
+        self.lib, self.node = lib, node
+        self.keys: dict[int, tuple] = {}  # the children's cache keys and stamps, made when first needed
+        self.stamps = np.zeros(0, dtype=np.int64)
+        self.rows: dict[int, tuple] = {}
+        n = len(node.exemplars)
+        self.bound = np.full(n, np.nan)
+        self.open = np.ones(n, dtype=bool)
+
+    def prepare(self, idx: np.ndarray) -> None:
+        """Make sure each of ``idx`` has a row and at least one distance asked (a finite bound)."""
+        if not self.keys:
+            self.keys = {c: self.lib._child_key(c) for c in self.node.children}
+            self.stamps = self.lib._child_stamps(self.keys)
+        for i in idx[np.isnan(self.bound[idx])]:
+            d = self.rows.setdefault(i, self.lib._child_row(self.node.exemplars[i], self.keys, self.stamps))[
+                0
+            ]
+            if np.isnan(d).all():
+                self.fill(int(i), np.inf)
+            else:
+                self._update(int(i))
+
+    def fill(self, i: int, until: float) -> None:
+        """Ask exemplar ``i``'s distances until one is at most ``until`` (:meth:`_Growth._fill_row`)."""
+        self.lib._fill_row(self.node.exemplars[i], self.keys, self.rows[i], until)
+        self._update(i)
+
+    def _update(self, i: int) -> None:
+        d = self.rows[i][0]
+        self.bound[i] = np.fmin.reduce(d, initial=np.inf)
+        self.open[i] = bool(np.isnan(d).any())

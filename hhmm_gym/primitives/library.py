@@ -175,6 +175,8 @@ class PrimitiveLibrary(_Encoding, _Recognition, _Growth, _Merging, _Generation):
         z = self._augment(x)
         ex = self._encode(z, index, label)
         best, ll, acc = self._recognise(z, ex)
+        # the primitives most likely nearest, asked first when ex is clustered (_Growth._child_row)
+        ex._likely = (tuple(np.asarray(self.primitives)[np.argsort(-ll, kind="stable")[:8]].tolist()), M)
         rec = Recognition(best, ll, len(x), acc)
         node = self._descend(ex, ll / len(x))
         version = node.version

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..hmm.validation import stacked
 from .common import ROOT, log
 from .tree import Exemplar, Node
 
@@ -218,15 +219,20 @@ class _Merging:
         root = self.nodes_[ROOT]
         if not root.exemplars or pid not in self.nodes_:
             return []
-        X, offsets = self._stacked(root.exemplars)
+        # only a segment that pid accepts can go to it: the others need no other primitive's score
+        node = self.nodes_[pid]
+        take = self._under(node.model, root.exemplars) >= node.accept
+        if not take.any():
+            return []
+        candidates = np.flatnonzero(take)
+        X, offsets = stacked([root.exemplars[i].frames for i in candidates])
         per = self._bank_scores(X, offsets)  # (n, M) per frame
         pos = self.primitives.index(pid)
         accept = np.array([self.nodes_[q].accept for q in self.primitives])
         ok = per >= accept[None, :]
-        take = ok[:, pos].copy()
-        for i in np.flatnonzero(take):  # recognised as pid if it arrived now
+        for r, i in enumerate(candidates):  # recognised as pid if it arrived now
             ex = root.exemplars[i]
-            take[i] = self._pick(per[i], ok[i], ex.frames, ex) == pos
+            take[i] = bool(ok[r, pos]) and self._pick(per[r], ok[r], ex.frames, ex) == pos
         room = self.config.max_exemplars - len(self.nodes_[pid].exemplars)
         idx = np.flatnonzero(take)
         if room < len(idx):  # no more than it keeps: the newest (the oldest would go first)

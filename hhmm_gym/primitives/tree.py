@@ -37,8 +37,9 @@ class Exemplar:
         The true label if the caller knew it (for reports only; never used to learn).
     """
 
-    # the distances to a node's children, cached by the library (never written)
-    _saved: ClassVar[Saved] = Saved(caches={"_child_cache", "_near_cache"})
+    # the distances to a node's children and the primitives that scored it highest, kept by the
+    # library to cluster faster (never written)
+    _saved: ClassVar[Saved] = Saved(caches={"_child_cache", "_near_cache", "_likely"})
 
     frames: np.ndarray
     model: GaussianHMM

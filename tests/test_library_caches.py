@@ -309,3 +309,32 @@ def test_re_recognition_scores_only_what_the_new_primitive_accepts_and_takes_the
     assert short.primitives == full.primitives
     for pid in full.primitives:
         assert [e.index for e in short.nodes_[pid].exemplars] == [e.index for e in full.nodes_[pid].exemplars]
+
+
+def test_a_nan_child_distance_fails_the_separation_test_as_before_and_ends(monkeypatch) -> None:
+    """A NaN distance made the minimum over the children NaN and the cluster fail; it still does
+    (and the search does not take a NaN for a distance not asked yet)."""
+    from hhmm_gym.primitives.growth import _Growth, _Rows
+
+    rng = np.random.default_rng(5)
+    lib = PrimitiveLibrary(rate=30.0)
+    for _ in range(6):
+        mv = _movement(rng, 8)
+        for _ in range(6):
+            lib.observe(_repetition(mv, rng))
+    lib.observe(_repetition(_movement(rng, 8), rng))
+    root = lib.nodes_[-1]
+    assert len(root.children) >= 3 and root.exemplars
+    bad = root.children[-1]
+    real = _Growth._child_distance
+    monkeypatch.setattr(
+        _Growth,
+        "_child_distance",
+        lambda self, ex, cid, key=None: np.nan if cid == bad else real(self, ex, cid, key),
+    )
+    idx = np.arange(len(root.exemplars))
+    for h in (1e-9, 1e9):  # passes on every finite distance, fails on them
+        for ex in root.exemplars:
+            ex.__dict__.pop("_near_cache", None)
+        assert lib._separated(root, idx, None, h, _Rows(lib, root)) is False
+        assert _full_separated(lib, root, idx, None, h, _Rows(lib, root)) is False

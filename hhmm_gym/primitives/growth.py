@@ -307,44 +307,47 @@ class _Growth:
     def _child_row(self, ex: Exemplar, keys: dict[int, tuple], stamps: np.ndarray) -> tuple[np.ndarray, ...]:
         """``ex``'s distances to the children of ``keys`` (in their order), kept on the exemplar.
 
-        A distance is NaN until it is asked for (:meth:`_fill_row`), and again once the child's
-        stamp (:meth:`_child_stamps`) has changed. The second array is the order to ask them in:
-        children formed since ``ex`` was recognised, then the primitives that scored it highest
-        (``ex._likely``, from :meth:`observe`), then the others; the nearest child is nearly
-        always among the first few.
+        A distance counts as known once it is asked for (:meth:`_fill_row`), until the child's
+        stamp (:meth:`_child_stamps`) changes. The order to ask them in: children formed since
+        ``ex`` was recognised, then the primitives that scored it highest (``ex._likely``, from
+        :meth:`observe`), then the others; the nearest child is nearly always among the first few.
 
         Returns
         -------
         distances : ndarray, shape (C,)
         order : ndarray of int, shape (C,)
+        known : ndarray of bool, shape (C,)
         """
         children = tuple(keys)
         near = ex.__dict__.get("_near_cache")
         if near is None or near[0] != children:
-            top, known = ex.__dict__.get("_likely", ((), 0))  # ids from `known` on formed since
+            top, formed = ex.__dict__.get("_likely", ((), 0))  # ids from `formed` on are newer than ex
             rank = {pid: r for r, pid in enumerate(top)}
-            first = [j for j, c in enumerate(children) if c >= known]
+            first = [j for j, c in enumerate(children) if c >= formed]
             likely = sorted((j for j, c in enumerate(children) if c in rank), key=lambda j: rank[children[j]])
-            asked = set(first) | set(likely)
-            others = [j for j in range(len(children)) if j not in asked]
-            order = np.array(first + likely + others, dtype=np.intp)
-            near = ex._near_cache = (children, stamps.copy(), np.full(len(children), np.nan), order)
-        _, seen, d, order = near
+            taken = set(first) | set(likely)
+            order = np.array(
+                first + likely + [j for j in range(len(children)) if j not in taken], dtype=np.intp
+            )
+            C = len(children)
+            near = ex._near_cache = (children, stamps.copy(), np.zeros(C), order, np.zeros(C, dtype=bool))
+        _, seen, d, order, known = near
         changed = seen != stamps
         if changed.any():
-            d[changed] = np.nan
+            known[changed] = False
             seen[changed] = stamps[changed]
-        return d, order
+        return d, order, known
 
     def _fill_row(self, ex: Exemplar, keys: dict[int, tuple], row: tuple, until: float) -> None:
         """Ask ``ex``'s unknown distances in ``row`` (:meth:`_child_row`) in its order, until one
         is at most ``until`` or none is left unknown (``until=-inf``: all of them)."""
         children = tuple(keys)
-        d, order = row
+        d, order, known = row
         for j in order:
-            if np.isnan(d[j]):
+            if not known[j]:
                 c = children[j]
                 d[j] = self._child_distance(ex, c, keys[c])
+                known[j] = True
                 if d[j] <= until:
                     return
 
@@ -353,7 +356,7 @@ class _Growth:
         (:meth:`_child_row`): only distances never asked, or whose child changed since, are asked."""
         row = self._child_row(ex, keys, stamps)
         self._fill_row(ex, keys, row, -np.inf)
-        return float(row[0].min())
+        return float(row[0].min())  # (NaN if a distance is NaN, as the minimum of them all was)
 
     def _separated(self, node: Node, idx: np.ndarray, rest: np.ndarray | None, h: float, rows: _Rows) -> bool:
         """Whether ``h < tightness x`` the cluster's mean separation, asking no more child distances
@@ -491,8 +494,9 @@ class _Rows:
     """The child-distance rows (:meth:`_Growth._child_row`) of one node's exemplars during one
     clustering, in which the node's children do not change.
 
-    ``bound[i]``: the smallest distance of exemplar ``i`` asked so far (NaN: none yet), an upper
-    bound of its distance to the nearest child; ``open[i]``: whether some are not asked yet.
+    ``bound[i]``: the smallest distance of exemplar ``i`` known so far, an upper bound of its
+    distance to the nearest child (NaN if one is NaN: the cluster then fails, as it did when every
+    distance was asked); ``open[i]``: whether some are not known yet.
     """
 
     def __init__(self, lib: _Growth, node: Node) -> None:
@@ -501,22 +505,22 @@ class _Rows:
         self.stamps = np.zeros(0, dtype=np.int64)
         self.rows: dict[int, tuple] = {}
         n = len(node.exemplars)
-        self.bound = np.full(n, np.nan)
+        self.bound = np.full(n, np.inf)
         self.open = np.ones(n, dtype=bool)
+        self.ready = np.zeros(n, dtype=bool)  # has its row
 
     def prepare(self, idx: np.ndarray) -> None:
-        """Make sure each of ``idx`` has a row and at least one distance asked (a finite bound)."""
+        """Make sure each of ``idx`` has a row with at least one distance known (a finite bound)."""
         if not self.keys:
             self.keys = {c: self.lib._child_key(c) for c in self.node.children}
             self.stamps = self.lib._child_stamps(self.keys)
-        for i in idx[np.isnan(self.bound[idx])]:
-            d = self.rows.setdefault(i, self.lib._child_row(self.node.exemplars[i], self.keys, self.stamps))[
-                0
-            ]
-            if np.isnan(d).all():
-                self.fill(int(i), np.inf)
-            else:
+        for i in idx[~self.ready[idx]]:
+            self.ready[i] = True
+            self.rows[i] = row = self.lib._child_row(self.node.exemplars[i], self.keys, self.stamps)
+            if row[2].any():
                 self._update(int(i))
+            else:
+                self.fill(int(i), np.inf)
 
     def fill(self, i: int, until: float) -> None:
         """Ask exemplar ``i``'s distances until one is at most ``until`` (:meth:`_Growth._fill_row`)."""
@@ -524,6 +528,6 @@ class _Rows:
         self._update(i)
 
     def _update(self, i: int) -> None:
-        d = self.rows[i][0]
-        self.bound[i] = np.fmin.reduce(d, initial=np.inf)
-        self.open[i] = bool(np.isnan(d).any())
+        d, _, known = self.rows[i]
+        self.bound[i] = d[known].min()
+        self.open[i] = not known.all()

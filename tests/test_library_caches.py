@@ -161,6 +161,13 @@ def _distance(lib: PrimitiveLibrary, ex, cid: int, key: tuple) -> float:
     return float(np.mean(0.5 * ((ex.self_ll - theirs) + (selfs - mine))))
 
 
+def _nearest_child(lib: PrimitiveLibrary, ex, keys: dict, stamps: np.ndarray) -> float:
+    """The distance to the nearest child from the row kept on the exemplar, every distance asked."""
+    row = lib._child_row(ex, keys, stamps)
+    lib._fill_row(ex, keys, row, -np.inf)
+    return float(row[0].min())
+
+
 def test_the_nearest_child_kept_on_an_exemplar_is_the_fresh_minimum_all_along_a_stream() -> None:
     rng = np.random.default_rng(3)
     lib = PrimitiveLibrary(rate=30.0)
@@ -176,7 +183,7 @@ def test_the_nearest_child_kept_on_an_exemplar_is_the_fresh_minimum_all_along_a_
             stamps = lib._child_stamps(keys)
             for ex in root.exemplars:
                 fresh = min(_distance(lib, ex, c, keys[c]) for c in root.children)
-                assert lib._nearest_child(ex, keys, stamps) == fresh
+                assert _nearest_child(lib, ex, keys, stamps) == fresh
                 checked += 1
     assert checked > 500 and len(lib.nodes_[-1].children) >= 10
     # a stamp changes exactly when the child's key does
@@ -188,10 +195,10 @@ def test_the_nearest_child_kept_on_an_exemplar_is_the_fresh_minimum_all_along_a_
     assert (lib._child_stamps(keys) != again).tolist() == [True] + [False] * (len(keys) - 1)
 
 
-def _full_separated(lib: PrimitiveLibrary, node, idx, rest, h: float, rows) -> bool:
+def _full_separated(lib: PrimitiveLibrary, idx, rest, h: float, rows) -> bool:
     """The clustering's separation test with every child distance asked (the reference)."""
     rows.prepare(idx)  # the children's keys and stamps
-    near = np.array([lib._nearest_child(node.exemplars[i], rows.keys, rows.stamps) for i in idx])
+    near = np.array([_nearest_child(lib, rows.node.exemplars[i], rows.keys, rows.stamps) for i in idx])
     seps = near if rest is None else np.minimum(rest, near)
     return bool(h < lib.config.tightness * float(np.mean(seps)))
 
@@ -224,7 +231,7 @@ def test_the_separation_test_asks_few_child_distances_and_answers_as_all_of_them
             )
             mean_sep = float(np.mean(near if rest is None else np.minimum(rest, near)))
             h = lib.config.tightness * mean_sep * float(rng.uniform(0.5, 1.5))  # about the boundary
-            fast = lib._separated(root, idx, rest, h, rows)
+            fast = lib._separated(idx, rest, h, rows)
             answers.append(fast)
             assert fast == (h < lib.config.tightness * mean_sep), trial
     assert 0 < sum(answers) < len(answers)  # both answers were tested
@@ -336,5 +343,17 @@ def test_a_nan_child_distance_fails_the_separation_test_as_before_and_ends(monke
     for h in (1e-9, 1e9):  # passes on every finite distance, fails on them
         for ex in root.exemplars:
             ex.__dict__.pop("_near_cache", None)
-        assert lib._separated(root, idx, None, h, _Rows(lib, root)) is False
-        assert _full_separated(lib, root, idx, None, h, _Rows(lib, root)) is False
+        assert lib._separated(idx, None, h, _Rows(lib, root)) is False
+        assert _full_separated(lib, idx, None, h, _Rows(lib, root)) is False
+
+
+def test_a_merge_renumbers_the_primitives_an_exemplar_names_as_likely_nearest() -> None:
+    lib = _grown(4, 12)
+    assert lib.n_primitives >= 3
+    keep, drop = lib.primitives[0], lib.primitives[1]
+    above = lib.primitives[-1]
+    ex = lib.nodes_[above].exemplars[0]  # a primitive the merge leaves alone
+    ex._likely = ((drop, above, keep), above + 1)
+    lib.merge(keep, drop)
+    assert ex._likely == ((keep, above - 1, keep), above)  # drop is keep now, the ids above it one lower
+    assert set(ex._likely[0]) <= set(lib.primitives)

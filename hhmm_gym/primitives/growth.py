@@ -293,7 +293,7 @@ class _Growth:
 
     def _child_stamps(self, keys: dict[int, tuple]) -> np.ndarray:
         """A number per child (in the order of ``keys``) that changes exactly when its
-        :meth:`_child_key` does: what :meth:`_nearest_child` compares, shape (C,)."""
+        :meth:`_child_key` does: what :meth:`_child_row` compares, shape (C,)."""
         known = self.__dict__.setdefault("_stamps", {})  # child id -> (key, stamp); a cache
         out = np.empty(len(keys), dtype=np.int64)
         for j, (cid, key) in enumerate(keys.items()):
@@ -351,14 +351,7 @@ class _Growth:
                 if d[j] <= until:
                     return
 
-    def _nearest_child(self, ex: Exemplar, keys: dict[int, tuple], stamps: np.ndarray) -> float:
-        """``min(self._child_distance(ex, c) for c in keys)``, from the row kept on the exemplar
-        (:meth:`_child_row`): only distances never asked, or whose child changed since, are asked."""
-        row = self._child_row(ex, keys, stamps)
-        self._fill_row(ex, keys, row, -np.inf)
-        return float(row[0].min())  # (NaN if a distance is NaN, as the minimum of them all was)
-
-    def _separated(self, node: Node, idx: np.ndarray, rest: np.ndarray | None, h: float, rows: _Rows) -> bool:
+    def _separated(self, idx: np.ndarray, rest: np.ndarray | None, h: float, rows: _Rows) -> bool:
         """Whether ``h < tightness x`` the cluster's mean separation, asking no more child distances
         than the answer needs.
 
@@ -369,7 +362,8 @@ class _Growth:
         passes, more are asked, the nearest-looking first (:meth:`_child_row`), and it is passed
         only on every distance. So the answer is the one all distances give, and a cluster near a
         child (the usual failure at the root) costs a distance or two per member, not one per
-        child. ``rows``: the node's rows in this clustering.
+        child. ``idx``: the members (indices into the node's exemplars); ``rows``: the node's
+        rows in this clustering.
         """
         limit = self.config.tightness
         rows.prepare(idx)
@@ -442,7 +436,7 @@ class _Growth:
             idx = np.flatnonzero(inside)
             rest = D[np.ix_(idx, np.flatnonzero(~inside))].mean(axis=1) if (~inside).any() else None
             if node.children:
-                apart = self._separated(node, idx, rest, float(h), rows)
+                apart = self._separated(idx, rest, float(h), rows)
             elif rest is not None:
                 apart = h < cfg.tightness * float(np.mean(rest))
             else:
@@ -510,7 +504,7 @@ class _Rows:
         self.ready = np.zeros(n, dtype=bool)  # has its row
 
     def prepare(self, idx: np.ndarray) -> None:
-        """Make sure each of ``idx`` has a row with at least one distance known (a finite bound)."""
+        """Make sure each of ``idx`` has a row with at least one distance known (so a bound)."""
         if not self.keys:
             self.keys = {c: self.lib._child_key(c) for c in self.node.children}
             self.stamps = self.lib._child_stamps(self.keys)

@@ -44,6 +44,11 @@ from .merging import _Merging
 from .recognition import Recognition, _Recognition
 from .tree import Node
 
+# How many of the primitives that scored a segment highest it keeps, to ask first for its distance
+# to the nearest child when it is clustered: a speed hint (the nearest was nearly always the first
+# or second, docs/benchmarks.md, round 5); more would cost memory per exemplar.
+LIKELY_KEPT = 8
+
 
 class PrimitiveLibrary(_Encoding, _Recognition, _Growth, _Merging, _Generation):
     """Incrementally learned motion primitives in a tree of left-right HMMs.
@@ -176,7 +181,8 @@ class PrimitiveLibrary(_Encoding, _Recognition, _Growth, _Merging, _Generation):
         ex = self._encode(z, index, label)
         best, ll, acc = self._recognise(z, ex)
         # the primitives most likely nearest, asked first when ex is clustered (_Growth._child_row)
-        ex._likely = (tuple(np.asarray(self.primitives)[np.argsort(-ll, kind="stable")[:8]].tolist()), M)
+        top = np.argsort(-ll, kind="stable")[:LIKELY_KEPT]
+        ex._likely = (tuple(np.asarray(self.primitives)[top].tolist()), M)
         rec = Recognition(best, ll, len(x), acc)
         node = self._descend(ex, ll / len(x))
         version = node.version

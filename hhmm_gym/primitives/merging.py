@@ -178,6 +178,9 @@ class _Merging:
             for e in node.exemplars:  # distances cached by child id
                 e.__dict__.pop("_child_cache", None)
                 e.__dict__.pop("_near_cache", None)
+                if "_likely" in e.__dict__:  # the ids it names, renumbered
+                    top, formed = e._likely
+                    e._likely = (tuple(int(remap[p]) for p in top if p < M), formed - (drop < formed))
         self.nodes_ = dict(sorted(nodes.items()))
         self.__dict__.pop("_exemplar_banks", None)
         self.__dict__.pop("_stamps", None)

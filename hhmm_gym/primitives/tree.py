@@ -37,8 +37,9 @@ class Exemplar:
         The true label if the caller knew it (for reports only; never used to learn).
     """
 
-    # the distances to a node's children and the primitives that scored it highest, kept by the
-    # library to cluster faster (never written)
+    # the distances to a node's children (rebuilt on use) and the primitives that scored it highest
+    # (a hint of which distance to ask first, lost on save: a loaded exemplar asks in child order),
+    # kept by the library to cluster faster; never written
     _saved: ClassVar[Saved] = Saved(caches={"_child_cache", "_near_cache", "_likely"})
 
     frames: np.ndarray

@@ -223,8 +223,7 @@ class _Merging:
         if not root.exemplars or pid not in self.nodes_:
             return []
         # only a segment that pid accepts can go to it: the others need no other primitive's score
-        node = self.nodes_[pid]
-        take = self._under(node.model, root.exemplars) >= node.accept
+        take = self._accepted(pid, root.exemplars)
         if not take.any():
             return []
         candidates = np.flatnonzero(take)

@@ -82,20 +82,31 @@ def warm_up() -> float:
     The first use on a machine compiles them (a few seconds); later
     processes load them from the cache in ``__pycache__``. Call it before
     timing a run so that compilation is reported on its own. With the numpy
-    backend it does nothing.
+    backend it compiles nothing.
+
+    Either way it ends with a full garbage collection (``gc.collect()``, not
+    counted in the seconds returned). The imports (numpy, scipy, numba) and
+    the compilation leave some hundred thousand objects waiting for Python's
+    first full collection, and the learner's own allocations would set it
+    off within its first seconds of watching: a pause of 0.13-0.17 s in the
+    middle of the stream on this project's 2-core machine (on the three CMU
+    trials, about a sixth of the whole run). After it, the learner allocates
+    too few lasting objects to set off another soon (none over the CMU trials).
     """
-    if not compiled():
-        return 0.0
+    import gc
     import time
 
-    from .hmm import fit_kernels, kernels
-    from .segmentation import kernels as segmentation_kernels
-
     t0 = time.perf_counter()
-    kernels.warm_up()
-    fit_kernels.warm_up()
-    segmentation_kernels.warm_up()
-    return time.perf_counter() - t0
+    if compiled():
+        from .hmm import fit_kernels, kernels
+        from .segmentation import kernels as segmentation_kernels
+
+        kernels.warm_up()
+        fit_kernels.warm_up()
+        segmentation_kernels.warm_up()
+    took = time.perf_counter() - t0
+    gc.collect()
+    return took
 
 
 @functools.cache

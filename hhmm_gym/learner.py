@@ -128,6 +128,9 @@ class LearnerConfig:
     max_history : int
         Segments kept (with their frames) for the offline comparison model and reports
         (:meth:`IncrementalHHMMLearner.watched_frames`). Both at most :data:`MAX_KEPT`.
+        The default, 1000 segments, is 13-23 minutes of the streams here (43-75 segments a
+        minute) and about 35 MB of 112 pose features: what bounds the learner's memory over
+        a long stream, where everything else it keeps is capped per primitive.
     online_restart, online_upper_weight : float
         The per-frame recognition of the movement in progress
         (:class:`~hhmm_gym.primitives.online.OnlineRecognizer`: ``restart``, ``upper_weight``).
@@ -141,7 +144,7 @@ class LearnerConfig:
     min_prob: float = 1e-3
     prune: float = 30.0
     match_frames: int = 5
-    max_history: int = 5000
+    max_history: int = 1000
     online_restart: float = 1e-3
     online_upper_weight: float = 0.0
 

@@ -30,6 +30,7 @@ Usage:
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import subprocess
 import sys
@@ -62,32 +63,56 @@ def rss_mb() -> float:
     return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
+class GCTimer:
+    """Seconds Python's garbage collector ran, and its full (generation 2) collections, in a block."""
+
+    def __init__(self) -> None:
+        self.seconds, self.full, self._t0 = 0.0, 0, 0.0
+
+    def _callback(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+        else:
+            self.seconds += time.perf_counter() - self._t0
+            self.full += info["generation"] == 2
+
+    def __enter__(self) -> GCTimer:
+        gc.callbacks.append(self._callback)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        gc.callbacks.remove(self._callback)
+
+
 def stream(
     F: np.ndarray,
     labels: list,
     marks: list[int] | None = None,
     memory: dict | None = None,
     config: LearnerConfig | None = None,
+    collector: GCTimer | None = None,
 ) -> tuple[float, dict[int, float]]:
     """Feed frames through a new learner (observe + act); total seconds and per-frame cost per mark.
 
     ``marks`` are minute numbers: the mean cost per frame over the frames of that minute;
-    ``memory`` (if given) receives the resident memory (MB) at the end of each marked minute.
+    ``memory`` (if given) receives the resident memory (MB) at the end of each marked minute;
+    ``collector`` (if given) the garbage collector's time over the stream.
     """
     lr = IncrementalHHMMLearner(config)
     per_min = int(60 * RATE)
     ends = {m * per_min - 1: m for m in marks or []}
     times = np.empty(len(F))
-    t_start = time.perf_counter()
-    for t in range(len(F)):
-        t0 = time.perf_counter()
-        lr.observe(F[t], labels[t])
-        lr.act(F[t])
-        times[t] = time.perf_counter() - t0
-        if memory is not None and t in ends:
-            memory[ends[t]] = rss_mb()
-    lr.flush()
-    total = time.perf_counter() - t_start
+    with collector or GCTimer():
+        t_start = time.perf_counter()
+        for t in range(len(F)):
+            t0 = time.perf_counter()
+            lr.observe(F[t], labels[t])
+            lr.act(F[t])
+            times[t] = time.perf_counter() - t0
+            if memory is not None and t in ends:
+                memory[ends[t]] = rss_mb()
+        lr.flush()
+        total = time.perf_counter() - t_start
     costs = {}
     for m in marks or []:
         seg = times[(m - 1) * per_min : m * per_min]
@@ -107,11 +132,19 @@ def motion_case(
         with backend.use_backend(b):
             if warm:
                 backend.warm_up()  # compile (or load the cache) outside the timing
-            total, _ = stream(F, labels, config=config)
-        out[b] = {"wall_s": total, "realtime_factor": secs / total, "us_per_frame": 1e6 * total / len(F)}
+            collector = GCTimer()
+            total, _ = stream(F, labels, config=config, collector=collector)
+        out[b] = {
+            "wall_s": total,
+            "realtime_factor": secs / total,
+            "us_per_frame": 1e6 * total / len(F),
+            "gc_s": collector.seconds,
+            "gc_full_collections": collector.full,
+        }
         print(
             f"  {name:6s} {b:6s} {total:7.2f} s  {secs / total:7.1f}x real time  "
-            f"{1e6 * total / len(F):7.0f} us/frame"
+            f"{1e6 * total / len(F):7.0f} us/frame  (garbage collection {collector.seconds:5.3f} s, "
+            f"{collector.full} full)"
         )
     if len(backends) == 2:
         out["speed_ratio"] = out["numpy"]["wall_s"] / out["numba"]["wall_s"]
@@ -134,12 +167,16 @@ def long_stream(minutes: int, backends: list[str], config: LearnerConfig | None 
     out: dict = {"minutes": m.n_frames / RATE / 60, "marks": marks}
     for b in backends:
         memory: dict[int, float] = {}
+        collector = GCTimer()
         with backend.use_backend(b):
-            total, costs = stream(F, labels, marks, memory, config)
+            backend.warm_up()  # compile (or load the cache) outside the timing
+            total, costs = stream(F, labels, marks, memory, config, collector)
         flat = _spread(costs)
         out[b] = {
             "wall_s": total,
             "realtime_factor": m.n_frames / RATE / total,
+            "gc_s": collector.seconds,
+            "gc_full_collections": collector.full,
             "us_per_frame_at_minute": {str(k): 1e6 * v for k, v in costs.items()},
             "rss_mb_at_minute": {str(k): v for k, v in memory.items()},
             "max_over_min": flat,
@@ -147,7 +184,10 @@ def long_stream(minutes: int, backends: list[str], config: LearnerConfig | None 
             "spread_from_minute_10": _spread({k: v for k, v in costs.items() if k >= 10}),
         }
         cells = "  ".join(f"min {k}: {1e6 * v:5.0f} us {memory.get(k, 0):4.0f} MB" for k, v in costs.items())
-        print(f"  stream {b:6s} {total:7.1f} s  {m.n_frames / RATE / total:6.1f}x  {cells}")
+        print(
+            f"  stream {b:6s} {total:7.1f} s  {m.n_frames / RATE / total:6.1f}x  {cells}  "
+            f"(garbage collection {collector.seconds:.2f} s, {collector.full} full)"
+        )
     return out
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 import pytest
 
@@ -41,3 +43,20 @@ def test_final_labels_agree_between_the_report_the_sweep_and_the_evaluation():
     assert (online[[s["start"] for s in lr.segments if s["idle"]]] == -1).all()
     with pytest.raises(ValueError, match="either"):
         recognise_segments(lr.library, lr.segments)
+
+
+def test_the_reports_final_labels_cover_segments_older_than_the_kept_history():
+    """A learner keeps the frames of its newest ``max_history`` segments only; the report, given
+    the frames it observed, still re-recognises every segment, as if all had been kept."""
+    lr = watched(0, 1500)
+    F = pose_features(paper_protocol(0).slice(0, 1500)).values
+    full = _final_labels(lr, len(F))
+    np.testing.assert_array_equal(_final_labels(lr, len(F), F), full)  # all kept: the same either way
+    kept = 10
+    assert len(lr.segments) > 3 * kept
+    lr.history = deque(list(lr.history)[-kept:], maxlen=kept)  # as LearnerConfig(max_history=10) keeps
+    old = lr.segments[-kept - 1]["end"]  # frames before it belong to segments no longer kept
+    short = _final_labels(lr, len(F))
+    assert (short[:old] == -1).all() and (full[:old] >= 0).any()
+    np.testing.assert_array_equal(short[old:], full[old:])
+    np.testing.assert_array_equal(_final_labels(lr, len(F), F), full)

@@ -471,8 +471,11 @@ def _stream(
     if len(skipped) > n_before:
         print(f"skipped {len(skipped) - n_before} bad frames (--skip-bad-frames)")
     index = np.delete(np.arange(total), skipped)[: learner.n_frames]  # learner frame -> source frame
+    # pose observations are the source's pose features: the final labels re-recognise every segment
+    # from them (the learner keeps the frames of its newest max_history segments only)
+    features = pose_features(env.motion).values[index] if front is None else None
     report = learn_report(
-        learner, env.motion, env.rate, wall, frame_count=learner.n_frames - (start - n_before), index=index
+        learner, env.motion, env.rate, wall, learner.n_frames - (start - n_before), index, features
     )
     print_report(report)
     write_report_files(learner, env.motion, report, out, video=job.video, index=index)

@@ -8,7 +8,12 @@ from pathlib import Path
 
 import numpy as np
 
-from hhmm_gym.evaluation.recognition import paint_frames, per_frame_report, recognise_watched
+from hhmm_gym.evaluation.recognition import (
+    paint_frames,
+    per_frame_report,
+    recognise_segments,
+    recognise_watched,
+)
 from hhmm_gym.figures import plt
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.metrics import hamming, many_to_one_accuracy, strict_scores
@@ -20,9 +25,15 @@ from hhmm_gym.segmentation.plot import plot_segmentation
 from hhmm_gym.upper import format_table, plot_table
 
 
-def _final_labels(learner: IncrementalHHMMLearner, n: int) -> np.ndarray:
-    """Primitive per learner frame (-1 unknown or idle), every segment re-recognised by the final library."""
-    return paint_frames(learner.segments, recognise_watched(learner), n)
+def _final_labels(learner: IncrementalHHMMLearner, n: int, features: np.ndarray | None = None) -> np.ndarray:
+    """Primitive per learner frame (-1 unknown or idle), every segment re-recognised by the final library.
+
+    From ``features`` (the learner's frames, shape (n, K)) where given; else from the frames the
+    learner keeps (``LearnerConfig.max_history`` segments: an older one is -1).
+    """
+    if features is None:
+        return paint_frames(learner.segments, recognise_watched(learner), n)
+    return paint_frames(learner.segments, recognise_segments(learner.library, learner.segments, features), n)
 
 
 def _kmeans(X: np.ndarray, k: int) -> np.ndarray:
@@ -42,6 +53,7 @@ def learn_report(
     wall: float,
     frame_count: int,
     index: np.ndarray | None = None,
+    features: np.ndarray | None = None,
 ) -> dict:
     """What a learn run found, as the JSON-able dict of ``report.json`` (no printing, no files).
 
@@ -58,6 +70,10 @@ def learn_report(
         Frames streamed in this run (fewer than ``learner.n_frames`` after a resume).
     index : ndarray of int, optional
         Source frame of each learner frame (they differ after skipped frames).
+    features : ndarray, shape (learner.n_frames, K), optional
+        The frames the learner observed, where the caller has them all (pose features of the
+        source): the final labels then re-recognise every segment, not only the newest
+        ``max_history`` whose frames the learner keeps.
     """
     lib = learner.library
     names = [lib.name(p) for p in lib.primitives]
@@ -88,7 +104,7 @@ def learn_report(
     if lib.n_primitives and sum(len(f) >= 2 for f in learner.history) >= 2:
         off = learner.offline_upper()
         rep["offline"] = {
-            "segments": len(learner.history),
+            "segments": len(learner.history),  # those kept: the newest max_history
             "states": short,
             "transmat": off.transmat_.tolist(),
             "trained": off.trained_.tolist(),
@@ -114,7 +130,7 @@ def learn_report(
         rep["hamming"] = hamming(prim[keep], labels[keep])
         rep["online"] = strict_scores(prim, labels)
         rep["per_frame"] = per_frame_report(learner, labels)
-        rep["final"] = strict_scores(_final_labels(learner, learner.n_frames), labels)
+        rep["final"] = strict_scores(_final_labels(learner, learner.n_frames, features), labels)
         rep["kmeans"] = {"k": k, **strict_scores(km, labels)}
     return rep
 
@@ -152,7 +168,8 @@ def print_report(rep: dict) -> None:
         print(format_table(np.array(t["transmat"]), t["states"], np.array(t["trained"])))
     if "offline" in rep:
         off = rep["offline"]
-        print(f"\noffline Baum-Welch on all {off['segments']} segments (the paper's Table IV)")
+        which = "all" if off["segments"] >= rep["segments"] else "the last"  # older ones not kept
+        print(f"\noffline Baum-Welch on {which} {off['segments']} segments (the paper's Table IV)")
         print(format_table(np.array(off["transmat"]), off["states"], np.array(off["trained"])))
     if "prediction" in rep:
         p = rep["prediction"]

@@ -18,6 +18,7 @@ from hhmm_gym.motion.humanoid import sole_height
 from hhmm_gym.validation import check_choice
 
 from .falls import DEFAULT_MAX_TORSO_TILT, FALL_RULES, FallRule
+from .inverse_dynamics import reference_torques
 from .sources import MotionSource, check_options, load_source
 from .tracking_errors import body_positions, tracking_errors
 
@@ -235,6 +236,7 @@ class TrackingEnv(gym.Env):
     | ``balance`` | tuple of float | ``None`` | balance reflex gains, 2 or 4 (below) |
     | ``action_filter`` | float | ``0.0`` | low-pass on the action offsets (below) |
     | ``feedforward`` | bool | ``True`` (v0, v1: ``False``) | motors follow the reference's speed (below) |
+    | ``dynamics`` | bool | ``False`` | root free: motors add the reference's inverse dynamics (below) |
     | ``render_mode`` | str | ``None`` | ``"rgb_array"`` to render |
     | ``width``, ``height`` | int | ``320`` | rendered image size |
 
@@ -279,6 +281,20 @@ class TrackingEnv(gym.Env):
     v1; with it, all end complete, `docs/tracking.md`). It is done by
     shifting each actuator's target by the feedforward torque over ``kp`` at
     every physics substep (the model's target range is widened for it).
+
+    ``dynamics`` (root free, with ``feedforward``): the feedforward torque is
+    ``kv q*' + tau*`` instead, ``tau*`` the motors' share of the reference's
+    inverse dynamics with the feet carrying the body
+    (:func:`envs.inverse_dynamics.reference_torques`: the torques that give
+    the reference's accelerations while contact forces at the feet, pushing
+    and never pulling, produce what the root needs; springs and damping at
+    the reference's pose included), the mean of the frame's and the next
+    one's. Computed once per reference (about 0.15 s for 11 s); the motors'
+    torque limits still hold, and no force acts on the root. Plain PD
+    supplies gravity's share only from a position error, so the free
+    humanoid sags and leans; with it, PD + feedforward + reflex tracks 8
+    held-out generated sequences to 2.2 cm over the frames reached instead
+    of 7.0 (``docs/tracking.md``).
 
     ## Version history
 
@@ -333,6 +349,7 @@ class TrackingEnv(gym.Env):
         balance: tuple[float, float] | None = None,
         action_filter: float = 0.0,
         feedforward: bool = True,
+        dynamics: bool = False,
         render_mode: str | None = None,
         width: int = 320,
         height: int = 320,
@@ -395,6 +412,13 @@ class TrackingEnv(gym.Env):
         self.substeps = max(1, int(round(1.0 / (self.rate * base))))
         self.model_timestep = 1.0 / (self.rate * self.substeps)
         self.feedforward = bool(feedforward)
+        self.dynamics = bool(dynamics)
+        if self.dynamics and (root != "free" or not self.feedforward):
+            raise ValueError(
+                "dynamics=True (inverse dynamics under the feet's contact) needs root='free' and "
+                "feedforward=True: it adds a torque to the motors' feedforward; with the root fixed the "
+                "pin carries the body"
+            )
         self.integrator = integrator  # checked by position_controlled_model below
         self.model = position_controlled_model(
             float(kp_scale), 1.0, self.model_timestep, self.feedforward, integrator
@@ -500,7 +524,10 @@ class TrackingEnv(gym.Env):
             if t > 0:
                 rate[t - 1] = axes @ (com[t] - com[t - 1]) * self.rate
         rate[-1] = rate[-2]
+        # the motors' share of the reference's inverse dynamics, the feet carrying the root (per actuator)
+        torque = reference_torques(self.model, q, self.rate).joints[:, self._hinge] if self.dynamics else None
         return {
+            "torque": torque,
             "motion": m, "q": q, "qvel": qvel, "ee": ee, "com": com, "feat": pose_features(m).values,
             "lean": lean, "lean_rate": rate, "world": world, "local": local, "torso_up": torso_up,
             "pelvis_up": pelvis_up,
@@ -514,8 +541,15 @@ class TrackingEnv(gym.Env):
         self._ref_lean, self._ref_lean_rate = pk["lean"], pk["lean_rate"]
         self._ref_world, self._ref_local = pk["world"], pk["local"]
         self._ref_torso_up, self._ref_pelvis_up = pk["torso_up"], pk["pelvis_up"]
+        self._ref_torque = pk["torque"]
         self._last = self.reference.n_frames - 1 - self.lookahead
         self.reference_index = i
+
+    def frame_torque(self, t: int) -> np.ndarray:
+        """The feedforward torque per actuator (N m) over the step from reference frame ``t`` to ``t + 1``:
+        the mean of the two frames' inverse-dynamics torques (``dynamics=True``), shape (nu,)."""
+        tau = self._ref_torque
+        return 0.5 * (tau[t] + tau[min(t + 1, len(tau) - 1)])
 
     # ----------------------------------------------------------------------- api
     @property
@@ -582,11 +616,14 @@ class TrackingEnv(gym.Env):
         if self.feedforward:
             pd_target = self.data.ctrl.copy()
             speed = ((self._ref_q[t1, 7:] - self._ref_q[self._t, 7:]) * self.rate)[self._hinge]
+            if self.dynamics:  # the reference's own torques over this frame, springs included
+                torque = self._ff_kv * speed + self.frame_torque(self._t)
+                self.data.ctrl[:] = pd_target + torque / self._ff_kp
         for k in range(self.substeps):
             if self.root == "fixed":
                 w = (k + 1) / self.substeps
                 self._pin_root(self._t, w)
-            if self.feedforward:
+            if self.feedforward and not self.dynamics:
                 spring = self._ff_spring * (self.data.qpos[7:][self._hinge] - self._ff_rest)
                 self.data.ctrl[:] = pd_target + (self._ff_kv * speed + spring) / self._ff_kp
             mujoco.mj_step(self.model, self.data)

@@ -10,11 +10,16 @@ the fraction of each sequence reached, and over the frames reached the
 global and root-relative body error and looks right; looks right over the
 whole sequence; falls and why; and the controller's speed as a real-time
 factor (simulated seconds per wall-clock second, on the threads given).
+With ``--dynamics`` the motors also apply the reference's inverse dynamics,
+the feet carrying the body (``TrackingEnv(dynamics=True)``,
+:mod:`envs.inverse_dynamics`), in the nominal and in every plan.
 Prints a table, writes --json.
 
 Usage:
     python scripts/explore_mpc_tracking.py --learner policies/tracking_fixed --sequences 8 \
         --grid 16x8 32x12 32x16 [--json results/explore_mpc.json]
+    python scripts/explore_mpc_tracking.py --sequences 8 --grid 16x24 --dynamics \
+        --json results/explore_mpc_dynamics.json
 """
 
 from __future__ import annotations
@@ -45,17 +50,25 @@ def main() -> None:
         "--w-capture", type=float, default=MPCConfig.w_capture, help="weight of the capture point"
     )
     ap.add_argument("--w-effort", type=float, default=MPCConfig.w_effort, help="weight of the offsets' size")
+    ap.add_argument(
+        "--dynamics",
+        action="store_true",
+        help="the motors also apply the reference's inverse dynamics, the feet carrying the body",
+    )
     ap.add_argument("--json", help="write the figures here")
     args = ap.parse_args()
     refs, _ = references(args.learner, args.sequences, args.length, args.seed, avoid=[])  # distinct
     rules = {"termination": "fall", "fall": "contact", "integrator": "implicitfast", "feedforward": True}
+    if args.dynamics:
+        rules["dynamics"] = True
     reflex = MPCConfig().reflex
     out = {"command": " ".join(sys.argv), "rules": rules, "results": {}}
     runs = [("nominal (PD + feedforward + reflex)", ZeroPolicy())]
     for cell in args.grid:
         samples, horizon = (int(v) for v in cell.split("x"))
         cfg = MPCConfig(samples=samples, horizon=horizon, sigma=args.sigma, substeps=args.substeps,
-                        w_tilt=args.w_tilt, w_capture=args.w_capture, w_effort=args.w_effort)  # fmt: skip
+                        w_tilt=args.w_tilt, w_capture=args.w_capture, w_effort=args.w_effort,
+                        dynamics=args.dynamics)  # fmt: skip
         runs.append((f"sampling {samples} x {horizon} frames", SamplingMPC(cfg)))
     for name, policy in runs:
         t0 = time.perf_counter()

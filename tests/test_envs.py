@@ -34,10 +34,16 @@ def test_demo_stream_passes_both_checkers(kwargs):
 
 
 @pytest.mark.parametrize(
-    "root, termination, feedforward",
-    [("fixed", "joint", False), ("free", "joint", False), ("fixed", "pose", False), ("free", "pose", True)],
+    "root, termination, feedforward, dynamics",
+    [
+        ("fixed", "joint", False, False),
+        ("free", "joint", False, False),
+        ("fixed", "pose", False, False),
+        ("free", "pose", True, False),
+        ("free", "fall", True, True),
+    ],
 )
-def test_tracking_passes_both_checkers(root, termination, feedforward, short_motion):
+def test_tracking_passes_both_checkers(root, termination, feedforward, dynamics, short_motion):
     env = TrackingEnv.at_version(
         "v0",
         source="motion",
@@ -45,6 +51,7 @@ def test_tracking_passes_both_checkers(root, termination, feedforward, short_mot
         root=root,
         termination=termination,
         feedforward=feedforward,
+        dynamics=dynamics,
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -30,13 +30,15 @@ def still(short_motion):
     return Motion(q, short_motion.rate, "still", np.zeros(len(q), int), ["still"])
 
 
-def test_the_planning_model_predicts_what_the_env_does(short_motion):
-    """The zero plan rolled out on the planning model against the env stepped with zero actions."""
+@pytest.mark.parametrize("dynamics", [False, True])
+def test_the_planning_model_predicts_what_the_env_does(short_motion, dynamics):
+    """The zero plan rolled out on the planning model against the env stepped with zero actions
+    (with ``dynamics`` the motors' inverse-dynamics torques, and the springs they hold against)."""
     gaps = {}
     for substeps in (17, 4):
-        env = fall_only_env(short_motion, **V3)
+        env = fall_only_env(short_motion, **V3, dynamics=dynamics)
         env.reset(seed=0, options={"start": 0})
-        mpc = SamplingMPC(MPCConfig(substeps=substeps, horizon=10)).bind(env)
+        mpc = SamplingMPC(MPCConfig(substeps=substeps, horizon=10, dynamics=dynamics)).bind(env)
         cost, poses = mpc.rollout(np.zeros((2, 10, 56)))
         assert cost[0] == cost[1] and np.isfinite(cost).all()
         executed = []
@@ -75,6 +77,7 @@ def test_bind_refuses_an_env_it_cannot_plan_for(short_motion):
         ({"integrator": "euler"}, "integrator='implicitfast'"),
         ({"balance": None}, "balance="),
         ({"feedforward": False}, "feedforward=True"),
+        ({"dynamics": True}, "dynamics=False"),  # the planner must model the motors the env has
     ):
         env = TrackingEnv.at_version("v0", references=[short_motion], **{**V3, **wrong})
         with pytest.raises(ValueError, match=says):

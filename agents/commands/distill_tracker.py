@@ -47,6 +47,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--epochs", type=int, default=DistillConfig.epochs, help="fitting epochs per round")
     p.add_argument("--samples", type=int, default=MPCConfig.samples, help="the teacher's plans per step")
     p.add_argument("--horizon", type=int, default=MPCConfig.horizon, help="the teacher's horizon, frames")
+    p.add_argument(
+        "--dynamics",
+        action="store_true",
+        help="teacher and student act on motors that also apply the reference's inverse dynamics, the "
+        "feet carrying the body (TrackingEnv(dynamics=True)); recorded in policy.json",
+    )
     p.add_argument("--seed", type=int, default=0, help="seeds the sequences, the teacher's noise and the fit")
     p.add_argument("--out", help="run folder (default runs/distill-<time>)")
 
@@ -60,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     check_seed("--seed", args.seed)
     source = learner_file(args.learner)
     try:
-        mpc = MPCConfig(samples=args.samples, horizon=args.horizon, seed=args.seed)
+        mpc = MPCConfig(samples=args.samples, horizon=args.horizon, seed=args.seed, dynamics=args.dynamics)
         cfg = DistillConfig(rounds=args.rounds, epochs=args.epochs, seed=args.seed)
     except ValueError as exc:
         raise JobError(str(exc)) from None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -73,6 +74,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "root free only, on Tracking-v3's physics; slow: about a quarter of real time); with --video it "
         "writes evaluation_mpc.mp4 too",
     )
+    p.add_argument(
+        "--dynamics",
+        action="store_true",
+        help="with --mpc: the planner's motors also apply the reference's inverse dynamics, the feet "
+        "carrying the body (TrackingEnv(dynamics=True)); adds the baseline 'reflex_dynamics' (PD + "
+        "feedforward + reflex + inverse dynamics, zero offsets)",
+    )
     p.add_argument("--video", action="store_true", help="write evaluation.mp4")
     p.add_argument("--out", help="run folder (default runs/eval-<time>; the policy folder is never written)")
 
@@ -130,8 +138,15 @@ def run(args: argparse.Namespace) -> int:
         if root != "free":
             raise JobError("--mpc plans for the free root (--root free)")
         teacher = MPCConfig(**{k: v for k, v in policy.meta.get("teacher", {}).items() if k != "kind"})
+        if args.dynamics:
+            teacher = replace(teacher, dynamics=True)
         v3 = {**env, "balance": teacher.reflex, "feedforward": True, "integrator": "implicitfast"}
+        v3["dynamics"] = teacher.dynamics
+        if teacher.dynamics:
+            runs.append(("reflex_dynamics", ZeroPolicy(), {**v3, "action_filter": 0.0}))
         runs.append(("mpc", SamplingMPC(teacher), v3))
+    elif args.dynamics:
+        raise JobError("--dynamics applies to the planner: give --mpc too (and --root free)")
     for name, pol, settings in runs:
         res = evaluate(pol, refs, root, record=True, **settings, **rules, progress=name)
         executed, tracked = res.pop("executed"), res.pop("tracked_references")

@@ -71,6 +71,7 @@ class TrackerConfig:
     kp_scale: float = 4.0
     action_filter: float = 0.0
     feedforward: bool = True
+    dynamics: bool = False
     termination: str = "pose"
     max_pose_error: float = 0.05
     reachable: bool = True
@@ -85,6 +86,8 @@ class TrackerConfig:
         check_choice(self.termination, "termination", TERMINATIONS, " (envs.TrackingEnv)")
         check_choice(self.integrator, "integrator", INTEGRATORS, " ('euler': v0-v2, 'implicitfast': v3)")
         check_choice(self.fall, "fall", FALL_RULES, " ('height': v0-v2, 'contact': v3)")
+        if self.dynamics and (self.root != "free" or not self.feedforward):
+            raise ValueError("dynamics=True needs root='free' and feedforward=True (envs.TrackingEnv)")
         if not self.net or any(int(n) < 1 for n in self.net):
             raise ValueError(f"net must be a list of layer widths >= 1, got {self.net!r}")
 
@@ -144,6 +147,7 @@ def env_settings(meta: dict) -> dict:
         "action_filter": float(cfg.get("action_filter", 0.0)),
         "feedforward": bool(cfg.get("feedforward", False)),
         "integrator": str(cfg.get("integrator", "euler")),
+        "dynamics": bool(cfg.get("dynamics", False)),
     }
 
 
@@ -160,6 +164,7 @@ def make_env(
     feedforward: bool = False,
     fall: str = "height",
     integrator: str = "euler",
+    dynamics: bool = False,
 ):
     """A picklable factory of ``Tracking-v3`` (``Tracking-v1`` without feedforward) over ``references``.
 
@@ -190,6 +195,7 @@ def make_env(
             reachable=reachable,
             fall=fall,
             integrator=integrator,
+            dynamics=dynamics,
         )
         env = RecordEpisodeStatistics(env)
         env.reset(seed=seed)

@@ -55,6 +55,7 @@ def tracker_config(mpc: MPCConfig, net: tuple[int, ...] = (256, 256), seed: int 
         feedforward=True,
         fall="contact",
         integrator="implicitfast",
+        dynamics=mpc.dynamics,
         net=list(net),
         seed=seed,
     )
@@ -73,6 +74,7 @@ def tracking_env(references: list[Motion], mpc: MPCConfig):
         fall="contact",
         termination="fall",
         reachable=True,
+        dynamics=mpc.dynamics,
     )
 
 

@@ -60,7 +60,9 @@ class MPCConfig:
     units, x the env's 0.3 rad), ``substeps`` planning physics steps per
     frame, cost weights ``w_tilt`` and ``w_capture``, the balance reflex's
     gains ``reflex`` (the env must have the same), ``threads`` for
-    ``mujoco.rollout``, ``seed`` of the noise. The defaults reached the
+    ``mujoco.rollout``, ``seed`` of the noise, ``dynamics``: the env's motors
+    add the reference's inverse dynamics (``TrackingEnv(dynamics=True)``; the
+    env must have the same). The defaults reached the
     most of 8 held-out sequences among the settings measured
     (``docs/tracking.md``): a long horizon (0.8 s) on a coarse planning step
     mattered more than more plans.
@@ -76,6 +78,7 @@ class MPCConfig:
     reflex: list[float] = field(default_factory=lambda: [45.0, 8.0, 30.0, 3.0])
     threads: int = 2
     seed: int = 0
+    dynamics: bool = False
 
     def __post_init__(self) -> None:
         for name in ("samples", "horizon", "substeps", "threads"):
@@ -92,6 +95,9 @@ class MPCConfig:
                 f"reflex must be four finite gains (k_p, k_d, k_p_side, k_d_side), got {self.reflex}"
             )
         self.reflex = [float(g) for g in self.reflex]
+        if not isinstance(self.dynamics, (bool, np.bool_)):
+            raise ValueError(f"dynamics must be True or False, got {self.dynamics!r}")
+        self.dynamics = bool(self.dynamics)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -129,6 +135,8 @@ class SamplingMPC:
             wrong.append("integrator='implicitfast'")
         if env.balance is None or list(env.balance) != list(c.reflex):
             wrong.append(f"balance={tuple(c.reflex)}")
+        if env.dynamics != c.dynamics:
+            wrong.append(f"dynamics={c.dynamics}")
         if wrong:
             raise ValueError(
                 "SamplingMPC plans for Tracking-v3 with the root free and its balance reflex: make the env "
@@ -136,7 +144,8 @@ class SamplingMPC:
             )
         self.env, m = env, env.model
         self.model = copy.deepcopy(m)
-        self.model.jnt_stiffness[:] = 0.0  # the feedforward cancels the springs in the env
+        if not env.dynamics:  # the feedforward cancels the springs in the env (its inverse dynamics hold
+            self.model.jnt_stiffness[:] = 0.0  # against them at the reference's pose: they stay)
         self.model.opt.timestep = 1.0 / (env.rate * c.substeps)
         self.datas = [mujoco.MjData(self.model) for _ in range(c.threads)]
         self.roller = mujoco.rollout.Rollout(nthread=c.threads)
@@ -209,7 +218,8 @@ class SamplingMPC:
             a = np.clip(a, -1.0, 1.0)
             target = np.clip(q[t1, 7:] + env.action_scale * a, env._lo, env._hi)[:, env._hinge]
             speed = ((q[t1, 7:] - q[t0, 7:]) * env.rate)[env._hinge]
-            ctrl = np.repeat((target + env._ff_kv * speed / env._ff_kp)[:, None], c.substeps, axis=1)
+            torque = env._ff_kv * speed + (env.frame_torque(t0) if env.dynamics else 0.0)
+            ctrl = np.repeat((target + torque / env._ff_kp)[:, None], c.substeps, axis=1)
             out, _ = self.roller.rollout(self.model, self.datas, states, ctrl)
             states = out[:, -1].copy()
             poses[:, k] = states[:, 1 : 1 + env.model.nq]  # a full-physics state: time, qpos, qvel, ...

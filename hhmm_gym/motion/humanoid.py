@@ -77,7 +77,7 @@ def foot_geoms(m: mujoco.MjModel) -> np.ndarray:
     return np.array([g for g in range(m.ngeom) if int(m.geom_bodyid[g]) in bodies])
 
 
-def _geom_bottoms(m: mujoco.MjModel, d: mujoco.MjData, g: int) -> list[np.ndarray]:
+def geom_bottoms(m: mujoco.MjModel, d: mujoco.MjData, g: int) -> list[np.ndarray]:
     """Bottom points of one foot geom: both ends of a capsule (lower end first), a sphere's bottom."""
     c = d.geom_xpos[g] - np.array([0.0, 0.0, float(m.geom_size[g, 0])])
     if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
@@ -93,7 +93,7 @@ def sole_points(m: mujoco.MjModel, d: mujoco.MjData, geoms: np.ndarray) -> np.nd
 
     For a sphere its bottom; for a capsule the bottom of its lower end.
     """
-    return np.array([_geom_bottoms(m, d, g)[0] for g in geoms])
+    return np.array([geom_bottoms(m, d, g)[0] for g in geoms])
 
 
 def foot_points(m: mujoco.MjModel, d: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
@@ -103,7 +103,7 @@ def foot_points(m: mujoco.MjModel, d: mujoco.MjData, geoms: np.ndarray) -> np.nd
     flat touches the floor along the whole capsule, which its lowest point
     alone (:func:`sole_points`) does not show.
     """
-    return np.array([p for g in geoms for p in _geom_bottoms(m, d, g)])
+    return np.array([p for g in geoms for p in geom_bottoms(m, d, g)])
 
 
 def support_margin(qpos: np.ndarray, contact: float = 0.01) -> np.ndarray:

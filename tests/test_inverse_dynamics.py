@@ -1,0 +1,85 @@
+"""Inverse dynamics under the feet's contact (``envs.inverse_dynamics``), ``TrackingEnv(dynamics=True)``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from envs import TrackingEnv
+from envs.inverse_dynamics import reference_torques
+from hhmm_gym.motion import Motion, markov_script
+from tests.conftest import fall_only_env
+
+REFLEX = (45.0, 8.0, 30.0, 3.0)
+V3 = {"root": "free", "feedforward": True, "integrator": "implicitfast", "fall": "contact"}
+
+
+@pytest.fixture(scope="module")
+def short_motion():
+    return markov_script(6, seed=2)  # ~7 s
+
+
+@pytest.fixture(scope="module")
+def env_model(short_motion):
+    return fall_only_env(short_motion, **V3)
+
+
+def test_standing_still_the_feet_carry_the_body_weight(env_model):
+    env = env_model
+    q = np.repeat(env.reference_qpos[:1], 20, axis=0)
+    r = reference_torques(env.model, q, env.rate)
+    weight = float(env.model.body_subtreemass[1]) * 9.81
+    np.testing.assert_allclose(r.support, weight, rtol=1e-3)
+    assert (r.residual < 1e-3 * weight).all() and (r.points >= 4).all()
+    assert np.isfinite(r.joints).all() and r.joints.shape == (20, env.model.nv - 6)
+
+
+def test_in_the_air_nothing_carries_the_root_and_the_residual_says_so(env_model):
+    env = env_model
+    q = np.repeat(env.reference_qpos[:1], 5, axis=0)
+    q[:, 2] += 0.5  # half a metre above the floor: no foot point within 2 cm
+    r = reference_torques(env.model, q, env.rate)
+    weight = float(env.model.body_subtreemass[1]) * 9.81
+    assert (r.points == 0).all() and (r.support == 0).all()
+    np.testing.assert_allclose(r.residual, weight, rtol=1e-3)  # gravity, with nothing to hold it
+
+
+def test_bad_references_are_refused(env_model):
+    m = env_model.model
+    with pytest.raises(ValueError, match="shape"):
+        reference_torques(m, np.zeros((5, 10)), 30.0)
+    q = np.repeat(env_model.reference_qpos[:1], 5, axis=0)
+    q[2, 9] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        reference_torques(m, q, 30.0)
+    with pytest.raises(ValueError, match="root='free'"):
+        TrackingEnv.at_version("v3", references=[Motion(q[:1].repeat(10, 0), 30.0)], dynamics=True)
+
+
+def _run(env) -> tuple[int, list[float], float]:
+    """Zero offsets from the first frame until the episode ends: steps, global body error per step
+    (m), the largest generalised force applied from outside."""
+    env.reset(seed=0, options={"start": 0})
+    steps, errs, applied = 0, [], 0.0
+    while True:
+        _, _, term, trunc, info = env.step(np.zeros(56, np.float32))
+        steps += 1
+        errs.append(info["body_error_global"])
+        outside = max(np.abs(env.data.qfrc_applied).max(), np.abs(env.data.xfrc_applied).max())
+        applied = max(applied, float(outside))
+        if term or trunc:
+            return steps, errs, applied
+
+
+@pytest.mark.parametrize("seed", [2, 3, 4])
+def test_the_motors_with_inverse_dynamics_track_closer_with_no_outside_force(seed):
+    """PD + feedforward + reflex, root free, on short generated sequences: the same motors with the
+    reference's inverse dynamics added stay nearer the reference (global body error over the frames
+    both reach: 1.3-1.7 cm against 2.3-3.2 cm when measured) and no generalised force acts but theirs."""
+    motion = markov_script(6, seed=seed)
+    plain = _run(fall_only_env(motion, **V3, balance=REFLEX))
+    with_id = _run(fall_only_env(motion, **V3, balance=REFLEX, dynamics=True))
+    n = min(plain[0], with_id[0])
+    assert n >= 60
+    assert np.mean(with_id[1][:n]) < 0.75 * np.mean(plain[1][:n])
+    assert with_id[2] == 0.0

@@ -19,13 +19,18 @@ With ``--v3`` the controllers run on Tracking-v3's physics and fall rule
 or the torso tilted 0.7 rad from the reference's is a fall): PD +
 feedforward with the root fixed and, free, with the reflex; ``--mpc
 SAMPLESxHORIZON`` adds the model-predictive tracker (free root), and the
-cells give the global body error too.
+cells give the global body error too. ``--dynamics`` (with ``--v3``) adds PD
++ feedforward + reflex on motors that also apply the reference's inverse
+dynamics, the feet carrying the body (``TrackingEnv(dynamics=True)``), and
+runs the tracker of ``--mpc`` on them.
 
 Usage:
     python scripts/eval_tracking_cmu.py [--clip 2] [--policy policies/tracking_fixed ...]
         [--json results/eval_tracking_cmu.json] [--markdown results/eval_tracking_cmu.md]
     python scripts/eval_tracking_cmu.py --v3 --mpc 32x12 --json results/eval_tracking_cmu_v3.json \
         --markdown results/eval_tracking_cmu_v3.md
+    python scripts/eval_tracking_cmu.py --v3 --dynamics --mpc 16x24 \
+        --json results/eval_tracking_cmu_dynamics.json --markdown results/eval_tracking_cmu_dynamics.md
 """
 
 from __future__ import annotations
@@ -143,11 +148,16 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--max-pose-error", type=float, default=0.05, help="Tracking-v1's termination threshold")
     ap.add_argument("--v3", action="store_true", help="Tracking-v3's physics and fall rule (above)")
     ap.add_argument("--mpc", metavar="SAMPLESxHORIZON", help="with --v3: also the model-predictive tracker")
+    ap.add_argument(
+        "--dynamics",
+        action="store_true",
+        help="with --v3: motors that add the reference's inverse dynamics (the reflex row, and --mpc's)",
+    )
     ap.add_argument("--json", type=Path)
     ap.add_argument("--markdown", type=Path)
     args = ap.parse_args(argv)
-    if args.mpc and not args.v3:
-        ap.error("--mpc runs on Tracking-v3: add --v3")
+    if (args.mpc or args.dynamics) and not args.v3:
+        ap.error("--mpc and --dynamics run on Tracking-v3: add --v3")
     folder = args.data or default_data_dir()
     refs = clips(folder, args.clip)
     if not refs:
@@ -170,10 +180,14 @@ def main(argv: list[str] | None = None) -> None:
             ("pd_feedforward_fixed", "fixed", ZeroPolicy(), v3),
             ("pd_feedforward_reflex_free", "free", ZeroPolicy(), {**v3, "balance": REFLEX}),
         ]
+        dyn = {**v3, "balance": REFLEX, "dynamics": True}
+        if args.dynamics:
+            cands.append(("pd_feedforward_reflex_dynamics_free", "free", ZeroPolicy(), dyn))
         if args.mpc:
             samples, horizon = (int(v) for v in args.mpc.split("x"))
-            mpc = SamplingMPC(MPCConfig(samples=samples, horizon=horizon))
-            cands.append((f"mpc_{args.mpc}_free", "free", mpc, {**v3, "balance": REFLEX}))
+            mpc = SamplingMPC(MPCConfig(samples=samples, horizon=horizon, dynamics=args.dynamics))
+            name = f"mpc_{args.mpc}" + ("_dynamics" if args.dynamics else "") + "_free"
+            cands.append((name, "free", mpc, dyn if args.dynamics else {**v3, "balance": REFLEX}))
     for p in args.policy:
         pol = NumpyPolicy.load(p)
         cands.append((p, pol.meta["root"], pol, env_settings(pol.meta)))

@@ -83,3 +83,28 @@ def test_the_motors_with_inverse_dynamics_track_closer_with_no_outside_force(see
     assert n >= 60
     assert np.mean(with_id[1][:n]) < 0.75 * np.mean(plain[1][:n])
     assert with_id[2] == 0.0
+
+
+def test_distill_and_evaluate_carry_the_dynamics_into_the_policy_and_the_planner(tmp_path, capsys):
+    import json
+
+    from agents.cli import main
+    from agents.tracking import NumpyPolicy, TrackerConfig, env_settings
+
+    out, ev = tmp_path / "distilled", tmp_path / "eval"
+    argv = ["distill-tracker", "--learner", "policies/tracking_fixed/learner.npz", "--references", "1"]
+    argv += ["--length", "3", "--rounds", "1", "--epochs", "3", "--samples", "4", "--horizon", "3"]
+    assert main([*argv, "--dynamics", "--out", str(out)]) == 0
+    pol = NumpyPolicy.load(out)
+    assert pol.meta["config"]["dynamics"] is True and pol.meta["teacher"]["dynamics"] is True
+    assert env_settings(pol.meta)["dynamics"] is True
+    assert env_settings({"config": {}})["dynamics"] is False  # a policy saved before the option
+    args = ["evaluate", str(out), "--sequences", "1", "--length", "3", "--whole", "--mpc", "--out", str(ev)]
+    assert main(args) == 0
+    report = json.loads((ev / "evaluation.json").read_text())
+    assert report["dynamics"] is True and report["mpc"]["applied_force_max"] == 0.0
+    assert "reflex_dynamics" not in report  # the student's own reflex run has them already
+    with pytest.raises(ValueError, match="dynamics"):
+        TrackerConfig(root="fixed", dynamics=True)
+    assert main(["evaluate", str(out), "--dynamics", "--out", str(tmp_path / "e2")]) != 0
+    assert "--dynamics applies to the planner" in capsys.readouterr().err

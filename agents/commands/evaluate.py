@@ -142,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
             teacher = replace(teacher, dynamics=True)
         v3 = {**env, "balance": teacher.reflex, "feedforward": True, "integrator": "implicitfast"}
         v3["dynamics"] = teacher.dynamics
-        if teacher.dynamics:
+        if teacher.dynamics and not env.get("dynamics"):  # (reflex_only has them for a student that does)
             runs.append(("reflex_dynamics", ZeroPolicy(), {**v3, "action_filter": 0.0}))
         runs.append(("mpc", SamplingMPC(teacher), v3))
     elif args.dynamics:

@@ -13,9 +13,12 @@ produce the reference's accelerations,
 split into what the floor can give and what the motors must. The root's six
 rows of ``tau`` have no motor, so contact forces at the feet must produce
 them: ``J_c,root^T f = tau_root``. Here ``f`` stacks a 3-D force at every
-bottom point of a foot or toe geom within ``contact`` of the floor, with
-every vertical component >= 0 (the floor pushes, it does not pull), solved
-by bounded least squares (``scipy.optimize.lsq_linear``) on the root's
+bottom point of a foot or toe geom within ``contact`` of the frame's lowest
+foot point (the local floor: a recording's feet hover and sink a few cm;
+none is down where the lowest is ``lift`` above the floor), each inside the
+friction pyramid (non-negative weights of its four edges: the floor pushes,
+it does not pull, and it holds sideways only as far as friction does),
+solved by bounded least squares (``scipy.optimize.lsq_linear``) on the root's
 equation (weighted first) and the motors' torques, each as a fraction of its
 limit: among the forces that carry the body, those that leave the motors
 least to do (two feet pushing against each other carry nothing and cost the
@@ -63,12 +66,17 @@ class ReferenceTorques:
         Vertical force the floor supplies (N): about the body's weight when standing still.
     points : ndarray of int, shape (T,)
         Foot points taken to be on the floor.
+    contact : ndarray, shape (T, nv)
+        The generalised force of the contact forces solved for (``J_c^T f``): with the motors'
+        torques, what the equation of motion is given (``[0, joints] + contact`` is
+        ``M qdd + c - passive`` wherever ``residual`` is 0).
     """
 
     joints: np.ndarray
     residual: np.ndarray
     support: np.ndarray
     points: np.ndarray
+    contact: np.ndarray
 
 
 def _velocities(
@@ -108,6 +116,8 @@ def reference_torques(
     qpos: np.ndarray,
     rate: float,
     contact: float = 0.02,
+    lift: float = 0.05,
+    friction: float | None = None,
     ridge: float = 1e-4,
     smooth: float = 1.5,
     root_weight: float = 10.0,
@@ -123,7 +133,15 @@ def reference_torques(
     rate : float
         Frames per second of ``qpos``: velocities and accelerations are its central differences.
     contact : float
-        Height (m) of a foot point above the floor that still counts as on it.
+        Height (m) of a foot point above the frame's lowest foot point that still counts as
+        standing on the floor with it. The lowest point is the local floor (a recording's feet
+        hover and sink a few cm: the simulated body stands on them all the same) ...
+    lift : float
+        ... unless it is more than this (m) above the floor: then no foot is down (a jump).
+    friction : float, optional
+        Friction coefficient: each point's force lies in the pyramid ``|f_x|, |f_y| <= mu f_z``
+        (written as non-negative weights of its four edges). Default: the feet's own
+        (``geom_friction``, 0.7 for the CMU humanoid).
     ridge : float
         Weight of the forces' squared norm (per N^2): among equally good forces, the smallest.
     smooth : float
@@ -152,33 +170,39 @@ def reference_torques(
     limit = _motor_limits(m)
     scale = np.where(np.isfinite(limit), 1.0 / limit, 0.0)
     geoms = foot_geoms(m)
+    mu = float(m.geom_friction[geoms, 0].max()) if friction is None else float(friction)
+    if not (np.isfinite(mu) and mu >= 0):
+        raise ValueError(f"friction must be a finite number >= 0, got {friction}")
+    edges = np.array([[mu, 0.0, 1.0], [-mu, 0.0, 1.0], [0.0, mu, 1.0], [0.0, -mu, 1.0]]).T  # (3, 4)
     T, nv = len(q), m.nv
     joints, residual = np.zeros((T, nv - 6)), np.zeros(T)
     support, points = np.zeros(T), np.zeros(T, dtype=int)
+    floor = np.zeros((T, nv))
     jacp = np.zeros((3, nv))
     for t in range(T):
         d.qpos[:], d.qvel[:], d.qacc[:] = q[t], vel[t], acc[t]
         mujoco.mj_inverse(m, d)
         tau = d.qfrc_inverse.copy()
-        cols = []  # J^T of each foot point on the floor: its force's generalised force, (nv, 3)
-        for g in geoms:
-            for p in geom_bottoms(m, d, g):
-                if p[2] <= contact:
-                    mujoco.mj_jac(m, d, jacp, None, p, int(m.geom_bodyid[g]))
-                    cols.append(jacp.T.copy())
+        bottoms = [(p, int(m.geom_bodyid[g])) for g in geoms for p in geom_bottoms(m, d, g)]
+        low = min(p[2] for p, _ in bottoms)
+        cols = []  # J^T E of each foot point down: its edge forces' generalised forces, (nv, 4)
+        if low <= lift:
+            for p, body in bottoms:
+                if p[2] <= low + contact:
+                    mujoco.mj_jac(m, d, jacp, None, p, body)
+                    cols.append(jacp.T @ edges)
         points[t] = len(cols)
         if not cols:  # in the air: nothing to carry the root; the motors do what they can
             joints[t] = tau[6:]
             residual[t] = float(np.linalg.norm(tau[:6]))
             continue
-        J = np.concatenate(cols, axis=1)  # (nv, 3n)
+        J = np.concatenate(cols, axis=1)  # (nv, 4n)
         n = J.shape[1]
         A = np.vstack([root_weight * J[:6], scale[:, None] * J[6:], np.sqrt(ridge) * np.eye(n)])
         b = np.concatenate([root_weight * tau[:6], scale * tau[6:], np.zeros(n)])
-        lo = np.full(n, -np.inf)
-        lo[2::3] = 0.0  # the floor pushes up, never pulls
-        f = lsq_linear(A, b, bounds=(lo, np.full(n, np.inf)), method="bvls").x
-        joints[t] = tau[6:] - J[6:] @ f
-        residual[t] = float(np.linalg.norm(J[:6] @ f - tau[:6]))
-        support[t] = float(f[2::3].sum())
-    return ReferenceTorques(joints, residual, support, points)
+        w = lsq_linear(A, b, bounds=(0.0, np.inf), method="bvls").x  # the floor pushes, within friction
+        floor[t] = J @ w
+        joints[t] = tau[6:] - floor[t, 6:]
+        residual[t] = float(np.linalg.norm(floor[t, :6] - tau[:6]))
+        support[t] = float(w.sum())  # each edge has a vertical component of 1
+    return ReferenceTorques(joints, residual, support, points, floor)

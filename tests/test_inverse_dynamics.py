@@ -34,14 +34,68 @@ def test_standing_still_the_feet_carry_the_body_weight(env_model):
     assert np.isfinite(r.joints).all() and r.joints.shape == (20, env.model.nv - 6)
 
 
+def test_feet_that_hover_a_few_cm_still_stand(env_model):
+    """A recording's feet hover above the floor; the simulated body stands on them all the same."""
+    env = env_model
+    q = np.repeat(env.reference_qpos[:1], 5, axis=0)
+    q[:, 2] += 0.03
+    r = reference_torques(env.model, q, env.rate)
+    np.testing.assert_allclose(r.support, float(env.model.body_subtreemass[1]) * 9.81, rtol=1e-3)
+
+
 def test_in_the_air_nothing_carries_the_root_and_the_residual_says_so(env_model):
     env = env_model
     q = np.repeat(env.reference_qpos[:1], 5, axis=0)
-    q[:, 2] += 0.5  # half a metre above the floor: no foot point within 2 cm
+    q[:, 2] += 0.5  # half a metre above the floor: no foot down
     r = reference_torques(env.model, q, env.rate)
     weight = float(env.model.body_subtreemass[1]) * 9.81
     assert (r.points == 0).all() and (r.support == 0).all()
     np.testing.assert_allclose(r.residual, weight, rtol=1e-3)  # gravity, with nothing to hold it
+
+
+def test_the_torques_and_the_floor_give_the_references_accelerations(short_motion):
+    """Forward dynamics with the motors' torques and the contact forces solved for applied as
+    generalised forces (contacts and actuators off): the reference's own accelerations, wherever
+    the feet could carry it (residual ~0)."""
+    import copy
+
+    import mujoco
+
+    from envs.inverse_dynamics import _velocities
+
+    env = fall_only_env(markov_script(6, seed=3), **V3)
+    q = env.reference_qpos
+    r = reference_torques(env.model, q, env.rate)
+    m = copy.deepcopy(env.model)
+    off = mujoco.mjtDisableBit
+    m.opt.disableflags |= int(off.mjDSBL_CONSTRAINT) | int(off.mjDSBL_ACTUATION)
+    d = mujoco.MjData(m)
+    vel, acc = _velocities(m, q, env.rate, 1.5)
+    exact = np.flatnonzero(r.residual < 1e-3)  # N: the ridge on the forces leaves a little
+    assert len(exact) > 0.5 * len(q)
+    for t in exact[::7]:
+        d.qpos[:], d.qvel[:] = q[t], vel[t]
+        d.qfrc_applied[:] = r.contact[t]
+        d.qfrc_applied[6:] += r.joints[t]
+        mujoco.mj_forward(m, d)
+        np.testing.assert_allclose(d.qacc, acc[t], atol=0.02)  # accelerations of up to 10 rad/s^2, m/s^2
+        d.qfrc_applied[:6] = 0.0  # without the floor's share: gravity wins
+        mujoco.mj_forward(m, d)
+        assert np.abs(d.qacc - acc[t]).max() > 5.0
+
+
+def test_the_floor_holds_sideways_only_as_far_as_friction_does(env_model):
+    """A standing pose whose root is asked to accelerate sideways at 1 m/s^2: the feet's friction
+    (0.7) gives it; a friction of 0.05 gives 0.49 m/s^2, and the residual says what is missing."""
+    env = env_model
+    T, a = 21, 1.0
+    q = np.repeat(env.reference_qpos[:1], T, axis=0)
+    q[:, 0] += 0.5 * a * (np.arange(T) / env.rate) ** 2
+    mass = float(env.model.body_subtreemass[1])
+    held = reference_torques(env.model, q, env.rate, smooth=0.0)
+    assert (held.residual[5:-5] < 1e-2 * mass * a).all()
+    slippery = reference_torques(env.model, q, env.rate, smooth=0.0, friction=0.05)
+    np.testing.assert_allclose(slippery.residual[5:-5], mass * (a - 0.05 * 9.81), rtol=0.02)
 
 
 def test_bad_references_are_refused(env_model):

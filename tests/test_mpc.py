@@ -51,6 +51,20 @@ def test_the_planning_model_predicts_what_the_env_does(short_motion, dynamics):
             np.abs(poses[0, :, 7:] - executed[:, 7:]).mean(axis=1).max(),
         )
     assert gaps[17][0] < 0.01 and gaps[17][1] < 0.01  # the env's own step: within 1 cm and 0.01 rad
+    if dynamics:  # the planner's motors carry the reference's torques as the env's do: without them it errs
+        env = fall_only_env(short_motion, **V3, dynamics=True)
+        env.reset(seed=0, options={"start": 0})
+        mpc = SamplingMPC(MPCConfig(substeps=17, horizon=10, dynamics=True)).bind(env)
+        _, poses = mpc.rollout(np.zeros((2, 10, 56)))
+        env.frame_torque = lambda t: np.zeros(56)  # the planner (only) forgets them
+        _, blind = mpc.rollout(np.zeros((2, 10, 56)))
+        del env.frame_torque
+        executed = []
+        for _ in range(10):
+            env.step(np.zeros(56, np.float32))
+            executed.append(env.data.qpos.copy())
+        gap = np.abs(poses[0, :, 7:] - np.array(executed)[:, 7:]).mean()
+        assert gap < 0.5 * np.abs(blind[0, :, 7:] - np.array(executed)[:, 7:]).mean()
     assert gaps[4][0] < 0.03 and gaps[4][1] < 0.03  # a quarter of the steps, the same integrator
 
 

@@ -473,9 +473,8 @@ def _stream(
     index = np.delete(np.arange(total), skipped)[: learner.n_frames]  # learner frame -> source frame
     # pose observations are the source's pose features: the final labels re-recognise every segment
     # from them (the learner keeps the frames of its newest max_history segments only)
-    features = pose_features(env.motion).values[index] if front is None else None
     report = learn_report(
-        learner, env.motion, env.rate, wall, learner.n_frames - (start - n_before), index, features
+        learner, env.motion, env.rate, wall, learner.n_frames - (start - n_before), index, front is None
     )
     print_report(report)
     write_report_files(learner, env.motion, report, out, video=job.video, index=index)

@@ -53,7 +53,7 @@ def learn_report(
     wall: float,
     frame_count: int,
     index: np.ndarray | None = None,
-    features: np.ndarray | None = None,
+    pose_observed: bool = False,
 ) -> dict:
     """What a learn run found, as the JSON-able dict of ``report.json`` (no printing, no files).
 
@@ -70,10 +70,10 @@ def learn_report(
         Frames streamed in this run (fewer than ``learner.n_frames`` after a resume).
     index : ndarray of int, optional
         Source frame of each learner frame (they differ after skipped frames).
-    features : ndarray, shape (learner.n_frames, K), optional
-        The frames the learner observed, where the caller has them all (pose features of the
-        source): the final labels then re-recognise every segment, not only the newest
-        ``max_history`` whose frames the learner keeps.
+    pose_observed : bool
+        The learner observed the source's pose features (not markers through IK): the final
+        labels then re-recognise every segment from them, not only the newest ``max_history``
+        whose frames the learner keeps.
     """
     lib = learner.library
     names = [lib.name(p) for p in lib.primitives]
@@ -124,13 +124,15 @@ def learn_report(
     labels, prim = fr["labels"], fr["primitive"]
     if labels is not None and (labels >= 0).any():
         k = max(len(names), 1)
-        km = _kmeans(pose_features(motion).values[fr["source_frame"]], k)
+        F = pose_features(motion).values[fr["source_frame"]]  # the learner's frames, if it saw poses
+        km = _kmeans(F, k)
         keep = labels >= 0
         rep["many_to_one_accuracy"] = many_to_one_accuracy(prim[keep], labels[keep])
         rep["hamming"] = hamming(prim[keep], labels[keep])
         rep["online"] = strict_scores(prim, labels)
         rep["per_frame"] = per_frame_report(learner, labels)
-        rep["final"] = strict_scores(_final_labels(learner, learner.n_frames, features), labels)
+        final = _final_labels(learner, learner.n_frames, F if pose_observed else None)
+        rep["final"] = strict_scores(final, labels)
         rep["kmeans"] = {"k": k, **strict_scores(km, labels)}
     return rep
 

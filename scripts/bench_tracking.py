@@ -30,6 +30,7 @@ import time
 from pathlib import Path
 
 from agents.commands.evaluate import summary_line
+from agents.commands.options import add_fall_option
 from agents.commands.train_tracker import references, seen_in_training
 from agents.tracking import NumpyPolicy, ZeroPolicy, env_settings, evaluate, frozen_pose, sequence_accuracy
 from hhmm_gym.runs import write_results
@@ -48,12 +49,7 @@ def main() -> None:
         default="pose",
         help="v1 (pose), v0 (joint) or whole sequences (fall: only a fall ends an episode)",
     )
-    ap.add_argument(
-        "--fall",
-        choices=["contact", "height"],
-        default="contact",
-        help="what a fall is, root free: contact (Tracking-v3, the default) or height (v0-v2)",
-    )
+    add_fall_option(ap)
     ap.add_argument(
         "--integrator",
         choices=["euler", "implicitfast"],

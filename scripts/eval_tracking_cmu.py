@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.commands.options import add_data_option
+from agents.commands.options import add_data_option, add_dynamics_option
 from agents.tracking import MPCConfig, NumpyPolicy, SamplingMPC, ZeroPolicy, env_settings, evaluate
 from hhmm_gym.motion import load_amc
 from hhmm_gym.motion.amc import default_data_dir
@@ -148,11 +148,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--max-pose-error", type=float, default=0.05, help="Tracking-v1's termination threshold")
     ap.add_argument("--v3", action="store_true", help="Tracking-v3's physics and fall rule (above)")
     ap.add_argument("--mpc", metavar="SAMPLESxHORIZON", help="with --v3: also the model-predictive tracker")
-    ap.add_argument(
-        "--dynamics",
-        action="store_true",
-        help="with --v3: motors that add the reference's inverse dynamics (the reflex row, and --mpc's)",
-    )
+    add_dynamics_option(ap, "with --v3, for the reflex row and --mpc's")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--markdown", type=Path)
     args = ap.parse_args(argv)

@@ -29,6 +29,7 @@ import sys
 import time
 
 from agents.commands.evaluate import summary_line
+from agents.commands.options import add_dynamics_option
 from agents.commands.train_tracker import references
 from agents.tracking import MPCConfig, SamplingMPC, ZeroPolicy, evaluate, frozen_pose
 from hhmm_gym.runs import write_results
@@ -50,11 +51,7 @@ def main() -> None:
         "--w-capture", type=float, default=MPCConfig.w_capture, help="weight of the capture point"
     )
     ap.add_argument("--w-effort", type=float, default=MPCConfig.w_effort, help="weight of the offsets' size")
-    ap.add_argument(
-        "--dynamics",
-        action="store_true",
-        help="the motors also apply the reference's inverse dynamics, the feet carrying the body",
-    )
+    add_dynamics_option(ap, "for every controller")
     ap.add_argument("--json", help="write the figures here")
     args = ap.parse_args()
     refs, _ = references(args.learner, args.sequences, args.length, args.seed, avoid=[])  # distinct

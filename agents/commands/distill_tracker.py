@@ -11,7 +11,7 @@ from hhmm_gym.runs import dumps_json, new_run_dir, output_header
 from ..tracking.distill import DistillConfig, distill, tracker_config
 from ..tracking.mpc import MPCConfig
 from ..tracking.policy import _meta, export, save_sb3
-from .options import JobError, at_least, check_seed, command_settings
+from .options import JobError, add_dynamics_option, at_least, check_seed, command_settings
 from .train_tracker import (
     LEARNER_FILE,
     add_sequence_options,
@@ -47,12 +47,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--epochs", type=int, default=DistillConfig.epochs, help="fitting epochs per round")
     p.add_argument("--samples", type=int, default=MPCConfig.samples, help="the teacher's plans per step")
     p.add_argument("--horizon", type=int, default=MPCConfig.horizon, help="the teacher's horizon, frames")
-    p.add_argument(
-        "--dynamics",
-        action="store_true",
-        help="teacher and student act on motors that also apply the reference's inverse dynamics, the "
-        "feet carrying the body (TrackingEnv(dynamics=True)); recorded in policy.json",
-    )
+    add_dynamics_option(p, "for teacher and student both; recorded in policy.json")
     p.add_argument("--seed", type=int, default=0, help="seeds the sequences, the teacher's noise and the fit")
     p.add_argument("--out", help="run folder (default runs/distill-<time>)")
 

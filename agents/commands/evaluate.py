@@ -21,7 +21,7 @@ from ..tracking import (
     frozen_pose,
     sequence_accuracy,
 )
-from .options import JobError, at_least, check_seed, command_settings
+from .options import JobError, add_dynamics_option, add_fall_option, at_least, check_seed, command_settings
 from .train_tracker import learner_file, references, seen_in_training
 
 log = logging.getLogger("hhmm_gym")
@@ -45,7 +45,8 @@ DESCRIPTION = (
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The options of ``hhmm-gym evaluate``."""
+    """The options of ``hhmm-gym evaluate``: the policy, the held-out sequences and their rules, the
+    planner (``--mpc``), the output."""
     p.add_argument("policy", help="a train-tracker run folder (policy.npz + policy.json)")
     p.add_argument(
         "--learner", help="the learner whose sequences to generate (default: the one in policy.json)"
@@ -54,14 +55,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sequences", type=int, default=4, help="held-out sequences")
     p.add_argument("--length", type=int, default=8, help="primitives per sequence")
     p.add_argument("--seed", type=int, default=1000, help="seed of the held-out sequences")
-    p.add_argument(
-        "--fall",
-        choices=["contact", "height"],
-        default="contact",
-        help="what a fall is with the root free: contact (Tracking-v3: a body other than the feet on the "
-        "floor, or the torso tilted past 0.7 rad from the reference's; the default) or height (v0-v2: the "
-        "pelvis below half its reference height, which a humanoid folded at the waist passes)",
-    )
+    add_fall_option(p)
     p.add_argument(
         "--whole",
         action="store_true",
@@ -74,12 +68,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "root free only, on Tracking-v3's physics; slow: about a quarter of real time); with --video it "
         "writes evaluation_mpc.mp4 too",
     )
-    p.add_argument(
-        "--dynamics",
-        action="store_true",
-        help="with --mpc: the planner's motors also apply the reference's inverse dynamics, the feet "
-        "carrying the body (TrackingEnv(dynamics=True)); adds the baseline 'reflex_dynamics' (PD + "
-        "feedforward + reflex + inverse dynamics, zero offsets)",
+    add_dynamics_option(
+        p,
+        "with --mpc, for the planner; adds the baseline 'reflex_dynamics' (PD + feedforward + reflex + "
+        "inverse dynamics, zero offsets)",
     )
     p.add_argument("--video", action="store_true", help="write evaluation.mp4")
     p.add_argument("--out", help="run folder (default runs/eval-<time>; the policy folder is never written)")

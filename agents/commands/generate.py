@@ -30,7 +30,8 @@ DESCRIPTION = (
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The options of ``hhmm-gym generate``."""
+    """The options of ``hhmm-gym generate``: the learner, the order (a walk, a routine or a given
+    sequence), the motion and its joins, the output."""
     p.add_argument("learner", help="a learner.npz (or the run folder holding one)")
     p.add_argument("--primitives", type=int, default=10, help="primitives to sample (default 10)")
     p.add_argument(

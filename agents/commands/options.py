@@ -1,5 +1,5 @@
 """Checks of command-line values, each naming the option it refuses; the commands' error and settings record;
-the ``--data`` option of the commands and scripts that read the CMU recordings.
+the options that several commands and scripts take (``--data``, ``--fall``, ``--dynamics``).
 
 Every command checks its options with these before it creates a run folder or
 loads anything, so a bad value is one line (``hhmm-gym CMD: error: --opt ...``)
@@ -90,3 +90,39 @@ def add_data_option(parser: argparse.ArgumentParser, what: str) -> None:
         What the folder holds, for the help text (``"labelled AMC folder"``); the default is said after it.
     """
     parser.add_argument("--data", type=Path, default=None, help=f"{what} (default ../shared/data/cmu)")
+
+
+def add_fall_option(parser: argparse.ArgumentParser) -> None:
+    """``--fall {contact,height}``: what ends a free-root episode as a fall (``TrackingEnv(fall=)``).
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        Gets the option, default ``contact`` (Tracking-v3's rule).
+    """
+    parser.add_argument(
+        "--fall",
+        choices=["contact", "height"],
+        default="contact",
+        help="what a fall is with the root free: contact (Tracking-v3: a body other than the feet on the "
+        "floor, or the torso tilted past 0.7 rad from the reference's; the default) or height (v0-v2: the "
+        "pelvis below half its reference height, which a humanoid folded at the waist passes)",
+    )
+
+
+def add_dynamics_option(parser: argparse.ArgumentParser, note: str) -> None:
+    """``--dynamics``: motors that also apply the reference's inverse dynamics (``TrackingEnv(dynamics=)``).
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        Gets the flag (off by default).
+    note : str
+        What the flag does in this command, appended to the help (``"recorded in policy.json"``).
+    """
+    parser.add_argument(
+        "--dynamics",
+        action="store_true",
+        help="the motors also apply the reference's inverse dynamics, the feet carrying the body "
+        f"(TrackingEnv(dynamics=True)); {note}",
+    )

@@ -173,7 +173,7 @@ DESCRIPTION = (
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The options of ``hhmm-gym train-tracker``."""
+    """The options of ``hhmm-gym train-tracker``: what to track, the env and algorithm, the budget."""
     p.add_argument("--learner", help="a learn run folder or learner.npz whose sequences to track")
     p.add_argument("--root", choices=["fixed", "free"], default="fixed", help="pelvis pinned or free")
     p.add_argument("--algo", choices=["ppo", "sac"], default="ppo", help="the SB3 algorithm")

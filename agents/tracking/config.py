@@ -151,28 +151,49 @@ def env_settings(meta: dict) -> dict:
     }
 
 
-def make_env(
-    references: list[Motion],
-    root: str,
-    seed: int,
-    balance: list[float] | None = None,
-    kp_scale: float = 4.0,
-    action_filter: float = 0.0,
-    termination: str = "pose",
-    max_pose_error: float = 0.05,
-    reachable: bool = True,
-    feedforward: bool = False,
-    fall: str = "height",
-    integrator: str = "euler",
-    dynamics: bool = False,
-):
+#: ``make_env``'s settings of ``TrackingEnv`` where a caller gives none: Tracking-v1's, as runs
+#: from before the settings were recorded had (``env_settings`` gives a saved policy's).
+MAKE_ENV_DEFAULTS: dict = {
+    "balance": None,
+    "kp_scale": 4.0,
+    "action_filter": 0.0,
+    "termination": "pose",
+    "max_pose_error": 0.05,
+    "reachable": True,
+    "feedforward": False,
+    "fall": "height",
+    "integrator": "euler",
+    "dynamics": False,
+}
+
+
+def make_env(references: list[Motion], root: str, seed: int, **settings):
     """A picklable factory of ``Tracking-v3`` (``Tracking-v1`` without feedforward) over ``references``.
 
     Tracking-v3 with ``fall="height"`` is Tracking-v2, step for step.
 
     For SubprocVecEnv. ``Tracking-v0`` (no step limit) when ``termination="joint"``, as a run
     trained on v0's rule had.
+
+    Parameters
+    ----------
+    references : list of Motion
+        The sequences to track.
+    root : {"fixed", "free"}
+        The pelvis pinned or free.
+    seed : int
+        The env's first ``reset`` seed.
+    **settings
+        ``TrackingEnv``'s keyword arguments named in :data:`MAKE_ENV_DEFAULTS`, over those defaults.
     """
+    unknown = sorted(set(settings) - set(MAKE_ENV_DEFAULTS))
+    if unknown:
+        raise TypeError(f"make_env got unknown settings {unknown}; it takes {sorted(MAKE_ENV_DEFAULTS)}")
+    settings = {**MAKE_ENV_DEFAULTS, **settings}
+    if settings["termination"] != "pose":
+        env_id = "hhmm_gym/Tracking-v0"
+    else:
+        env_id = "hhmm_gym/Tracking-v3" if settings["feedforward"] else "hhmm_gym/Tracking-v1"
 
     def _make():
         import gymnasium as gym
@@ -180,23 +201,7 @@ def make_env(
 
         import envs  # noqa: F401
 
-        env = gym.make(
-            ("hhmm_gym/Tracking-v3" if feedforward else "hhmm_gym/Tracking-v1")
-            if termination == "pose"
-            else "hhmm_gym/Tracking-v0",
-            references=references,
-            root=root,
-            balance=balance,
-            kp_scale=kp_scale,
-            action_filter=action_filter,
-            feedforward=feedforward,
-            termination=termination,
-            max_pose_error=max_pose_error,
-            reachable=reachable,
-            fall=fall,
-            integrator=integrator,
-            dynamics=dynamics,
-        )
+        env = gym.make(env_id, references=references, root=root, **settings)
         env = RecordEpisodeStatistics(env)
         env.reset(seed=seed)
         return env

@@ -33,11 +33,14 @@ def plot_label_strips(
     rate : float
         Frames per second (the x axis is in seconds).
     path : str or Path
+        The PNG to write.
     title : str
+        The figure's title, above the strips.
 
     Returns
     -------
     Path
+        The PNG written, one row per labelling below the true exercise's.
     """
     true = np.asarray(true)
     T = len(true)

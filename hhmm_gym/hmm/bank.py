@@ -85,11 +85,13 @@ class ModelBank:
         Parameters
         ----------
         X : ndarray, shape (T, K)
+            One sequence of observations, in the models' feature space.
 
         Returns
         -------
         ndarray, shape (M, T, Nmax)
-            Padding states get 0 (they are unreachable).
+            ``log b_j(x_t)`` of model ``m``'s state ``j`` at ``[m, t, j]``; padding states (beyond a
+            model's own ``n_states``) get 0, as they are unreachable.
         """
         T = X.shape[0]
         out = np.zeros((self.n_models, T, self._log_start.shape[1]))
@@ -138,10 +140,12 @@ class ModelBank:
         Parameters
         ----------
         X : ndarray, shape (T, K)
+            One sequence; checked for shape and finiteness first.
 
         Returns
         -------
         ndarray, shape (M,)
+            ``log P(X | model m)`` by the forward procedure, in the order the models were given.
         """
         (X,) = as_sequences([X], n_features=self.n_features, name="X")
         log_obs = self.log_emission(X)

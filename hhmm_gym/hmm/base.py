@@ -80,8 +80,25 @@ def check_positive(value: Any, name: str) -> float:
 class BaseHMM:
     """Base of hhmm-gym's hidden Markov models (settings, checks, scoring, EM loop, sampling).
 
-    Subclasses define ``__init__`` (storing, never checking), the hooks named in the module
-    docstring, and may override :meth:`fit` (``GaussianHMM`` runs a compiled loop).
+    Subclasses store their own settings in ``__init__`` after this one's (never checking), define
+    the hooks named in the module docstring, and may override :meth:`fit` (``GaussianHMM`` runs a
+    compiled loop).
+
+    Parameters
+    ----------
+    n_states : int
+        States (per chain, for a factorial model).
+    topology : {"left-right", "ergodic"}
+        ``"left-right"``: start in state 0 and move only forward (the primitives' topology);
+        ``"ergodic"``: every transition allowed.
+    min_covar : float
+        Variance floor after each M-step.
+    n_iter : int
+        Most Baum-Welch iterations of :meth:`fit`.
+    tol : float
+        :meth:`fit` stops when the log-likelihood gains less than this.
+    random_state : int, numpy.random.Generator or None
+        Seeds the ``numpy.random.Generator`` of the initial parameters and of :meth:`sample`.
 
     Attributes
     ----------
@@ -106,6 +123,20 @@ class BaseHMM:
     n_iter: int
     tol: float
     random_state: int | np.random.Generator | None
+
+    def __init__(
+        self,
+        n_states: int,
+        topology: str,
+        min_covar: float,
+        n_iter: int,
+        tol: float,
+        random_state: int | np.random.Generator | None,
+    ) -> None:
+        self.n_states, self.topology = n_states, topology
+        self.min_covar, self.n_iter, self.tol = min_covar, n_iter, tol
+        self.random_state = random_state
+        self._forget()
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)

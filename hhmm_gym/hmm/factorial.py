@@ -37,9 +37,6 @@ MAX_JOINT_STATES = 4096
 class FactorialHMM(BaseHMM):
     """A factorial HMM: ``n_chains`` chains of ``n_states`` states, Gaussian output around their sum.
 
-    The constructor stores its arguments; ``fit`` checks them
-    (:class:`~hhmm_gym.hmm.base.BaseHMM`).
-
     Parameters
     ----------
     n_chains : int
@@ -89,10 +86,8 @@ class FactorialHMM(BaseHMM):
         topology: str = "ergodic",
         random_state: int | np.random.Generator | None = 0,
     ) -> None:
-        self.n_chains, self.n_states = n_chains, n_states
-        self.min_covar, self.n_iter, self.tol = min_covar, n_iter, tol
-        self.topology, self.random_state = topology, random_state
-        self._forget()
+        super().__init__(n_states, topology, min_covar, n_iter, tol, random_state)
+        self.n_chains = n_chains
 
     @classmethod
     def for_primitive(cls, config, n_states: int) -> FactorialHMM:

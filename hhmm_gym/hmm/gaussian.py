@@ -298,19 +298,9 @@ class GaussianHMM(BaseHMM):
         init_params: str = "stmc",
         random_state: int | np.random.Generator | None = None,
     ) -> None:
-        self.n_states = n_states
-        self.topology = topology
-        self.max_jump = max_jump
-        self.covariance_type = covariance_type
-        self.min_covar = min_covar
-        self.n_iter = n_iter
-        self.tol = tol
-        self.params = params
-        self.init_params = init_params
-        self.random_state = random_state
-        self.history_: list[float] = []
-        self.converged_ = False
-        self.n_iter_ = 0
+        super().__init__(n_states, topology, min_covar, n_iter, tol, random_state)
+        self.max_jump, self.covariance_type = max_jump, covariance_type
+        self.params, self.init_params = params, init_params
 
     @classmethod
     def for_primitive(cls, config, n_states: int) -> GaussianHMM:
@@ -457,10 +447,12 @@ class GaussianHMM(BaseHMM):
         Parameters
         ----------
         X : ndarray, shape (T, K)
+            Observations, one row per frame (not checked here: the public methods check).
 
         Returns
         -------
         ndarray, shape (T, N)
+            ``log N(x_t; mu_j, Sigma_j)`` at ``[t, j]``.
         """
         if self.covariance_type == "diag":
             if backend.compiled():
@@ -527,16 +519,19 @@ class GaussianHMM(BaseHMM):
         return self.log_likelihood([X[a:b] for a, b in zip(offsets[:-1], offsets[1:], strict=True)])
 
     def score_samples(self, X: np.ndarray) -> tuple[float, np.ndarray]:
-        """Log-likelihood and state posteriors of one sequence.
+        """Log-likelihood and state posteriors of one sequence (hmmlearn's ``score_samples``).
 
         Parameters
         ----------
         X : ndarray, shape (T, K)
+            One sequence, checked for shape and finiteness.
 
         Returns
         -------
         log_likelihood : float
+            ``log P(X | model)``, by the forward procedure.
         posteriors : ndarray, shape (T, N)
+            ``P(q_t = i | X)`` from the forward-backward product; rows sum to 1.
         """
         self._check_fitted()
         (X,) = self._seqs([X], name="X")
@@ -553,16 +548,19 @@ class GaussianHMM(BaseHMM):
         return self.score_samples(X)[1]
 
     def decode(self, X: np.ndarray) -> tuple[float, np.ndarray]:
-        """Viterbi path.
+        """The most likely state path (Viterbi), as hmmlearn's ``decode``.
 
         Parameters
         ----------
         X : ndarray, shape (T, K)
+            One sequence of ``T`` frames, checked as :meth:`score_samples` checks it.
 
         Returns
         -------
         log_prob : float
+            ``log P(X, q* | model)`` of the best path, not the sequence's likelihood.
         states : ndarray of int, shape (T,)
+            ``q*``; a left-right model's path never moves backwards.
         """
         self._check_fitted()
         (X,) = self._seqs([X], name="X")

@@ -29,9 +29,6 @@ from .trajectory import mean_path, state_order
 class GMMHMM(BaseHMM):
     """An HMM with a mixture of ``n_mix`` Gaussians per state.
 
-    The constructor stores its arguments; ``fit`` checks them
-    (:class:`~hhmm_gym.hmm.base.BaseHMM`).
-
     Parameters
     ----------
     n_states : int
@@ -84,11 +81,8 @@ class GMMHMM(BaseHMM):
         topology: str = "ergodic",
         random_state: int | np.random.Generator | None = 0,
     ) -> None:
-        self.n_states, self.n_mix = n_states, n_mix
-        self.covariance_type = covariance_type
-        self.min_covar, self.n_iter, self.tol = min_covar, n_iter, tol
-        self.topology, self.random_state = topology, random_state
-        self._forget()
+        super().__init__(n_states, topology, min_covar, n_iter, tol, random_state)
+        self.n_mix, self.covariance_type = n_mix, covariance_type
 
     @classmethod
     def for_primitive(cls, config, n_states: int) -> GMMHMM:

@@ -344,8 +344,11 @@ def estep(
     Parameters
     ----------
     log_obs : ndarray, shape (T, N)
+        ``log b_i(o_t)``, the emission log-densities of one sequence.
     startprob : ndarray, shape (N,)
+        ``pi``; zero entries are allowed (a left-right model).
     transmat : ndarray, shape (N, N)
+        ``A``, rows summing to 1; zero entries are skipped, not floored.
 
     Returns
     -------
@@ -354,6 +357,7 @@ def estep(
     xi_sum : ndarray, shape (N, N)
         ``sum_t P(q_t = i, q_{t+1} = j | O)``.
     log_likelihood : float
+        ``log P(O)``.
     """
     log_obs = _check_log_obs(log_obs)
     lpi, lA = _as_log_params(startprob, transmat, log_obs.shape[1])

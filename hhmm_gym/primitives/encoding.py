@@ -35,7 +35,8 @@ class _Encoding:
         Parameters
         ----------
         frames : ndarray, shape (T, K)
-            Pose features.
+            Pose features of one segment, ``K`` the library's ``n_features``; checked for shape
+            and finiteness.
 
         Returns
         -------

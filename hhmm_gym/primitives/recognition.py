@@ -104,12 +104,12 @@ class _Recognition:
         return self._bank
 
     def recognise(self, frames: np.ndarray) -> Recognition:
-        """Recognise without learning.
+        """Recognise without learning: the tree, the primitives and their counts stay as they are.
 
         Parameters
         ----------
         frames : ndarray, shape (T, K)
-            Pose features.
+            Pose features of one segment, encoded by :meth:`observation` first.
 
         Returns
         -------

@@ -26,20 +26,28 @@ def plot_segmentation(
     Parameters
     ----------
     values : ndarray, shape (T, F)
+        The recording's features, one row per frame.
     names : list of str, length F
+        A name per feature column.
     rate : float
+        Frames per second (the x axis is in seconds).
     segments : list of Segment
+        Drawn as vertical lines at their starts; idle ones hatched.
     path : str or Path
-        A PNG file.
+        The PNG to write.
     labels : ndarray of int, shape (T,), optional
+        True labels per frame, drawn as a coloured band.
     label_names : list of str, optional
+        The labels' names, for the legend.
     channels : int or list of str
         The channel names to draw, or how many of the most variable ones.
     title : str
+        Above the plot.
 
     Returns
     -------
     Path
+        ``path``.
     """
     values = np.asarray(values)
     T = len(values)

@@ -17,6 +17,11 @@ def velocity(x: np.ndarray, lag: int, rate: float) -> np.ndarray:
     Parameters
     ----------
     x : ndarray, shape (T, D)
+        Pose features, one row per frame.
+    lag : int
+        Frames between the two poses differenced (>= 1).
+    rate : float
+        Frames per second, so that the velocity is per second.
 
     Returns
     -------
@@ -38,6 +43,9 @@ def compress(v: np.ndarray, speed_scale: float | None) -> np.ndarray:
     Parameters
     ----------
     v : ndarray, shape (T, D) or (D,)
+        Velocities, one row per frame (or one frame's).
+    speed_scale : float or None
+        ``s0``, in the velocity's units.
     """
     if speed_scale is None:
         return v
@@ -89,10 +97,16 @@ def speed(x: np.ndarray, half: int, rate: float) -> np.ndarray:
     Parameters
     ----------
     x : ndarray, shape (T, D)
+        Pose features, one row per frame.
+    half : int
+        ``h``, frames on each side of ``t``.
+    rate : float
+        Frames per second.
 
     Returns
     -------
     ndarray, shape (T,)
+        ``u_t``, RMS over the features, per second.
     """
     T = len(x)
     g = np.arange(T)

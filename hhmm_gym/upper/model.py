@@ -71,8 +71,11 @@ def scaled_estep(rel: np.ndarray, pi: np.ndarray, A: np.ndarray) -> tuple[np.nda
     Parameters
     ----------
     rel : ndarray, shape (T, S)
+        Each segment's log-likelihoods under the ``S`` states' primitives, every row's maximum 0.
     pi : ndarray, shape (S,)
+        The upper HMM's initial probabilities.
     A : ndarray, shape (S, S)
+        Its transition matrix.
 
     Returns
     -------

@@ -49,6 +49,7 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.optimize import lsq_linear
 
 from hhmm_gym.motion.humanoid import foot_geoms, geom_bottoms
+from hhmm_gym.motion.motion import check_qpos
 
 
 @dataclass(frozen=True)
@@ -156,11 +157,7 @@ def reference_torques(
     -------
     ReferenceTorques
     """
-    q = np.asarray(qpos, dtype=float)
-    if q.ndim != 2 or q.shape[1] != model.nq:
-        raise ValueError(f"qpos must have shape (T, {model.nq}), got {q.shape}")
-    if not np.isfinite(q).all():
-        raise ValueError("qpos contains NaN or inf")
+    q = check_qpos(qpos, model.nq)
     if not (np.isfinite(rate) and rate > 0):
         raise ValueError(f"rate must be a positive number of frames per second, got {rate}")
     m = copy.deepcopy(model)

@@ -107,6 +107,26 @@ MIN_RATE, MAX_RATE = 1.0, 1000.0
 MAX_LOOKAHEAD = 300
 TERMINATIONS = ("joint", "pose", "fall")
 
+
+def check_dynamics(dynamics: bool, root: str, feedforward: bool) -> None:
+    """Refuse ``dynamics=True`` unless the root is free and the motors have their feedforward.
+
+    The one check of the rule, for :class:`TrackingEnv` and for the settings that build it
+    (``agents.tracking.TrackerConfig``), so that a command refuses the setting before it trains.
+
+    Raises
+    ------
+    ValueError
+        Naming what the option needs and why.
+    """
+    if dynamics and (root != "free" or not feedforward):
+        raise ValueError(
+            "dynamics=True (inverse dynamics under the feet's contact) needs root='free' and "
+            "feedforward=True: it adds a torque to the motors' feedforward; with the root fixed the "
+            "pin carries the body"
+        )
+
+
 # What each earlier version sets in place of TrackingEnv's defaults, which are v3's (the ids
 # ``hhmm_gym/Tracking-vN`` register these; v1-v3 also cap episodes at 300 steps).
 VERSIONS: dict[str, dict] = {
@@ -413,12 +433,7 @@ class TrackingEnv(gym.Env):
         self.model_timestep = 1.0 / (self.rate * self.substeps)
         self.feedforward = bool(feedforward)
         self.dynamics = bool(dynamics)
-        if self.dynamics and (root != "free" or not self.feedforward):
-            raise ValueError(
-                "dynamics=True (inverse dynamics under the feet's contact) needs root='free' and "
-                "feedforward=True: it adds a torque to the motors' feedforward; with the root fixed the "
-                "pin carries the body"
-            )
+        check_dynamics(self.dynamics, root, self.feedforward)
         self.integrator = integrator  # checked by position_controlled_model below
         self.model = position_controlled_model(
             float(kp_scale), 1.0, self.model_timestep, self.feedforward, integrator

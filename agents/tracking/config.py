@@ -7,7 +7,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 from envs.falls import FALL_RULES
-from envs.tracking import INTEGRATORS, TERMINATIONS
+from envs.tracking import INTEGRATORS, TERMINATIONS, check_dynamics
 from hhmm_gym.motion import Motion
 from hhmm_gym.validation import check_choice
 
@@ -86,8 +86,7 @@ class TrackerConfig:
         check_choice(self.termination, "termination", TERMINATIONS, " (envs.TrackingEnv)")
         check_choice(self.integrator, "integrator", INTEGRATORS, " ('euler': v0-v2, 'implicitfast': v3)")
         check_choice(self.fall, "fall", FALL_RULES, " ('height': v0-v2, 'contact': v3)")
-        if self.dynamics and (self.root != "free" or not self.feedforward):
-            raise ValueError("dynamics=True needs root='free' and feedforward=True (envs.TrackingEnv)")
+        check_dynamics(self.dynamics, self.root, self.feedforward)
         if not self.net or any(int(n) < 1 for n in self.net):
             raise ValueError(f"net must be a list of layer widths >= 1, got {self.net!r}")
 

@@ -1,6 +1,7 @@
 """Demonstrator motion on dm_control's CMU humanoid.
 
-* :class:`Motion`: a joint-space trajectory with rate, source, labels, boundaries.
+* :class:`Motion`: a joint-space trajectory with rate, source, labels, boundaries;
+  :func:`check_qpos` the check of its frames.
 * :func:`load_amc`, :func:`load_labels`, :func:`load_cmu_trial`: CMU mocap.
 * :func:`pose_features`: named, heading-invariant pose features.
 * :mod:`hhmm_gym.motion.synthetic`: a procedural demonstrator with ground truth.
@@ -14,7 +15,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from .amc import EXERCISE_NAMES, AMCError, load_amc, load_cmu_trial, load_labels, parse_amc_values
 from .features import Features, feature_names, features_to_qpos, pose_features
-from .motion import Motion, concatenate
+from .motion import Motion, check_qpos, concatenate
 from .synthetic import markov_script, paper_protocol
 
 __all__ = [
@@ -22,6 +23,7 @@ __all__ = [
     "EXERCISE_NAMES",
     "Features",
     "Motion",
+    "check_qpos",
     "concatenate",
     "feature_names",
     "features_to_qpos",

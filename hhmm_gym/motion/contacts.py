@@ -62,7 +62,8 @@ import mujoco
 import numpy as np
 from scipy.ndimage import minimum_filter1d
 
-from .humanoid import NQ, body_id, foot_tracks, model
+from .humanoid import body_id, foot_tracks, model
+from .motion import check_qpos
 
 log = logging.getLogger(__name__)
 
@@ -82,15 +83,6 @@ def leg_length() -> float:
     d.qpos[3] = 1.0
     mujoco.mj_kinematics(m, d)
     return float(np.linalg.norm(d.xpos[body_id("lfoot")] - d.xanchor[int(m.joint("lfemurrz").id)]))
-
-
-def _check_qpos(qpos: np.ndarray) -> np.ndarray:
-    q = np.asarray(qpos, dtype=float)
-    if q.ndim != 2 or q.shape[1] != NQ:
-        raise ValueError(f"qpos must have shape (T, {NQ}), got {q.shape}")
-    if not np.all(np.isfinite(q)):
-        raise ValueError("qpos holds NaN or infinite values")
-    return q
 
 
 def foot_stance(
@@ -400,7 +392,7 @@ def pin_feet(
     ValueError
         If ``qpos`` is not (T, 63) or not finite, or a setting is out of range.
     """
-    q0 = _check_qpos(qpos)
+    q0 = check_qpos(qpos)
     if rate <= 0 or contact < 0 or window <= 0 or blend < 0 or damping < 0 or rot_weight <= 0:
         raise ValueError(
             "rate, window and rot_weight must be > 0, contact, blend and damping >= 0; got "

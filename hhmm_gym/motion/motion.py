@@ -36,6 +36,28 @@ def rescale_boundaries(
     return b[(b >= 0) & (b < n_new)]
 
 
+def check_qpos(qpos: np.ndarray, nq: int = NQ) -> np.ndarray:
+    """``qpos`` as a float array if it is a finite (T, nq) array of frames, else a ValueError.
+
+    Parameters
+    ----------
+    qpos : array_like, shape (T, nq)
+        Joint-space frames.
+    nq : int
+        Values per frame: the CMU humanoid's 63 with a free root, or a model's ``nq``.
+
+    Returns
+    -------
+    ndarray, shape (T, nq)
+    """
+    q = np.asarray(qpos, dtype=float)
+    if q.ndim != 2 or q.shape[1] != nq:
+        raise ValueError(f"qpos must have shape (T, {nq}), got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise ValueError("qpos contains NaN or inf")
+    return q
+
+
 @dataclass
 class Motion:
     """A joint-space trajectory of the CMU humanoid.
@@ -64,13 +86,9 @@ class Motion:
     boundaries: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        self.qpos = np.asarray(self.qpos, dtype=float)
-        if self.qpos.ndim != 2 or self.qpos.shape[1] != NQ:
-            raise ValueError(f"qpos must have shape (T, {NQ}), got {self.qpos.shape}")
+        self.qpos = check_qpos(self.qpos)
         if len(self.qpos) == 0:
             raise ValueError("a Motion needs at least one frame")
-        if not np.all(np.isfinite(self.qpos)):
-            raise ValueError("qpos contains NaN or inf")
         if not self.rate > 0:
             raise ValueError(f"rate must be > 0 frames per second, got {self.rate}")
         self.rate = float(self.rate)

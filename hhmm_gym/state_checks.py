@@ -295,11 +295,15 @@ def gaussian_state(f: _Fields, m: Any) -> None:
     _settings(f"{f.cls} settings", lambda: GaussianHMM(**kw)._check())
     _history(f)
     learned = ("startprob_", "transmat_", "means_", "covars_")
-    present = [a for a in learned if a in f.vars]
+    # an unfitted model: no learned arrays (files before format 3) or all of them None
+    present = [a for a in learned if a in f.vars and f(a) is not None]
     if not present:
         return
-    if len(present) < len(learned):
-        f(next(a for a in learned if a not in f.vars))  # the missing one: "has no means_"
+    missing = next((a for a in learned if a not in present), None)
+    if missing is not None:
+        if missing not in f.vars:
+            f(missing)  # "has no means_"
+        f.fail(missing, "is None while the model's other learned arrays are set")
     N = kw["n_states"]
     K = f.array("means_", (N, None)).shape[1]
     full = kw["covariance_type"] == "full"

@@ -117,3 +117,31 @@ def test_every_listed_class_declares_its_state_or_is_a_dataclass() -> None:
 def test_a_declaration_cannot_save_a_cache() -> None:
     with pytest.raises(ValueError, match="both saved and caches"):
         Saved(attributes={"a", "b"}, caches={"b"})
+
+
+@pytest.mark.parametrize("cls", ["GaussianHMM", "GMMHMM", "FactorialHMM"])
+def test_an_unfitted_model_saves_loads_unfitted_and_then_fits(tmp_path: Path, cls: str) -> None:
+    from hhmm_gym import hmm
+
+    model = getattr(hmm, cls)(n_states=3, random_state=1)
+    path = save_state(model, tmp_path / "m.npz", "hhmm-gym-test-model", 1)
+    again = load_state(path, "hhmm-gym-test-model", 1)
+    assert type(again) is type(model) and not again.is_fitted
+    assert {k: v for k, v in vars(again).items() if k != "_checked"} == {
+        k: v for k, v in vars(model).items() if k != "_checked"
+    }
+    rng = np.random.default_rng(0)
+    seqs = [np.cumsum(rng.normal(size=(40, 2)), axis=0) for _ in range(4)]
+    again.fit(seqs)
+    assert np.isfinite(again.log_likelihood(seqs)).all()
+
+
+def test_a_gaussian_model_with_one_learned_array_unset_is_refused_naming_it(tmp_path: Path) -> None:
+    from hhmm_gym.hmm import GaussianHMM
+
+    rng = np.random.default_rng(0)
+    model = GaussianHMM(n_states=3, random_state=1).fit([rng.normal(size=(40, 2)) for _ in range(4)])
+    model.means_ = None
+    path = save_state(model, tmp_path / "m.npz", "hhmm-gym-test-model", 1)
+    with pytest.raises(FormatError, match="means_ is None while"):
+        load_state(path, "hhmm-gym-test-model", 1)

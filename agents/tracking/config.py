@@ -150,8 +150,8 @@ def env_settings(meta: dict) -> dict:
     }
 
 
-#: ``make_env``'s settings of ``TrackingEnv`` where a caller gives none: Tracking-v1's, as runs
-#: from before the settings were recorded had (``env_settings`` gives a saved policy's).
+#: ``make_env``'s settings of ``TrackingEnv`` where a caller gives none: Tracking-v1's
+#: (``env_settings`` gives a saved policy's).
 MAKE_ENV_DEFAULTS: dict = {
     "balance": None,
     "kp_scale": 4.0,

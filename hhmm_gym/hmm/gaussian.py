@@ -447,7 +447,8 @@ class GaussianHMM(BaseHMM):
         Parameters
         ----------
         X : ndarray, shape (T, K)
-            Observations, one row per frame (not checked here: the public methods check).
+            Observations, one row per frame. Not checked here, unlike the base's (a NaN frame
+            gives a NaN row): ``score``, ``score_samples``, ``decode`` and ``fit`` check first.
 
         Returns
         -------

@@ -6,7 +6,7 @@ acceptance threshold; a node's exemplars are clustered by average linkage into a
 A part of :class:`~hhmm_gym.primitives.PrimitiveLibrary`, which combines one class per job;
 the methods read and change the library's tree, settings and caches.
 
-Just above the usual 400 lines: the search, placement, training and clustering are the four steps
+Above the usual 400 lines: the search, placement, training and clustering are the four steps
 of one segment's way into the tree, each reading what the step before left at the node.
 """
 

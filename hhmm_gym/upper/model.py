@@ -73,9 +73,9 @@ def scaled_estep(rel: np.ndarray, pi: np.ndarray, A: np.ndarray) -> tuple[np.nda
     rel : ndarray, shape (T, S)
         Each segment's log-likelihoods under the ``S`` states' primitives, every row's maximum 0.
     pi : ndarray, shape (S,)
-        The upper HMM's initial probabilities.
+        Initial probabilities of the ``S`` states (a sub-vector of the upper HMM's, online).
     A : ndarray, shape (S, S)
-        Its transition matrix.
+        Their transitions (online, the block of the states kept: rows need not sum to one).
 
     Returns
     -------

@@ -295,7 +295,8 @@ def gaussian_state(f: _Fields, m: Any) -> None:
     _settings(f"{f.cls} settings", lambda: GaussianHMM(**kw)._check())
     _history(f)
     learned = ("startprob_", "transmat_", "means_", "covars_")
-    # an unfitted model: no learned arrays (files before format 3) or all of them None
+    # an unfitted model: no learned arrays (files written before the HMMs' shared constructor) or
+    # all of them None (files written since)
     present = [a for a in learned if a in f.vars and f(a) is not None]
     if not present:
         return

@@ -148,7 +148,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--max-pose-error", type=float, default=0.05, help="Tracking-v1's termination threshold")
     ap.add_argument("--v3", action="store_true", help="Tracking-v3's physics and fall rule (above)")
     ap.add_argument("--mpc", metavar="SAMPLESxHORIZON", help="with --v3: also the model-predictive tracker")
-    add_dynamics_option(ap, "with --v3, for the reflex row and --mpc's")
+    add_dynamics_option(ap, "with --v3: adds a reflex row on these motors, and --mpc's tracker runs on them")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--markdown", type=Path)
     args = ap.parse_args(argv)

@@ -85,3 +85,60 @@ def test_the_setting_is_checked_and_refit_by_default() -> None:
     assert LibraryConfig().held_out == "refit"
     with pytest.raises(ValueError, match="held_out"):
         LibraryConfig(held_out="loo")
+
+
+# ---------------------------------------------------------------- refitting, every fold in one call
+def _fold_by_fold(m: GaussianHMM, seqs: list[np.ndarray], folds: np.ndarray) -> np.ndarray:
+    """The definition: a new model of m's settings fitted on the other folds, scoring the fold."""
+    out = np.empty(len(seqs))
+    for f in np.unique(folds):
+        rest = [s for s, k in zip(seqs, folds, strict=True) if k != f]
+        fitted = GaussianHMM(m.n_states, min_covar=m.min_covar, n_iter=m.n_iter, tol=m.tol).fit(rest)
+        idx = np.flatnonzero(folds == f)
+        out[idx] = fitted.log_likelihood([seqs[i] for i in idx])
+    return out
+
+
+@pytest.mark.parametrize(("n", "n_folds", "n_states"), [(9, 5, 5), (4, 4, 3), (12, 3, 8)])
+def test_compiled_cross_validation_is_the_fits_one_by_one_bit_for_bit(
+    n: int, n_folds: int, n_states: int
+) -> None:
+    """Training every fold in one compiled call (the library's refit held-out scores) gives the
+    numbers of fitting a model per fold exactly: the learner's decisions compare these scores."""
+    rng = np.random.default_rng(n)
+    seqs = _repetitions(rng, n, K=12)
+    folds = np.arange(n) % n_folds
+    m = GaussianHMM(n_states, min_covar=1e-3, n_iter=10)
+    with backend.use_backend("numba"):
+        got = m.cross_validated_log_likelihood(seqs, folds)
+        want = _fold_by_fold(m, seqs, folds)
+    np.testing.assert_array_equal(got, want)
+    assert m.means_ is None  # the model's own parameters are not touched
+    with backend.use_backend("numpy"):  # the reference loops: the same maths
+        np.testing.assert_allclose(m.cross_validated_log_likelihood(seqs, folds), want, rtol=1e-9)
+
+
+def test_the_library_scores_refit_folds_as_fits_one_by_one() -> None:
+    """``LibraryConfig.held_out="refit"``: a primitive's held-out scores are its folds' fits."""
+    rng = np.random.default_rng(5)
+    seqs = _repetitions(rng, 11, K=20)
+    lib = PrimitiveLibrary(rate=30.0, config=LibraryConfig())
+    lengths = np.array([len(s) for s in seqs])
+    folds = np.arange(11) % lib.config.held_out_folds
+    with backend.use_backend("numba"):
+        want = _fold_by_fold(lib._primitive_hmm(seqs), seqs, folds) / lengths
+        np.testing.assert_array_equal(lib.held_out_scores(seqs), want)
+
+
+def test_cross_validation_refuses_what_it_cannot_do() -> None:
+    rng = np.random.default_rng(3)
+    seqs = _repetitions(rng, 4)
+    m = GaussianHMM(3)
+    with pytest.raises(ValueError, match="one entry per sequence"):
+        m.cross_validated_log_likelihood(seqs, np.array([0, 1]))
+    with pytest.raises(ValueError, match="at least two folds"):
+        m.cross_validated_log_likelihood(seqs, np.zeros(4, dtype=int))
+    short = [*seqs[:3], seqs[3][:2]]  # a 3-state left-right model needs 3 frames
+    for name in ("numba", "numpy"):
+        with backend.use_backend(name), pytest.raises(ValueError, match="fewer than the 3"):
+            m.cross_validated_log_likelihood(short, np.arange(4) % 2)

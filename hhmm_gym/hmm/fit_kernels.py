@@ -7,9 +7,10 @@ from Python (E-step kernel, then the M-step on small arrays, the parameter
 logs and checks) costs more than the arithmetic. Here the iterations run
 in compiled code: :func:`diag_fit` repeats :func:`~hhmm_gym.hmm.kernels.diag_estep`
 and the M-step of :meth:`hhmm_gym.hmm.GaussianHMM._maximise` until the
-training log-likelihood gains less than ``tol``, and :func:`diag_lr_init`
+training log-likelihood gains less than ``tol``, :func:`diag_lr_init`
 sums the frames of :meth:`~hhmm_gym.hmm.GaussianHMM._init_params`'s even
-split in time.
+split in time, and :func:`diag_lr_fit_folds` trains one left-right model
+per cross-validation fold, from the even split, in one call.
 
 The Python loop in :meth:`~hhmm_gym.hmm.GaussianHMM.fit` stays the
 reference (and the only path for full covariances, ergodic k-means
@@ -227,6 +228,117 @@ def diag_fit(
     return pi, A, mu, var, history[:n_done], n_done, converged, -1
 
 
+@njit(cache=True, nogil=True)
+def _rows(
+    X: np.ndarray, offsets: np.ndarray, which: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """The sequences ``which`` (in order) of stacked ``X``, stacked again, and where each starts."""
+    off = np.zeros(which.shape[0] + 1, dtype=np.int64)
+    for j in range(which.shape[0]):
+        off[j + 1] = off[j] + offsets[which[j] + 1] - offsets[which[j]]
+    out = np.empty((off[-1], X.shape[1]))
+    for j in range(which.shape[0]):
+        a = offsets[which[j]]
+        for t in range(off[j + 1] - off[j]):
+            out[off[j] + t] = X[a + t]
+    return out, off
+
+
+@njit(cache=True, nogil=True)
+def diag_lr_fit_folds(
+    X: np.ndarray,
+    offsets: np.ndarray,
+    folds: np.ndarray,
+    mask: np.ndarray,
+    min_covar: float,
+    n_iter: int,
+    tol: float,
+    visit_eps: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """One left-right model per fold, each trained from the even split without the fold's sequences.
+
+    For fold ``f``, what :meth:`~hhmm_gym.hmm.GaussianHMM.fit` does with the sequences whose
+    ``folds`` entry is not ``f`` (in their order): :meth:`~hhmm_gym.hmm.GaussianHMM._init_params`'
+    even split (:func:`diag_lr_init`; the stay probability from the mean length, the rest of each
+    row spread over its other allowed moves, start in the first state, variances floored), then
+    :func:`diag_fit`. The same operations in the same order, so each fold's parameters are those
+    of the model fitted on its own, bit for bit; in one call, without a model object and its
+    checks per fold (cross-validated acceptance trains five folds per primitive retraining).
+
+    Parameters
+    ----------
+    X : ndarray, shape (sum T_s, K)
+    offsets : ndarray of int64, shape (S + 1,)
+    folds : ndarray of int64, shape (S,)
+        Each sequence's fold, ``0 .. F - 1``, every one with a sequence; at least two folds.
+    mask : ndarray of bool, shape (N, N)
+        The left-right model's allowed transitions.
+    min_covar, n_iter, tol, visit_eps
+        As :func:`diag_fit`, which updates every parameter (``params="stmc"``).
+
+    Returns
+    -------
+    startprob : ndarray, shape (F, N)
+    transmat : ndarray, shape (F, N, N)
+    means, covars : ndarray, shape (F, N, K)
+    bad : ndarray of int64, shape (F,)
+        :func:`diag_fit`'s ``bad`` per fold, counted in that fold's training sequences (-1: none).
+    """
+    N, K = mask.shape[0], X.shape[1]
+    S = offsets.shape[0] - 1
+    n_folds = folds.max() + 1
+    update = np.ones(4, dtype=np.bool_)
+    pis = np.zeros((n_folds, N))
+    As = np.zeros((n_folds, N, N))
+    mus = np.zeros((n_folds, N, K))
+    vs = np.zeros((n_folds, N, K))
+    bad = np.full(n_folds, -1, dtype=np.int64)
+    for f in range(n_folds):
+        n_train = 0
+        for s in range(S):
+            if folds[s] != f:
+                n_train += 1
+        which = np.empty(n_train, dtype=np.int64)
+        j = 0
+        total_len = 0.0
+        for s in range(S):
+            if folds[s] != f:
+                which[j] = s
+                j += 1
+                total_len += float(offsets[s + 1] - offsets[s])
+        Xf, off = _rows(X, offsets, which)
+        sums, sq, counts = diag_lr_init(Xf, off, N)
+        means = np.empty((N, K))
+        covs = np.empty((N, K))
+        for i in range(N):
+            for c in range(K):
+                m = sums[i, c] / counts[i]
+                means[i, c] = m
+                covs[i, c] = max(sq[i, c] / counts[i] - m * m, min_covar)
+        mean_len = total_len / n_train
+        stay = min(max(1.0 - N / mean_len, 0.1), 0.99) if mean_len > N else 0.5
+        trans = np.zeros((N, N))
+        for i in range(N):
+            n_allowed = 0
+            for k in range(N):
+                if mask[i, k]:
+                    n_allowed += 1
+            if n_allowed == 1:
+                trans[i, i] = 1.0
+                continue
+            trans[i, i] = stay
+            for k in range(N):
+                if mask[i, k] and k != i:
+                    trans[i, k] = (1.0 - stay) / (n_allowed - 1)
+        start = np.zeros(N)
+        start[0] = 1.0
+        pi, A, mu, var, _, _, _, b = diag_fit(
+            Xf, off, start, trans, means, covs, mask, min_covar, n_iter, tol, visit_eps, update
+        )
+        pis[f], As[f], mus[f], vs[f], bad[f] = pi, A, mu, var, b
+    return pis, As, mus, vs, bad
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) the kernels above, on tiny inputs."""
     X = np.linspace(0.0, 1.0, 24).reshape(6, 4)
@@ -238,4 +350,6 @@ def warm_up() -> None:
         X, offsets, np.array([1.0, 0.0]), np.array([[0.5, 0.5], [0.0, 1.0]]), sums / counts[:, None],
         np.ones((2, 4)), mask, 1e-3, 3, 1e-3, 1e-10, np.ones(4, dtype=np.bool_),
     )  # fmt: skip
+    folds = np.array([0, 1], dtype=np.int64)
+    diag_lr_fit_folds(X, offsets, folds, mask, 1e-3, 3, 1e-3, 1e-10)
     _np_sum(np.arange(300.0))

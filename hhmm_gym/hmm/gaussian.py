@@ -768,12 +768,76 @@ class GaussianHMM(BaseHMM):
             out[idx] = m.log_likelihood([seqs[i] for i in idx])
         return out
 
-    def _copy(self) -> GaussianHMM:
-        """A model with the same settings and (shared, never changed in place) learned arrays."""
-        m = GaussianHMM(
+    def cross_validated_log_likelihood(
+        self, sequences: Sequence[np.ndarray] | np.ndarray, folds: np.ndarray
+    ) -> np.ndarray:
+        """Each sequence's log-likelihood under a model of these settings fitted without its fold.
+
+        For every fold, a new model with this one's settings is fitted (from the data, as
+        :meth:`fit` starts an unfitted model) on the other folds' sequences, in their order, and
+        scores the fold's. A left-right diagonal model on the compiled backend trains every fold
+        in one compiled call (:func:`~hhmm_gym.hmm.fit_kernels.diag_lr_fit_folds`), with the
+        same arithmetic as the fits one by one, so the scores are theirs bit for bit; other
+        models (and other ``params``) fit one by one. This model's own parameters are neither
+        used nor changed.
+
+        Parameters
+        ----------
+        sequences : list of ndarray, each shape (T_i, K)
+        folds : ndarray of int, shape (S,)
+            The fold of each sequence; at least two folds.
+
+        Returns
+        -------
+        ndarray, shape (S,)
+
+        Raises
+        ------
+        ValueError
+            ``folds`` not one per sequence or a single fold; a sequence too short for the
+            topology, or of zero probability, as :meth:`fit` raises it.
+        """
+        self._check()
+        seqs = as_sequences(sequences, n_features=None, name="sequences")
+        folds = np.asarray(folds)
+        if folds.shape != (len(seqs),):
+            raise ValueError(f"folds must have one entry per sequence ({len(seqs)}), got shape {folds.shape}")
+        names, codes = np.unique(folds, return_inverse=True)
+        if len(names) < 2:
+            raise ValueError("cross-validation needs at least two folds; got one")
+        out = np.empty(len(seqs))
+        fused = self._fused() and self.topology == "left-right" and self.params == self.init_params == "stmc"
+        if not fused or any(len(s) < self.min_length for s in seqs):  # (fit raises for a short one)
+            for f in range(len(names)):
+                m = self._fresh().fit([x for x, k in zip(seqs, codes, strict=True) if k != f])
+                idx = np.flatnonzero(codes == f)
+                out[idx] = m.log_likelihood([seqs[i] for i in idx])
+            return out
+        X, offsets = stacked(seqs)
+        pis, As, mus, vs, bad = _fit_kernels().diag_lr_fit_folds(
+            X, offsets, codes.astype(np.int64), self.transition_mask, self.min_covar, self.n_iter,
+            self.tol, _VISIT_EPS,
+        )  # fmt: skip
+        for f in range(len(names)):
+            if bad[f] >= 0:
+                raise ValueError(f"sequence {int(bad[f])} has zero probability under the current model")
+            idx = np.flatnonzero(codes == f)
+            with np.errstate(divide="ignore"):
+                lpi, lA = np.log(pis[f]), np.log(As[f])
+            Xf, off = stacked([seqs[i] for i in idx])
+            out[idx] = _kernels().diag_log_likelihood(Xf, off, mus[f], vs[f], lpi, lA)
+        return out
+
+    def _fresh(self) -> GaussianHMM:
+        """An unfitted model with the same settings."""
+        return GaussianHMM(
             self.n_states, self.topology, self.max_jump, self.covariance_type, self.min_covar,
             self.n_iter, self.tol, self.params, self.init_params, self.random_state,
         )  # fmt: skip
+
+    def _copy(self) -> GaussianHMM:
+        """A model with the same settings and (shared, never changed in place) learned arrays."""
+        m = self._fresh()
         for a in _LEARNED:
             setattr(m, a, getattr(self, a))
         return m

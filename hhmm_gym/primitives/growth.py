@@ -242,12 +242,17 @@ class _Growth:
         "downdate"`` and a Gaussian primitive ``model`` trained on all of
         ``seqs``, each fold's model is ``model`` re-estimated without the fold
         (:meth:`~hhmm_gym.hmm.GaussianHMM.held_out_log_likelihood`, one E-step
-        in all); otherwise (``"refit"``) one is trained per fold.
+        in all); otherwise (``"refit"``) one is trained per fold, a Gaussian
+        primitive's all in one compiled call
+        (:meth:`~hhmm_gym.hmm.GaussianHMM.cross_validated_log_likelihood`, the
+        same numbers as fitting them one by one, without the model objects).
 
-        The folds are trained one after another. In threads (the compiled
-        Baum-Welch releases the GIL) they were slower on 2 cores: a fit takes
-        about a millisecond, much of it Python that holds the GIL, and the
-        threads took 10-20% more time on the CMU trials and a third more CPU.
+        The folds are trained one after another. In Python threads (the
+        compiled Baum-Welch releases the GIL) they were slower on 2 cores: a
+        fit takes about a millisecond, much of it Python that holds the GIL,
+        and the threads took 10-20% more time on the CMU trials and a third
+        more CPU. numba's ``prange`` over the folds of the one compiled call
+        was not faster either (CMU trials, three alternating runs of seven).
 
         Returns
         -------
@@ -259,6 +264,9 @@ class _Growth:
         lengths = np.array([len(x) for x in seqs])
         if cfg.held_out == "downdate" and isinstance(model, GaussianHMM):
             return model.held_out_log_likelihood(seqs, folds) / lengths
+        fresh = self._primitive_hmm(seqs)
+        if isinstance(fresh, GaussianHMM):  # every fold in one compiled call where it applies
+            return fresh.cross_validated_log_likelihood(seqs, folds) / lengths
         out = np.empty(n)
         for f in np.unique(folds):
             m = self._primitive_hmm(seqs).fit([x for x, k in zip(seqs, folds, strict=True) if k != f])

@@ -146,10 +146,12 @@ def table_rows(case: str, label: str, r: dict) -> dict:
             p["real_executions"],
             p.get("range_ratio", {}).get("hmm_mean"),
             p.get("range_ratio", {}).get("sampled"),
+            p.get("range_ratio_own", {}).get("sampled"),
         )
         for p in mot["per_primitive"].values()
     }
     row["range_ratio_min"] = mot["summary"]["range_ratio_min"]
+    row["range_ratio_own_min"] = mot["summary"]["range_ratio_own_min"]
     row["variability"] = mot["summary"]["variability"]
     row["dtw"] = mot["summary"]["dtw"]
     row["range_ratio"] = mot["summary"]["range_ratio"]
@@ -247,10 +249,12 @@ def markdown(rows: list[dict], meta: dict) -> str:
             "recognised as the primitive; floor = between two real executions, ceiling = the "
             "generated path to other primitives' executions; normalised = (d - floor) / (ceiling - floor); "
             "range of motion kept = the path's range (norm over joints of max - min) over the real "
-            "executions' mean range.",
+            "executions' mean range; the last column, over the mean range of the primitive's own "
+            "repetitions (its exemplars, what the generators are made from).",
             "",
-            "| generator | DTW (rad) | normalised | range of motion kept | lowest range kept |",
-            "| --- | --- | --- | --- | --- |",
+            "| generator | DTW (rad) | normalised | range of motion kept | lowest range kept | "
+            "lowest range kept, against its own repetitions |",
+            "| --- | --- | --- | --- | --- | --- |",
         ]
         for g in MOTION:
             rng_kept = (
@@ -259,19 +263,22 @@ def markdown(rows: list[dict], meta: dict) -> str:
             lowest = (
                 _spread([r["range_ratio_min"].get(g) for r in rs]) if g in ("hmm_mean", "sampled") else ""
             )
+            own = (
+                _spread([r["range_ratio_own_min"].get(g) for r in rs]) if g in ("hmm_mean", "sampled") else ""
+            )
             out.append(
                 f"| {g} | {_spread([r['dtw'][g] for r in rs])} | "
-                f"{_spread([r['dtw']['normalised'][g] for r in rs])} | {rng_kept} | {lowest} |"
+                f"{_spread([r['dtw']['normalised'][g] for r in rs])} | {rng_kept} | {lowest} | {own} |"
             )
         flat = [r["dtw"]["flattened_real"]["normalised"] for r in rs]
         if any(x is not None for x in flat):
             out.append(
                 "| a real execution flattened to 0.3 of its range, against the others | | "
-                f"{_spread(flat)} | 0.3 | |"
+                f"{_spread(flat)} | 0.3 | | |"
             )
         out.append(
             f"| floor / ceiling | {_spread([r['dtw']['floor'] for r in rs])} / "
-            f"{_spread([r['dtw']['ceiling'] for r in rs])} | | | |"
+            f"{_spread([r['dtw']['ceiling'] for r in rs])} | | | | |"
         )
         v = [r["variability"] for r in rs]
         out += [
@@ -312,12 +319,13 @@ def markdown(rows: list[dict], meta: dict) -> str:
                 "Per primitive (in sample): real executions and the range of motion the generated "
                 "path keeps:",
                 "",
-                "| primitive | executions | range kept (mean path) | range kept (sampled) |",
-                "| --- | --- | --- | --- |",
+                "| primitive | executions | range kept (mean path) | range kept (sampled) "
+                "| range kept (sampled), against its own repetitions |",
+                "| --- | --- | --- | --- | --- |",
             ]
             out += [
-                f"| {nm} | {k} | {_f(v, '.2f')} | {_f(w, '.2f')} |"
-                for nm, (k, v, w) in rs[0]["per_primitive"].items()
+                f"| {nm} | {k} | {_f(v, '.2f')} | {_f(w, '.2f')} | {_f(o, '.2f')} |"
+                for nm, (k, v, w, o) in rs[0]["per_primitive"].items()
             ]
         out.append("")
     return "\n".join(out)
@@ -332,7 +340,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=ROOT / "results", help="where to write (default results/)")
     p.add_argument("--no-pictures", action="store_true")
     p.add_argument("--video", action="store_true", help="also write each case's generated.mp4")
+    p.add_argument(
+        "--samples",
+        type=int,
+        default=GenerationSettings.samples,
+        help="sampled repetitions per primitive that its distances and range are averaged over "
+        f"(default {GenerationSettings.samples})",
+    )
     args = p.parse_args(argv)
+    try:
+        GenerationSettings(samples=args.samples)
+    except ValueError as exc:
+        p.error(str(exc))
     data = args.data or default_data_dir()
     t0 = time.perf_counter()
     rows, full = [], []
@@ -342,7 +361,8 @@ def main(argv: list[str] | None = None) -> int:
         ):
             t1 = time.perf_counter()
             learner = watch(watched_motion)
-            result = generation_report(learner, watched_motion, held, chain, GenerationSettings(seed=k))
+            settings = GenerationSettings(seed=k, samples=args.samples)
+            result = generation_report(learner, watched_motion, held, chain, settings)
             took = time.perf_counter() - t1
             print(f"== {case}, {label}: {learner.library.n_primitives} primitives ({took:.0f} s)")
             for line in summary_lines(result.report):

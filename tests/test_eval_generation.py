@@ -328,3 +328,38 @@ def test_no_real_execution_to_score_is_reported_not_a_crash(paper_report):
     d = res.report["motion"]["summary"]["dtw"]
     assert d["primitives_scored"] == 0 and d["hmm_mean"] is None
     assert any("no primitive has two real executions" in line for line in summary_lines(res.report))
+
+
+def test_range_kept_against_the_primitives_own_repetitions(paper_report):
+    """Beside the range against the real executions, the range against what a generator is made
+    from: the primitive's own exemplars. The sampled repetitions' range restoration takes them to
+    that range, so every primitive keeps most of it."""
+    from hhmm_gym.evaluation.settings import ANGLES
+
+    lr, _, res = paper_report
+    lib = lr.library
+    per = res.report["motion"]["per_primitive"]
+    own = [p["range_ratio_own"] for p in per.values() if "range_ratio_own" in p]
+    assert len(own) >= 4
+    pid = next(int(k) for k, p in per.items() if "range_ratio_own" in p)
+    ex = [lib.pose_frames(e.frames)[:, ANGLES] for e in lib.nodes_[pid].exemplars]
+    own_range = np.mean([mm.range_of_motion(e) for e in ex])
+    by_hand = mm.range_of_motion(lib.trajectory(pid)[:, ANGLES]) / own_range
+    assert per[str(pid)]["range_ratio_own"]["hmm_mean"] == pytest.approx(by_hand, rel=1e-12)
+    assert min(r["sampled"] for r in own) > 0.9
+    lowest = res.report["motion"]["summary"]["range_ratio_own_min"]
+    assert lowest["sampled"] == pytest.approx(min(r["sampled"] for r in own))
+    assert lowest["hmm_mean"] < lowest["sampled"]  # the mean path averages extremes away
+
+
+def test_eval_generation_script_refuses_no_draws(capsys: pytest.CaptureFixture[str]):
+    """``--samples`` is checked before anything is watched (a learner takes seconds to minutes)."""
+    import importlib
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    script = importlib.import_module("eval_generation")
+    with pytest.raises(SystemExit) as exc:
+        script.main(["--samples", "0", "--cases", "paper"])
+    assert exc.value.code == 2
+    assert "samples must be an integer >= 1" in capsys.readouterr().err

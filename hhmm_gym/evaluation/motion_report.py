@@ -121,13 +121,24 @@ def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSett
             if samples
             else None
         )
+        # against the primitive's own repetitions (its exemplars), what a generator is made from:
+        # where the final library recognises other segments as it, the two ranges differ
+        exemplars = [library.pose_frames(e.frames) for e in library.nodes_[pid].exemplars]
+        own_range = np.mean([mm.range_of_motion(e[:, ANGLES]) for e in exemplars])
+        entry["range_ratio_own"] = {
+            "hmm_mean": mm.range_of_motion(paths["hmm_mean"][:, ANGLES]) / max(own_range, 1e-12),
+            "sampled": (
+                float(np.mean([mm.range_of_motion(p[:, ANGLES]) for p in samples]) / max(own_range, 1e-12))
+                if samples
+                else None
+            ),
+        }
         if len(execs) >= 3:  # does the distance reward a flat path? a real execution, flattened
             flat = [_shrunk(e, FLAT) for e in execs]
             for mname, f in metrics.items():
                 entry[mname]["flattened_real"] = float(
                     np.mean([_mean_distance(f, x, execs[:k] + execs[k + 1 :]) for k, x in enumerate(flat)])
                 )
-        exemplars = [library.pose_frames(e.frames) for e in library.nodes_[pid].exemplars]
         if samples:
             entry["variability"] = _variability(metrics["dtw"], samples, execs, exemplars)
         per[pid] = entry
@@ -137,6 +148,8 @@ def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSett
         g: _avg([r[g] for r in ranged]) for g in ("hmm_mean", "sampled", "replay_medoid", "key_poses")
     }
     summary["range_ratio_min"] = {g: _avg([r[g] for r in ranged], np.min) for g in ("hmm_mean", "sampled")}
+    own = [e["range_ratio_own"] for e in per.values() if "range_ratio_own" in e]
+    summary["range_ratio_own_min"] = {g: _avg([r[g] for r in own], np.min) for g in ("hmm_mean", "sampled")}
     var = [e["variability"] for e in per.values() if e.get("variability", {}).get("ratio") is not None]
     summary["variability"] = {
         "primitives": len(var),

@@ -251,6 +251,9 @@ def summary(result: dict) -> dict:
         pf = [r["per_frame"]["strict_many_to_one_accuracy"] for r in rows]
         s[f"{proto}_per_frame_strict_many_to_one_accuracy_mean"] = float(np.mean(pf))
         s[f"{proto}_per_frame_strict_many_to_one_accuracy_min"] = float(np.min(pf))
+        lib = [r["per_frame_final_library"]["strict_many_to_one_accuracy"] for r in rows]
+        s[f"{proto}_per_frame_final_library_strict_many_to_one_accuracy_mean"] = float(np.mean(lib))
+        s[f"{proto}_per_frame_final_library_strict_many_to_one_accuracy_min"] = float(np.min(lib))
         lat = [r["per_frame"]["repetition_latency"]["median_s"] for r in rows]
         s[f"{proto}_per_frame_latency_median_s_max"] = None if None in lat else float(np.max(lat))
         ratio = [r["primitives_per_exercise"] for r in rows]
@@ -309,12 +312,14 @@ def markdown(doc: dict) -> str:
         "Per-frame: the movement in progress as labelled at each frame (strict many-to-one accuracy); "
         "latency: median from a repetition's start (a segment) until the label is the primitive the "
         "segment is recognised as when it closes (reached: the fraction of repetitions where it is "
-        "before they end), and from an exercise bout's start until the label's exercise is right.",
+        "before they end), and from an exercise bout's start until the label's exercise is right. "
+        "Final per frame: the same per-frame filter run afresh over the final library (what it "
+        "labels the recording's frames as, watched again), beside the final segment labels.",
         "",
         "| case | k / exercises | online strict / lenient | per-frame strict | per-frame latency "
-        "repetition (reached) / bout | final strict / lenient | k-means strict "
+        "repetition (reached) / bout | final strict / lenient | final per frame strict | k-means strict "
         "| rpt+km strict | Hamming final / online / k-means / rpt+km |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for proto in ("alone", "in_turn"):
         for r in first[proto]:
@@ -325,6 +330,7 @@ def markdown(doc: dict) -> str:
                 f"| {o['strict_many_to_one_accuracy']:.2f} / {o['many_to_one_accuracy']:.2f} "
                 f"| {r['per_frame']['strict_many_to_one_accuracy']:.2f} | {_latencies(r['per_frame'])} "
                 f"| {f['strict_many_to_one_accuracy']:.2f} / {f['many_to_one_accuracy']:.2f} "
+                f"| {r['per_frame_final_library']['strict_many_to_one_accuracy']:.2f} "
                 f"| {km['strict_many_to_one_accuracy']:.2f} | {rp['strict_many_to_one_accuracy']:.2f} "
                 f"| {f['strict_hamming']:.2f} / {o['strict_hamming']:.2f} / {km['strict_hamming']:.2f} / "
                 f"{rp['strict_hamming']:.2f} |"
@@ -335,9 +341,9 @@ def markdown(doc: dict) -> str:
             "Spread over settings (strict many-to-one accuracy; mean and lowest over the recordings):",
             "",
             "| setting | alone final | alone k-means | in turn online | in turn per-frame "
-            "| in turn final | in turn k-means "
+            "| in turn final | in turn final per frame | in turn k-means "
             "| in turn Hamming final / k-means / rpt+km | in turn primitives per exercise (max) |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
         ]
         for res in doc["results"]:
             s = res["summary"]
@@ -355,7 +361,8 @@ def markdown(doc: dict) -> str:
                 f"| {name} "
                 f"| {mm('alone_final_' + acc)} | {mm('alone_kmeans_' + acc)} | {mm('in_turn_online_' + acc)} "
                 f"| {mm('in_turn_per_frame_' + acc)} "
-                f"| {mm('in_turn_final_' + acc)} | {mm('in_turn_kmeans_' + acc)} "
+                f"| {mm('in_turn_final_' + acc)} | {mm('in_turn_per_frame_final_library_' + acc)} "
+                f"| {mm('in_turn_kmeans_' + acc)} "
                 f"| {ham[0]:.2f} / {ham[1]:.2f} / {ham[2]:.2f} "
                 f"| {s['in_turn_primitives_per_exercise_mean']:.1f} "
                 f"({s['in_turn_primitives_per_exercise_max']:.1f}) |"

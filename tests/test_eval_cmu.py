@@ -82,6 +82,13 @@ def test_both_protocols_with_baselines(two, tmp_path):
     assert all(c["exercises_watched"] == both for c in res["in_turn"])
     assert all(re.fullmatch(r"[a-z0-9_]+|P\d+(:\S+)?|unknown|[A-Z][A-Za-z]+", k) for k in keys(res))
     assert all(re.fullmatch(r"[a-z0-9_]+", k) for k in res["summary"])
+    # the per-frame filter run afresh over the final library, in the summary and the table
+    again = [c["per_frame_final_library"]["strict_many_to_one_accuracy"] for c in res["in_turn"]]
+    key = "in_turn_per_frame_final_library_strict_many_to_one_accuracy"
+    assert res["summary"][key + "_min"] == pytest.approx(min(again))
+    assert res["summary"][key + "_mean"] == pytest.approx(np.mean(again))
+    row = next(r for r in rows if r.startswith("| in turn 13_29 "))
+    assert row.split("|")[7].strip() == f"{again[0]:.2f}"
 
 
 def test_strict_scores_and_baselines_on_known_labels():

@@ -118,6 +118,48 @@ def test_compiled_cross_validation_is_the_fits_one_by_one_bit_for_bit(
         np.testing.assert_allclose(m.cross_validated_log_likelihood(seqs, folds), want, rtol=1e-9)
 
 
+def test_the_compiled_call_is_the_one_taken_and_holds_for_other_shapes(monkeypatch) -> None:
+    """The fits one by one give the same numbers, so a test of equality alone would pass if the
+    compiled call were never made: count its calls. Also a left-right model that may skip a state
+    (``max_jump=2``) and fold labels that are not 0..F-1."""
+    from hhmm_gym.hmm import fit_kernels
+
+    calls = []
+    kernel = fit_kernels.diag_lr_fit_folds
+    monkeypatch.setattr(fit_kernels, "diag_lr_fit_folds", lambda *a: calls.append(1) or kernel(*a))
+    rng = np.random.default_rng(7)
+    seqs = _repetitions(rng, 8, K=10)
+    folds = np.array([5, 2, 9, 5, 2, 9, 5, 2])
+    for max_jump in (1, 2):
+        m = GaussianHMM(5, max_jump=max_jump, min_covar=1e-3, n_iter=6)
+        with backend.use_backend("numba"):
+            got = m.cross_validated_log_likelihood(seqs, folds)
+        want = np.empty(8)
+        for f in (2, 5, 9):
+            fitted = GaussianHMM(5, max_jump=max_jump, min_covar=1e-3, n_iter=6)
+            fitted.fit([s for s, k in zip(seqs, folds, strict=True) if k != f])
+            idx = np.flatnonzero(folds == f)
+            want[idx] = fitted.log_likelihood([seqs[i] for i in idx])
+        np.testing.assert_array_equal(got, want)
+    assert len(calls) == 2
+    calls.clear()
+    GaussianHMM(5, params="mc").cross_validated_log_likelihood(seqs, folds)  # other settings: one by one
+    assert calls == []
+
+
+def test_a_fold_that_cannot_be_fitted_fails_as_fit_does() -> None:
+    """Frames so large their squares overflow: the compiled call hands over to the fits one by
+    one, so the error is fit's own (not a NaN score)."""
+    rng = np.random.default_rng(8)
+    seqs = [s * 1e160 for s in _repetitions(rng, 6, K=4)]
+    m = GaussianHMM(3, min_covar=1e-3, n_iter=5)
+    with pytest.raises(ValueError) as by_fit:
+        m._fresh().fit(seqs[1:])
+    with backend.use_backend("numba"), pytest.raises(ValueError) as by_folds:
+        m.cross_validated_log_likelihood(seqs, np.arange(6) % 3)
+    assert str(by_folds.value) == str(by_fit.value)
+
+
 def test_the_library_scores_refit_folds_as_fits_one_by_one() -> None:
     """``LibraryConfig.held_out="refit"``: a primitive's held-out scores are its folds' fits."""
     rng = np.random.default_rng(5)

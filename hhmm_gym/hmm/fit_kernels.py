@@ -263,7 +263,7 @@ def diag_lr_fit_folds(
     row spread over its other allowed moves, start in the first state, variances floored), then
     :func:`diag_fit`. The same operations in the same order, so each fold's parameters are those
     of the model fitted on its own, bit for bit; in one call, without a model object and its
-    checks per fold (cross-validated acceptance trains five folds per primitive retraining).
+    checks per fold (cross-validated acceptance trains up to five folds per primitive retraining).
 
     Parameters
     ----------
@@ -273,8 +273,11 @@ def diag_lr_fit_folds(
         Each sequence's fold, ``0 .. F - 1``, every one with a sequence; at least two folds.
     mask : ndarray of bool, shape (N, N)
         The left-right model's allowed transitions.
-    min_covar, n_iter, tol, visit_eps
-        As :func:`diag_fit`, which updates every parameter (``params="stmc"``).
+    min_covar : float
+    n_iter : int
+    tol : float
+    visit_eps : float
+        As :func:`diag_fit`'s, which updates every parameter (``params="stmc"``).
 
     Returns
     -------

@@ -775,17 +775,18 @@ class GaussianHMM(BaseHMM):
 
         For every fold, a new model with this one's settings is fitted (from the data, as
         :meth:`fit` starts an unfitted model) on the other folds' sequences, in their order, and
-        scores the fold's. A left-right diagonal model on the compiled backend trains every fold
-        in one compiled call (:func:`~hhmm_gym.hmm.fit_kernels.diag_lr_fit_folds`), with the
-        same arithmetic as the fits one by one, so the scores are theirs bit for bit; other
-        models (and other ``params``) fit one by one. This model's own parameters are neither
-        used nor changed.
+        scores the fold's. A left-right diagonal model with ``params`` and ``init_params``
+        ``"stmc"`` on the compiled backend trains every fold in one compiled call
+        (:func:`~hhmm_gym.hmm.fit_kernels.diag_lr_fit_folds`), with the same arithmetic as the
+        fits one by one, so the scores are theirs bit for bit; other models and settings, and a
+        fold whose fit would fail, fit one by one. This model's own parameters are neither used
+        nor changed.
 
         Parameters
         ----------
-        sequences : list of ndarray, each shape (T_i, K)
-        folds : ndarray of int, shape (S,)
-            The fold of each sequence; at least two folds.
+        sequences : list of ndarray, each shape (T_i, K), or one (T, K) array
+        folds : array-like, shape (S,)
+            The fold of each sequence (any labels ``np.unique`` can sort); at least two folds.
 
         Returns
         -------
@@ -805,22 +806,32 @@ class GaussianHMM(BaseHMM):
         names, codes = np.unique(folds, return_inverse=True)
         if len(names) < 2:
             raise ValueError("cross-validation needs at least two folds; got one")
-        out = np.empty(len(seqs))
         fused = self._fused() and self.topology == "left-right" and self.params == self.init_params == "stmc"
-        if not fused or any(len(s) < self.min_length for s in seqs):  # (fit raises for a short one)
-            for f in range(len(names)):
-                m = self._fresh().fit([x for x, k in zip(seqs, codes, strict=True) if k != f])
-                idx = np.flatnonzero(codes == f)
-                out[idx] = m.log_likelihood([seqs[i] for i in idx])
-            return out
+        if fused and all(len(s) >= self.min_length for s in seqs):  # (fit raises for a short one)
+            out = self._folds_compiled(seqs, codes, len(names))
+            if out is not None:
+                return out
+        # one fit per fold: the other models, and the compiled path's way to raise fit's own errors
+        out = np.empty(len(seqs))
+        for f in range(len(names)):
+            m = self._fresh().fit([x for x, k in zip(seqs, codes, strict=True) if k != f])
+            idx = np.flatnonzero(codes == f)
+            out[idx] = m.log_likelihood([seqs[i] for i in idx])
+        return out
+
+    def _folds_compiled(self, seqs: list[np.ndarray], codes: np.ndarray, n_folds: int) -> np.ndarray | None:
+        """:meth:`cross_validated_log_likelihood` by :func:`~hhmm_gym.hmm.fit_kernels.diag_lr_fit_folds`;
+        None where a fold's fit would raise (a sequence of zero probability, parameters that are
+        not finite), so that the fits one by one raise it as :meth:`fit` does."""
         X, offsets = stacked(seqs)
         pis, As, mus, vs, bad = _fit_kernels().diag_lr_fit_folds(
             X, offsets, codes.astype(np.int64), self.transition_mask, self.min_covar, self.n_iter,
             self.tol, _VISIT_EPS,
         )  # fmt: skip
-        for f in range(len(names)):
-            if bad[f] >= 0:
-                raise ValueError(f"sequence {int(bad[f])} has zero probability under the current model")
+        if (bad >= 0).any() or not all(np.isfinite(a).all() for a in (pis, As, mus, vs)):
+            return None
+        out = np.empty(len(seqs))
+        for f in range(n_folds):
             idx = np.flatnonzero(codes == f)
             with np.errstate(divide="ignore"):
                 lpi, lA = np.log(pis[f]), np.log(As[f])

@@ -243,7 +243,7 @@ class _Growth:
         ``seqs``, each fold's model is ``model`` re-estimated without the fold
         (:meth:`~hhmm_gym.hmm.GaussianHMM.held_out_log_likelihood`, one E-step
         in all); otherwise (``"refit"``) one is trained per fold, a Gaussian
-        primitive's all in one compiled call
+        primitive's all in one compiled call on the compiled backend
         (:meth:`~hhmm_gym.hmm.GaussianHMM.cross_validated_log_likelihood`, the
         same numbers as fitting them one by one, without the model objects).
 

@@ -347,9 +347,15 @@ def main(argv: list[str] | None = None) -> int:
         help="sampled repetitions per primitive that its distances and range are averaged over "
         f"(default {GenerationSettings.samples})",
     )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="the generators' seed of the first run of each case (run k uses seed + k; default 0)",
+    )
     args = p.parse_args(argv)
     try:
-        GenerationSettings(samples=args.samples)
+        GenerationSettings(samples=args.samples, seed=args.seed)
     except ValueError as exc:
         p.error(str(exc))
     data = args.data or default_data_dir()
@@ -361,7 +367,7 @@ def main(argv: list[str] | None = None) -> int:
         ):
             t1 = time.perf_counter()
             learner = watch(watched_motion)
-            settings = GenerationSettings(seed=k, samples=args.samples)
+            settings = GenerationSettings(seed=args.seed + k, samples=args.samples)
             result = generation_report(learner, watched_motion, held, chain, settings)
             took = time.perf_counter() - t1
             print(f"== {case}, {label}: {learner.library.n_primitives} primitives ({took:.0f} s)")

@@ -363,3 +363,6 @@ def test_eval_generation_script_refuses_no_draws(capsys: pytest.CaptureFixture[s
         script.main(["--samples", "0", "--cases", "paper"])
     assert exc.value.code == 2
     assert "samples must be an integer >= 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        script.main(["--seed", "-1", "--cases", "paper"])
+    assert "seed must be an integer >= 0" in capsys.readouterr().err

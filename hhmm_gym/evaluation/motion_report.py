@@ -100,6 +100,18 @@ def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSett
         execs = real.get(pid, [])
         others = [e for q, es in real.items() if q != pid for e in es]
         entry: dict = {"name": library.name(pid), "real_executions": len(execs)}
+        # against the primitive's own repetitions (its exemplars), what a generator is made from (and
+        # needs no execution): where the final library recognises other segments as it, the two differ
+        exemplars = [library.pose_frames(e.frames) for e in library.nodes_[pid].exemplars]
+        own_range = np.mean([mm.range_of_motion(e[:, ANGLES]) for e in exemplars])
+        entry["range_ratio_own"] = {
+            "hmm_mean": mm.range_of_motion(paths["hmm_mean"][:, ANGLES]) / max(own_range, 1e-12),
+            "sampled": (
+                float(np.mean([mm.range_of_motion(p[:, ANGLES]) for p in samples]) / max(own_range, 1e-12))
+                if samples
+                else None
+            ),
+        }
         if not execs:
             per[pid] = entry
             continue
@@ -121,18 +133,6 @@ def motion_section(library, real: dict[int, list[np.ndarray]], s: GenerationSett
             if samples
             else None
         )
-        # against the primitive's own repetitions (its exemplars), what a generator is made from:
-        # where the final library recognises other segments as it, the two ranges differ
-        exemplars = [library.pose_frames(e.frames) for e in library.nodes_[pid].exemplars]
-        own_range = np.mean([mm.range_of_motion(e[:, ANGLES]) for e in exemplars])
-        entry["range_ratio_own"] = {
-            "hmm_mean": mm.range_of_motion(paths["hmm_mean"][:, ANGLES]) / max(own_range, 1e-12),
-            "sampled": (
-                float(np.mean([mm.range_of_motion(p[:, ANGLES]) for p in samples]) / max(own_range, 1e-12))
-                if samples
-                else None
-            ),
-        }
         if len(execs) >= 3:  # does the distance reward a flat path? a real execution, flattened
             flat = [_shrunk(e, FLAT) for e in execs]
             for mname, f in metrics.items():

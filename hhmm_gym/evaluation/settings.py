@@ -55,3 +55,4 @@ class GenerationSettings:
         )
         check_number(self.blend, "GenerationSettings.blend", 2, integer=True)
         check_number(self.frames, "GenerationSettings.frames", 4, integer=True)
+        check_number(self.seed, "GenerationSettings.seed", 0, integer=True)  # numpy's seeds are >= 0

@@ -184,3 +184,26 @@ def test_cross_validation_refuses_what_it_cannot_do() -> None:
     for name in ("numba", "numpy"):
         with backend.use_backend(name), pytest.raises(ValueError, match="fewer than the 3"):
             m.cross_validated_log_likelihood(short, np.arange(4) % 2)
+
+
+@pytest.mark.parametrize("model", ["gmm-hmm", "fhmm"])
+def test_other_primitive_models_cross_validate_by_fresh_fits(model: str) -> None:
+    """The generic cross-validation (BaseHMM) fits, per fold, a new model of the primitive's own
+    settings: the same scores as building one for each fold from the library's settings."""
+    from hhmm_gym.hmm.base import PRIMITIVE_MODELS
+
+    rng = np.random.default_rng(9)
+    seqs = _repetitions(rng, 7, K=6)
+    lib = PrimitiveLibrary(rate=30.0, config=LibraryConfig(model=model, n_iter=4))
+    proto = lib._primitive_hmm(seqs)
+    fresh = proto._fresh()
+    assert type(fresh) is type(proto) and fresh is not proto and vars(fresh) == vars(proto)
+    folds = np.arange(7) % lib.config.held_out_folds
+    want = np.empty(7)
+    for f in np.unique(folds):
+        m = PRIMITIVE_MODELS[model].for_primitive(lib.config, proto.n_states)
+        m.fit([s for s, k in zip(seqs, folds, strict=True) if k != f])
+        idx = np.flatnonzero(folds == f)
+        want[idx] = m.log_likelihood([seqs[i] for i in idx])
+    lengths = np.array([len(s) for s in seqs])
+    np.testing.assert_array_equal(lib.held_out_scores(seqs), want / lengths)

@@ -25,6 +25,7 @@ classes; a class builds its primitive model with :meth:`BaseHMM.for_primitive`.
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar
@@ -200,6 +201,11 @@ class BaseHMM:
     def _rng(self) -> np.random.Generator:
         return np.random.default_rng(self.random_state)
 
+    def _fresh(self) -> BaseHMM:
+        """An unfitted model with the same settings (the constructor stores each under its own name)."""
+        names = [p for p in inspect.signature(type(self).__init__).parameters if p != "self"]
+        return type(self)(**{p: getattr(self, p) for p in names})
+
     # ------------------------------------------------------------------ learned state
     @property
     def is_fitted(self) -> bool:
@@ -321,6 +327,54 @@ class BaseHMM:
                 break
             prev = ll
         return self
+
+    def cross_validated_log_likelihood(
+        self, sequences: Sequence[np.ndarray] | np.ndarray, folds: np.ndarray
+    ) -> np.ndarray:
+        """Each sequence's log-likelihood under a model of these settings fitted without its fold.
+
+        For every fold, a new model with this one's settings (:meth:`_fresh`) is fitted, from
+        the data as :meth:`fit` starts an unfitted model, on the other folds' sequences in their
+        order, and scores the fold's. This model's own parameters are neither used nor changed.
+
+        Parameters
+        ----------
+        sequences : list of ndarray, each shape (T_i, K), or one (T, K) array
+        folds : array-like, shape (S,)
+            The fold of each sequence (any labels ``np.unique`` can sort); at least two folds.
+
+        Returns
+        -------
+        ndarray, shape (S,)
+
+        Raises
+        ------
+        ValueError
+            ``folds`` not one per sequence or a single fold; whatever :meth:`fit` raises.
+        """
+        self._check()
+        seqs, codes, n_folds = self._folds(sequences, folds)
+        return self._fold_by_fold(seqs, codes, n_folds)
+
+    def _folds(self, sequences, folds) -> tuple[list[np.ndarray], np.ndarray, int]:
+        """Checked sequences, each one's fold as 0..F-1, and F (at least 2)."""
+        seqs = as_sequences(sequences, n_features=None, name="sequences")
+        folds = np.asarray(folds)
+        if folds.shape != (len(seqs),):
+            raise ValueError(f"folds must have one entry per sequence ({len(seqs)}), got shape {folds.shape}")
+        names, codes = np.unique(folds, return_inverse=True)
+        if len(names) < 2:
+            raise ValueError("cross-validation needs at least two folds; got one")
+        return seqs, codes, len(names)
+
+    def _fold_by_fold(self, seqs: list[np.ndarray], codes: np.ndarray, n_folds: int) -> np.ndarray:
+        """:meth:`cross_validated_log_likelihood`, one fresh model fitted per fold."""
+        out = np.empty(len(seqs))
+        for f in range(n_folds):
+            m = self._fresh().fit([x for x, k in zip(seqs, codes, strict=True) if k != f])
+            idx = np.flatnonzero(codes == f)
+            out[idx] = m.log_likelihood([seqs[i] for i in idx])
+        return out
 
     # ------------------------------------------------------------------ generation
     def _draw(self, states: np.ndarray, rng: np.random.Generator) -> np.ndarray:

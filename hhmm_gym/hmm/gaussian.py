@@ -771,53 +771,22 @@ class GaussianHMM(BaseHMM):
     def cross_validated_log_likelihood(
         self, sequences: Sequence[np.ndarray] | np.ndarray, folds: np.ndarray
     ) -> np.ndarray:
-        """Each sequence's log-likelihood under a model of these settings fitted without its fold.
+        """As :meth:`BaseHMM.cross_validated_log_likelihood`, every fold in one compiled call where
+        it applies.
 
-        For every fold, a new model with this one's settings is fitted (from the data, as
-        :meth:`fit` starts an unfitted model) on the other folds' sequences, in their order, and
-        scores the fold's. A left-right diagonal model with ``params`` and ``init_params``
-        ``"stmc"`` on the compiled backend trains every fold in one compiled call
-        (:func:`~hhmm_gym.hmm.fit_kernels.diag_lr_fit_folds`), with the same arithmetic as the
-        fits one by one, so the scores are theirs bit for bit; other models and settings, and a
-        fold whose fit would fail, fit one by one. This model's own parameters are neither used
-        nor changed.
-
-        Parameters
-        ----------
-        sequences : list of ndarray, each shape (T_i, K), or one (T, K) array
-        folds : array-like, shape (S,)
-            The fold of each sequence (any labels ``np.unique`` can sort); at least two folds.
-
-        Returns
-        -------
-        ndarray, shape (S,)
-
-        Raises
-        ------
-        ValueError
-            ``folds`` not one per sequence or a single fold; a sequence too short for the
-            topology, or of zero probability, as :meth:`fit` raises it.
+        A left-right diagonal model with ``params`` and ``init_params`` ``"stmc"`` on the compiled
+        backend trains every fold in :func:`~hhmm_gym.hmm.fit_kernels.diag_lr_fit_folds`, with the
+        same arithmetic as the fits one by one, so the scores are theirs bit for bit; other
+        settings, and a fold whose fit would fail, fit one by one (and raise as :meth:`fit` does).
         """
         self._check()
-        seqs = as_sequences(sequences, n_features=None, name="sequences")
-        folds = np.asarray(folds)
-        if folds.shape != (len(seqs),):
-            raise ValueError(f"folds must have one entry per sequence ({len(seqs)}), got shape {folds.shape}")
-        names, codes = np.unique(folds, return_inverse=True)
-        if len(names) < 2:
-            raise ValueError("cross-validation needs at least two folds; got one")
+        seqs, codes, n_folds = self._folds(sequences, folds)
         fused = self._fused() and self.topology == "left-right" and self.params == self.init_params == "stmc"
         if fused and all(len(s) >= self.min_length for s in seqs):  # (fit raises for a short one)
-            out = self._folds_compiled(seqs, codes, len(names))
+            out = self._folds_compiled(seqs, codes, n_folds)
             if out is not None:
                 return out
-        # one fit per fold: the other models, and the compiled path's way to raise fit's own errors
-        out = np.empty(len(seqs))
-        for f in range(len(names)):
-            m = self._fresh().fit([x for x, k in zip(seqs, codes, strict=True) if k != f])
-            idx = np.flatnonzero(codes == f)
-            out[idx] = m.log_likelihood([seqs[i] for i in idx])
-        return out
+        return self._fold_by_fold(seqs, codes, n_folds)
 
     def _folds_compiled(self, seqs: list[np.ndarray], codes: np.ndarray, n_folds: int) -> np.ndarray | None:
         """:meth:`cross_validated_log_likelihood` by :func:`~hhmm_gym.hmm.fit_kernels.diag_lr_fit_folds`;
@@ -838,13 +807,6 @@ class GaussianHMM(BaseHMM):
             Xf, off = stacked([seqs[i] for i in idx])
             out[idx] = _kernels().diag_log_likelihood(Xf, off, mus[f], vs[f], lpi, lA)
         return out
-
-    def _fresh(self) -> GaussianHMM:
-        """An unfitted model with the same settings."""
-        return GaussianHMM(
-            self.n_states, self.topology, self.max_jump, self.covariance_type, self.min_covar,
-            self.n_iter, self.tol, self.params, self.init_params, self.random_state,
-        )  # fmt: skip
 
     def _copy(self) -> GaussianHMM:
         """A model with the same settings and (shared, never changed in place) learned arrays."""

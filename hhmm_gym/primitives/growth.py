@@ -242,10 +242,10 @@ class _Growth:
         "downdate"`` and a Gaussian primitive ``model`` trained on all of
         ``seqs``, each fold's model is ``model`` re-estimated without the fold
         (:meth:`~hhmm_gym.hmm.GaussianHMM.held_out_log_likelihood`, one E-step
-        in all); otherwise (``"refit"``) one is trained per fold, a Gaussian
-        primitive's all in one compiled call on the compiled backend
-        (:meth:`~hhmm_gym.hmm.GaussianHMM.cross_validated_log_likelihood`, the
-        same numbers as fitting them one by one, without the model objects).
+        in all); otherwise (``"refit"``) one is trained per fold
+        (:meth:`~hhmm_gym.hmm.BaseHMM.cross_validated_log_likelihood`; a
+        Gaussian primitive's all in one compiled call on the compiled backend,
+        the same numbers as fitting them one by one).
 
         The folds are trained one after another. In Python threads (the
         compiled Baum-Welch releases the GIL) they were slower on 2 cores: a
@@ -264,15 +264,7 @@ class _Growth:
         lengths = np.array([len(x) for x in seqs])
         if cfg.held_out == "downdate" and isinstance(model, GaussianHMM):
             return model.held_out_log_likelihood(seqs, folds) / lengths
-        fresh = self._primitive_hmm(seqs)
-        if isinstance(fresh, GaussianHMM):  # every fold in one compiled call where it applies
-            return fresh.cross_validated_log_likelihood(seqs, folds) / lengths
-        out = np.empty(n)
-        for f in np.unique(folds):
-            m = self._primitive_hmm(seqs).fit([x for x, k in zip(seqs, folds, strict=True) if k != f])
-            idx = np.flatnonzero(folds == f)
-            out[idx] = m.log_likelihood([seqs[i] for i in idx]) / lengths[idx]
-        return out
+        return self._primitive_hmm(seqs).cross_validated_log_likelihood(seqs, folds) / lengths
 
     def _child_key(self, cid: int) -> tuple:
         """What :meth:`_child_distance`'s cache is keyed by: child ``cid`` as it is now."""

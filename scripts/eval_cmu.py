@@ -248,12 +248,10 @@ def summary(result: dict) -> dict:
                 s[f"{proto}_{part}_{key}_mean"] = float(np.mean(vals))
                 s[f"{proto}_{part}_{key}_min"] = float(np.min(vals))
                 s[f"{proto}_{part}_{key}_max"] = float(np.max(vals))
-        pf = [r["per_frame"]["strict_many_to_one_accuracy"] for r in rows]
-        s[f"{proto}_per_frame_strict_many_to_one_accuracy_mean"] = float(np.mean(pf))
-        s[f"{proto}_per_frame_strict_many_to_one_accuracy_min"] = float(np.min(pf))
-        lib = [r["per_frame_final_library"]["strict_many_to_one_accuracy"] for r in rows]
-        s[f"{proto}_per_frame_final_library_strict_many_to_one_accuracy_mean"] = float(np.mean(lib))
-        s[f"{proto}_per_frame_final_library_strict_many_to_one_accuracy_min"] = float(np.min(lib))
+        for part in ("per_frame", "per_frame_final_library"):  # online, and afresh over the final library
+            pf = [r[part]["strict_many_to_one_accuracy"] for r in rows]
+            s[f"{proto}_{part}_strict_many_to_one_accuracy_mean"] = float(np.mean(pf))
+            s[f"{proto}_{part}_strict_many_to_one_accuracy_min"] = float(np.min(pf))
         lat = [r["per_frame"]["repetition_latency"]["median_s"] for r in rows]
         s[f"{proto}_per_frame_latency_median_s_max"] = None if None in lat else float(np.max(lat))
         ratio = [r["primitives_per_exercise"] for r in rows]

@@ -89,22 +89,23 @@ class PrimitiveSpec:
     duration: float  # seconds, before variability
 
 
+# Each movement goes out of neutral to a key pose and back, as two primitives of the same length:
+# (key pose, (name, description) going out, (name, description) coming back, seconds each way).
+_MOVEMENTS = [
+    ("arms_forward", ("AR", "arms raise (forward, to shoulder height)"), ("AL", "arms lower"), 1.2),
+    ("bowed", ("BL", "bow down"), ("BR", "bow raise"), 1.4),
+    ("squat", ("SL", "squat lower"), ("SR", "squat raise"), 1.5),
+    ("arms_side", ("SAR", "side arm raise"), ("SAL", "side arm lower"), 1.2),
+    ("knee_up", ("KR", "right knee raise"), ("KL", "right knee lower"), 1.0),
+    ("twisted_left", ("TL", "twist to the left"), ("TR", "twist back to the front"), 1.1),
+]
 PRIMITIVES: dict[str, PrimitiveSpec] = {
-    p.name: p
-    for p in [
-        PrimitiveSpec("AR", "arms raise (forward, to shoulder height)", "neutral", "arms_forward", 1.2),
-        PrimitiveSpec("AL", "arms lower", "arms_forward", "neutral", 1.2),
-        PrimitiveSpec("BL", "bow down", "neutral", "bowed", 1.4),
-        PrimitiveSpec("BR", "bow raise", "bowed", "neutral", 1.4),
-        PrimitiveSpec("SL", "squat lower", "neutral", "squat", 1.5),
-        PrimitiveSpec("SR", "squat raise", "squat", "neutral", 1.5),
-        PrimitiveSpec("SAR", "side arm raise", "neutral", "arms_side", 1.2),
-        PrimitiveSpec("SAL", "side arm lower", "arms_side", "neutral", 1.2),
-        PrimitiveSpec("KR", "right knee raise", "neutral", "knee_up", 1.0),
-        PrimitiveSpec("KL", "right knee lower", "knee_up", "neutral", 1.0),
-        PrimitiveSpec("TL", "twist to the left", "neutral", "twisted_left", 1.1),
-        PrimitiveSpec("TR", "twist back to the front", "twisted_left", "neutral", 1.1),
-    ]
+    spec.name: spec
+    for pose, out, back, seconds in _MOVEMENTS
+    for spec in (
+        PrimitiveSpec(*out, "neutral", pose, seconds),
+        PrimitiveSpec(*back, pose, "neutral", seconds),
+    )
 }
 IDLE = "idle"
 LABEL_NAMES = [*PRIMITIVES, IDLE]

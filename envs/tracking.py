@@ -144,6 +144,38 @@ VERSIONS: dict[str, dict] = {
 }
 
 
+def tracking_id(settings: dict) -> str | None:
+    """The id of the newest Tracking version whose physics ``settings`` are, or None if none is.
+
+    v1-v3 differ in ``feedforward``, ``fall`` and ``integrator`` (:data:`VERSIONS`); a setting left
+    out of ``settings`` is :class:`TrackingEnv`'s default (v3's). v0 (episodes to the end of the
+    reference, ending on the mean joint error) is never returned: pick it by its termination.
+
+    Parameters
+    ----------
+    settings : dict
+        ``TrackingEnv`` keyword arguments.
+
+    Returns
+    -------
+    str or None
+        E.g. ``"hhmm_gym/Tracking-v2"`` for ``feedforward=True, fall="height",
+        integrator="euler"``; None for a mix no version has (``feedforward=False`` with
+        ``integrator="implicitfast"``).
+    """
+    import inspect
+
+    defaults = {
+        k: p.default for k, p in inspect.signature(TrackingEnv.__init__).parameters.items() if k != "self"
+    }
+    keys = {k for v in ("v1", "v2", "v3") for k in VERSIONS[v]}
+    for version in ("v3", "v2", "v1"):
+        own = {k: VERSIONS[version].get(k, defaults[k]) for k in keys}
+        if all(settings.get(k, defaults[k]) == own[k] for k in keys):
+            return f"hhmm_gym/Tracking-{version}"
+    return None
+
+
 class TrackingEnv(gym.Env):
     """Follow a reference motion with the simulated CMU humanoid.
 

@@ -436,9 +436,43 @@ def test_a_run_saved_before_tracking_v1_resumes_and_exports_with_v0_rules():
     assert cfg.feedforward is False and config_from_saved({**old, "termination": "pose"}).feedforward is False
     assert TrackerConfig().feedforward is True
     ff = make_env(refs, "fixed", 0, feedforward=True)()
-    # Tracking-v3 with v2's fall rule: v2 step for step (without the outdated-version warning)
-    assert ff.spec.id == "hhmm_gym/Tracking-v3" and ff.unwrapped.feedforward
+    # the feedforward with v0's fall rule and Euler steps (make_env's defaults) is Tracking-v2, and says so
+    assert ff.spec.id == "hhmm_gym/Tracking-v2" and ff.unwrapped.feedforward
     assert ff.unwrapped.fall_rule.rule == "height"
+
+
+def test_make_env_names_the_version_whose_physics_it_builds():
+    from agents.tracking import make_env
+    from envs.tracking import tracking_id
+
+    refs = [markov_script(3, seed=0)]
+    v3 = make_env(refs, "free", 0, feedforward=True, fall="contact", integrator="implicitfast")()
+    assert v3.spec.id == "hhmm_gym/Tracking-v3" and v3.unwrapped.fall_rule.rule == "contact"
+    # a mix no version has: the nearest id, with the settings over it
+    mix = make_env(refs, "fixed", 0, feedforward=False, integrator="implicitfast")()
+    assert mix.spec.id == "hhmm_gym/Tracking-v1" and mix.unwrapped.model.opt.integrator != 0
+    assert tracking_id({}) == "hhmm_gym/Tracking-v3"
+    assert tracking_id({"fall": "height", "integrator": "euler"}) == "hhmm_gym/Tracking-v2"
+    v1 = {"feedforward": False, "fall": "height", "integrator": "euler"}
+    assert tracking_id(v1) == "hhmm_gym/Tracking-v1"
+    assert tracking_id({"feedforward": False}) is None
+
+
+def test_policy_env_rebuilds_the_env_a_committed_policy_trained_in():
+    """The id and every setting, the rules included (env_settings gives the physics only)."""
+    from agents.tracking import NumpyPolicy, policy_env
+
+    fixed_id, fixed = policy_env(NumpyPolicy.load(POLICY).meta)
+    assert fixed_id == "hhmm_gym/Tracking-v2"  # trained under v2's Euler steps and fall rule
+    assert fixed["root"] == "fixed" and fixed["fall"] == "height" and fixed["integrator"] == "euler"
+    assert fixed["action_filter"] == 0.7 and fixed["termination"] == "pose"
+    student_id, student = policy_env(NumpyPolicy.load(POLICY.parent / "tracking_distilled_dynamics").meta)
+    assert student_id == "hhmm_gym/Tracking-v3"
+    assert student["root"] == "free" and student["fall"] == "contact" and student["dynamics"] is True
+    import gymnasium as gym
+
+    env = gym.make(student_id, references=[markov_script(3, seed=0)], **student).unwrapped
+    assert env.fall_rule.rule == "contact" and env.dynamics and env.root == "free"
 
 
 def test_training_sequences_differ_from_each_other_and_from_validation(learner, tmp_path):

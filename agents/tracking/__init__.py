@@ -1,6 +1,6 @@
 """A Stable-Baselines3 tracking policy for ``Tracking-v1``, one module per job (after SB3's ``common/``).
 
-* :mod:`.config`: :class:`TrackerConfig`, :func:`env_settings`, :func:`make_env`;
+* :mod:`.config`: :class:`TrackerConfig`, :func:`env_settings`, :func:`policy_env`, :func:`make_env`;
 * :mod:`.policy`: :class:`NumpyPolicy` (pickle-free export), :class:`ZeroPolicy`, :func:`export`,
   :func:`export_checkpoint`, :func:`save_sb3`, :func:`load_sb3`, :func:`load_vecnormalize`, :func:`to_sb3`;
 * :mod:`.training`: :func:`train`, :func:`plot_curve` (callbacks in :mod:`.callbacks`);
@@ -9,7 +9,7 @@
 * :mod:`.metrics`: :func:`recognised_sequence`, :func:`sequence_accuracy`, :func:`edit_distance`.
 """
 
-from .config import TrackerConfig, config_from_saved, env_settings, make_env
+from .config import TrackerConfig, config_from_saved, env_settings, make_env, policy_env
 from .evaluation import evaluate, frozen_pose
 from .metrics import edit_distance, recognised_sequence, sequence_accuracy
 from .mpc import MPCConfig, SamplingMPC
@@ -45,6 +45,7 @@ __all__ = [
     "load_sb3",
     "load_vecnormalize",
     "make_env",
+    "policy_env",
     "plot_curve",
     "recognised_sequence",
     "save_sb3",

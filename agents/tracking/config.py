@@ -7,7 +7,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 from envs.falls import FALL_RULES
-from envs.tracking import INTEGRATORS, TERMINATIONS, check_dynamics
+from envs.tracking import INTEGRATORS, TERMINATIONS, check_dynamics, tracking_id
 from hhmm_gym.motion import Motion
 from hhmm_gym.validation import check_choice
 
@@ -150,6 +150,39 @@ def env_settings(meta: dict) -> dict:
     }
 
 
+def policy_env(meta: dict) -> tuple[str, dict]:
+    """The env a policy was trained in: its Tracking id and every setting, from its ``policy.json``.
+
+    ``gym.make(env_id, references=..., **kwargs)`` rebuilds it: the physics (:func:`env_settings`),
+    the rules that ended its training episodes (``termination``, ``max_pose_error``,
+    ``reachable``, ``fall``) and the root. Policies saved before a setting was recorded get what
+    they trained with (:func:`config_from_saved`).
+
+    Parameters
+    ----------
+    meta : dict
+        A policy's ``policy.json`` (``NumpyPolicy.meta``).
+
+    Returns
+    -------
+    env_id : str
+        E.g. ``"hhmm_gym/Tracking-v2"`` for the committed fixed-root PPO policy.
+    kwargs : dict
+        ``TrackingEnv`` keyword arguments, ``root`` included.
+    """
+    cfg = config_from_saved({**meta.get("config", {}), "root": meta.get("root", "fixed")})
+    kwargs = {"root": cfg.root, **env_settings(meta), **cfg.rules()}
+    return _env_id(kwargs), kwargs
+
+
+def _env_id(settings: dict) -> str:
+    """:func:`make_env`'s choice of id for ``TrackingEnv`` keyword arguments ``settings``."""
+    if settings["termination"] != "pose":
+        return "hhmm_gym/Tracking-v0"
+    fallback = "hhmm_gym/Tracking-v3" if settings["feedforward"] else "hhmm_gym/Tracking-v1"
+    return tracking_id(settings) or fallback
+
+
 #: ``make_env``'s settings of ``TrackingEnv`` where a caller gives none: Tracking-v1's
 #: (``env_settings`` gives a saved policy's).
 MAKE_ENV_DEFAULTS: dict = {
@@ -167,12 +200,15 @@ MAKE_ENV_DEFAULTS: dict = {
 
 
 def make_env(references: list[Motion], root: str, seed: int, **settings):
-    """A picklable factory of ``Tracking-v3`` (``Tracking-v1`` without feedforward) over ``references``.
+    """A picklable factory of the Tracking env over ``references``, for SubprocVecEnv.
 
-    Tracking-v3 with ``fall="height"`` is Tracking-v2, step for step.
-
-    For SubprocVecEnv. ``Tracking-v0`` (no step limit) when ``termination="joint"``, as a run
-    trained on v0's rule had.
+    The id is the version whose physics the settings are (:func:`envs.tracking.tracking_id`):
+    ``Tracking-v2`` with the feedforward, v0's fall rule and Euler steps (the defaults,
+    what the committed PPO policies trained on), ``Tracking-v1`` without the feedforward,
+    ``Tracking-v3`` with the contact fall rule and implicit-fast steps; a mix no version has is
+    ``Tracking-v3`` (``Tracking-v1`` without the feedforward) with those settings over it. Any
+    termination but ``"pose"`` gives ``Tracking-v0`` (no step limit: episodes run to the end of
+    the reference or to a fall), as a run trained on v0's rule had.
 
     Parameters
     ----------
@@ -189,10 +225,7 @@ def make_env(references: list[Motion], root: str, seed: int, **settings):
     if unknown:
         raise TypeError(f"make_env got unknown settings {unknown}; it takes {sorted(MAKE_ENV_DEFAULTS)}")
     settings = {**MAKE_ENV_DEFAULTS, **settings}
-    if settings["termination"] != "pose":
-        env_id = "hhmm_gym/Tracking-v0"
-    else:
-        env_id = "hhmm_gym/Tracking-v3" if settings["feedforward"] else "hhmm_gym/Tracking-v1"
+    env_id = _env_id(settings)
 
     def _make():
         import gymnasium as gym

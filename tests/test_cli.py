@@ -117,3 +117,33 @@ def test_learn_takes_any_learner_setting(tmp_path: Path, capsys) -> None:
         out = tmp_path / bad.replace("=", "_")
         assert main([*args[:-1], str(out), "--set", bad]) == 2
         assert "--set" in capsys.readouterr().err and not out.exists()
+
+
+@pytest.mark.parametrize(
+    "setting",
+    [
+        ["--set", "gamma=2"],
+        ["--set", "clip_range=-1"],
+        ["--set", "action_filter=5"],
+        ["--set", "kp_scale=-1"],
+        ["--set", "batch_size=0"],
+        ["--set", "n_steps=0"],
+        ["--set", "gae_lambda=7"],
+        ["--set", "learning_rate=-1"],
+        ["--balance", "-1", "2"],
+    ],
+)
+def test_train_tracker_refuses_an_out_of_range_setting_before_it_writes(
+    tmp_path: Path, capsys, setting
+) -> None:
+    """SB3 and the env would refuse these in a worker process (a traceback) or train on them."""
+    out = tmp_path / "out"
+    amc = Path(__file__).resolve().parents[2] / "shared" / "data" / "cmu" / "13_29.amc"
+    if not amc.is_file():
+        pytest.skip("no shared CMU data")
+    assert main(["train-tracker", "--amc", str(amc), "--steps", "512", *setting, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("hhmm-gym train-tracker: error: ") and "\n" not in err, err
+    name = setting[1].split("=")[0] if setting[0] == "--set" else "balance"
+    assert f"TrackerConfig.{name}" in err, err
+    assert not out.exists()

@@ -270,10 +270,21 @@ def run(args: argparse.Namespace) -> int:
         raise JobError(
             f"--balance takes 2 gains (KP KD) or 4 (KP KD KP_SIDE KD_SIDE), got {len(args.balance)}"
         )
+    base = dict(
+        root=args.root,
+        algo=args.algo,
+        total_steps=args.steps,
+        n_envs=args.envs,
+        eval_every=args.eval_every,
+        checkpoint_every=args.eval_every,
+        seed=args.seed,
+        balance=list(args.balance) if args.balance else None,
+    )
     try:
-        TrackerConfig(**overrides).check_tensorboard()  # before anything is written
+        cfg = TrackerConfig(**{**base, **overrides})  # every value checked before anything is written
+        cfg.check_tensorboard()
     except ValueError as exc:
-        raise JobError(f"--set {exc}") from None
+        raise JobError(f"--set {exc}" if overrides else str(exc)) from None
     out = new_run_dir(args.out, "tracker", resume=args.resume)
     refs, held = training_sets(source, args.references, args.length, args.seed)  # held: curve, best/
     recorded = (
@@ -285,17 +296,6 @@ def run(args: argparse.Namespace) -> int:
         else {}
     )  # the generated sequences (the mocap clips are recorded by file in config.json)
     refs += amc_clips(args.amc, args.clip)
-    base = dict(
-        root=args.root,
-        algo=args.algo,
-        total_steps=args.steps,
-        n_envs=args.envs,
-        eval_every=args.eval_every,
-        checkpoint_every=args.eval_every,
-        seed=args.seed,
-        balance=list(args.balance) if args.balance else None,
-    )
-    cfg = TrackerConfig(**{**base, **overrides})
     (out / "config.json").write_text(
         dumps_json(
             {

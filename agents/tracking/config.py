@@ -4,12 +4,13 @@ envs."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 
 from envs.falls import FALL_RULES
 from envs.tracking import INTEGRATORS, TERMINATIONS, check_dynamics, tracking_id
 from hhmm_gym.motion import Motion
-from hhmm_gym.validation import check_choice
+from hhmm_gym.validation import check_choice, check_number, check_numbers
 
 
 @dataclass(frozen=True)
@@ -87,6 +88,25 @@ class TrackerConfig:
         check_choice(self.integrator, "integrator", INTEGRATORS, " ('euler': v0-v2, 'implicitfast': v3)")
         check_choice(self.fall, "fall", FALL_RULES, " ('height': v0-v2, 'contact': v3)")
         check_dynamics(self.dynamics, self.root, self.feedforward)
+        # SB3 and the env would refuse these only in a worker process, or train on without a word
+        check_numbers(self, ("total_steps", "n_envs", "n_steps", "n_epochs", "eval_every"), 1, integer=True)
+        check_numbers(self, ("eval_episodes", "checkpoint_every"), 1, integer=True)
+        check_numbers(self, ("batch_size",), 2, integer=True)
+        check_numbers(self, ("seed",), 0, integer=True)
+        check_numbers(self, ("learning_rate", "clip_range", "kp_scale", "max_pose_error"), 0, open_low=True)
+        check_numbers(self, ("gamma",), 0, 1, open_low=True)
+        check_numbers(self, ("gae_lambda",), 0, 1)
+        check_numbers(self, ("action_filter",), 0, 1, open_high=True)
+        check_numbers(self, ("log_std_init",), -20, 2)
+        if self.ent_coef is not None:
+            check_number(self.ent_coef, "TrackerConfig.ent_coef", 0)
+        if self.balance is not None and (
+            len(self.balance) not in (2, 4) or not all(math.isfinite(g) and g >= 0 for g in self.balance)
+        ):
+            raise ValueError(
+                "TrackerConfig.balance must be None, two gains >= 0 (KP KD) or four (KP KD KP_SIDE "
+                f"KD_SIDE), got {self.balance!r}"
+            )
         if not self.net or any(int(n) < 1 for n in self.net):
             raise ValueError(f"net must be a list of layer widths >= 1, got {self.net!r}")
 

@@ -83,6 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    for h in logging.getLogger().handlers:  # dm_control's absl made one with "LEVEL:name:" first
+        if type(h) is logging.StreamHandler and h.formatter and h.formatter._fmt == logging.BASIC_FORMAT:
+            h.setFormatter(logging.Formatter("%(message)s"))
     logger.setLevel(logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO)
     try:
         return int(args.func(args))

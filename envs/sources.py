@@ -47,7 +47,8 @@ class MotionSource:
     Raises
     ------
     ValueError
-        An unknown source, script or ``bad_frames``, or the argument a source needs missing.
+        An unknown source, script or ``bad_frames``, the argument a source needs missing, or
+        ``files`` / ``motion`` given for a source that does not read them.
     """
 
     source: str = "synthetic"
@@ -68,6 +69,16 @@ class MotionSource:
             if isinstance(self.files, (str, Path)):
                 raise ValueError(f"files must be a list of paths, got the single path {self.files!r}")
             object.__setattr__(self, "files", tuple(self.files))
+        # a file or motion given for another source would be dropped, and the demonstrator played
+        if self.files is not None and self.source != "amc":
+            raise ValueError(
+                f"files= are read only with source='amc', got source={self.source!r}: pass source='amc'"
+            )
+        if self.motion is not None and self.source != "motion":
+            raise ValueError(
+                f"motion= is played only with source='motion', got source={self.source!r}: pass "
+                "source='motion'"
+            )
         if self.source == "amc" and not self.files:
             raise ValueError("source='amc' needs files=[...] (one or more AMC files)")
         if self.source == "motion" and not isinstance(self.motion, Motion):

@@ -285,7 +285,10 @@ def save_state(obj: Any, path: str | Path, kind: str, version: int, extra: dict 
     meta = {"format": kind, "version": version, "hhmm_gym": __version__, "extra": extra or {}, "state": tree}
     arrays = dict(p.arrays)
     arrays["__meta__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    try:  # the folders it goes in are made, as SB3's save makes them
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except (NotADirectoryError, FileExistsError):
+        raise NotADirectoryError(f"cannot save {path}: a part of that path is a file, not a folder") from None
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
         os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600: give it every other output's mode

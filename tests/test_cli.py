@@ -80,6 +80,9 @@ def test_every_json_output_says_its_format_settings_and_packages(tmp_path: Path)
     # too short a performance to calibrate the thresholds on: one line, exit 2, no run folder
     assert main(["monitor", str(run), "--calibrate", "--out", str(tmp_path / "cal")]) == 2
     assert not (tmp_path / "cal").exists()
+    # a file for a run that watched the demonstrator: refused, not dropped for the demonstrator
+    assert main(["monitor", str(run), "--files", str(run / "report.json"), "--out", str(tmp_path / "f")]) == 2
+    assert not (tmp_path / "f").exists()
     for path, kind in (
         (run / "report.json", "hhmm-gym/learn-report"),
         (gen / "sequence.json", "hhmm-gym/generated-sequence"),

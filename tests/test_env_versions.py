@@ -83,6 +83,8 @@ def test_both_envs_read_the_source_arguments_into_one_motion_source(short_motion
         ({"source": "amc", "files": "a.amc"}, "single path"),
         ({"source": "motion"}, "needs motion=<Motion>"),
         ({"bad_frames": "drop"}, "bad_frames must be"),
+        ({"files": ["a.amc"]}, "files= are read only with source='amc'"),  # not the demonstrator instead
+        ({"source": "motion", "motion": "m", "files": ["a.amc"]}, "files= are read only"),
     ],
 )
 def test_a_motion_source_is_checked_when_made(kwargs, message):
@@ -90,3 +92,11 @@ def test_a_motion_source_is_checked_when_made(kwargs, message):
         MotionSource(**kwargs)
     with pytest.raises(ValueError, match=message):
         TrackingEnv(**kwargs)
+
+
+def test_a_motion_given_without_its_source_is_refused_not_dropped(short_motion):
+    """It used to play the synthetic demonstrator instead, without a word."""
+    for cls in (DemoStreamEnv, TrackingEnv):
+        with pytest.raises(ValueError, match="motion= is played only with source='motion'"):
+            cls(motion=short_motion)
+    assert TrackingEnv(source="motion", motion=short_motion).reference.n_frames == short_motion.n_frames

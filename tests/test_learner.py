@@ -67,6 +67,9 @@ def test_save_load_round_trips_exactly(learned, tmp_path):
     back = IncrementalHHMMLearner.load(path)
     same_model(learned, back)
     assert IncrementalHHMMLearner.read_extra(path)["note"] == "x"
+    assert learned.save(tmp_path / "new" / "folder" / "l.npz").is_file()  # its folders made
+    with pytest.raises(NotADirectoryError, match="a part of that path is a file, not a folder"):
+        learned.save(path / "l.npz")  # under the file just written
     assert (
         back.library.recognise(learned.history[20]).primitive
         == learned.library.recognise(learned.history[20]).primitive

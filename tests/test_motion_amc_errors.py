@@ -52,13 +52,25 @@ def test_a_valid_hand_made_file_loads(tmp_path: Path) -> None:
         (HEADER, r"no frames found"),
         ("", r"no frames found"),
         (HEADER + "root 1 2 3 4 5 6\n", r"bone data before the first frame number"),
-        (HEADER + frame(1).replace("head 1.5", "head nan"), r"NaN or infinite"),
+        (HEADER + frame(1).replace("head 1.5", "head nan"), r"frame 1, head channel 1: nan \(not a number\)"),
     ],
 )
 def test_broken_files_raise_amc_error(tmp_path: Path, text: str, match: str) -> None:
     p = write(tmp_path, text)
     with pytest.raises(AMCError, match=match):
         load_amc(p, labels=False)
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
+def test_a_frame_with_nan_or_inf_is_a_bad_frame_that_can_be_dropped(tmp_path: Path, value: str) -> None:
+    """A dropout exported as NaN: refused by default with the --skip-bad-frames hint, or dropped."""
+    frames = [frame(i) for i in range(1, 9)]
+    frames[4] = frames[4].replace("rtibia 1.5", f"rtibia {value}")
+    p = write(tmp_path, HEADER + "".join(frames))
+    with pytest.raises(AMCError, match=r"frame 5, rtibia.*not a number.*--skip-bad-frames"):
+        parse_amc_values(p)
+    kept = parse_amc_values(p, bad_frames="skip")
+    assert kept.shape == (7, 62) and np.isfinite(kept).all()
 
 
 def test_missing_and_binary_files(tmp_path: Path) -> None:

@@ -36,6 +36,7 @@ def test_settings_are_parsed_with_the_fields_types() -> None:
         ("library.min_exemplars", "must look like"),
         ("library.min_exemplars=three", "not a number"),
         ("library.tightness=", "no values"),
+        ("library.tightness=0.3:0.7", "a lo:hi range is drawn from only by hhmm-gym sweep --random N"),
     ],
 )
 def test_bad_settings_are_refused(spec: str, message: str) -> None:

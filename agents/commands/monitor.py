@@ -87,6 +87,14 @@ def source_args(run_dir: str | Path, args: argparse.Namespace) -> tuple[Incremen
     for key in ("script", "seed", "n_primitives", "files"):
         if getattr(args, key) is not None:
             src[key] = getattr(args, key)
+    kind = src.get("source")
+    if args.files is not None and kind != "amc":
+        raise JobError(f"--files are read only with --source amc (the source to monitor is {kind!r})")
+    dropped = [
+        f"--{k.replace('_', '-')}" for k in ("script", "seed", "n_primitives") if getattr(args, k) is not None
+    ]
+    if dropped and kind != "synthetic":
+        raise JobError(f"{', '.join(dropped)}: only for the synthetic demonstrator (the source is {kind!r})")
     if src.get("source") == "amc":
         files = src.get("files") or []
         if not files:

@@ -104,7 +104,9 @@ def parse_setting(spec: str, random: bool) -> tuple[str, list | tuple]:
     values : list (grid) or (lo, hi) tuple (a random range)
     """
     if "=" not in spec:
-        raise SettingError(f"setting {spec!r} must look like library.min_exemplars=4,6,8")
+        raise SettingError(
+            f"setting {spec!r} must look like library.min_exemplars=4 (a sweep's grid: =4,6,8)"
+        )
     key, vals = spec.split("=", 1)
     key = key.strip()
     section, _, name = key.partition(".")
@@ -112,6 +114,11 @@ def parse_setting(spec: str, random: bool) -> tuple[str, list | tuple]:
         raise SettingError(f"setting {key!r} must start with 'library.' or 'segmenter.'")
     cls = SECTIONS[section]
     _annotation(cls, name)  # a field that does not exist is said first
+    if not random and ":" in vals:
+        raise SettingError(
+            f"{key}={vals}: a lo:hi range is drawn from only by hhmm-gym sweep --random N; give values "
+            "(0.5, or 0.3,0.5,0.7 for a sweep's grid)"
+        )
     if random and ":" in vals:
         lo, hi = (field_value(cls, name, v) for v in vals.split(":", 1))
         if lo is None or hi is None or not lo < hi:

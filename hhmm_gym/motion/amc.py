@@ -159,9 +159,7 @@ def parse_amc(path: str | Path, bad_frames: str = "error") -> tuple[np.ndarray, 
             raise AMCError(
                 f"{path}:{lineno}: bone {name!r} has a value that is not a number: {line!r}"
             ) from None
-        if not all(math.isfinite(v) for v in vals):
-            raise AMCError(f"{path}:{lineno}: bone {name!r} has a NaN or infinite value")
-        current.extend(vals)
+        current.extend(vals)  # NaN and inf are bad frames, below: refused or dropped like any other
         bone += 1
     if current is not None:
         if bone != len(AMC_BONES):
@@ -177,16 +175,21 @@ def parse_amc(path: str | Path, bad_frames: str = "error") -> tuple[np.ndarray, 
         values[:, 3:] = np.degrees(values[:, 3:])
     limit = np.full(values.shape[1], MAX_ANGLE_DEG)
     limit[:3] = MAX_ROOT_TRANSLATION
-    bad = np.abs(values) > limit
+    bad = ~np.isfinite(values) | (np.abs(values) > limit)
     kept = ~bad.any(axis=1)
     if not kept.all():
         f, c = np.argwhere(bad)[0]
         if bad_frames == "error":
             unit = "in AMC units" if c < 3 else "degrees"
+            what = (
+                f"{values[f, c]:.6g} {unit} is outside +-{limit[c]:g}"
+                if np.isfinite(values[f, c])
+                else f"{values[f, c]} (not a number)"
+            )
             raise AMCError(
-                f"{path}:{starts[f]}: frame {f + 1}, {_CHANNEL_NAMES[c]}: {values[f, c]:.6g} {unit} is "
-                f"outside +-{limit[c]:g}, not a pose ({int((~kept).sum())} such frames); repair the file, "
-                "or drop those frames (hhmm-gym learn --skip-bad-frames)"
+                f"{path}:{starts[f]}: frame {f + 1}, {_CHANNEL_NAMES[c]}: {what}, not a pose "
+                f"({int((~kept).sum())} such frames); repair the file, or drop those frames "
+                "(hhmm-gym learn --skip-bad-frames)"
             )
         logger.warning(
             "%s: dropped %d frames with implausible values (first: frame %d)", path, (~kept).sum(), f + 1

@@ -178,6 +178,11 @@ def test_distill_tracker_writes_an_sb3_policy_that_evaluate_and_ppo_load_open(tm
     act, _ = model.predict(norm.astype(np.float32), deterministic=True)
     np.testing.assert_allclose(act, np.clip(pol(obs), -1, 1), atol=1e-5)
     ev = tmp_path / "eval"
-    assert main(["evaluate", str(out), "--sequences", "1", "--length", "3", "--whole", "--out", str(ev)]) == 0
+    args = ["evaluate", str(out), "--sequences", "1", "--length", "3", "--whole", "--repeats", "2"]
+    assert main([*args, "--out", str(ev)]) == 0
     report = json.loads((ev / "evaluation.json").read_text())
     assert report["integrator"] == "implicitfast" and report["fall"] == "contact" and "frozen_pose" in report
+    spread = report["policy"]["perturbed"]  # the student's figures over 2 runs with 1e-6 action noise
+    assert spread["repeats"] == 2 and len(spread["normalised_episode_length"]["runs"]) == 2
+    lo, hi = spread["normalised_episode_length"]["min"], spread["normalised_episode_length"]["max"]
+    assert 0 < lo <= hi <= 1

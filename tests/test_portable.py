@@ -134,6 +134,7 @@ BAD_OPTIONS = [
     (["train-tracker", "--seed", "-1"], "--seed"),
     (["evaluate", str(POLICY), "--sequences", "0"], "--sequences"),
     (["evaluate", str(POLICY), "--seed", "-1"], "--seed"),
+    (["evaluate", str(POLICY), "--repeats", "-1"], "--repeats"),
     (["generate", str(POLICY / "learner.npz"), "--blend", "-3"], "--blend"),
     (["generate", str(POLICY / "learner.npz"), "--seed", "-1"], "--seed"),
     (["generate", str(POLICY / "learner.npz"), "--primitives", "0"], "--primitives"),

@@ -483,3 +483,24 @@ def test_training_sequences_differ_from_each_other_and_from_validation(learner, 
     ids = [tuple(primitive_ids(m)) for m in train]
     assert len(set(ids)) == len(ids) == 8  # plain draws from this nearly deterministic upper HMM repeat
     assert not set(ids) & {tuple(primitive_ids(m)) for m in held}
+
+
+def test_the_perturbed_spread_is_the_plain_figure_without_noise_and_refuses_a_planner():
+    from agents.tracking import NumpyPolicy, SamplingMPC, env_settings, evaluate, perturbed, perturbed_spread
+
+    pol = NumpyPolicy.load(POLICY)
+    refs = [markov_script(3, seed=0)]
+    settings = env_settings(pol.meta)
+    plain = evaluate(pol, refs, "fixed", **settings)
+    spread = perturbed_spread(pol, refs, "fixed", 2, scale=0.0, **settings)
+    assert spread["repeats"] == 2 and spread["scale"] == 0.0
+    for key in ("normalised_episode_length", "looks_right_of_sequence", "body_error_global_cm", "falls"):
+        assert spread[key]["runs"] == [float(plain[key])] * 2, key
+    noisy = perturbed_spread(pol, refs, "fixed", 2, scale=0.05, **settings)["body_error_global_cm"]["runs"]
+    assert noisy[0] != noisy[1] and all(v != plain["body_error_global_cm"] for v in noisy)  # seeds differ
+    a = perturbed(pol, 5.0, 3)(np.zeros(len(pol.obs_mean), np.float32))
+    assert a.dtype == np.float32 and a.shape == (56,) and np.abs(a).max() == 1.0  # clipped to the space
+    with pytest.raises(TypeError, match="not a planner"):
+        perturbed(SamplingMPC(), 1e-6, 0)
+    with pytest.raises(ValueError, match="scale must be"):
+        perturbed(pol, -1.0, 0)

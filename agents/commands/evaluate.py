@@ -19,6 +19,7 @@ from ..tracking import (
     env_settings,
     evaluate,
     frozen_pose,
+    perturbed_spread,
     sequence_accuracy,
 )
 from .options import JobError, add_dynamics_option, add_fall_option, at_least, check_seed, command_settings
@@ -73,6 +74,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "with --mpc, for the planner; adds the baseline 'reflex_dynamics' (PD + feedforward + reflex + "
         "inverse dynamics, zero offsets)",
     )
+    p.add_argument(
+        "--repeats",
+        type=int,
+        default=0,
+        help="also run the policy and the baselines N more times with 1e-6 noise on every action (the "
+        "float32 export and its SB3 model differ by 1e-7), and report the spread of their figures: "
+        "with the root free a run is one draw of where the falls come",
+    )
     p.add_argument("--video", action="store_true", help="write evaluation.mp4")
     p.add_argument("--out", help="run folder (default runs/eval-<time>; the policy folder is never written)")
 
@@ -102,6 +111,7 @@ def policy_learner(policy_dir: str | Path, recorded: str | None) -> str | None:
 def run(args: argparse.Namespace) -> int:
     at_least("--sequences", args.sequences, 1, "held-out sequences")
     at_least("--length", args.length, 1, "primitives per sequence")
+    at_least("--repeats", args.repeats, 0, "runs")
     check_seed("--seed", args.seed)
     if args.learner:
         learner_file(args.learner)
@@ -147,6 +157,9 @@ def run(args: argparse.Namespace) -> int:
             res["sequence_accuracy"] = sequence_accuracy(lr.library, refs, executed)
         report[name] = res
         print(f"{name:11s} root={root}: {summary_line(res)}")
+        if args.repeats and name != "mpc":  # (the planner: a quarter of real time a run)
+            res["perturbed"] = perturbed_spread(pol, refs, root, args.repeats, **settings, **rules)
+            print(f"{'':11s} {spread_line(res['perturbed'])}")
         if name in ("policy", "mpc") and args.video:
             video = "evaluation.mp4" if name == "policy" else "evaluation_mpc.mp4"
             _video(refs, executed, step_errors, out / video, tracked=tracked)
@@ -157,6 +170,21 @@ def run(args: argparse.Namespace) -> int:
     videos = " and evaluation.mp4" + (" and evaluation_mpc.mp4" if args.mpc else "") if args.video else ""
     print(f"wrote {out}/evaluation.json{videos}")
     return 0
+
+
+def spread_line(spread: dict) -> str:
+    """One line of a :func:`~agents.tracking.evaluation.perturbed_spread` result."""
+
+    def span(key: str, fmt: str) -> str:
+        d = spread[key]
+        return f"{d['mean']:{fmt}} ({d['min']:{fmt}}-{d['max']:{fmt}})"
+
+    return (
+        f"{spread['repeats']} runs with {spread['scale']:g} action noise: reached "
+        f"{span('normalised_episode_length', '.3f')}, looks right of the whole sequence "
+        f"{span('looks_right_of_sequence', '.2f')}, global body error "
+        f"{span('body_error_global_cm', '.1f')} cm, falls {span('falls', '.1f')}"
+    )
 
 
 def summary_line(res: dict) -> str:

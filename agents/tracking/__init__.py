@@ -4,13 +4,14 @@
 * :mod:`.policy`: :class:`NumpyPolicy` (pickle-free export), :class:`ZeroPolicy`, :func:`export`,
   :func:`export_checkpoint`, :func:`save_sb3`, :func:`load_sb3`, :func:`load_vecnormalize`, :func:`to_sb3`;
 * :mod:`.training`: :func:`train`, :func:`plot_curve` (callbacks in :mod:`.callbacks`);
-* :mod:`.evaluation`: :func:`evaluate`, :func:`frozen_pose` (the do-nothing baseline);
+* :mod:`.evaluation`: :func:`evaluate`, :func:`frozen_pose` (the do-nothing baseline),
+  :func:`perturbed_spread` (the spread of a policy's figures under 1e-6 action noise);
 * :mod:`.mpc`: :class:`SamplingMPC`, :class:`MPCConfig` (model-predictive tracking, no learning);
 * :mod:`.metrics`: :func:`recognised_sequence`, :func:`sequence_accuracy`, :func:`edit_distance`.
 """
 
 from .config import TrackerConfig, config_from_saved, env_settings, make_env, policy_env
-from .evaluation import evaluate, frozen_pose
+from .evaluation import evaluate, frozen_pose, perturbed, perturbed_spread
 from .metrics import edit_distance, recognised_sequence, sequence_accuracy
 from .mpc import MPCConfig, SamplingMPC
 from .policy import (
@@ -45,6 +46,8 @@ __all__ = [
     "load_sb3",
     "load_vecnormalize",
     "make_env",
+    "perturbed",
+    "perturbed_spread",
     "policy_env",
     "plot_curve",
     "recognised_sequence",

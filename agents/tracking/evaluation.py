@@ -197,3 +197,68 @@ def frozen_pose(references: list[Motion], root: str, start: int = 0, **env) -> d
         "termination": env.termination,
         "episode_lengths": lengths,
     }
+
+
+#: Figures :func:`perturbed_spread` gives the spread of (``evaluate``'s keys).
+SPREAD_KEYS = ("normalised_episode_length", "looks_right_of_sequence", "body_error_global_cm", "falls")
+
+
+def perturbed(policy, scale: float, seed: int):
+    """``policy`` with Gaussian noise of standard deviation ``scale`` added to every action.
+
+    A float32 export and the SB3 model it came from differ by about 1e-7 per action entry; with
+    the root free that is enough to move where a fall comes, so a figure of one run is one draw.
+
+    Parameters
+    ----------
+    policy : callable
+        An observation to an action in [-1, 1] (not a planner that binds to its env).
+    scale : float
+        Standard deviation of the noise per action entry (>= 0).
+    seed : int
+        Seed of the noise (``numpy.random.default_rng``).
+    """
+    if hasattr(policy, "bind"):
+        raise TypeError("perturbed takes a policy (observation -> action), not a planner bound to its env")
+    if not (np.isfinite(scale) and scale >= 0):
+        raise ValueError(f"scale must be a finite number >= 0, got {scale}")
+    rng = np.random.default_rng(seed)
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        a = np.asarray(policy(obs), dtype=np.float32)
+        return np.clip(a + rng.normal(0.0, scale, a.shape).astype(np.float32), -1.0, 1.0)
+
+    return act
+
+
+def perturbed_spread(
+    policy, references: list[Motion], root: str, repeats: int, scale: float = 1e-6, **env
+) -> dict:
+    """The figures of ``repeats`` runs of ``policy`` with its actions perturbed by ``scale``.
+
+    Parameters
+    ----------
+    policy : callable
+    references : list of Motion
+    root : {"fixed", "free"}
+    repeats : int
+        Runs, each with its own noise seed (0, 1, ...).
+    scale : float
+        The noise's standard deviation per action entry (:func:`perturbed`).
+    **env
+        :func:`evaluate`'s env arguments.
+
+    Returns
+    -------
+    dict
+        ``scale``, ``repeats`` and, for each of :data:`SPREAD_KEYS`, ``{"runs": [...], "mean", "min",
+        "max"}`` over the runs.
+    """
+    if int(repeats) < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
+    runs = [evaluate(perturbed(policy, scale, k), references, root, **env) for k in range(int(repeats))]
+    out: dict = {"scale": float(scale), "repeats": int(repeats)}
+    for key in SPREAD_KEYS:
+        v = [float(r[key]) for r in runs]
+        out[key] = {"runs": v, "mean": float(np.mean(v)), "min": min(v), "max": max(v)}
+    return out

@@ -105,7 +105,7 @@ class DemoStreamEnv(gym.Env):
     | ``marker_noise`` | float | ``0.0`` | sensor noise on the computed markers, mm per coordinate |
     | ``marker_dropout`` | float | ``0.0`` | fraction of marker-frames missing, in spans |
     | ``marker_swaps`` | int | ``0`` | label swaps between nearby markers |
-    | ``marker_seed`` | int | ``0`` | seed of the marker faults |
+    | ``marker_seed`` | int or None | ``0`` | seed of the marker faults (None: new at each ``reset``) |
 
     ``source``, ``script``, ``seed``, ``n_primitives``, ``files``, ``motion`` and ``bad_frames``
     make one :class:`~envs.sources.MotionSource` (``env.source``, as ``TrackingEnv`` reads the same
@@ -146,7 +146,7 @@ class DemoStreamEnv(gym.Env):
         marker_noise: float = 0.0,
         marker_dropout: float = 0.0,
         marker_swaps: int = 0,
-        marker_seed: int = 0,
+        marker_seed: int | None = 0,
     ) -> None:
         if int(horizon) < 1:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
@@ -165,8 +165,10 @@ class DemoStreamEnv(gym.Env):
             "noise_mm": float(marker_noise),
             "dropout": float(marker_dropout),
             "swaps": int(marker_swaps),
-            "seed": int(marker_seed),
+            "seed": 0 if marker_seed is None else int(marker_seed),
         }
+        # faults fixed per instance (a recorded capture), or new each episode, seeded by reset(seed=...)
+        self._faults_per_episode = marker_seed is None
         self.feature_names = feature_names()
         n = len(self.feature_names)
         if observation == "markers":
@@ -271,6 +273,9 @@ class DemoStreamEnv(gym.Env):
             raise ValueError(f"start must be in [0, {n_steps}), got {start}")
         if new is not None:  # only once everything is checked: a refused reset changes nothing
             self._set_motion(new)
+        if self._faults_per_episode and self.source is not None:  # (a given marker stream stays as it is)
+            self._faults["seed"] = int(self.np_random.integers(2**31))
+        if new is not None or (self._faults_per_episode and self.source is not None):
             self._set_markers(None)
         self._t = start
         self._done = False

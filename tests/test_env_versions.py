@@ -23,6 +23,48 @@ def _settings(env) -> dict:
     return {k: getattr(env, k) for k in SETTINGS} | {"fall": env.fall_rule.rule}
 
 
+# Every default of TrackingEnv.__init__, which v3 is and v0-v2 build on (VERSIONS holds only what each
+# changes). A default changed here changes every registered version at once: give the older ids the
+# old value in VERSIONS (or make a new version) before changing this table.
+TRACKING_DEFAULTS = {
+    "source": "synthetic",
+    "script": "paper",
+    "seed": 0,
+    "n_primitives": 100,
+    "files": None,
+    "motion": None,
+    "references": None,
+    "root": "fixed",
+    "rate": 30.0,
+    "lookahead": 3,
+    "action_scale": 0.3,
+    "kp_scale": 4.0,
+    "max_joint_error": 0.6,
+    "termination": "pose",
+    "max_pose_error": 0.05,
+    "fall": "contact",
+    "max_torso_tilt": 0.7,
+    "integrator": "implicitfast",
+    "reachable": True,
+    "balance": None,
+    "action_filter": 0.0,
+    "feedforward": True,
+    "dynamics": False,
+    "render_mode": None,
+    "width": 320,
+    "height": 320,
+    "bad_frames": "error",
+}
+
+
+def test_every_default_every_version_builds_on_is_pinned():
+    import inspect
+
+    params = inspect.signature(TrackingEnv.__init__).parameters
+    assert {k: p.default for k, p in params.items() if k != "self"} == TRACKING_DEFAULTS
+    assert all(set(changes) <= set(TRACKING_DEFAULTS) for changes in VERSIONS.values())
+
+
 def test_the_class_defaults_are_tracking_v3s_and_each_version_matches_its_id(short_motion):
     plain = TrackingEnv(source="motion", motion=short_motion)
     v3 = gym.make("hhmm_gym/Tracking-v3", source="motion", motion=short_motion)

@@ -218,6 +218,24 @@ def test_demo_stream_markers_pass_gymnasium_and_sb3_checks() -> None:
         DemoStreamEnv(observation="pixels")
 
 
+def test_marker_faults_are_fixed_per_env_or_drawn_at_each_reset() -> None:
+    """marker_seed=None: new faults each episode from reset's seed, as a vector env's copies need."""
+    motion = paper_protocol(0).slice(0, 120)
+    faults = {"observation": "markers", "marker_noise": 5.0, "marker_dropout": 0.1}
+
+    def first(env, seed):
+        obs, _ = env.reset(seed=seed)
+        return obs["positions"].copy(), obs["visible"].copy()
+
+    fixed = DemoStreamEnv(source="motion", motion=motion, **faults)
+    np.testing.assert_array_equal(first(fixed, 1)[0], first(fixed, 2)[0])  # one capture, replayed
+    fresh = DemoStreamEnv(source="motion", motion=motion, marker_seed=None, **faults)
+    a, b, again = first(fresh, 1), first(fresh, 2), first(fresh, 1)
+    assert not np.array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[0], again[0])
+    np.testing.assert_array_equal(a[1], again[1])
+
+
 def test_demo_stream_markers_through_the_ik_give_the_pose_features() -> None:
     env = DemoStreamEnv(observation="markers")
     obs, _ = env.reset()

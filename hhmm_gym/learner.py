@@ -203,6 +203,10 @@ def _restore(learner: IncrementalHHMMLearner) -> None:
 class IncrementalHHMMLearner:
     """Learns motion primitives and their sequencing online, as frames arrive.
 
+    The learner takes any feature vector; the first frame it observes fixes the width (a later
+    frame of another width is refused), so give it frames of one extractor, such as
+    :func:`hhmm_gym.motion.pose_features`' 59 per frame.
+
     Parameters
     ----------
     config : LearnerConfig, optional

@@ -142,6 +142,7 @@ BAD_OPTIONS = [
     (["evaluate-generation", str(POLICY / "learner.npz"), "--repeats", "0"], "--repeats"),
     (["monitor", str(POLICY / "learner.npz"), "--seed", "-1"], "--seed"),
     (["monitor", str(POLICY / "learner.npz"), "--false-alarm", "2"], "--false-alarm"),
+    (["monitor", str(POLICY / "learner.npz"), "--false-alarm", "0.05"], "give --calibrate too"),
     (["learn", "--seed", "-1"], "--seed"),
     (["sweep", "--set", "library.min_exemplars=3", "--seed", "-1"], "--seed"),
 ]

@@ -67,7 +67,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--calibrate", action="store_true", help="set each signal's threshold from a normal performance"
     )
-    p.add_argument("--false-alarm", type=float, default=0.01, help="target for --calibrate (default 0.01)")
+    p.add_argument(
+        "--false-alarm",
+        type=float,
+        help="target share of flagged normal segments, for --calibrate (default 0.01)",
+    )
     p.add_argument(
         "--calibrate-files", nargs="+", metavar="AMC", help="normal AMC performance to calibrate on"
     )
@@ -254,6 +258,11 @@ def run(args: argparse.Namespace) -> int:
     at_least("--n-primitives", args.n_primitives, 1, "primitives")
     at_least("--threshold", args.threshold, 0, "(a z score)")
     in_range("--false-alarm", args.false_alarm, 1e-6, 0.5, "a fraction of segments")
+    if args.false_alarm is not None and not args.calibrate:
+        raise JobError("--false-alarm is the target of --calibrate: give --calibrate too")
+    if args.calibrate_files and not args.calibrate:
+        raise JobError("--calibrate-files are the performance --calibrate uses: give --calibrate too")
+    false_alarm = 0.01 if args.false_alarm is None else args.false_alarm
     learner, src, watched = source_args(args.run, args)
     cfg = MonitorConfig(threshold=args.threshold)
     mon = ActivityMonitor(learner, cfg)
@@ -264,7 +273,7 @@ def run(args: argparse.Namespace) -> int:
         cal = calibration_source(src, watched, args)
         try:
             calibration = mon.calibrate(
-                pose_features(load_source(**cal, rate=learner.config.rate)).values, args.false_alarm
+                pose_features(load_source(**cal, rate=learner.config.rate)).values, false_alarm
             )
         except ValueError as exc:
             hint = (

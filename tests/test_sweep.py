@@ -106,3 +106,11 @@ def test_tiny_grid_on_local_ray(tmp_path, capsys: pytest.CaptureFixture) -> None
     for a, b in zip(doc["trials"], trials, strict=True):
         a.pop("learn_seconds"), b.pop("learn_seconds")
         assert a == b
+
+
+def test_a_setting_given_twice_is_refused_not_overwritten() -> None:
+    from agents.commands.settings import fixed_settings
+
+    assert fixed_settings(["library.model=fhmm"]).library.model == "fhmm"
+    with pytest.raises(SettingError, match="library.model is given twice"):
+        fixed_settings(["library.model=hmm", "library.model=fhmm"])

@@ -173,14 +173,19 @@ def fixed_settings(specs: list[str], base: dict | None = None) -> LearnerConfig:
     Raises
     ------
     SettingError
-        Prefixed ``--set:``: a spec with several values (the sweep's), or a bad name or value.
+        Prefixed ``--set:``: a spec with several values (the sweep's), a setting given twice, or a
+        bad name or value.
     """
     settings = dict(base or {})
+    given: set[str] = set()
     try:
         for spec in specs:
             key, values = parse_setting(spec, random=False)
             if len(values) != 1:
                 raise SettingError(f"{key} takes one value here, got {len(values)} (sweep takes several)")
+            if key in given:
+                raise SettingError(f"{key} is given twice; give it once")
+            given.add(key)
             settings[key] = values[0]
         return learner_config(settings)
     except SettingError as exc:

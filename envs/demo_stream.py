@@ -218,6 +218,7 @@ class DemoStreamEnv(gym.Env):
         if self.observation != "markers":
             self._markers = None
             return
+        self._computed = stream is None  # markers made from the motion (faults and all), not given
         if stream is None:
             stream = markers_from_motion(self.motion, **self._faults)
         if stream.names != marker_names():
@@ -273,9 +274,10 @@ class DemoStreamEnv(gym.Env):
             raise ValueError(f"start must be in [0, {n_steps}), got {start}")
         if new is not None:  # only once everything is checked: a refused reset changes nothing
             self._set_motion(new)
-        if self._faults_per_episode and self.source is not None:  # (a given marker stream stays as it is)
+        redraw = self._faults_per_episode and (new is not None or getattr(self, "_computed", False))
+        if redraw:  # (a marker stream given or read from C3D stays as it is)
             self._faults["seed"] = int(self.np_random.integers(2**31))
-        if new is not None or (self._faults_per_episode and self.source is not None):
+        if new is not None or redraw:
             self._set_markers(None)
         self._t = start
         self._done = False

@@ -164,6 +164,13 @@ def load_source(
     return MotionSource(source, script, seed, n_primitives, files, motion, bad_frames).load(rate)
 
 
+def motion_source_args(settings: dict) -> dict:
+    """The :class:`MotionSource` fields of a run's recorded source settings (``load_source``'s
+    arguments): a marker run's ``observation`` and ``marker_*`` faults are the env's, not the motion's."""
+    names = {f.name for f in fields(MotionSource)}
+    return {k: v for k, v in settings.items() if k in names}
+
+
 def check_options(options) -> dict:
     """An env's ``reset`` options: None or a dict, else a clear error."""
     if options is None:

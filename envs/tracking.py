@@ -449,10 +449,10 @@ class TrackingEnv(gym.Env):
         self.metadata = {**self.metadata, "render_fps": self.rate}
         if balance is not None:
             balance = tuple(float(v) for v in balance)
-            if len(balance) not in (2, 4) or not np.isfinite(balance).all():
+            if len(balance) not in (2, 4) or not (np.isfinite(balance).all() and min(balance) >= 0):
                 raise ValueError(
-                    f"balance must be None, two finite gains (k_p, k_d) or four (k_p, k_d, k_p_side, "
-                    f"k_d_side), got {balance}"
+                    f"balance must be None, two finite gains >= 0 (k_p, k_d) or four (k_p, k_d, "
+                    f"k_p_side, k_d_side), got {balance}"
                 )
         self.balance = balance
         if not 0.0 <= float(action_filter) < 1.0:

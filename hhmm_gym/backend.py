@@ -79,8 +79,8 @@ def set_backend(name: str) -> None:
 def warm_up() -> float:
     """Compile the kernels now (or load them from numba's on-disk cache); seconds it took.
 
-    The first use on a machine compiles them (a few seconds); later
-    processes load them from the cache in ``__pycache__``. Call it before
+    The first use on a machine compiles them (20-35 s on 2 cores); later
+    processes load them from the cache in ``__pycache__`` (under a second). Call it before
     timing a run so that compilation is reported on its own. With the numpy
     backend it compiles nothing.
 

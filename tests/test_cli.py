@@ -80,6 +80,16 @@ def test_every_json_output_says_its_format_settings_and_packages(tmp_path: Path)
     # too short a performance to calibrate the thresholds on: one line, exit 2, no run folder
     assert main(["monitor", str(run), "--calibrate", "--out", str(tmp_path / "cal")]) == 2
     assert not (tmp_path / "cal").exists()
+    # a run that watched markers records the faults with its source: monitored on its motion
+    markers = tmp_path / "markers"
+    assert (
+        main(
+            ["learn", "--markers", "--markov", "12", "--seed", "2", "--no-video", "-q", "--out", str(markers)]
+        )
+        == 0
+    )
+    assert main(["monitor", str(markers), "--out", str(tmp_path / "mm")]) == 0
+    assert (tmp_path / "mm" / "monitor.json").is_file()
     # a file for a run that watched the demonstrator: refused, not dropped for the demonstrator
     assert main(["monitor", str(run), "--files", str(run / "report.json"), "--out", str(tmp_path / "f")]) == 2
     assert not (tmp_path / "f").exists()

@@ -67,7 +67,8 @@ def test_a_frame_with_nan_or_inf_is_a_bad_frame_that_can_be_dropped(tmp_path: Pa
     frames = [frame(i) for i in range(1, 9)]
     frames[4] = frames[4].replace("rtibia 1.5", f"rtibia {value}")
     p = write(tmp_path, HEADER + "".join(frames))
-    with pytest.raises(AMCError, match=r"frame 5, rtibia.*not a number.*--skip-bad-frames"):
+    said = "not a number" if value == "nan" else "infinite"
+    with pytest.raises(AMCError, match=rf"frame 5, rtibia channel 1: {value} \({said}\).*--skip-bad-frames"):
         parse_amc_values(p)
     kept = parse_amc_values(p, bad_frames="skip")
     assert kept.shape == (7, 62) and np.isfinite(kept).all()

@@ -143,6 +143,9 @@ BAD_OPTIONS = [
     (["monitor", str(POLICY / "learner.npz"), "--seed", "-1"], "--seed"),
     (["monitor", str(POLICY / "learner.npz"), "--false-alarm", "2"], "--false-alarm"),
     (["monitor", str(POLICY / "learner.npz"), "--false-alarm", "0.05"], "give --calibrate too"),
+    (["monitor", str(POLICY / "learner.npz"), "--calibrate-files", "x.amc"], "give --calibrate too"),
+    (["train-tracker", "--set", "gamma=0.9", "--set", "gamma=0.99"], "--set gamma is given twice"),
+    (["sweep", "--set", "library.tightness=0.5", "--set", "library.tightness=0.6"], "given twice"),
     (["learn", "--seed", "-1"], "--seed"),
     (["sweep", "--set", "library.min_exemplars=3", "--seed", "-1"], "--seed"),
 ]

@@ -465,10 +465,14 @@ def test_policy_env_rebuilds_the_env_a_committed_policy_trained_in():
     fixed_id, fixed = policy_env(NumpyPolicy.load(POLICY).meta)
     assert fixed_id == "hhmm_gym/Tracking-v2"  # trained under v2's Euler steps and fall rule
     assert fixed["root"] == "fixed" and fixed["fall"] == "height" and fixed["integrator"] == "euler"
-    assert fixed["action_filter"] == 0.7 and fixed["termination"] == "pose"
+    assert (
+        fixed["action_filter"] == 0.7 and fixed["termination"] == "pose" and fixed["max_pose_error"] == 0.05
+    )
     student_id, student = policy_env(NumpyPolicy.load(POLICY.parent / "tracking_distilled_dynamics").meta)
-    assert student_id == "hhmm_gym/Tracking-v3"
+    # distilled in whole sequences (distill.tracking_env): no step limit, only a fall ends an episode
+    assert student_id == "hhmm_gym/Tracking-v0" and student["termination"] == "fall"
     assert student["root"] == "free" and student["fall"] == "contact" and student["dynamics"] is True
+    assert student["integrator"] == "implicitfast" and student["feedforward"] is True
     import gymnasium as gym
 
     env = gym.make(student_id, references=[markov_script(3, seed=0)], **student).unwrapped

@@ -78,9 +78,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--repeats",
         type=int,
         default=0,
-        help="also run the policy and the baselines N more times with 1e-6 noise on every action (the "
-        "float32 export and its SB3 model differ by 1e-7), and report the spread of their figures: "
-        "with the root free a run is one draw of where the falls come",
+        help="also run the policy and the PD and reflex baselines (not the planner or the frozen pose) "
+        "N more times with 1e-6 noise on every action (the float32 export and its SB3 model differ by "
+        "about 1e-7), and report the spread of their figures: with the root free a run is one draw of "
+        "where the falls come",
     )
     p.add_argument("--video", action="store_true", help="write evaluation.mp4")
     p.add_argument("--out", help="run folder (default runs/eval-<time>; the policy folder is never written)")

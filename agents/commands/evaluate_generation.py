@@ -7,7 +7,7 @@ import logging
 from datetime import datetime
 from pathlib import Path
 
-from envs.sources import load_source
+from envs.sources import load_source, motion_source_args
 from hhmm_gym.evaluation import GenerationSettings, generation_report
 from hhmm_gym.evaluation.report import GenerationResult
 from hhmm_gym.learner import IncrementalHHMMLearner
@@ -104,7 +104,7 @@ def load_inputs(run_dir: str | Path, held_out: list[str] | None = None, held_out
         if missing:
             raise JobError(f"the watched AMC file {missing[0]} is gone; the evaluation needs it")
     rate = learner.config.rate
-    watched = load_source(**src, rate=rate)
+    watched = load_source(**motion_source_args(src), rate=rate)
     if extra.get("skipped_frames"):
         raise JobError(
             f"{run_dir} skipped bad source frames while learning; its segments no longer line up with the "
@@ -121,7 +121,7 @@ def load_inputs(run_dir: str | Path, held_out: list[str] | None = None, held_out
         held = load_source("amc", files=held_out, rate=rate)
     elif src.get("source") == "synthetic":
         seed = src.get("seed", 0) + 1 if held_out_seed is None else held_out_seed
-        held = load_source(**{**src, "seed": seed}, rate=rate)
+        held = load_source(**motion_source_args({**src, "seed": seed}), rate=rate)
     if src.get("source") == "synthetic" and src.get("script") == "markov":
         chain = default_markov_chain()
     return learner, watched, held, chain

@@ -381,7 +381,7 @@ def _stream(
     front = MarkerIK(config=ik) if env.observation == "markers" else None
     total = env.motion.n_frames
     compile_s = backend.warm_up()
-    if compile_s > 5.0:  # (a cache load takes 0.3-0.7 s here, a first compile about 20 s)
+    if compile_s > 5.0:  # a guess from the time: a cache load takes 0.3-1 s here, a first compile 20-35 s
         print(
             f"compiled the numba kernels in {compile_s:.1f} s (first run on this machine; cached from now on)"
         )

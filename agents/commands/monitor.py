@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from envs.sources import load_source
+from envs.sources import load_source, motion_source_args
 from hhmm_gym.learner import IncrementalHHMMLearner
 from hhmm_gym.monitor import FORMAT, FORMAT_VERSION, ActivityMonitor, MonitorConfig, MonitorReport
 from hhmm_gym.motion import pose_features
@@ -262,19 +262,20 @@ def run(args: argparse.Namespace) -> int:
         raise JobError("--false-alarm is the target of --calibrate: give --calibrate too")
     if args.calibrate_files and not args.calibrate:
         raise JobError("--calibrate-files are the performance --calibrate uses: give --calibrate too")
-    false_alarm = 0.01 if args.false_alarm is None else args.false_alarm
+    if args.calibrate and args.false_alarm is None:
+        args.false_alarm = 0.01  # (recorded in monitor.json's settings as used)
+    false_alarm = args.false_alarm
     learner, src, watched = source_args(args.run, args)
     cfg = MonitorConfig(threshold=args.threshold)
     mon = ActivityMonitor(learner, cfg)
-    motion = load_source(**src, rate=learner.config.rate)
+    motion = load_source(**motion_source_args(src), rate=learner.config.rate)
     F = pose_features(motion).values
     calibration = None
     if args.calibrate:
         cal = calibration_source(src, watched, args)
         try:
-            calibration = mon.calibrate(
-                pose_features(load_source(**cal, rate=learner.config.rate)).values, false_alarm
-            )
+            normal = load_source(**motion_source_args(cal), rate=learner.config.rate)
+            calibration = mon.calibrate(pose_features(normal).values, false_alarm)
         except ValueError as exc:
             hint = (
                 " (--n-primitives N for a longer Markov script, or --calibrate-files)"

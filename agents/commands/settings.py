@@ -156,6 +156,8 @@ def config_overrides(cls: type, items: list[str]) -> dict:
         key, sep, value = item.partition("=")
         if not sep:
             raise SettingError(f"--set NAME=VALUE, NAME a {cls.__name__} field; got {item!r}")
+        if key.strip() in out:
+            raise SettingError(f"--set {key.strip()} is given twice; give it once")
         try:
             out[key.strip()] = field_value(cls, key.strip(), value)
         except SettingError as exc:

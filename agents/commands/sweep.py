@@ -469,7 +469,14 @@ def _run(args: argparse.Namespace) -> int:
         raise SweepError(f"--num-cpus must be >= 1, got {args.num_cpus}")
     if args.max_seconds is not None and not args.max_seconds > 0:
         raise SweepError("--max-seconds must be > 0")
-    space = dict(parse_setting(s, random=args.random > 0) for s in args.set)
+    pairs = [parse_setting(s, random=args.random > 0) for s in args.set]
+    space = dict(pairs)
+    if len(space) < len(pairs):
+        names = [k for k, _ in pairs]
+        twice = sorted({k for k in names if names.count(k) > 1})
+        raise SettingError(
+            f"{', '.join(twice)} given twice: give each setting once, its values separated by commas"
+        )
     keys = list(space)
     if not args.random:
         for k, v in space.items():

@@ -280,11 +280,16 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         balance=list(args.balance) if args.balance else None,
     )
+    try:  # every value checked before anything is written; the options' own first, then --set's
+        TrackerConfig(**base)
+    except ValueError as exc:
+        raise JobError(str(exc)) from None
     try:
-        cfg = TrackerConfig(**{**base, **overrides})  # every value checked before anything is written
+        cfg = TrackerConfig(**{**base, **overrides})
         cfg.check_tensorboard()
     except ValueError as exc:
-        raise JobError(f"--set {exc}" if overrides else str(exc)) from None
+        where = "the run's config.json" if args.resume else "--set"
+        raise JobError(f"{where}: {exc}") from None
     out = new_run_dir(args.out, "tracker", resume=args.resume)
     refs, held = training_sets(source, args.references, args.length, args.seed)  # held: curve, best/
     recorded = (

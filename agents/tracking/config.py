@@ -1,6 +1,6 @@
-"""Tracking settings: :class:`TrackerConfig` (the trainer's hyperparameters), the env settings a
-policy was trained with, and the factory of ``Tracking-v2`` (v1, v0) environments for SB3's vectorised
-envs."""
+"""Tracking settings: :class:`TrackerConfig` (the trainer's hyperparameters), the env a policy was
+trained in (:func:`env_settings`, :func:`policy_env`), and the factory of Tracking environments (the
+version whose physics the settings are) for SB3's vectorised envs (:func:`make_env`)."""
 
 from __future__ import annotations
 
@@ -93,7 +93,8 @@ class TrackerConfig:
         check_numbers(self, ("eval_episodes", "checkpoint_every"), 1, integer=True)
         check_numbers(self, ("batch_size",), 2, integer=True)
         check_numbers(self, ("seed",), 0, integer=True)
-        check_numbers(self, ("learning_rate", "clip_range", "kp_scale", "max_pose_error"), 0, open_low=True)
+        check_numbers(self, ("learning_rate", "clip_range"), 0, open_low=True)
+        check_numbers(self, ("kp_scale", "max_pose_error"), 0, 1e6, open_low=True)  # as TrackingEnv's
         check_numbers(self, ("gamma",), 0, 1, open_low=True)
         check_numbers(self, ("gae_lambda",), 0, 1)
         check_numbers(self, ("action_filter",), 0, 1, open_high=True)
@@ -175,8 +176,10 @@ def policy_env(meta: dict) -> tuple[str, dict]:
 
     ``gym.make(env_id, references=..., **kwargs)`` rebuilds it: the physics (:func:`env_settings`),
     the rules that ended its training episodes (``termination``, ``max_pose_error``,
-    ``reachable``, ``fall``) and the root. Policies saved before a setting was recorded get what
-    they trained with (:func:`config_from_saved`).
+    ``reachable``, ``fall``) and the root, under :func:`make_env`'s choice of id. Policies saved
+    before a setting was recorded get what they trained with (:func:`config_from_saved`); a
+    distilled student (its ``policy.json`` names its ``teacher``) acted in whole sequences
+    (``termination="fall"``, no step limit: ``Tracking-v0``'s id with v3's physics).
 
     Parameters
     ----------
@@ -186,11 +189,15 @@ def policy_env(meta: dict) -> tuple[str, dict]:
     Returns
     -------
     env_id : str
-        E.g. ``"hhmm_gym/Tracking-v2"`` for the committed fixed-root PPO policy.
+        E.g. ``"hhmm_gym/Tracking-v2"`` for the committed fixed-root PPO policy
+        (``policies/tracking_fixed``).
     kwargs : dict
         ``TrackingEnv`` keyword arguments, ``root`` included.
     """
-    cfg = config_from_saved({**meta.get("config", {}), "root": meta.get("root", "fixed")})
+    saved = {**meta.get("config", {}), "root": meta.get("root", "fixed")}
+    if "teacher" in meta:  # distilled in whole sequences (distill.tracking_env), whatever older files say
+        saved["termination"] = "fall"
+    cfg = config_from_saved(saved)
     kwargs = {"root": cfg.root, **env_settings(meta), **cfg.rules()}
     return _env_id(kwargs), kwargs
 
@@ -223,12 +230,14 @@ def make_env(references: list[Motion], root: str, seed: int, **settings):
     """A picklable factory of the Tracking env over ``references``, for SubprocVecEnv.
 
     The id is the version whose physics the settings are (:func:`envs.tracking.tracking_id`):
-    ``Tracking-v2`` with the feedforward, v0's fall rule and Euler steps (the defaults,
-    what the committed PPO policies trained on), ``Tracking-v1`` without the feedforward,
-    ``Tracking-v3`` with the contact fall rule and implicit-fast steps; a mix no version has is
-    ``Tracking-v3`` (``Tracking-v1`` without the feedforward) with those settings over it. Any
-    termination but ``"pose"`` gives ``Tracking-v0`` (no step limit: episodes run to the end of
-    the reference or to a fall), as a run trained on v0's rule had.
+    ``Tracking-v1`` without the feedforward (:data:`MAKE_ENV_DEFAULTS`), ``Tracking-v2`` with
+    it, v0's fall rule and Euler steps (``TrackerConfig``'s defaults, what
+    ``policies/tracking_fixed`` trained on), ``Tracking-v3`` with the contact fall rule and
+    implicit-fast steps; a mix no version has is ``Tracking-v3`` (``Tracking-v1`` without the
+    feedforward) with those settings over it. Any termination but ``"pose"`` gives
+    ``Tracking-v0`` (no step limit: episodes run to the end of the reference or to a fall), as a
+    run trained on v0's rule had. The settings are chosen, so Gymnasium's warning that an older
+    version is out of date is not shown.
 
     Parameters
     ----------
@@ -248,12 +257,16 @@ def make_env(references: list[Motion], root: str, seed: int, **settings):
     env_id = _env_id(settings)
 
     def _make():
+        import warnings
+
         import gymnasium as gym
         from gymnasium.wrappers import RecordEpisodeStatistics
 
         import envs  # noqa: F401
 
-        env = gym.make(env_id, references=references, root=root, **settings)
+        with warnings.catch_warnings():  # the version was chosen for its physics, not left behind
+            warnings.filterwarnings("ignore", message=".*is out of date.*")
+            env = gym.make(env_id, references=references, root=root, **settings)
         env = RecordEpisodeStatistics(env)
         env.reset(seed=seed)
         return env

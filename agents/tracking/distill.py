@@ -48,9 +48,11 @@ class DistillConfig:
 
 
 def tracker_config(mpc: MPCConfig, net: tuple[int, ...] = (256, 256), seed: int = 0) -> TrackerConfig:
-    """The :class:`TrackerConfig` a distilled student records: Tracking-v3's env, the teacher's reflex."""
+    """The :class:`TrackerConfig` a distilled student records: Tracking-v3's env, the teacher's reflex,
+    whole sequences (:func:`tracking_env`'s rules)."""
     return TrackerConfig(
         root="free",
+        termination="fall",
         balance=list(mpc.reflex),
         feedforward=True,
         fall="contact",

@@ -184,7 +184,7 @@ def parse_amc(path: str | Path, bad_frames: str = "error") -> tuple[np.ndarray, 
             what = (
                 f"{values[f, c]:.6g} {unit} is outside +-{limit[c]:g}"
                 if np.isfinite(values[f, c])
-                else f"{values[f, c]} (not a number)"
+                else ("nan (not a number)" if np.isnan(values[f, c]) else f"{values[f, c]} (infinite)")
             )
             raise AMCError(
                 f"{path}:{starts[f]}: frame {f + 1}, {_CHANNEL_NAMES[c]}: {what}, not a pose "

@@ -111,6 +111,22 @@ def test_detail_has_the_repetitions_spread_and_smoothness(toy):
     )  # the lag-one correlation asked for
 
 
+def test_smooth_noise_is_each_columns_gaussian_filter_of_the_same_white_noise():
+    """All columns at once are scipy's gaussian_filter1d column by column (what it was written as)."""
+    from scipy.ndimage import gaussian_filter1d
+
+    sd, width, n = np.array([0.5, 2.0, 0.1, 1.0]), np.array([0.3, 1.5, 3.0, 6.9]), 40
+    got = smooth_noise(n, sd, width, np.random.default_rng(4))
+    pad = int(np.ceil(4 * width.max())) + 1
+    z = np.random.default_rng(4).standard_normal((n + 2 * pad, len(sd)))
+    for k, w in enumerate(width):
+        r = int(4.0 * w + 0.5)
+        kern = np.exp(-0.5 * (np.arange(-r, r + 1) / w) ** 2)
+        gain = np.sqrt(np.sum((kern / kern.sum()) ** 2))
+        want = gaussian_filter1d(z[:, k], w, mode="wrap")[pad : pad + n] * sd[k] / gain
+        np.testing.assert_allclose(got[:, k], want, rtol=1e-12, atol=1e-14)
+
+
 def test_two_seeds_give_different_repetitions_the_library_still_recognises():
     lr = watched(2)
     lib = lr.library
@@ -290,6 +306,22 @@ def test_sampled_motion_stands_on_the_floor():
     assert abs(sole_height(ground(q, np.full(5, 0.05))) - 0.05) < 1e-9
     with pytest.raises(ValueError, match="one value per frame"):
         ground(q, np.zeros(4))
+
+
+def test_the_range_gain_takes_the_mean_draw_to_the_repetitions_range():
+    """Measured on enough draws: a draw's range varies by half its mean, and a gain from 32 draws
+    missed its column's target by 3% on average here (up to 24% on a CMU twist)."""
+    from hhmm_gym.primitives.sampling import MAX_GAIN
+
+    lib = watched(2).library
+    for pid in lib.primitives:
+        rep, _ = PrimitiveSampler(lib, np.random.default_rng(0))._model(pid)
+        r = np.random.default_rng(11)
+        got = np.mean([np.ptp(sample_repetition(rep, r), axis=0) for _ in range(2000)], axis=0)
+        free = (rep.range_gain > 1.0) & (rep.range_gain < MAX_GAIN)  # the columns the gain sets
+        assert free.sum() > 10
+        err = np.abs(got[free] / rep.target_range[free] - 1.0)
+        assert err.mean() < 0.022, (lib.name(pid), err.mean())
 
 
 def test_restored_samples_keep_their_spread_of_amplitude(toy):

@@ -30,11 +30,13 @@ time. A sampled repetition varies as real repetitions do:
 
 5. **Range**: the whole is stretched per feature about its mean by one gain
    per primitive, the one that takes the mean range of its draws (measured
-   on 32 draws of a generator of its own) to the repetitions' mean range,
+   on 256 draws of a generator of its own) to the repetitions' mean range,
    in [1, 3] (the "global variance" restoration of HMM speech synthesis:
    averaging and smoothing key poses takes a movement's extremes away). The
    same gain for every draw, so a sample narrower or wider than the average
-   stays so.
+   stays so. A draw's range varies by about half its mean (its length and
+   detail are drawn), so a gain measured on 32 draws missed a CMU twist's
+   largest column by a fifth.
 
 ``scale=0`` keeps only the sampled timing and detail; ``restore=False`` leaves
 the range as drawn; ``detail=False`` leaves the detail out. A primitive with
@@ -46,7 +48,6 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
 
 from ..hmm.recursions import viterbi
 from ..hmm.trajectory import (
@@ -58,7 +59,7 @@ from ..hmm.trajectory import (
 )
 
 #: Draws that the range gain of a primitive is measured on, and the largest gain.
-GAIN_DRAWS = 32
+GAIN_DRAWS = 256
 MAX_GAIN = 3.0
 
 
@@ -262,16 +263,14 @@ def smooth_noise(n: int, sd: np.ndarray, width: np.ndarray, rng: np.random.Gener
     """Gaussian noise, shape (n, K): column k filtered by a Gaussian of ``width[k]`` frames, std ``sd[k]``."""
     pad = int(np.ceil(4 * float(np.max(width)))) + 1
     z = rng.standard_normal((n + 2 * pad, len(sd)))
-    out = np.empty((n, len(sd)))
-    for k, w in enumerate(width):
-        col = gaussian_filter1d(z[:, k], float(w), mode="wrap")[pad : pad + n]
-        out[:, k] = col * (sd[k] / max(float(np.sqrt(np.sum(_kernel(w) ** 2))), 1e-12))
-    return out
-
-
-def _kernel(width: float) -> np.ndarray:
-    """The normalised kernel ``gaussian_filter1d`` applies (truncated at 4 sd): its gain on white noise."""
-    r = int(4.0 * float(width) + 0.5)
-    x = np.arange(-r, r + 1)
-    k = np.exp(-0.5 * (x / float(width)) ** 2)
-    return k / k.sum()
+    # every column's kernel, centred in one (2R + 1, K) table: the padding covers each kernel's reach,
+    # so the frames kept are each column's Gaussian filter of the noise (gaussian_filter1d's, at once)
+    radius = (4.0 * np.asarray(width, dtype=float) + 0.5).astype(int)
+    R = int(radius.max())
+    x = np.arange(-R, R + 1)[:, None]
+    k = np.where(np.abs(x) <= radius, np.exp(-0.5 * (x / np.asarray(width, dtype=float)) ** 2), 0.0)
+    k /= k.sum(axis=0)
+    out = np.zeros((n, len(sd)))
+    for j in range(2 * R + 1):
+        out += k[j] * z[pad - R + j : pad - R + j + n]
+    return out * (np.asarray(sd, dtype=float) / np.maximum(np.sqrt((k**2).sum(axis=0)), 1e-12))

@@ -309,8 +309,8 @@ def test_sampled_motion_stands_on_the_floor():
 
 
 def test_the_range_gain_takes_the_mean_draw_to_the_repetitions_range():
-    """Measured on enough draws: a draw's range varies by half its mean, and a gain from 32 draws
-    missed its column's target by 3% on average here (up to 24% on a CMU twist)."""
+    """Measured on enough draws: a draw's range varies by a fifth to a half of its mean, and a gain
+    from 32 draws missed its column's target by 3% on average here."""
     from hhmm_gym.primitives.sampling import MAX_GAIN
 
     lib = watched(2).library

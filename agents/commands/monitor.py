@@ -80,7 +80,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def source_args(run_dir: str | Path, args: argparse.Namespace) -> tuple[IncrementalHHMMLearner, dict, dict]:
     """The run's learner, the source to monitor (the watched one, changed by the options), and
-    the watched source itself."""
+    the watched source itself. A run that watched markers is monitored on its motion's pose
+    features (the motion itself, not the online IK's reading of its markers)."""
     learner, extra = load_run_learner(run_dir)
     watched = dict(extra.get("source_args") or {})
     src = dict(watched)

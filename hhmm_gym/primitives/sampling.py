@@ -34,9 +34,9 @@ time. A sampled repetition varies as real repetitions do:
    in [1, 3] (the "global variance" restoration of HMM speech synthesis:
    averaging and smoothing key poses takes a movement's extremes away). The
    same gain for every draw, so a sample narrower or wider than the average
-   stays so. A draw's range varies by about half its mean (its length and
-   detail are drawn), so a gain measured on 32 draws missed a CMU twist's
-   largest column by a fifth.
+   stays so. A draw's range varies from column to column by a fifth to a
+   half of its mean (its length and detail are drawn): a gain measured on
+   32 draws was 3% off per column on average on the synthetic primitives.
 
 ``scale=0`` keeps only the sampled timing and detail; ``restore=False`` leaves
 the range as drawn; ``detail=False`` leaves the detail out. A primitive with

@@ -160,3 +160,13 @@ def test_train_tracker_refuses_an_out_of_range_setting_before_it_writes(
     name = setting[1].split("=")[0] if setting[0] == "--set" else "balance"
     assert f"TrackerConfig.{name}" in err, err
     assert not out.exists()
+
+
+def test_log_lines_are_plain_messages_though_dm_control_configured_logging_first(tmp_path: Path) -> None:
+    """absl (imported with dm_control) sets the root logger's "LEVEL:name:" format before main runs."""
+    learner = ROOT / "policies" / "tracking_fixed" / "learner.npz"
+    cmd = [sys.executable, "-m", "agents.cli", "monitor", str(learner), "--out", str(tmp_path / "m")]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-1000:]
+    lines = [x for x in r.stderr.splitlines() if "segmenter calibrated" in x]
+    assert lines and all(x.startswith("segmenter calibrated") for x in lines), r.stderr[-1000:]

@@ -215,10 +215,10 @@ class DemoStreamEnv(gym.Env):
 
     def _set_markers(self, stream: Markers | None) -> None:
         """The marker stream of the motion: the one given, or one computed with the faults asked for."""
+        self._computed = self.observation == "markers" and stream is None  # (faults and all), not given
         if self.observation != "markers":
             self._markers = None
             return
-        self._computed = stream is None  # markers made from the motion (faults and all), not given
         if stream is None:
             stream = markers_from_motion(self.motion, **self._faults)
         if stream.names != marker_names():
@@ -274,7 +274,7 @@ class DemoStreamEnv(gym.Env):
             raise ValueError(f"start must be in [0, {n_steps}), got {start}")
         if new is not None:  # only once everything is checked: a refused reset changes nothing
             self._set_motion(new)
-        redraw = self._faults_per_episode and (new is not None or getattr(self, "_computed", False))
+        redraw = self._faults_per_episode and (new is not None or self._computed)
         if redraw:  # (a marker stream given or read from C3D stays as it is)
             self._faults["seed"] = int(self.np_random.integers(2**31))
         if new is not None or redraw:

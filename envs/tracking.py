@@ -127,6 +127,26 @@ def check_dynamics(dynamics: bool, root: str, feedforward: bool) -> None:
         )
 
 
+def check_balance(balance, name: str = "balance") -> tuple[float, ...] | None:
+    """``balance`` as a tuple of gains, or None: the one check of the reflex gains, for
+    :class:`TrackingEnv` and the settings that build it (``agents.tracking.TrackerConfig``).
+
+    Raises
+    ------
+    ValueError
+        Unless None, two finite gains >= 0 (k_p, k_d) or four (k_p, k_d, k_p_side, k_d_side).
+    """
+    if balance is None:
+        return None
+    gains = tuple(float(v) for v in balance)
+    if len(gains) not in (2, 4) or not (np.isfinite(gains).all() and min(gains) >= 0):
+        raise ValueError(
+            f"{name} must be None, two finite gains >= 0 (k_p, k_d) or four (k_p, k_d, k_p_side, "
+            f"k_d_side), got {balance}"
+        )
+    return gains
+
+
 # What each earlier version sets in place of TrackingEnv's defaults, which are v3's (the ids
 # ``hhmm_gym/Tracking-vN`` register these; v1-v3 also cap episodes at 300 steps).
 VERSIONS: dict[str, dict] = {
@@ -447,14 +467,7 @@ class TrackingEnv(gym.Env):
         self.reachable = bool(reachable)
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": self.rate}
-        if balance is not None:
-            balance = tuple(float(v) for v in balance)
-            if len(balance) not in (2, 4) or not (np.isfinite(balance).all() and min(balance) >= 0):
-                raise ValueError(
-                    f"balance must be None, two finite gains >= 0 (k_p, k_d) or four (k_p, k_d, "
-                    f"k_p_side, k_d_side), got {balance}"
-                )
-        self.balance = balance
+        self.balance = check_balance(balance)
         if not 0.0 <= float(action_filter) < 1.0:
             raise ValueError(f"action_filter must be in [0, 1), got {action_filter}")
         self.action_filter = float(action_filter)

@@ -45,14 +45,12 @@ def main(argv: list[str] | None = None) -> None:
     env = {**env_settings(pol.meta), "fall": "contact", "termination": "fall"}
 
     def sb3(obs: np.ndarray) -> np.ndarray:
-        x = (np.asarray(obs, dtype=np.float64) - pol.obs_mean) / np.sqrt(pol.obs_var + pol.epsilon)
-        x = np.clip(x, -pol.clip_obs, pol.clip_obs).astype(np.float32)
-        return model.predict(x, deterministic=True)[0]
+        return model.predict(pol.normalise(obs).astype(np.float32), deterministic=True)[0]
 
     diffs: list[np.ndarray] = []
 
     def export_and_compare(obs: np.ndarray) -> np.ndarray:
-        a = np.clip(pol(obs), -1.0, 1.0)
+        a = pol(obs)  # (in [-1, 1])
         diffs.append(np.abs(a - np.clip(sb3(obs), -1.0, 1.0)))
         return a
 

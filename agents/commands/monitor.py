@@ -265,7 +265,6 @@ def run(args: argparse.Namespace) -> int:
         raise JobError("--calibrate-files are the performance --calibrate uses: give --calibrate too")
     if args.calibrate and args.false_alarm is None:
         args.false_alarm = 0.01  # (recorded in monitor.json's settings as used)
-    false_alarm = args.false_alarm
     learner, src, watched = source_args(args.run, args)
     cfg = MonitorConfig(threshold=args.threshold)
     mon = ActivityMonitor(learner, cfg)
@@ -276,7 +275,7 @@ def run(args: argparse.Namespace) -> int:
         cal = calibration_source(src, watched, args)
         try:
             normal = load_source(**motion_source_args(cal), rate=learner.config.rate)
-            calibration = mon.calibrate(pose_features(normal).values, false_alarm)
+            calibration = mon.calibrate(pose_features(normal).values, args.false_alarm)
         except ValueError as exc:
             hint = (
                 " (--n-primitives N for a longer Markov script, or --calibrate-files)"

@@ -130,6 +130,20 @@ def parse_setting(spec: str, random: bool) -> tuple[str, list | tuple]:
     return key, values
 
 
+def parse_settings(specs: list[str], random: bool) -> dict[str, list | tuple]:
+    """:func:`parse_setting` of every spec, in order, refusing a setting given twice (the last one
+    would win without a word)."""
+    out: dict[str, list | tuple] = {}
+    for spec in specs:
+        key, values = parse_setting(spec, random)
+        if key in out:
+            raise SettingError(
+                f"{key} is given twice; give each setting once (a sweep's values separated by commas)"
+            )
+        out[key] = values
+    return out
+
+
 def learner_config(settings: dict) -> LearnerConfig:
     """A LearnerConfig with ``{"library.min_exemplars": 4, ...}`` applied (values checked by the configs)."""
     parts: dict[str, dict] = {"library": {}, "segmenter": {}}
@@ -179,15 +193,10 @@ def fixed_settings(specs: list[str], base: dict | None = None) -> LearnerConfig:
         bad name or value.
     """
     settings = dict(base or {})
-    given: set[str] = set()
     try:
-        for spec in specs:
-            key, values = parse_setting(spec, random=False)
+        for key, values in parse_settings(specs, random=False).items():
             if len(values) != 1:
                 raise SettingError(f"{key} takes one value here, got {len(values)} (sweep takes several)")
-            if key in given:
-                raise SettingError(f"{key} is given twice; give it once")
-            given.add(key)
             settings[key] = values[0]
         return learner_config(settings)
     except SettingError as exc:

@@ -44,7 +44,13 @@ from hhmm_gym.runs import csv_header, dumps_json, new_run_dir, output_header
 
 from .options import add_data_option, command_settings
 from .processes import SHARED, default_jobs, run_in_processes
-from .settings import SettingError, add_setting_option, learner_config, parse_setting
+from .settings import (
+    SettingError,
+    add_setting_option,
+    learner_config,
+    parse_setting,  # noqa: F401  (the scripts and tests take it from here)
+    parse_settings,
+)
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -469,14 +475,7 @@ def _run(args: argparse.Namespace) -> int:
         raise SweepError(f"--num-cpus must be >= 1, got {args.num_cpus}")
     if args.max_seconds is not None and not args.max_seconds > 0:
         raise SweepError("--max-seconds must be > 0")
-    pairs = [parse_setting(s, random=args.random > 0) for s in args.set]
-    space = dict(pairs)
-    if len(space) < len(pairs):
-        names = [k for k, _ in pairs]
-        twice = sorted({k for k in names if names.count(k) > 1})
-        raise SettingError(
-            f"{', '.join(twice)} given twice: give each setting once, its values separated by commas"
-        )
+    space = parse_settings(args.set, random=args.random > 0)
     keys = list(space)
     if not args.random:
         for k, v in space.items():

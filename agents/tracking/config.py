@@ -4,11 +4,10 @@ version whose physics the settings are) for SB3's vectorised envs (:func:`make_e
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, field
 
 from envs.falls import FALL_RULES
-from envs.tracking import INTEGRATORS, TERMINATIONS, check_dynamics, tracking_id
+from envs.tracking import INTEGRATORS, TERMINATIONS, check_balance, check_dynamics, tracking_id
 from hhmm_gym.motion import Motion
 from hhmm_gym.validation import check_choice, check_number, check_numbers
 
@@ -101,13 +100,7 @@ class TrackerConfig:
         check_numbers(self, ("log_std_init",), -20, 2)
         if self.ent_coef is not None:
             check_number(self.ent_coef, "TrackerConfig.ent_coef", 0)
-        if self.balance is not None and (
-            len(self.balance) not in (2, 4) or not all(math.isfinite(g) and g >= 0 for g in self.balance)
-        ):
-            raise ValueError(
-                "TrackerConfig.balance must be None, two gains >= 0 (KP KD) or four (KP KD KP_SIDE "
-                f"KD_SIDE), got {self.balance!r}"
-            )
+        check_balance(self.balance, "TrackerConfig.balance")
         if not self.net or any(int(n) < 1 for n in self.net):
             raise ValueError(f"net must be a list of layer widths >= 1, got {self.net!r}")
 

@@ -82,13 +82,17 @@ class NumpyPolicy:
         if width != 56:
             raise ValueError(f"the last layer gives {width} actions; the humanoid takes 56")
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        """Actions, shape (..., 56), in [-1, 1]."""
-        x = np.clip(
+    def normalise(self, obs: np.ndarray) -> np.ndarray:
+        """Observations as the network takes them (SB3's ``VecNormalize``), shape as ``obs``."""
+        return np.clip(
             (np.asarray(obs, np.float64) - self.obs_mean) / np.sqrt(self.obs_var + self.epsilon),
             -self.clip_obs,
             self.clip_obs,
         )
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Actions, shape (..., 56), in [-1, 1]."""
+        x = self.normalise(obs)
         for W, b in self.layers[:-1]:
             x = x @ W.T + b
             x = np.tanh(x) if self.activation == "tanh" else np.maximum(x, 0.0)
